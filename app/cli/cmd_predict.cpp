@@ -7,6 +7,7 @@
 #include "command.hpp"
 #include "progress_line.hpp"
 #include "upperface/audio.hpp"
+#include "upperface/bin_probabilities.hpp"
 #include "upperface/curves.hpp"
 #include "upperface/embedding_table.hpp"
 #include "upperface/ipu.hpp"
@@ -65,6 +66,7 @@ int run_predict(Args& args) {
   auto vectors = args.value({"--vectors"});
   auto table = args.value({"--table"});
   auto centre = args.value({"--centre"});
+  const auto drops = args.values({"--drop"});
   PredictOptions opt;
   auto& d = opt.utterance.decode;
   d.sample = args.flag({"--sample"});
@@ -79,6 +81,14 @@ int run_predict(Args& args) {
   if (d.sample && !(d.top_p > 0 && d.top_p <= 1)) throw UsageError("--top-p must be in (0, 1]");
   if (!(opt.utterance.rest_ramp_s >= 0)) throw UsageError("--rest-ramp must be >= 0 seconds");
   if (centre) opt.utterance.centre = parse_centre(*centre);
+  for (const auto& dr : drops) {
+    if (dr == "speech")
+      opt.drop_speech = true;
+    else if (dr == "text")
+      opt.drop_text = true;
+    else
+      throw UsageError("--drop takes speech or text, got '" + dr + "'");
+  }
 
   std::optional<fs::path> session_path;
   Session session;
@@ -105,10 +115,12 @@ int run_predict(Args& args) {
   const auto emb = open_embeddings(model, words, vectors, table);
   install_stop_handler();
   ProgressLine line("predict");
-  Curves c = predict_curves(model, audio, words, *emb, opt, line.sink());
+  BinProbabilities probs;
+  Curves c = predict_curves(model, audio, words, *emb, opt, line.sink(), &probs);
   c.source = "model:" + fs::path(model_path).filename().string();
   c.synthetic = false;
   write_curves_csv(c, *out_path);
+  write_bin_probabilities(probs, bin_probabilities_path(*out_path));
   std::fprintf(stderr, "%s: %ld frames at %g fps (%.2f s)\n", out_path->c_str(), c.frames(), c.fps,
                c.duration_s());
 
@@ -123,6 +135,11 @@ int run_predict(Args& args) {
                                            {"seed", d.seed}}
                           : nlohmann::json{{"mode", "greedy"}};
     p.decoding["embeddings"] = emb->name();
+    if (opt.drop_speech || opt.drop_text) {
+      p.decoding["dropped"] = nlohmann::json::array();
+      if (opt.drop_speech) p.decoding["dropped"].push_back("speech");
+      if (opt.drop_text) p.decoding["dropped"].push_back("text");
+    }
     p.created = now_utc_iso8601();
     bool replaced = false;
     for (auto& q : session.predictions)
@@ -155,6 +172,10 @@ const Registration reg{
      "  --sample             top-p sampling instead of greedy; --temperature T (1), --top-p P (1), --seed N "
      "(0)\n"
      "  --centre RX,RY,RZ    rotation centre added back, radians (default 0,0,0)\n"
+     "  --drop speech|text   zero the F0 values (speech) or the word embeddings (text), as training's\n"
+     "                       --ablate does; repeatable\n"
+     "  The model's probability over bins per channel and frame goes beside the CSV as\n"
+     "  PRED.probs.safetensors (the viewer's heat strip).\n"
      "  --rest-ramp S        longest ease to/from rest between IPUs, seconds (default 0.5)\n"
      "  --threads N          decoding threads (default 2)\n",
      &run_predict}};

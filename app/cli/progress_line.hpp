@@ -1,13 +1,14 @@
 // A terminal progress line with rate and ETA for long CLI work, and a Ctrl-C stop flag.
 #pragma once
+#include <unistd.h>
+
 #include <atomic>
 #include <chrono>
 #include <csignal>
 #include <cstdio>
+#include <cstdlib>
 #include <string>
 #include <string_view>
-
-#include <unistd.h>
 
 #include "upperface/progress.hpp"
 
@@ -31,8 +32,9 @@ class ProgressLine {
       : label_(std::move(label)), start_(clock::now()), tty_(::isatty(2) == 1) {}
   void operator()(long done, long total, std::string_view what) {
     auto now = clock::now();
-    // On a terminal, redraw one line often; in a log (CI, pipes), print a full line every 5 s.
-    auto every = tty_ ? std::chrono::milliseconds(250) : std::chrono::milliseconds(5000);
+    // On a terminal, redraw one line often; in a log (CI, pipes), print a full line every 5 s, or
+    // every UPPERFACE_PROGRESS_INTERVAL_MS (a program following the progress, e.g. the viewer's export).
+    auto every = tty_ ? std::chrono::milliseconds(250) : std::chrono::milliseconds(interval_ms_);
     if (done < total && last_ != clock::time_point{} && now - last_ < every) return;
     last_ = now;
     double el = std::chrono::duration<double>(now - start_).count();
@@ -53,6 +55,11 @@ class ProgressLine {
   std::string label_;
   clock::time_point start_, last_{};
   bool tty_;
+  long interval_ms_ = [] {
+    const char* e = std::getenv("UPPERFACE_PROGRESS_INTERVAL_MS");
+    const long v = e ? std::strtol(e, nullptr, 10) : 0;
+    return v > 0 ? v : 5000L;
+  }();
 };
 
 }  // namespace upperface::cli

@@ -2,6 +2,7 @@
 #include "document_io.hpp"
 
 #include <algorithm>
+#include <cmath>
 #include <cstdlib>
 #include <fstream>
 
@@ -104,9 +105,12 @@ std::pair<SessionData, edit::Document> load_for_viewing(const fs::path& session_
     doc.curve_set(edit::CurveSet::kGroundTruth) = std::move(gt);
   }
   if (!d.session.predictions.empty()) {
-    const SessionPrediction& p = d.session.predictions.back();  // the newest, as `upperface render`
-    doc.curve_set(edit::CurveSet::kPrediction) = read_curves_csv(p.path);
+    // The newest, as `upperface render` shows it.
+    LoadedPrediction p = load_prediction(d.session.predictions.back());
+    doc.curve_set(edit::CurveSet::kPrediction) = std::move(p.curves);
     d.prediction_name = p.name;
+    d.probabilities = std::move(p.probabilities);
+    d.probabilities_note = p.note;
   }
   try {
     edit::validate(doc);
@@ -116,6 +120,28 @@ std::pair<SessionData, edit::Document> load_for_viewing(const fs::path& session_
   d.loaded = doc;
   progress(4, 4, "");
   return {std::move(d), std::move(doc)};
+}
+
+LoadedPrediction load_prediction(const SessionPrediction& p) {
+  LoadedPrediction out;
+  out.name = p.name;
+  out.curves = read_curves_csv(p.path);
+  const fs::path side = bin_probabilities_path(p.path);
+  std::error_code ec;
+  if (!fs::exists(side, ec)) return out;
+  try {
+    out.probabilities = read_bin_probabilities(side);
+    if (std::abs(out.probabilities->fps - out.curves.fps) > 1e-9 ||
+        out.probabilities->frames != out.curves.frames())
+      throw FileError(side, std::to_string(out.probabilities->frames) + " frames at " +
+                                std::to_string(out.probabilities->fps) + " fps do not match the curves' " +
+                                std::to_string(out.curves.frames()) + " frames at " +
+                                std::to_string(out.curves.fps) + " fps");
+  } catch (const std::exception& e) {
+    out.probabilities.reset();
+    out.note = "probabilities not shown: " + describe(e);
+  }
+  return out;
 }
 
 void save_document(SessionData& data, const edit::Document& doc) {

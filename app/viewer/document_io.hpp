@@ -6,6 +6,7 @@
 #include <string>
 #include <vector>
 
+#include "upperface/bin_probabilities.hpp"
 #include "upperface/edit.hpp"
 #include "upperface/progress.hpp"
 #include "upperface/session.hpp"
@@ -13,19 +14,18 @@
 
 namespace upperface::viewer {
 
-// The model's probability over bins for each channel and frame (its uncertainty).
-// p is [channels][frames][bins]; bin b of channel c stands for the value
-// lo[c] + (b + 0.5) / bins * (hi[c] - lo[c]) in the channel's raw unit.
-struct BinProbabilities {
-  double fps = 24;
-  long frames = 0;
-  int bins = 0;
-  std::array<float, kNumChannels> lo{}, hi{};
-  std::vector<float> p;
-  float at(Channel c, long frame, int bin) const {
-    return p[(size_t(index(c)) * size_t(frames) + size_t(frame)) * size_t(bins) + size_t(bin)];
-  }
+// One prediction of the session as the viewer shows it: its curves and, when the side file
+// next to its CSV exists (bin_probabilities_path), the model's distribution over bins.
+struct LoadedPrediction {
+  std::string name;
+  Curves curves;
+  std::optional<BinProbabilities> probabilities;  // of the shown prediction
+  std::string probabilities_note;                 // why they are missing, when a side file is broken
+  std::string note;  // why there are no probabilities ("" when there are, or none were stored)
 };
+// Reads the prediction's CSV (FileError when it fails) and its side file (a broken side file does not
+// stop the prediction from showing: its error goes into `note`).
+LoadedPrediction load_prediction(const SessionPrediction& p);
 
 // Everything the viewer shows about one session besides the editable document.
 struct SessionData {
@@ -35,7 +35,8 @@ struct SessionData {
   F0Track f0;
   std::vector<float> f0_interp;  // Hz, interpolated across unvoiced frames (model input form)
   std::string prediction_name;   // the session prediction loaded as CurveSet::kPrediction ("" none)
-  std::optional<BinProbabilities> probabilities;
+  std::optional<BinProbabilities> probabilities;  // of the shown prediction
+  std::string probabilities_note;                 // why they are missing, when a side file is broken
   bool ipus_from_file = false;  // the IPU tier was read from the annotations file (else segmented)
   edit::Document loaded;        // the document as last read or saved (save writes what differs)
 };

@@ -23,9 +23,10 @@ HeadView::~HeadView() {
   if (depth_) glDeleteRenderbuffers(1, &depth_);
 }
 
-unsigned HeadView::draw(const std::vector<const float*>& values, double t, int width, int height,
+unsigned HeadView::draw(const std::vector<const float*>& values, double t, int panel_width, int height,
                         const Orbit& orbit) {
-  if (width <= 0 || height <= 0 || values.empty()) return 0;
+  if (panel_width <= 0 || height <= 0 || values.empty()) return 0;
+  const int width = panel_width * int(values.size());
   if (width != w_ || height != h_) {
     if (!fbo_) {
       glGenFramebuffers(1, &fbo_);
@@ -48,7 +49,7 @@ unsigned HeadView::draw(const std::vector<const float*>& values, double t, int w
     h_ = height;
   }
   const int panels = int(values.size());
-  const int pw = width / panels;
+  const int pw = panel_width;
   // The default framing, orbited: the eye turns about the target, zoom shortens the distance.
   render::Camera cam = render::default_camera(head_, float(pw) / float(height));
   const glm::vec3 up(0, 1, 0);

@@ -24,9 +24,11 @@ class HeadView {
   HeadView(const HeadView&) = delete;
   HeadView& operator=(const HeadView&) = delete;
 
-  // Draws one panel per row of channel values (raw units, [kNumChannels] each), side by side,
-  // at time t into a width x height texture; returns the GL texture (bottom row first).
-  unsigned draw(const std::vector<const float*>& values, double t, int width, int height, const Orbit& orbit);
+  // Draws one panel_width x height panel per row of channel values (raw units, [kNumChannels]
+  // each), side by side, at time t into a (panels * panel_width) x height texture; returns the GL
+  // texture (bottom row first).
+  unsigned draw(const std::vector<const float*>& values, double t, int panel_width, int height,
+                const Orbit& orbit);
   const render::Head& head() const { return head_; }
 
  private:

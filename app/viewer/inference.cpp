@@ -1,6 +1,8 @@
 // The worker of a GUI prediction: load the checkpoint and embeddings, predict_curves with progress.
 #include "inference.hpp"
 
+#include <cstdio>
+
 #include "playback.hpp"
 #include "upperface/embedding_table.hpp"
 #include "upperface/error.hpp"
@@ -8,6 +10,18 @@
 #include "upperface/predict.hpp"
 
 namespace upperface::viewer {
+
+std::string prediction_base_name(const InferenceRequest& r) {
+  char buf[64];
+  if (r.sample)
+    std::snprintf(buf, sizeof buf, "sampled-t%.2f-s%lu", double(r.temperature), r.seed);
+  else
+    std::snprintf(buf, sizeof buf, "greedy");
+  std::string s = buf;
+  if (r.drop_text) s += "-no-text";
+  if (r.drop_speech) s += "-no-speech";
+  return s;
+}
 
 InferenceJob::InferenceJob(InferenceRequest request) : req_(std::move(request)) {
   t0_ = wall_seconds();
@@ -34,6 +48,8 @@ void InferenceJob::run() {
     opt.utterance.decode.temperature = req_.temperature;
     opt.utterance.decode.seed = req_.seed;
     opt.utterance.centre.rad = req_.rotation_centre;
+    opt.drop_speech = req_.drop_speech;
+    opt.drop_text = req_.drop_text;
     Progress progress;
     progress.stop = &stop_;
     progress.report = [this, &set_stage](long done, long total, std::string_view what) {
@@ -42,10 +58,11 @@ void InferenceJob::run() {
       if (!what.empty()) set_stage(std::string(what));
     };
     set_stage("decoding");
-    Curves c = predict_curves(model, req_.audio, req_.words, emb, opt, progress);
-    c.source = "model:" + req_.model.filename().string();
+    InferenceResult r;
+    r.curves = predict_curves(model, req_.audio, req_.words, emb, opt, progress, &r.probabilities);
+    r.curves.source = "model:" + req_.model.filename().string();
     std::lock_guard lk(mu_);
-    result_ = std::move(c);
+    result_ = std::move(r);
   } catch (const Interrupted&) {
     std::lock_guard lk(mu_);
     error_ = "stopped";
@@ -69,7 +86,7 @@ std::string InferenceJob::stage() const {
 
 double InferenceJob::elapsed_s() const { return (finished_ ? t1_ : wall_seconds()) - t0_; }
 
-std::optional<Curves> InferenceJob::result() {
+std::optional<InferenceResult> InferenceJob::result() {
   std::lock_guard lk(mu_);
   return std::move(result_);
 }

@@ -7,6 +7,7 @@
 #include <string>
 #include <thread>
 
+#include "upperface/bin_probabilities.hpp"
 #include "upperface/types.hpp"
 
 namespace upperface::viewer {
@@ -17,10 +18,20 @@ struct InferenceRequest {
   bool sample = false;           // false: greedy
   float temperature = 1.0f;
   unsigned long seed = 0;
-  Audio audio;  // copies: the session may change while the job runs
+  bool drop_speech = false, drop_text = false;  // PredictOptions: F0 / embeddings zeroed (--ablate)
+  Audio audio;                                  // copies: the session may change while the job runs
   Tier words;
   std::array<double, 3> rotation_centre{0, 0, 0};  // RX RY RZ rest pose added back (radians)
 };
+
+struct InferenceResult {
+  Curves curves;
+  BinProbabilities probabilities;  // the model's distribution over bins per channel and frame
+};
+
+// The name a prediction gets in the session from how it was made: "greedy", "sampled-t0.80-s3",
+// with "-no-text" / "-no-speech" when an input was dropped.
+std::string prediction_base_name(const InferenceRequest& r);
 
 class InferenceJob {
  public:
@@ -35,8 +46,8 @@ class InferenceJob {
   double fraction() const;
   std::string stage() const;
   double elapsed_s() const;
-  // After finished(): the curves, or the error (one of them is set; "stopped" when cancelled).
-  std::optional<Curves> result();
+  // After finished(): the result, or the error (one of them is set; "stopped" when cancelled).
+  std::optional<InferenceResult> result();
   std::string error() const;
   const InferenceRequest& request() const { return req_; }
 
@@ -47,7 +58,7 @@ class InferenceJob {
   std::atomic<long> done_{0}, total_{0};
   mutable std::mutex mu_;
   std::string stage_, error_;
-  std::optional<Curves> result_;
+  std::optional<InferenceResult> result_;
   double t0_ = 0, t1_ = 0;
   std::thread worker_;
 };

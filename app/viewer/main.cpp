@@ -3,6 +3,7 @@
 #include <imgui.h>
 #include <imgui_impl_glfw.h>
 #include <imgui_impl_opengl3.h>
+#include <sys/resource.h>
 
 #include <cmath>
 #include <cstdio>
@@ -33,6 +34,8 @@ const char* kUsage =
     "  --bench-frames N      draw N frames while playing SESSION, print {\"fps\": ...} as JSON\n"
     "  --size WxH            window size (default 1280x800)\n"
     "  --head-2d             start with the 2D schematic head instead of the 3D head\n"
+    "  --head-scale S        render the 3D heads at S times the panel's resolution (0.25..2,\n"
+    "                        default 1; below 1 is cheaper on software GL, upscaled smoothly)\n"
     "  --autosave-every S    seconds between autosaves to SESSION.autosave (default 20)\n"
     "  -h, --help            this text\n";
 
@@ -40,6 +43,7 @@ struct Options {
   std::string session, script, shots, size = "1280x800";
   long bench_frames = 0;
   double autosave_every = 20;
+  double head_scale = 1.0;
   bool head_2d = false;
   int width = 1280, height = 800;
 };
@@ -65,6 +69,12 @@ Options parse(int argc, char** argv) {
       o.bench_frames = std::strtol(v.c_str(), &end, 10);
       if (*end || o.bench_frames <= 0 || o.bench_frames > 1000000)
         throw upperface::UsageError("--bench-frames needs a count in 1..1000000, got '" + v + "'");
+    } else if (a == "--head-scale") {
+      const std::string v = value();
+      char* end = nullptr;
+      o.head_scale = std::strtod(v.c_str(), &end);
+      if (*end || !(o.head_scale >= 0.25 && o.head_scale <= 2))
+        throw upperface::UsageError("--head-scale needs a factor in 0.25..2, got '" + v + "'");
     } else if (a == "--head-2d") {
       o.head_2d = true;
     } else if (a == "--autosave-every") {
@@ -91,6 +101,15 @@ Options parse(int argc, char** argv) {
 }
 
 upperface::viewer::Viewer* g_viewer = nullptr;
+
+// CPU seconds used by every thread of this process (llvmpipe's rasteriser threads included): the
+// benchmark's load-independent cost, since wall time on a shared machine depends on the others.
+double process_cpu_s() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  return double(u.ru_utime.tv_sec + u.ru_stime.tv_sec) +
+         1e-6 * double(u.ru_utime.tv_usec + u.ru_stime.tv_usec);
+}
 
 void on_drop(GLFWwindow*, int count, const char** paths) {
   std::vector<std::string> v(paths, paths + count);
@@ -137,6 +156,8 @@ int run(const Options& o) {
   vo.manual_clock = headless_run;
   vo.autosave_every_s = o.autosave_every;
   vo.head_3d = !o.head_2d;
+  vo.head_scale = float(o.head_scale);
+  vo.profile = o.bench_frames > 0;
   auto viewer = std::make_unique<upperface::viewer::Viewer>(vo);
   g_viewer = viewer.get();
   glfwSetDropCallback(win, on_drop);
@@ -156,7 +177,7 @@ int run(const Options& o) {
   const char* phases[] = {"baseline_empty_window", "playing", "zooming"};
   int phase = 0;
   long phase_frame = 0;
-  double bench_t0 = 0, ui_s = 0, gl_s = 0;
+  double bench_t0 = 0, bench_cpu0 = 0, ui_s = 0, gl_s = 0;
   long vertices = 0;
   nlohmann::json bench;
   int rc = 0;
@@ -190,7 +211,10 @@ int run(const Options& o) {
     int fw = 0, fh = 0;
     glfwGetFramebufferSize(win, &fw, &fh);
     glViewport(0, 0, fw, fh);
-    glClearColor(0.08f, 0.08f, 0.09f, 1);
+    // The main window has no background quad (a full-window blended fill is a large share of a
+    // software-GL frame): the clear colour is its background.
+    const ImVec4 bg = ImGui::GetStyleColorVec4(ImGuiCol_WindowBg);
+    glClearColor(bg.x, bg.y, bg.z, 1);
     glClear(GL_COLOR_BUFFER_BIT);
     ImGui_ImplOpenGL3_RenderDrawData(ImGui::GetDrawData());
     if (o.bench_frames > 0) {
@@ -220,17 +244,25 @@ int run(const Options& o) {
       ++phase_frame;
       if (phase_frame == 10) {
         bench_t0 = upperface::viewer::wall_seconds();  // after warm-up
+        bench_cpu0 = process_cpu_s();
         ui_s = gl_s = 0;
         vertices = 0;
+        viewer->profile() = {};
       }
       if (phase_frame == 10 + o.bench_frames) {
         glFinish();
         const double s = upperface::viewer::wall_seconds() - bench_t0;
         nlohmann::json j;
         j["fps"] = double(o.bench_frames) / s;
+        j["cpu_ms_per_frame"] = 1000 * (process_cpu_s() - bench_cpu0) / double(o.bench_frames);
         j["ui_ms_per_frame"] = 1000 * ui_s / double(o.bench_frames);
         j["gl_ms_per_frame"] = 1000 * gl_s / double(o.bench_frames);
         j["vertices_per_frame"] = vertices / o.bench_frames;
+        const auto& pr = viewer->profile();
+        j["head_ms_per_frame"] = 1000 * pr.head_s / double(o.bench_frames);
+        j["head_redraws"] = pr.head_draws;
+        j["timeline_ms_per_frame"] = 1000 * pr.timeline_s / double(o.bench_frames);
+        j["timeline_redraws"] = pr.timeline_draws;
         bench[phases[phase]] = j;
         phase_frame = 0;
         if (++phase == 3) {

@@ -91,7 +91,12 @@ const std::map<std::string, std::pair<size_t, size_t>>& arity() {
                                                                      {"select-span", {2, 2}},
                                                                      {"drag-tier", {3, 3}},
                                                                      {"recover-autosave", {0, 0}},
-                                                                     {"predict", {1, 3}},
+                                                                     {"predict", {1, 5}},
+                                                                     {"keep-comparison", {0, 0}},
+                                                                     {"compare", {1, 1}},
+                                                                     {"clear-comparison", {0, 0}},
+                                                                     {"heads", {1, 1}},
+                                                                     {"export-video", {1, 3}},
                                                                      {"draw-stroke", {5, 5}},
                                                                      {"screenshot", {1, 2}},
                                                                      {"expect", {1, 99}}};
@@ -243,17 +248,70 @@ void Script::before_frame(Viewer& v, ImGuiIO& io) {
       if (!v.recover_autosave()) return fail("there is no autosave to recover");
       next();
     } else if (op == "predict") {
-      // predict MODEL [TEMPERATURE SEED]: greedy, or sampled; waits (UI frames keep running).
+      // predict MODEL [TEMPERATURE SEED] [no-text] [no-speech]: greedy, or sampled; inputs dropped;
+      // waits (UI frames keep running).
       if (!need_session()) return;
       if (sub_ == 0) {
-        if (w.size() == 3) return fail("sampling needs a temperature and a seed");
-        v.start_prediction(w[1], w.size() == 4, w.size() == 4 ? float(num(w[2], L)) : 1.0f,
-                           w.size() == 4 ? (unsigned long)num(w[3], L) : 0UL);
+        std::vector<std::string> nums;
+        bool no_text = false, no_speech = false;
+        for (size_t i = 2; i < w.size(); ++i) {
+          if (w[i] == "no-text")
+            no_text = true;
+          else if (w[i] == "no-speech")
+            no_speech = true;
+          else
+            nums.push_back(w[i]);
+        }
+        if (nums.size() == 1 || nums.size() > 2) return fail("sampling needs a temperature and a seed");
+        const bool sampled = nums.size() == 2;
+        v.start_prediction(w[1], sampled, sampled ? float(num(nums[0], L)) : 1.0f,
+                           sampled ? (unsigned long)num(nums[1], L) : 0UL, no_speech, no_text);
         ++sub_;
       } else if (!v.predicting()) {
         next();
       } else if (++sub_ > 30 * 600) {
         return fail("the prediction did not finish in 18000 frames");
+      }
+    } else if (op == "keep-comparison") {
+      if (!need_session()) return;
+      v.keep_for_comparison();
+      next();
+    } else if (op == "compare") {
+      if (!need_session()) return;
+      v.compare_with(w[1]);
+      next();
+    } else if (op == "clear-comparison") {
+      v.clear_comparison();
+      next();
+    } else if (op == "heads") {
+      if (w[1] == "pred-gt")
+        v.head_layout() = HeadLayout::kPredictionAndTruth;
+      else if (w[1] == "pred-compared")
+        v.head_layout() = HeadLayout::kPredictionAndComparison;
+      else if (w[1] == "all")
+        v.head_layout() = HeadLayout::kAll;
+      else
+        return fail("heads takes pred-gt, pred-compared or all");
+      next();
+    } else if (op == "export-video") {
+      // export-video OUT.mp4 [pred-vs-gt|single] [WxH]: through `upperface render`; waits.
+      if (!need_session()) return;
+      if (sub_ == 0) {
+        VideoExportRequest q;
+        q.cli = default_cli_path();
+        q.session = v.data()->path;
+        q.output = w[1];
+        if (w.size() > 2) q.layout = w[2];
+        if (w.size() > 3 && std::sscanf(w[3].c_str(), "%dx%d", &q.width, &q.height) != 2)
+          return fail("size must be WxH");
+        q.prediction = v.data()->prediction_name;
+        v.start_video_export(q);
+        ++sub_;
+      } else if (!v.exporting()) {
+        if (v.last_export_result().rfind("exported", 0) != 0) return fail(v.last_export_result());
+        next();
+      } else if (++sub_ > 30 * 600) {
+        return fail("the export did not finish in 18000 frames");
       }
     } else if (op == "quit") {
       pc_ = cmds_.size();
@@ -419,6 +477,32 @@ void Script::before_frame(Viewer& v, ImGuiIO& io) {
             args(5);
             close_to(w[4] == "end" ? it.end_s : it.start_s, num(w[5], L), num(w[6], L), "boundary");
           }
+        } else if (what == "comparison") {
+          args(1);
+          const std::string got = v.comparison() ? v.comparison()->name : "none";
+          if (got != w[2]) fail("comparison is \"" + got + "\"");
+        } else if (what == "prediction-name") {
+          args(1);
+          if (v.data()->prediction_name != w[2]) fail("prediction is \"" + v.data()->prediction_name + "\"");
+        } else if (what == "probabilities") {
+          flag(v.data()->probabilities.has_value(), "probabilities");
+        } else if (what == "metric") {
+          // expect metric INDEX CH rmse|pcc|ahr|nahr V TOL (INDEX 0: the prediction, 1: the compared)
+          args(5);
+          const auto& ms = v.span_metrics();
+          const long i = long(num(w[2], L));
+          const auto ch = channel_from_name(w[3]);
+          if (!ch) return fail("unknown channel " + w[3]);
+          if (i < 0 || i >= long(ms.size())) return fail("no metrics row " + w[2] + " (select a span?)");
+          const auto& m = ms[size_t(i)].ch[size_t(index(*ch))];
+          const double got = w[4] == "rmse"   ? m.rmse_raw
+                             : w[4] == "pcc"  ? m.pcc
+                             : w[4] == "ahr"  ? m.ahr
+                             : w[4] == "nahr" ? m.nahr
+                                              : std::nan("");
+          if (std::isnan(got) && w[4] != "rmse" && w[4] != "pcc" && w[4] != "ahr" && w[4] != "nahr")
+            return fail("metric must be rmse, pcc, ahr or nahr");
+          close_to(got, num(w[5], L), num(w[6], L), w[4] + " of " + w[3]);
         } else if (what == "curve") {
           args(5);
           const auto set = edit::curve_set_from_name(w[2]);
@@ -462,6 +546,8 @@ void Script::after_render(Viewer& v, int fb_w, int fb_h) {
     r = R.f0;
   else if (p == "status")
     r = R.status;
+  else if (p == "metrics")
+    r = R.metrics;
   else if (auto t = edit::tier_from_name(p))
     r = R.tiers[size_t(*t)];
   else if (auto ch = channel_from_name(p))

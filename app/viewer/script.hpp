@@ -3,7 +3,10 @@
 // One command per line (`#` starts a comment); times in seconds. Input commands go through
 // ImGui exactly as a user's mouse and keyboard do:
 //   open PATH | reopen | close | quit | wait FRAMES | recover-autosave
-//   predict MODEL [TEMPERATURE SEED]   greedy (or sampled) prediction on a worker thread; waits
+//   predict MODEL [TEMPERATURE SEED] [no-text] [no-speech]
+//                                greedy (or sampled) prediction on a worker thread, inputs dropped; waits
+//   keep-comparison | compare PREDICTION | clear-comparison | heads pred-gt|pred-compared|all
+//   export-video OUT.mp4 [pred-vs-gt|single] [WxH]   `upperface render` in a child process; waits
 //   key SPEC                     e.g. space, ctrl+z, ctrl+shift+z, right, f2, enter, escape, d, 3
 //   type TEXT                    characters into the focused text field
 //   play SECONDS                 Space, SECONDS of manual clock, Space
@@ -15,12 +18,14 @@
 //   drag-tier TIER T0 T1         drag along a tier lane (in empty annotation space: a new interval)
 //   draw-stroke CH T0 V0 T1 V1   drag in a curve lane with the Draw tool
 //   screenshot NAME [PANEL]      PANEL: window head toolbar timeline ruler waveform f0 words ipus
-//                                annotations status AU01..RZ (default window)
+//                                annotations status metrics AU01..RZ (default window)
 // Assertions (a failure stops the run with the line number and exit code 1):
 //   expect playhead T TOL | expect playing 0|1 | expect modified 0|1 | expect title-modified 0|1
 //   expect boundary TIER ITEM start|end T TOL | expect label TIER ITEM TEXT | expect count TIER N
 //   expect curve truth|prediction CH T V TOL | expect undo-depth N | expect synthetic 0|1
 //   expect file PATH | expect status-contains TEXT | expect no-error | expect session-open 0|1
+//   expect comparison NAME|none | expect prediction-name NAME | expect probabilities 0|1
+//   expect metric 0|1 CH rmse|pcc|ahr|nahr V TOL   (0: the prediction, 1: the compared one)
 #pragma once
 #include <imgui.h>
 

@@ -17,8 +17,6 @@ namespace {
 constexpr float kGutter = 100;      // label column left of the time axis
 constexpr float kBoundaryGrab = 5;  // pixels either side of a boundary that grab it
 constexpr size_t kEnvBlock = 256;   // as in viewer.cpp
-const ImU32 kTruthCol = IM_COL32(90, 180, 255, 255);
-const ImU32 kPredCol = IM_COL32(255, 140, 40, 255);
 const ImU32 kPanelBg = IM_COL32(18, 20, 24, 255);
 const ImU32 kGrid = IM_COL32(60, 64, 72, 255);
 const ImU32 kLabel = IM_COL32(200, 200, 205, 255);
@@ -57,6 +55,13 @@ void Viewer::upload_heat_textures() {
   heat_dirty_ = false;
   if (!probs_ || probs_->frames == 0 || probs_->bins == 0) return;
   const auto& P = *probs_;
+  GLint max_size = 0;
+  glGetIntegerv(GL_MAX_TEXTURE_SIZE, &max_size);
+  if (P.frames > max_size || P.bins > max_size) {
+    status_ = "heat strip not shown: " + std::to_string(P.frames) + " frames exceed this GL's texture size " +
+              std::to_string(max_size);
+    return;
+  }
   std::vector<unsigned char> px(size_t(P.frames) * size_t(P.bins) * 4);
   for (int c = 0; c < kNumChannels; ++c) {
     for (long f = 0; f < P.frames; ++f) {
@@ -179,14 +184,24 @@ void Viewer::draw_timeline() {
                   keys_.empty() ? 0.0 : double(keys_.back().value), int(heat_tex_[0]));
     std::string k = key;
     for (bool v : visible_) k += v ? '1' : '0';
+    if (compare_) k += compare_->name + std::to_string(compare_->curves.frames());
     const ImVec4 area{a.x, a.y, a.x + W, a.y + H};
     if (k != cache_key_) {
+      if (options_.profile) glFinish();
+      const double t0 = wall_seconds();
       render_to_cache(draw_static);
+      if (options_.profile) {
+        glFinish();
+        profile_.timeline_s += wall_seconds() - t0;
+        ++profile_.timeline_draws;
+      }
       cache_key_ = k;
     }
     const ImVec2 disp = ImGui::GetIO().DisplaySize;
+    dl->AddCallback(opaque_draw, nullptr);
     dl->AddImage(ImTextureID(intptr_t(cache_tex_)), {area.x, area.y}, {area.z, area.w},
                  {area.x / disp.x, 1 - area.y / disp.y}, {area.z / disp.x, 1 - area.w / disp.y});
+    dl->AddCallback(ImDrawCallback_ResetRenderState, nullptr);
   }
 
   // Selection, hover line and playhead across every panel.
@@ -466,6 +481,11 @@ void Viewer::handle_timeline_mouse() {
         std::snprintf(buf, sizeof buf, "\n  prediction %.3f", sample(pr, ch, t_m));
         tip += buf;
       }
+      if (compare_ && compare_->curves.frames()) {
+        std::snprintf(buf, sizeof buf, "\n  compared (%s) %.3f", compare_->name.c_str(),
+                      sample(compare_->curves, ch, t_m));
+        tip += buf;
+      }
       if (probs_ && probs_->frames > 0) {
         const long f = std::clamp(long(std::llround(t_m * probs_->fps)), 0L, probs_->frames - 1);
         int best = 0;
@@ -653,8 +673,9 @@ void Viewer::draw_curve_lane(ImDrawList* dl, ImVec2 a, ImVec2 b, Channel ch) {
     for (long k = k0; k <= k1; k += step) pts.push_back({axis_.x(double(k) / cv.fps), Y(cv.values(k, c))});
     dl->AddPolyline(pts.data(), int(pts.size()), col, ImDrawFlags_None, th);
   };
-  polyline(editor_->doc().curve_set(edit::CurveSet::kGroundTruth), kTruthCol, 1.0f);
-  polyline(editor_->doc().curve_set(edit::CurveSet::kPrediction), kPredCol, 1.0f);
+  polyline(editor_->doc().curve_set(edit::CurveSet::kGroundTruth), kTruthColour, 1.0f);
+  if (compare_) polyline(compare_->curves, kComparisonColour, 1.0f);
+  polyline(editor_->doc().curve_set(edit::CurveSet::kPrediction), kPredictionColour, 1.0f);
   if (drag_.kind == Drag::Kind::kStroke && drag_.ch == ch && drag_.stroke.size() > 1) {
     std::vector<ImVec2> pts;
     auto s = drag_.stroke;

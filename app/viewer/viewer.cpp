@@ -1,6 +1,7 @@
 // The viewer's frame: menu, head view, toolbar, status bar, dialogs, shortcuts, open and save.
 #include "viewer.hpp"
 
+#include <GL/gl.h>
 #include <GLFW/glfw3.h>
 #include <imgui_stdlib.h>
 
@@ -18,6 +19,8 @@ constexpr size_t kEnvBlock = 256;  // waveform envelope: min/max per this many s
 ImVec2 lo(const ImVec4& r) { return {r.x, r.y}; }
 ImVec2 hi(const ImVec4& r) { return {r.z, r.w}; }
 }  // namespace
+
+void opaque_draw(const ImDrawList*, const ImDrawCmd*) { glDisable(GL_BLEND); }
 
 Viewer::Viewer(ViewerOptions options) : options_(options) {
   playback_ = std::make_unique<Playback>(options.manual_clock ? Playback::ClockMode::kManual
@@ -66,6 +69,8 @@ void Viewer::open(const std::filesystem::path& session_path) {
     env_max_[b] = *mx;
   }
   set_probabilities(data_->probabilities);
+  compare_.reset();
+  metrics_key_.clear();
   try {
     recovered_ = read_autosave(data_->path);
   } catch (const std::exception& e) {
@@ -89,10 +94,12 @@ void Viewer::open(const std::filesystem::path& session_path) {
   }
   status_ = recovered_ ? "opened " + data_->path.filename().string() + "; an autosave is newer"
                        : "opened " + data_->path.string();
+  if (!data_->probabilities_note.empty()) status_ += "; " + data_->probabilities_note;
 }
 
 void Viewer::close() {
   playback_->set_audio(nullptr);
+  compare_.reset();
   set_probabilities(std::nullopt);
   editor_.reset();
   data_.reset();
@@ -141,7 +148,7 @@ void Viewer::run_deferred() {
 }
 
 void Viewer::start_prediction(const std::filesystem::path& model, bool sample, float temperature,
-                              unsigned long seed) {
+                              unsigned long seed, bool drop_speech, bool drop_text) {
   if (!editor_) throw Error("open a session first");
   if (job_) throw Error("a prediction is already running");
   if (!std::filesystem::exists(model)) throw FileError(model, "no such model checkpoint");
@@ -152,6 +159,8 @@ void Viewer::start_prediction(const std::filesystem::path& model, bool sample, f
   r.sample = sample;
   r.temperature = temperature;
   r.seed = seed;
+  r.drop_speech = drop_speech;
+  r.drop_text = drop_text;
   r.audio = data_->audio;
   r.words = editor_->doc().tier(edit::TierId::kWords);
   // The rest pose of the rotations: the ground truth's medians when there is one (MODEL.md centre).
@@ -169,21 +178,20 @@ void Viewer::start_prediction(const std::filesystem::path& model, bool sample, f
 void Viewer::poll_prediction() {
   if (!job_ || !job_->finished()) return;
   auto job = std::move(job_);
-  auto curves = job->result();
-  if (!curves) {
+  auto result = job->result();
+  if (!result) {
     status_ = "prediction failed: " + job->error();
     return;
   }
   const InferenceRequest& r = job->request();
-  std::string base =
-      r.sample ? "sampled-t" + std::to_string(r.temperature).substr(0, 4) + "-s" + std::to_string(r.seed)
-               : "greedy";
+  const std::string base = prediction_base_name(r);
   std::string name = base;
   for (int k = 2; data_->session.prediction(name); ++k) name = base + "-" + std::to_string(k);
   std::filesystem::path csv = data_->path;
   csv.replace_extension("." + name + ".csv");
   try {
-    write_curves_csv(*curves, csv);
+    write_curves_csv(result->curves, csv);
+    write_bin_probabilities(result->probabilities, bin_probabilities_path(csv));
   } catch (const std::exception& e) {
     status_ = "prediction not stored: " + describe(e);
     return;
@@ -194,16 +202,107 @@ void Viewer::poll_prediction() {
   p.model = r.model.string();
   p.decoding = r.sample ? nlohmann::json{{"mode", "sample"}, {"temperature", r.temperature}, {"seed", r.seed}}
                         : nlohmann::json{{"mode", "greedy"}};
+  if (r.drop_speech || r.drop_text) {
+    p.decoding["dropped"] = nlohmann::json::array();
+    if (r.drop_speech) p.decoding["dropped"].push_back("speech");
+    if (r.drop_text) p.decoding["dropped"].push_back("text");
+  }
   p.created = now_utc_iso8601();
   data_->session.predictions.push_back(p);
   data_->prediction_name = name;
+  data_->probabilities = result->probabilities;
+  set_probabilities(std::move(result->probabilities));
   // The session's entry changes on disk with the next save; the curves are shown now.
-  data_->loaded.curve_set(edit::CurveSet::kPrediction) = *curves;
-  editor_->replace_curves(edit::CurveSet::kPrediction, std::move(*curves), "predict " + name);
-  char buf[160];
+  data_->loaded.curve_set(edit::CurveSet::kPrediction) = result->curves;
+  editor_->replace_curves(edit::CurveSet::kPrediction, std::move(result->curves), "predict " + name);
+  char buf[200];
   std::snprintf(buf, sizeof buf, "predicted \"%s\" in %.1f s (%s): save to add it to the session",
                 name.c_str(), job->elapsed_s(), csv.filename().string().c_str());
   status_ = buf;
+}
+
+void Viewer::keep_for_comparison() {
+  if (!editor_) throw Error("open a session first");
+  const Curves& pr = editor_->doc().curve_set(edit::CurveSet::kPrediction);
+  if (pr.frames() == 0) throw Error("there is no prediction to keep");
+  LoadedPrediction k;
+  k.name = data_->prediction_name.empty() ? "prediction" : data_->prediction_name;
+  k.curves = pr;
+  k.probabilities = probs_;
+  compare_ = std::move(k);
+  if (head_layout_ == HeadLayout::kPredictionAndTruth) head_layout_ = HeadLayout::kAll;
+  status_ = "kept \"" + compare_->name + "\" for comparison";
+}
+
+void Viewer::compare_with(const std::string& prediction_name) {
+  if (!editor_) throw Error("open a session first");
+  const SessionPrediction* p = data_->session.prediction(prediction_name);
+  if (!p) throw FileError(data_->path, "has no prediction named '" + prediction_name + "'");
+  compare_ = load_prediction(*p);
+  if (head_layout_ == HeadLayout::kPredictionAndTruth) head_layout_ = HeadLayout::kAll;
+  status_ = "comparing with \"" + prediction_name + "\"";
+}
+
+const std::vector<SpanMetrics>& Viewer::span_metrics() {
+  if (!editor_ || !(sel_b_ > sel_a_)) {
+    metrics_.clear();
+    metrics_key_.clear();
+    return metrics_;
+  }
+  char key[160];
+  std::snprintf(key, sizeof key, "%.9g %.9g %lu %s %ld", sel_a_, sel_b_, editor_->revision(),
+                compare_ ? compare_->name.c_str() : "", compare_ ? compare_->curves.frames() : -1L);
+  if (key == metrics_key_) return metrics_;
+  metrics_key_ = key;
+  metrics_.clear();
+  const Curves& gt = editor_->doc().curve_set(edit::CurveSet::kGroundTruth);
+  if (gt.frames() == 0) return metrics_;
+  auto one = [&](const std::string& nm, const Curves& pr) {
+    if (pr.frames() == 0) return;
+    SpanMetrics m;
+    m.prediction = nm;
+    m.t0 = sel_a_;
+    m.t1 = sel_b_;
+    const long k0 = std::max(0L, long(std::ceil(sel_a_ * pr.fps - 1e-9)));
+    const long k1 = std::min(pr.frames() - 1, long(std::floor(sel_b_ * pr.fps + 1e-9)));
+    for (int c = 0; c < kNumChannels; ++c) {
+      const Channel ch = channel_at(c);
+      std::vector<double> x, y;
+      for (long k = k0; k <= k1; ++k) {
+        x.push_back(pr.values(k, c));
+        y.push_back(sample(gt, ch, double(k) / pr.fps));
+      }
+      // Raw units per normalised unit as the evaluation uses them (MODEL.md defaults: AU 0..5,
+      // rotations over 2 * 0.5 rad); AU activation above 0.5 intensity.
+      m.ch[size_t(c)] = metrics::compute(x, y, 0.5, is_au(ch) ? 5.0 : 1.0, is_au(ch));
+    }
+    metrics_.push_back(std::move(m));
+  };
+  one(data_->prediction_name.empty() ? "prediction" : data_->prediction_name,
+      editor_->doc().curve_set(edit::CurveSet::kPrediction));
+  if (compare_) one(compare_->name + " (compared)", compare_->curves);
+  return metrics_;
+}
+
+void Viewer::start_video_export(const VideoExportRequest& request) {
+  if (!editor_) throw Error("open a session first");
+  if (export_job_) throw Error("a video export is already running");
+  if (editor_->modified()) throw Error("the video is made from the saved session: save first (Ctrl+S)");
+  export_job_ = std::make_unique<VideoExportJob>(request);
+  export_result_.clear();
+  status_ = "exporting " + request.output.filename().string() + " ...";
+}
+
+void Viewer::poll_export() {
+  if (!export_job_ || !export_job_->finished()) return;
+  auto job = std::move(export_job_);
+  char buf[300];
+  if (job->ok())
+    std::snprintf(buf, sizeof buf, "exported %s (%ld frames in %.1f s)",
+                  job->request().output.string().c_str(), job->frames_total(), job->elapsed_s());
+  else
+    std::snprintf(buf, sizeof buf, "video export failed: %s", job->error().c_str());
+  export_result_ = status_ = buf;
 }
 
 bool Viewer::recover_autosave() {
@@ -292,7 +391,8 @@ void Viewer::frame() {
   ImGui::PushStyleVar(ImGuiStyleVar_WindowPadding, {4, 4});
   ImGui::Begin("upperface", nullptr,
                ImGuiWindowFlags_NoDecoration | ImGuiWindowFlags_MenuBar | ImGuiWindowFlags_NoMove |
-                   ImGuiWindowFlags_NoBringToFrontOnFocus | ImGuiWindowFlags_NoScrollWithMouse);
+                   ImGuiWindowFlags_NoBringToFrontOnFocus | ImGuiWindowFlags_NoScrollWithMouse |
+                   ImGuiWindowFlags_NoBackground);  // main() clears to WindowBg: no full-window quad
   ImGui::PopStyleVar(2);
   draw_menu();
 
@@ -312,10 +412,12 @@ void Viewer::frame() {
   draw_status();
   draw_dialogs();
   ImGui::End();
+  draw_metrics();
 
   handle_shortcuts();
   run_deferred();
   poll_prediction();
+  poll_export();
   autosave_if_due();
 }
 
@@ -327,6 +429,13 @@ void Viewer::draw_menu() {
       export_open_ = true;
       export_buf_ = data_->path.parent_path().string() + "/export";
     }
+    if (ImGui::MenuItem("Export video...", nullptr, false, has_session() && !export_job_)) {
+      video_open_ = true;
+      std::filesystem::path v = data_->path;
+      video_buf_ = v.replace_extension(".mp4").string();
+    }
+    if (ImGui::MenuItem("Cancel the video export", nullptr, false, export_job_ != nullptr))
+      export_job_->cancel();
     ImGui::Separator();
     if (ImGui::BeginMenu("Open recent", !recent_.empty())) {
       for (const auto& r : recent_)
@@ -352,10 +461,34 @@ void Viewer::draw_menu() {
   if (ImGui::BeginMenu("Model")) {
     if (ImGui::MenuItem("Predict...", nullptr, false, has_session() && !job_)) predict_open_ = true;
     if (ImGui::MenuItem("Cancel the prediction", nullptr, false, job_ != nullptr)) job_->cancel();
+    ImGui::Separator();
+    const bool has_pred = has_session() && editor_->doc().curve_set(edit::CurveSet::kPrediction).frames() > 0;
+    if (ImGui::MenuItem("Keep this prediction for comparison", nullptr, false, has_pred))
+      defer([this] { keep_for_comparison(); });
+    if (ImGui::BeginMenu("Compare with", has_session() && !data_->session.predictions.empty())) {
+      for (const auto& p : data_->session.predictions)
+        if (ImGui::MenuItem(p.name.c_str(), nullptr, compare_ && compare_->name == p.name)) {
+          const std::string n = p.name;
+          defer([this, n] { compare_with(n); });
+        }
+      ImGui::EndMenu();
+    }
+    if (ImGui::MenuItem("Clear the comparison", nullptr, false, compare_.has_value()))
+      defer([this] { clear_comparison(); });
     ImGui::EndMenu();
   }
   if (ImGui::BeginMenu("View")) {
-    ImGui::MenuItem("Predicted and ground truth side by side", nullptr, &side_by_side_);
+    ImGui::MenuItem("Heads side by side", nullptr, &side_by_side_);
+    if (ImGui::MenuItem("  predicted | ground truth", nullptr,
+                        head_layout_ == HeadLayout::kPredictionAndTruth))
+      head_layout_ = HeadLayout::kPredictionAndTruth;
+    if (ImGui::MenuItem("  predicted | compared", nullptr,
+                        head_layout_ == HeadLayout::kPredictionAndComparison, compare_.has_value()))
+      head_layout_ = HeadLayout::kPredictionAndComparison;
+    if (ImGui::MenuItem("  predicted | compared | ground truth", nullptr, head_layout_ == HeadLayout::kAll,
+                        compare_.has_value()))
+      head_layout_ = HeadLayout::kAll;
+    ImGui::MenuItem("Metrics of the selected span", nullptr, &show_metrics_);
     ImGui::MenuItem("Follow the playhead", nullptr, &follow_playhead_);
     ImGui::MenuItem("3D head (off: 2D schematic, faster on software GL)", nullptr, &use_3d_head_,
                     head_view_ != nullptr);
@@ -499,53 +632,68 @@ void Viewer::draw_head(const ImVec4& r) {
     dl->AddText({r.x + 12, r.y + 10}, IM_COL32(160, 160, 160, 255), "3D head view (no session open)");
     return;
   }
-  const bool has_pred = editor_->doc().curve_set(edit::CurveSet::kPrediction).frames() > 0;
-  const bool has_gt = editor_->doc().curve_set(edit::CurveSet::kGroundTruth).frames() > 0;
-  const std::string gt_label = editor_->doc().curve_set(edit::CurveSet::kGroundTruth).synthetic
-                                   ? "ground truth (SYNTHETIC)"
-                                   : "ground truth";
+  const Curves& pred = editor_->doc().curve_set(edit::CurveSet::kPrediction);
+  const Curves& gt = editor_->doc().curve_set(edit::CurveSet::kGroundTruth);
+  const std::string gt_label = gt.synthetic ? "ground truth (SYNTHETIC)" : "ground truth";
   const std::string pred_label =
       "predicted" + (data_->prediction_name.empty() ? "" : ": " + data_->prediction_name);
-  if (head_view_ && use_3d_head_ && (has_pred || has_gt)) {
-    if (side_by_side_ && has_pred && has_gt)
-      draw_head_3d(dl, r, {edit::CurveSet::kPrediction, edit::CurveSet::kGroundTruth},
-                   {pred_label, gt_label});
-    else if (has_pred)
-      draw_head_3d(dl, r, {edit::CurveSet::kPrediction}, {pred_label});
-    else
-      draw_head_3d(dl, r, {edit::CurveSet::kGroundTruth}, {gt_label});
+  // The panels: predicted, compared, ground truth, as the layout asks and the curves exist.
+  std::vector<HeadPanel> panels;
+  const bool cmp = compare_ && compare_->curves.frames() > 0;
+  if (pred.frames() > 0) panels.push_back({&pred, pred_label, kPredictionColour});
+  if (side_by_side_ || panels.empty()) {
+    if (cmp && head_layout_ != HeadLayout::kPredictionAndTruth)
+      panels.push_back({&compare_->curves, "compared: " + compare_->name, kComparisonColour});
+    if (gt.frames() > 0 && (head_layout_ != HeadLayout::kPredictionAndComparison || !cmp || panels.empty()))
+      panels.push_back({&gt, gt_label, kTruthColour});
+  }
+  if (panels.empty()) return;
+  if (head_view_ && use_3d_head_) {
+    draw_head_3d(dl, r, panels);
     return;
   }
-  const float mid = (r.x + r.z) / 2;
-  if (side_by_side_ && has_pred && has_gt) {
-    draw_head_schematic(dl, {r.x, r.y}, {mid, r.w}, edit::CurveSet::kPrediction, "predicted");
-    draw_head_schematic(dl, {mid, r.y}, {r.z, r.w}, edit::CurveSet::kGroundTruth,
-                        editor_->doc().curve_set(edit::CurveSet::kGroundTruth).synthetic
-                            ? "ground truth (SYNTHETIC)"
-                            : "ground truth");
-  } else {
-    const auto set = has_pred ? edit::CurveSet::kPrediction : edit::CurveSet::kGroundTruth;
-    draw_head_schematic(dl, {r.x, r.y}, {r.z, r.w}, set, has_pred ? "predicted" : "ground truth");
-  }
+  const float pw = (r.z - r.x) / float(panels.size());
+  for (size_t p = 0; p < panels.size(); ++p)
+    draw_head_schematic(dl, {r.x + pw * float(p), r.y}, {r.x + pw * float(p + 1), r.w}, *panels[p].curves,
+                        panels[p].label.c_str());
 }
 
-void Viewer::draw_head_3d(ImDrawList* dl, const ImVec4& r, const std::vector<edit::CurveSet>& sets,
-                          const std::vector<std::string>& labels) {
+void Viewer::draw_head_3d(ImDrawList* dl, const ImVec4& r, const std::vector<HeadPanel>& panels) {
   const ImGuiIO& io = ImGui::GetIO();
-  const int w = int((r.z - r.x) * io.DisplayFramebufferScale.x) - 2,
-            h = int((r.w - r.y) * io.DisplayFramebufferScale.y) - 2;
+  // Each head is drawn into a viewport of at most 1.3:1 centred in its slot of the panel: the head
+  // fills the height anyway, and software GL shades every pixel of the viewport (the background
+  // gradient included), so a narrower viewport is cheaper. The slot's sides get the same gradient.
+  const float sx = io.DisplayFramebufferScale.x, sy = io.DisplayFramebufferScale.y;
+  const float slot = (r.z - r.x) / float(panels.size());
+  const float k = options_.head_scale;
+  const int h = std::max(1, int(((r.w - r.y) * sy - 2) * k));
+  const int w = std::max(1, std::min(int((slot * sx - 2) * k), int(float(h) * 1.3f)));
   std::vector<std::array<float, kNumChannels>> rows;
-  for (auto set : sets) rows.push_back(sample(editor_->doc().curve_set(set), playhead()));
+  for (const auto& p : panels) rows.push_back(sample(*p.curves, playhead()));
   std::vector<const float*> values;
   for (const auto& row : rows) values.push_back(row.data());
-  // Software GL draws the head slowly: redraw only when the time, the curves, the camera or the
-  // size changed.
-  char key[160];
-  std::snprintf(key, sizeof key, "%.9f %lu %g %g %g %d %d %zu", playhead(), editor_->revision(), orbit_.yaw,
-                orbit_.pitch, orbit_.zoom, w, h, sets.size());
+  // Software GL draws the head slowly: redraw only when the values shown, the camera or the size
+  // changed (the curves are sampled at the playhead, so a paused or slow-moving head costs nothing).
+  std::string key;
+  {
+    char buf[96];
+    std::snprintf(buf, sizeof buf, "%g %g %g %d %d|", orbit_.yaw, orbit_.pitch, orbit_.zoom, w, h);
+    key = buf;
+    for (const auto& row : rows)
+      key.append(reinterpret_cast<const char*>(row.data()), sizeof(float) * row.size());
+  }
   unsigned tex = head_tex_;
   try {
-    if (key != head_key_ || !tex) tex = head_tex_ = head_view_->draw(values, playhead(), w, h, orbit_);
+    if (key != head_key_ || !tex) {
+      if (options_.profile) glFinish();
+      const double t0 = wall_seconds();
+      tex = head_tex_ = head_view_->draw(values, playhead(), w, h, orbit_);
+      if (options_.profile) {
+        glFinish();
+        profile_.head_s += wall_seconds() - t0;
+        ++profile_.head_draws;
+      }
+    }
     head_key_ = key;
   } catch (const std::exception& e) {
     head_error_ = describe(e);
@@ -553,15 +701,21 @@ void Viewer::draw_head_3d(ImDrawList* dl, const ImVec4& r, const std::vector<edi
     head_view_.reset();
     return;
   }
-  dl->AddImage(ImTextureID(intptr_t(tex)), {r.x + 1, r.y + 1},
-               {r.x + 1 + float(w) / io.DisplayFramebufferScale.x, r.w - 1}, {0, 1}, {1, 0});
-  const float pw = (r.z - r.x) / float(sets.size());
-  for (size_t p = 0; p < sets.size(); ++p) {
-    const float x = r.x + pw * float(p);
+  const ImU32 top = IM_COL32(92, 102, 115, 255), bottom = IM_COL32(41, 43, 51, 255);  // background.frag's
+  const float n = float(panels.size()), vw = float(w) / (sx * k);
+  for (size_t p = 0; p < panels.size(); ++p) {
+    const float x0 = r.x + slot * float(p), xc = x0 + (slot - vw) / 2;
+    dl->AddRectFilledMultiColor({x0 + 1, r.y + 1}, {x0 + slot, r.w - 1}, top, top, bottom, bottom);
+    // Opaque: without blending llvmpipe writes the texels instead of reading and mixing the target.
+    dl->AddCallback(opaque_draw, nullptr);
+    dl->AddImage(ImTextureID(intptr_t(tex)), {xc, r.y + 1}, {xc + vw, r.w - 1}, {float(p) / n, 1},
+                 {float(p + 1) / n, 0});
+    dl->AddCallback(ImDrawCallback_ResetRenderState, nullptr);
+  }
+  for (size_t p = 0; p < panels.size(); ++p) {
+    const float x = r.x + slot * float(p);
     if (p > 0) dl->AddLine({x, r.y}, {x, r.w}, IM_COL32(90, 90, 100, 255));
-    const ImU32 col =
-        sets[p] == edit::CurveSet::kPrediction ? IM_COL32(255, 140, 40, 255) : IM_COL32(90, 180, 255, 255);
-    dl->AddText({x + 10, r.y + 8}, col, labels[p].c_str());
+    dl->AddText({x + 10, r.y + 8}, panels[p].colour, panels[p].label.c_str());
     char buf[96];
     const auto& v = rows[p];
     std::snprintf(buf, sizeof buf, "pitch %+.3f  yaw %+.3f  roll %+.3f rad", v[size_t(index(Channel::RX))],
@@ -575,8 +729,7 @@ void Viewer::draw_head_3d(ImDrawList* dl, const ImVec4& r, const std::vector<edi
 // A 2D stand-in for the 3D head when upperface_render cannot load or draw it: the same curves drive brows
 // (AU01/02 raise, AU04 lower), lids (AU05 open, AU07 tighten), cheeks (AU06) and the head's
 // pitch/yaw/roll, so the view follows the playhead exactly as the 3D head will.
-void Viewer::draw_head_schematic(ImDrawList* dl, ImVec2 a, ImVec2 b, edit::CurveSet set, const char* label) {
-  const Curves& c = editor_->doc().curve_set(set);
+void Viewer::draw_head_schematic(ImDrawList* dl, ImVec2 a, ImVec2 b, const Curves& c, const char* label) {
   std::array<float, kNumChannels> v{};
   if (c.frames() > 0) v = sample(c, playhead());
   auto V = [&](Channel ch) { return v[size_t(index(ch))]; };
@@ -641,6 +794,15 @@ void Viewer::draw_status() {
     ImGui::ProgressBar(float(job_->fraction()), {260, 0}, buf);
     ImGui::SameLine();
     if (ImGui::SmallButton("cancel")) job_->cancel();
+    ImGui::SameLine();
+  }
+  if (export_job_) {
+    char buf[200];
+    std::snprintf(buf, sizeof buf, "video %ld/%ld frames  %.0f s", export_job_->frames_done(),
+                  export_job_->frames_total(), export_job_->elapsed_s());
+    ImGui::ProgressBar(float(export_job_->fraction()), {260, 0}, buf);
+    ImGui::SameLine();
+    if (ImGui::SmallButton("cancel##video")) export_job_->cancel();
     ImGui::SameLine();
   }
   if (has_session()) {
@@ -726,10 +888,63 @@ void Viewer::draw_dialogs() {
       ImGui::SetNextItemWidth(120);
       ImGui::InputInt("seed", &seed_);
     }
+    ImGui::TextUnformatted("inputs dropped (zeroed, as training's --ablate):");
+    ImGui::SameLine();
+    ImGui::Checkbox("speech (F0)", &drop_speech_);
+    ImGui::SameLine();
+    ImGui::Checkbox("text (embeddings)", &drop_text_);
+    const bool has_pred = editor_ && editor_->doc().curve_set(edit::CurveSet::kPrediction).frames() > 0;
+    if (has_pred && !compare_)
+      ImGui::TextDisabled("tip: Model > Keep this prediction for comparison first, to compare the two");
     if (ImGui::Button("Run")) {
       const std::string m = model_buf_;
       defer([this, m] {
-        start_prediction(m, decode_mode_ == 1, temperature_, (unsigned long)std::max(0, seed_));
+        start_prediction(m, decode_mode_ == 1, temperature_, (unsigned long)std::max(0, seed_), drop_speech_,
+                         drop_text_);
+      });
+      ImGui::CloseCurrentPopup();
+    }
+    ImGui::SameLine();
+    if (ImGui::Button("Cancel") || ImGui::IsKeyPressed(GLFW_KEY_ESCAPE)) ImGui::CloseCurrentPopup();
+    ImGui::EndPopup();
+  }
+  if (video_open_) {
+    ImGui::OpenPopup("Export video");
+    video_open_ = false;
+  }
+  if (ImGui::BeginPopupModal("Export video", nullptr, ImGuiWindowFlags_AlwaysAutoResize)) {
+    ImGui::TextUnformatted(
+        "Renders the saved session with sound (H.264 + AAC) by running `upperface render`\n"
+        "in the background; the progress is in the status bar.");
+    ImGui::SetNextItemWidth(480);
+    ImGui::InputText("output", &video_buf_);
+    const bool can_pair = editor_ && editor_->doc().curve_set(edit::CurveSet::kPrediction).frames() > 0 &&
+                          editor_->doc().curve_set(edit::CurveSet::kGroundTruth).frames() > 0;
+    if (!can_pair) video_layout_ = 1;
+    ImGui::BeginDisabled(!can_pair);
+    ImGui::RadioButton("predicted | ground truth", &video_layout_, 0);
+    ImGui::EndDisabled();
+    ImGui::SameLine();
+    ImGui::RadioButton("one head", &video_layout_, 1);
+    const char* sizes[] = {"640x480", "1280x720", "1920x1080"};
+    ImGui::SetNextItemWidth(120);
+    ImGui::Combo("size", &video_size_, sizes, 3);
+    const bool dirty = editor_ && editor_->modified();
+    if (dirty)
+      ImGui::TextColored({1, 0.8f, 0.2f, 1}, "Unsaved edits: the video is made from the saved session.");
+    if (ImGui::Button(dirty ? "Save and export" : "Export")) {
+      VideoExportRequest q;
+      q.cli = default_cli_path();
+      q.session = data_->path;
+      q.output = video_buf_;
+      q.layout = video_layout_ == 0 ? "pred-vs-gt" : "single";
+      const int W[] = {640, 1280, 1920}, H[] = {480, 720, 1080};
+      q.width = W[video_size_];
+      q.height = H[video_size_];
+      q.prediction = data_->prediction_name;
+      defer([this, q, dirty] {
+        if (dirty) save();
+        start_video_export(q);
       });
       ImGui::CloseCurrentPopup();
     }
@@ -763,6 +978,69 @@ void Viewer::draw_dialogs() {
     if (ImGui::Button("Cancel") || ImGui::IsKeyPressed(GLFW_KEY_ESCAPE)) ImGui::CloseCurrentPopup();
     ImGui::EndPopup();
   }
+}
+
+// [SECTION] metrics of the selected span
+
+void Viewer::draw_metrics() {
+  rects_.metrics = {};
+  if (!show_metrics_ || !has_session()) return;
+  const auto& ms = span_metrics();
+  if (ms.empty()) return;
+  const ImGuiIO& io = ImGui::GetIO();
+  ImGui::SetNextWindowPos({io.DisplaySize.x - 8, rects_.head.y + 28}, ImGuiCond_Always, {1, 0});
+  ImGui::SetNextWindowBgAlpha(0.92f);
+  char title[96];
+  std::snprintf(title, sizeof title, "Metrics %.3f - %.3f s###metrics", ms[0].t0, ms[0].t1);
+  if (!ImGui::Begin(title, &show_metrics_,
+                    ImGuiWindowFlags_AlwaysAutoResize | ImGuiWindowFlags_NoMove |
+                        ImGuiWindowFlags_NoCollapse | ImGuiWindowFlags_NoFocusOnAppearing |
+                        ImGuiWindowFlags_NoSavedSettings)) {
+    ImGui::End();
+    return;
+  }
+  const ImVec2 p = ImGui::GetWindowPos(), sz = ImGui::GetWindowSize();
+  rects_.metrics = {p.x, p.y, p.x + sz.x, p.y + sz.y};
+  for (const auto& m : ms) {
+    const ImU32 col =
+        m.prediction.find("(compared)") != std::string::npos ? kComparisonColour : kPredictionColour;
+    ImGui::PushStyleColor(ImGuiCol_Text, col);
+    ImGui::Text("%s vs ground truth, %ld frames", m.prediction.c_str(), m.ch[0].frames);
+    ImGui::PopStyleColor();
+    // Channels as columns, the four metrics as rows: compact enough to sit over the head view.
+    if (ImGui::BeginTable(m.prediction.c_str(), 1 + kNumChannels,
+                          ImGuiTableFlags_Borders | ImGuiTableFlags_SizingFixedFit)) {
+      ImGui::TableSetupColumn("");
+      for (int c = 0; c < kNumChannels; ++c)
+        ImGui::TableSetupColumn(std::string(name(channel_at(c))).c_str());
+      ImGui::TableHeadersRow();
+      struct Row {
+        const char* label;
+        double metrics::ChannelMetrics::*field;
+        const char* fmt;
+      };
+      const Row rows[] = {{"RMSE (raw)", &metrics::ChannelMetrics::rmse_raw, "%.3f"},
+                          {"PCC", &metrics::ChannelMetrics::pcc, "%+.2f"},
+                          {"AHR %", &metrics::ChannelMetrics::ahr, "%.0f"},
+                          {"NAHR %", &metrics::ChannelMetrics::nahr, "%.0f"}};
+      for (const Row& row : rows) {
+        ImGui::TableNextRow();
+        ImGui::TableNextColumn();
+        ImGui::TextUnformatted(row.label);
+        for (int c = 0; c < kNumChannels; ++c) {
+          ImGui::TableNextColumn();
+          const double v = m.ch[size_t(c)].*row.field;
+          if (std::isnan(v))
+            ImGui::TextDisabled("-");
+          else
+            ImGui::Text(row.fmt, v);
+        }
+      }
+      ImGui::EndTable();
+    }
+  }
+  ImGui::TextDisabled("unfiltered (core/metrics.hpp); AU active above 0.5; '-': undefined");
+  ImGui::End();
 }
 
 // [SECTION] keyboard shortcuts (ELAN / Praat style; README has the table)

@@ -15,6 +15,8 @@
 #include "inference.hpp"
 #include "playback.hpp"
 #include "upperface/edit.hpp"
+#include "upperface/metrics.hpp"
+#include "video_export.hpp"
 
 namespace upperface::viewer {
 
@@ -29,10 +31,31 @@ struct TimeAxis {
 
 enum class Tool { kSelect, kDraw, kKeyframe };
 
+// The colours of the three curve sets, in the timeline and above the heads.
+inline const ImU32 kTruthColour = IM_COL32(90, 180, 255, 255);
+inline const ImU32 kPredictionColour = IM_COL32(255, 140, 40, 255);
+inline const ImU32 kComparisonColour = IM_COL32(120, 230, 120, 255);
+
+// Which heads the head view draws side by side.
+enum class HeadLayout { kPredictionAndTruth, kPredictionAndComparison, kAll };
+
+// RMSE, PCC, AHR, NAHR (core/metrics.hpp, unfiltered) of one prediction against the ground truth over
+// the selected span, per channel: prediction frames k with k / fps in the span, the ground truth
+// sampled at the same times.
+struct SpanMetrics {
+  std::string prediction;  // its name
+  double t0 = 0, t1 = 0;
+  std::array<metrics::ChannelMetrics, kNumChannels> ch{};
+};
+
+// An ImDrawList callback: the next draws replace the target's pixels (no blending) until an
+// ImDrawCallback_ResetRenderState. For opaque images (cached panels, the head).
+void opaque_draw(const ImDrawList*, const ImDrawCmd*);
+
 // Screen rectangles of the panels of the last frame (scripts aim the mouse with them;
 // screenshots crop them).
 struct PanelRects {
-  ImVec4 head{}, toolbar{}, ruler{}, waveform{}, f0{}, status{};
+  ImVec4 head{}, toolbar{}, ruler{}, waveform{}, f0{}, status{}, metrics{};
   std::array<ImVec4, edit::kNumTiers> tiers{};
   std::array<ImVec4, kNumChannels> curves{};  // zero size when the channel is hidden
   ImVec4 timeline{};
@@ -52,9 +75,18 @@ struct Drag {
 struct ViewerOptions {
   bool manual_clock = false;  // scripted runs: time advances by Playback::step only
   double autosave_every_s = 20.0;
+  bool profile = false;        // benchmark: time the head and timeline redraws (glFinish around them)
   bool head_3d = true;         // false: the 2D schematic (cheap on software GL)
+  float head_scale = 1.0f;     // the 3D heads render at this fraction of the panel's pixels
   std::filesystem::path head;  // glTF head for the 3D view (default: the bundled assets/head.glb)  // write
                                // the autosave side file this often while modified
+};
+
+// Where a frame's time goes (ViewerOptions::profile): the GL work of redrawing the heads and the
+// timeline texture, measured with glFinish on both sides.
+struct FrameProfile {
+  double head_s = 0, timeline_s = 0;
+  long head_draws = 0, timeline_draws = 0;
 };
 
 class Viewer {
@@ -83,6 +115,7 @@ class Viewer {
   const SessionData* data() const { return data_.get(); }
   TimeAxis& axis() { return axis_; }
   const PanelRects& rects() const { return rects_; }
+  FrameProfile& profile() { return profile_; }
   std::array<bool, kNumChannels>& channel_visible() { return visible_; }
   Tool& tool() { return tool_; }
   edit::CurveSet& edit_target() { return edit_target_; }
@@ -94,9 +127,25 @@ class Viewer {
   void fit_view();
   // Starts a prediction with a checkpoint on a worker thread (the UI keeps running); the result
   // becomes the session's newest prediction and the shown prediction (one undoable step).
+  // drop_speech / drop_text: the F0 / the word embeddings zeroed (PredictOptions, as --ablate).
   void start_prediction(const std::filesystem::path& model, bool sample, float temperature,
-                        unsigned long seed);
+                        unsigned long seed, bool drop_speech = false, bool drop_text = false);
   bool predicting() const { return job_ != nullptr; }
+  // A second prediction drawn with the shown one (read-only, never saved): the shown prediction
+  // kept before predicting again, or any prediction of the session by name. Throws FileError.
+  void keep_for_comparison();
+  void compare_with(const std::string& prediction_name);
+  void clear_comparison() { compare_.reset(); }
+  const std::optional<LoadedPrediction>& comparison() const { return compare_; }
+  HeadLayout& head_layout() { return head_layout_; }
+  // The time selection [a, b] (a >= b: none) and the metrics of every prediction over it.
+  std::pair<double, double> selection() const { return {sel_a_, sel_b_}; }
+  const std::vector<SpanMetrics>& span_metrics();
+  // Writes a video of the saved session through `upperface render` in a child process (progress in
+  // the status bar, Cancel stops it). Throws Error when it cannot start (e.g. unsaved edits).
+  void start_video_export(const VideoExportRequest& request);
+  bool exporting() const { return export_job_ != nullptr; }
+  const std::string& last_export_result() const { return export_result_; }
   // Applies a newer autosave found at open as undoable edits (the document shows modified).
   // Returns false when there is none.
   bool recover_autosave();
@@ -112,9 +161,13 @@ class Viewer {
   void draw_menu();
   void draw_toolbar();
   void draw_head(const ImVec4& rect);
-  void draw_head_schematic(ImDrawList* dl, ImVec2 a, ImVec2 b, edit::CurveSet set, const char* label);
-  void draw_head_3d(ImDrawList* dl, const ImVec4& r, const std::vector<edit::CurveSet>& sets,
-                    const std::vector<std::string>& labels);
+  struct HeadPanel {
+    const Curves* curves;
+    std::string label;
+    ImU32 colour;
+  };
+  void draw_head_schematic(ImDrawList* dl, ImVec2 a, ImVec2 b, const Curves& c, const char* label);
+  void draw_head_3d(ImDrawList* dl, const ImVec4& r, const std::vector<HeadPanel>& panels);
   void draw_timeline();
   void draw_ruler(ImDrawList* dl, ImVec2 a, ImVec2 b);
   void draw_waveform(ImDrawList* dl, ImVec2 a, ImVec2 b);
@@ -122,7 +175,9 @@ class Viewer {
   void draw_tier(ImDrawList* dl, ImVec2 a, ImVec2 b, edit::TierId tier);
   void draw_curve_lane(ImDrawList* dl, ImVec2 a, ImVec2 b, Channel ch);
   void draw_status();
+  void draw_metrics();
   void poll_prediction();
+  void poll_export();
   void draw_dialogs();
   void handle_shortcuts();
   void handle_timeline_mouse();
@@ -139,6 +194,7 @@ class Viewer {
   void step_frames(int n);
 
   ViewerOptions options_;
+  FrameProfile profile_;
   std::unique_ptr<Playback> playback_;
   std::unique_ptr<SessionData> data_;
   std::unique_ptr<edit::Editor> editor_;
@@ -185,6 +241,18 @@ class Viewer {
   unsigned head_tex_ = 0;
   bool use_3d_head_ = true;
   std::unique_ptr<InferenceJob> job_;
+  std::optional<LoadedPrediction> compare_;
+  HeadLayout head_layout_ = HeadLayout::kPredictionAndTruth;
+  std::vector<SpanMetrics> metrics_;
+  std::string metrics_key_;
+  bool show_metrics_ = true;
+  std::unique_ptr<VideoExportJob> export_job_;
+  std::string export_result_;
+  bool video_open_ = false;
+  std::string video_buf_;
+  int video_layout_ = 0;  // 0 predicted | ground truth, 1 one head
+  int video_size_ = 1;    // index into the sizes of the dialog
+  bool drop_speech_ = false, drop_text_ = false;
   bool predict_open_ = false;
   std::string model_buf_;
   int decode_mode_ = 0;  // 0 greedy, 1 sampled

@@ -70,10 +70,18 @@ struct Chooser {
     return idx[n - 1];
   }
 };
+// dst (V) = softmax(logits (V)) at temperature 1.
+void softmax_row(float* dst, const float* logits, int V) {
+  const float mx = *std::max_element(logits, logits + V);
+  double sum = 0;
+  for (int v = 0; v < V; ++v) sum += dst[v] = std::exp(logits[v] - mx);
+  for (int v = 0; v < V; ++v) dst[v] = float(dst[v] / sum);
+}
 }  // namespace
 
 std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInputs*>& ipus,
-                                 const DecodeOptions& opt, const std::vector<uint64_t>& streams) {
+                                 const DecodeOptions& opt, const std::vector<uint64_t>& streams,
+                                 std::vector<RowMat>* probs) {
   check_options(opt);
   const auto& cfg = m.config();
   const auto& w = m.weights();
@@ -109,6 +117,10 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
         nn::cross_kv_forward(cross_at(b, c, l), M.data(), int(M.rows()),
                              w.decoders[size_t(c)].layers[size_t(l)].cross_attn, d);
     out[size_t(b)] = Tokens::Zero(C, ipus[size_t(b)]->frames);
+  }
+  if (probs) {
+    probs->resize(size_t(B));
+    for (int b = 0; b < B; ++b) (*probs)[size_t(b)] = RowMat::Zero(long(C) * ipus[size_t(b)]->frames, V);
   }
 
   // Step buffers for the Ba active IPUs (rows).
@@ -208,6 +220,9 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
         const int k = choose(logits.data() + long(r) * V, V, opt, stream, t, c);
         out[size_t(b)](c, t) = k;
         prev[size_t(b) * C + size_t(c)] = k;
+        if (probs)
+          softmax_row((*probs)[size_t(b)].row(long(c) * ipus[size_t(b)]->frames + t).data(),
+                      logits.data() + long(r) * V, V);
       }
     }
   }

@@ -61,6 +61,8 @@ std::vector<PlacedIpu> prepare_ipus(const Model& m, const Audio& audio, const Ti
       throw Error("word embeddings \"" + emb.name() + "\" returned " + std::to_string(text.rows()) + "x" +
                   std::to_string(text.cols()) + " for " + std::to_string(W) + " words");
     in.text = text;  // column-major -> row-major
+    if (opt.drop_speech) in.f0.setZero();
+    if (opt.drop_text) in.text.setZero();
     in.frames = int(ipu_frames(ipu.duration_s(), cfg.fps));
     // Frame k is at k / fps; an IPU never starts before the previous one ends (rounding at splits).
     p.start_frame = std::max(prev_end, long(std::lround(ipu.start_s * cfg.fps)));
@@ -71,11 +73,11 @@ std::vector<PlacedIpu> prepare_ipus(const Model& m, const Audio& audio, const Ti
 }
 
 Curves predict_curves(const Model& m, const Audio& audio, const Tier& words, const WordEmbeddings& emb,
-                      const PredictOptions& opt, const Progress& progress) {
+                      const PredictOptions& opt, const Progress& progress, BinProbabilities* probs) {
   const auto ipus = prepare_ipus(m, audio, words, emb, opt, {nullptr, progress.stop});
   long total = long(std::ceil(audio.duration_s() * m.config().fps - 1e-9));
   for (const auto& p : ipus) total = std::max(total, p.start_frame + p.inputs.frames);
-  Curves c = decode_utterance(m, ipus, total, opt.utterance, progress);
+  Curves c = decode_utterance(m, ipus, total, opt.utterance, progress, probs);
   return c;
 }
 

@@ -50,7 +50,7 @@ void fill_rest_gaps(Curves& curves, const std::vector<uint8_t>& covered, const R
 }
 
 Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long total_frames,
-                        const UtteranceOptions& opt, const Progress& progress) {
+                        const UtteranceOptions& opt, const Progress& progress, BinProbabilities* probs) {
   const auto& cfg = m.config();
   if (opt.threads < 1) throw Error("decode_utterance: threads must be >= 1");
   if (total_frames < 0) throw Error("decode_utterance: negative length");
@@ -70,6 +70,7 @@ Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long
     tasks.emplace_back(order.begin() + i, order.begin() + std::min(n, i + batch));
 
   std::vector<Tokens> tokens(static_cast<size_t>(n));
+  std::vector<nn::RowMat> ipu_probs(probs ? size_t(n) : 0);  // per IPU (C*T, V)
   std::atomic<size_t> next{0};
   std::atomic<long> done{0};
   std::exception_ptr failure;
@@ -90,8 +91,10 @@ Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long
           in.push_back(&ipus[size_t(i)].inputs);
           streams.push_back(uint64_t(i));
         }
-        auto out = decode_batch(m, in, opt.decode, streams);
+        std::vector<nn::RowMat> pr;
+        auto out = decode_batch(m, in, opt.decode, streams, probs ? &pr : nullptr);
         for (size_t j = 0; j < out.size(); ++j) tokens[size_t(tasks[ti][j])] = std::move(out[j]);
+        for (size_t j = 0; j < pr.size(); ++j) ipu_probs[size_t(tasks[ti][j])] = std::move(pr[j]);
         const long d = done.fetch_add(long(out.size())) + long(out.size());
         std::lock_guard<std::mutex> lk(mu);
         progress(d, n, "IPUs");
@@ -127,6 +130,30 @@ Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long
     }
   }
   fill_rest_gaps(out, covered, opt.centre, opt.rest_ramp_s);
+  if (probs) {
+    const int V = cfg.bins;
+    probs->fps = cfg.fps;
+    probs->frames = total_frames;
+    probs->bins = V;
+    probs->p.assign(size_t(kNumChannels) * size_t(total_frames) * size_t(V), 0.0f);
+    for (int c = 0; c < kNumChannels; ++c) {
+      const bool au = c < kNumAUs;
+      const double centre = au ? 0.0 : opt.centre.rad[size_t(c - kNumAUs)];
+      probs->lo[size_t(c)] = float(au ? 0.0 : centre - cfg.rot_range_rad);
+      probs->hi[size_t(c)] = float(au ? cfg.au_max : centre + cfg.rot_range_rad);
+    }
+    for (int i = 0; i < n; ++i) {
+      const auto& p = ipus[size_t(i)];
+      const long T = p.inputs.frames;
+      for (int c = 0; c < kNumChannels; ++c)
+        for (long f = 0; f < T; ++f) {
+          const long g = p.start_frame + f;
+          if (g < 0 || g >= total_frames) continue;
+          const float* src = ipu_probs[size_t(i)].row(long(c) * T + f).data();
+          std::copy(src, src + V, probs->row(channel_at(c), g));
+        }
+    }
+  }
   out.source = "model";
   return out;
 }

@@ -118,6 +118,20 @@ TEST_CASE("predict on a session of the MFA recording writes OpenFace columns and
   REQUIRE(js.contains("predictions"));
   CHECK(js["predictions"][0]["name"] == "greedy");
   CHECK(js["predictions"][0]["decoding"]["mode"] == "greedy");
+  // The model's distribution over bins beside the CSV (the viewer's heat strip).
+  CHECK(test::slurp((dir / "cold.session.greedy.probs.safetensors").string())
+            .find("upperface-bin-probabilities") != std::string::npos);
+  // An input dropped: recorded in the session, and the curves differ.
+  r = test::run(cli() + " predict " + session.string() + " --model " + model.string() +
+                " --drop text --name nt");
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  CHECK(test::slurp((dir / "cold.session.nt.csv").string()) != text);
+  CHECK(nlohmann::json::parse(test::slurp(session.string()))["predictions"][1]["decoding"]["dropped"][0] ==
+        "text");
+  CHECK(
+      test::run(cli() + " predict " + session.string() + " --model " + model.string() + " --drop f0").code ==
+      2);
   // Sampling, reproducible from its seed, recorded under another name.
   const std::string samp = " predict " + session.string() + " --model " + model.string() +
                            " --sample --top-p 0.9 --seed 5 --name s";
@@ -125,7 +139,7 @@ TEST_CASE("predict on a session of the MFA recording writes OpenFace columns and
   const std::string first = test::slurp((dir / "cold.session.s.csv").string());
   REQUIRE(test::run(cli() + samp + " --threads 1").code == 0);
   CHECK(test::slurp((dir / "cold.session.s.csv").string()) == first);
-  CHECK(nlohmann::json::parse(test::slurp(session.string()))["predictions"].size() == 2);
+  CHECK(nlohmann::json::parse(test::slurp(session.string()))["predictions"].size() == 3);
   // A model expecting 768-d vectors refuses the built-in 100-d table.
   REQUIRE(test::run(cli() + " init-model -o " + (dir / "m768.safetensors").string()).code == 0);
   r = test::run(cli() + " predict " + session.string() + " --model " + (dir / "m768.safetensors").string());

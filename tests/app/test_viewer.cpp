@@ -273,3 +273,181 @@ TEST_CASE("viewer: bad input gets one clear error and the right exit code") {
   CHECK(r.code == 1);
   CHECK(r.err.find("bad.session.json") != std::string::npos);
 }
+
+namespace {
+
+// The test curves' AU01 (write_curves, channel 0) at frame k of 24 fps.
+double sine_au01(long k, double phase) { return 2.0 + 1.5 * std::sin(double(k) / 24.0 * 0.9 + phase); }
+
+// RMSE, PCC and AHR of the "sines" prediction against the ground truth over frames k0..k1, computed
+// here from the formulas (not through core/metrics.hpp).
+struct Expected {
+  double rmse = 0, pcc = 0, ahr = 0;
+};
+Expected expected_au01(long k0, long k1) {
+  double n = 0, sx = 0, sy = 0, sxx = 0, syy = 0, sxy = 0, sse = 0, ax = 0, ay = 0;
+  for (long k = k0; k <= k1; ++k) {
+    const double x = sine_au01(k, 0.8), y = sine_au01(k, 0.0);
+    n += 1, sx += x, sy += y, sxx += x * x, syy += y * y, sxy += x * y, sse += (x - y) * (x - y);
+    if (x > 0.5) ax += x;
+    if (y > 0.5) ay += y;
+  }
+  Expected e;
+  e.rmse = std::sqrt(sse / n);
+  e.pcc = (n * sxy - sx * sy) / std::sqrt((n * sxx - sx * sx) * (n * syy - sy * sy));
+  e.ahr = 100.0 * ax / ay;
+  return e;
+}
+
+std::string fmt(double v) {
+  char b[64];
+  std::snprintf(b, sizeof b, "%.6f", v);
+  return b;
+}
+
+}  // namespace
+
+TEST_CASE("viewer: predict in the background, keep and compare, drop text, span metrics, heat strip") {
+  REQUIRE_VIEWER();
+  REQUIRE_SHARED("data/speech/mfa/acoustic_corpus.wav");
+  const fs::path dir = test::scratch("viewer_predict");
+  const fs::path session = make_session(dir);
+  // A small random-weight checkpoint that reads the built-in word embeddings (no trained model is
+  // needed to check the GUI's pipeline; the curves it makes mean nothing).
+  std::ofstream(dir / "tiny.json") << R"({"d_model": 16, "n_heads": 2, "d_ff": 32, "enc_layers": 1,
+    "cmam_layers": 1, "dec_layers": 1, "bins": 16, "text_dim": 100, "text_embedding": "wink-glove-100d-50k"})";
+  const fs::path model = dir / "tiny.safetensors";
+  auto r = test::run(std::string(UPPERFACE_CLI) + " init-model -o " + model.string() + " --config " +
+                     (dir / "tiny.json").string());
+  REQUIRE(r.code == 0);
+  // The span 2.02..3.98 s holds the 24 fps frames 49..95.
+  const Expected e = expected_au01(49, 95);
+  r = run_script(dir, "open " + session.string() + R"(
+zoom 0 4
+select-span 2.02 3.98
+expect metric 0 AU01 rmse )" +
+                          fmt(e.rmse) + R"( 0.0005
+expect metric 0 AU01 pcc )" +
+                          fmt(e.pcc) + R"( 0.0005
+expect metric 0 AU01 ahr )" +
+                          fmt(e.ahr) + R"( 0.05
+screenshot metrics metrics
+keep-comparison
+expect comparison sines
+predict )" + model.string() +
+                          R"(
+expect status-contains predicted "greedy"
+expect prediction-name greedy
+expect probabilities 1
+expect comparison sines
+expect metric 1 AU01 rmse )" +
+                          fmt(e.rmse) + R"( 0.0005
+screenshot predicted-and-compared
+screenshot heat-strip-AU01 AU01
+screenshot heat-strip-RY RY
+screenshot three-heads head
+predict )" + model.string() +
+                          R"( no-text
+expect prediction-name greedy-no-text
+compare greedy
+expect comparison greedy
+heads pred-compared
+screenshot no-text-vs-greedy head
+predict )" + model.string() +
+                          R"( 0.8 3
+expect prediction-name sampled-t0.80-s3
+key ctrl+s
+expect modified 0
+reopen
+expect prediction-name sampled-t0.80-s3
+expect probabilities 1
+screenshot reopened-with-heat-strip
+)");
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  // The files the GUI wrote, read here without the viewer's code.
+  const std::string greedy = test::slurp((dir / "demo.session.greedy.csv").string());
+  const std::string no_text = test::slurp((dir / "demo.session.greedy-no-text.csv").string());
+  CHECK(greedy.find("model:tiny.safetensors") != std::string::npos);
+  CHECK(!no_text.empty());
+  CHECK(greedy != no_text);  // dropping the text changes what the model does
+  for (const char* side :
+       {"demo.session.greedy.probs.safetensors", "demo.session.sampled-t0.80-s3.probs.safetensors"}) {
+    const std::string st = test::slurp((dir / side).string());
+    CHECK_MESSAGE(st.find("upperface-bin-probabilities") != std::string::npos, side);
+    CHECK_MESSAGE(st.find("\"probabilities\"") != std::string::npos, side);
+  }
+  const std::string sj = test::slurp(session.string());
+  CHECK(sj.find("greedy-no-text") != std::string::npos);
+  CHECK(sj.find("\"dropped\"") != std::string::npos);
+  for (const char* shot : {"metrics", "heat-strip-AU01", "three-heads", "no-text-vs-greedy"}) {
+    const auto [w, h] = png_size(dir / "shots" / (std::string(shot) + ".png"));
+    CHECK_MESSAGE(w > 100, shot);
+    CHECK_MESSAGE(h > 10, shot);
+  }
+}
+
+TEST_CASE("viewer: export a video with sound through upperface render, refused with unsaved edits") {
+  REQUIRE_VIEWER();
+  REQUIRE_SHARED("data/pitch/fda_ue/rl001.wav");
+  const fs::path dir = test::scratch("viewer_video");
+  // A 1.5 s real recording with one word, written here in TextGrid's long format.
+  std::ofstream(dir / "words.TextGrid") << R"(File type = "ooTextFile"
+Object class = "TextGrid"
+
+xmin = 0
+xmax = 1.5
+tiers? <exists>
+size = 1
+item []:
+    item [1]:
+        class = "IntervalTier"
+        name = "words"
+        xmin = 0
+        xmax = 1.5
+        intervals: size = 3
+        intervals [1]:
+            xmin = 0
+            xmax = 0.2
+            text = ""
+        intervals [2]:
+            xmin = 0.2
+            xmax = 1.3
+            text = "hello"
+        intervals [3]:
+            xmin = 1.3
+            xmax = 1.5
+            text = ""
+)";
+  write_curves(dir / "gt.csv", 1.5, 0.0, false, "openface:test-sines");
+  write_curves(dir / "pred.csv", 1.5, 0.8, false, "model:test-sines");
+  std::ofstream(dir / "short.session.json") << R"({"format": "upperface-session", "version": 1,
+  "audio": ")" << test::shared("data/pitch/fda_ue/rl001.wav").string()
+                                            << R"(", "words": {"path": "words.TextGrid", "tier": "words"},
+  "ground_truth": {"path": "gt.csv"},
+  "predictions": [{"name": "sines", "path": "pred.csv", "model": "none", "decoding": {"mode": "greedy"}}]})";
+  const fs::path session = dir / "short.session.json";
+  const fs::path out = dir / "short.mp4";
+  auto r = run_script(dir, "open " + session.string() + "\nexport-video " + out.string() +
+                               " pred-vs-gt 320x240\nexpect status-contains exported\nexpect file " +
+                               out.string() + "\nscreenshot after-export status\n");
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  // The video, checked with ffprobe: H.264 video and an audio track, as long as the recording.
+  auto p = test::run("ffprobe -v error -show_entries stream=codec_type,codec_name,width,height -of csv=p=0 " +
+                     out.string());
+  INFO(p.out);
+  CHECK(p.code == 0);
+  CHECK(p.out.find("h264,video,320,240") != std::string::npos);
+  CHECK(p.out.find("audio") != std::string::npos);
+  p = test::run("ffprobe -v error -show_entries format=duration -of csv=p=0 " + out.string());
+  CHECK(std::abs(std::atof(p.out.c_str()) - 1.5) < 0.1);
+
+  // Unsaved edits are not in the saved session the command reads: the export is refused and says why.
+  r = run_script(dir, "open " + session.string() +
+                          "\nzoom 0 1.5\nkey d\ndraw-stroke AU01 0.3 4.5 0.8 4.5\nexport-video " +
+                          (dir / "dirty.mp4").string() + "\n");
+  CHECK(r.code == 1);
+  CHECK(r.err.find("save first") != std::string::npos);
+  CHECK_FALSE(fs::exists(dir / "dirty.mp4"));
+}

@@ -141,8 +141,11 @@ struct DecodeOptions {
 // K/V of M computed once, causal AU/R convolutions with a 2-step history: a step costs O(t).
 // streams[i] identifies IPU i's random stream (so a draw depends on seed, stream, step and channel,
 // never on batching or threads); empty: 0, 1, 2, ...
+// probs (optional): per IPU the model's own distribution over bins at every step, (C*T, V) with row
+// c*T + t = softmax(logits) at temperature 1 (the model's uncertainty, whatever the decoding).
 std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInputs*>& ipus,
-                                 const DecodeOptions& opt, const std::vector<uint64_t>& streams = {});
+                                 const DecodeOptions& opt, const std::vector<uint64_t>& streams = {},
+                                 std::vector<nn::RowMat>* probs = nullptr);
 Tokens decode(const Model& m, const IpuInputs& in, const DecodeOptions& opt, uint64_t stream = 0);
 // The authors' way, for baselines and checks: re-runs the whole teacher-forced prefix at every step.
 Tokens decode_naive(const Model& m, const IpuInputs& in, const DecodeOptions& opt, uint64_t stream = 0);

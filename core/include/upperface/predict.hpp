@@ -16,6 +16,9 @@ namespace upperface {
 struct PredictOptions {
   UtteranceOptions utterance;  // decoding, threads, rotation centre, rest ramps
   double min_pause_s = 0.2;    // IPU threshold (MODEL.md)
+  // Inputs dropped as `--ablate` defines them: speech = the F0 values zeroed (masks kept), text = the
+  // word embeddings zeroed. What the model does without one modality, on the same checkpoint.
+  bool drop_speech = false, drop_text = false;
 };
 
 // The model's inputs for every IPU of an utterance, placed on its frame axis at the model's fps:
@@ -26,8 +29,10 @@ std::vector<PlacedIpu> prepare_ipus(const Model& m, const Audio& audio, const Ti
                                     const WordEmbeddings& emb, const PredictOptions& opt,
                                     const Progress& progress = {});
 
-// prepare_ipus + decode_utterance over the whole audio: ceil(duration * fps) frames.
+// prepare_ipus + decode_utterance over the whole audio: ceil(duration * fps) frames. probs
+// (optional): the model's per-frame distribution over bins (decode_utterance).
 Curves predict_curves(const Model& m, const Audio& audio, const Tier& words, const WordEmbeddings& emb,
-                      const PredictOptions& opt, const Progress& progress = {});
+                      const PredictOptions& opt, const Progress& progress = {},
+                      BinProbabilities* probs = nullptr);
 
 }  // namespace upperface

@@ -3,6 +3,7 @@
 #pragma once
 #include <vector>
 
+#include "upperface/bin_probabilities.hpp"
 #include "upperface/model.hpp"
 #include "upperface/progress.hpp"
 
@@ -30,9 +31,12 @@ struct UtteranceOptions {
 
 // Decodes every IPU (IPU i uses random stream i, so results do not depend on threads or batching)
 // and writes `total_frames` frames of curves. Progress counts decoded IPUs; a stop request throws
-// Interrupted. IPUs must not overlap.
+// Interrupted. IPUs must not overlap. probs (optional) receives the model's distribution over bins at
+// every frame an IPU covers (decode_batch's probs, placed on the utterance's frames; zeros elsewhere),
+// with each channel's value range (AU: 0..au_max; rotations: centre -+ rot_range_rad).
 Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long total_frames,
-                        const UtteranceOptions& opt, const Progress& progress = {});
+                        const UtteranceOptions& opt, const Progress& progress = {},
+                        BinProbabilities* probs = nullptr);
 
 // The rest-return rule alone: fills the frames of `curves` outside every [start, start+frames) span
 // (flags 0 in `covered`) by easing from the previous span's last value to rest and from rest to the
