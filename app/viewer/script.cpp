@@ -305,7 +305,14 @@ void Script::before_frame(Viewer& v, ImGuiIO& io) {
         if (w.size() > 3 && std::sscanf(w[3].c_str(), "%dx%d", &q.width, &q.height) != 2)
           return fail("size must be WxH");
         q.prediction = v.data()->prediction_name;
-        v.start_video_export(q);
+        try {
+          v.start_video_export(q);
+        } catch (const Error& e) {
+          // As in the GUI: a refused export is reported in the status bar (scripts expect it).
+          v.set_status("error: " + describe(e));
+          next();
+          return;
+        }
         ++sub_;
       } else if (!v.exporting()) {
         if (v.last_export_result().rfind("exported", 0) != 0) return fail(v.last_export_result());

@@ -7,6 +7,7 @@
 //                                greedy (or sampled) prediction on a worker thread, inputs dropped; waits
 //   keep-comparison | compare PREDICTION | clear-comparison | heads pred-gt|pred-compared|all
 //   export-video OUT.mp4 [pred-vs-gt|single] [WxH]   `upperface render` in a child process; waits
+//                                (refused, e.g. with unsaved edits: "error: ..." in the status)
 //   key SPEC                     e.g. space, ctrl+z, ctrl+shift+z, right, f2, enter, escape, d, 3
 //   type TEXT                    characters into the focused text field
 //   play SECONDS                 Space, SECONDS of manual clock, Space

@@ -34,7 +34,7 @@ void heat_colour(float x, unsigned char* rgba) {
   rgba[0] = (unsigned char)(255 * r);
   rgba[1] = (unsigned char)(255 * g);
   rgba[2] = (unsigned char)(255 * b);
-  rgba[3] = (unsigned char)(255 * std::clamp(0.25f + 0.75f * x, 0.0f, 1.0f) * (x > 0.02f ? 1.0f : 0.3f));
+  rgba[3] = (unsigned char)(255 * (x > 0.01f ? std::clamp(0.35f + 0.65f * x, 0.0f, 1.0f) : 0.0f));
 }
 
 }  // namespace
@@ -50,7 +50,10 @@ void Viewer::set_probabilities(std::optional<BinProbabilities> p) {
   heat_dirty_ = probs_.has_value();
 }
 
-// One texture per channel: width = frames, height = bins, each frame normalised to its peak.
+// One texture per channel: width = frames, height = bins. The colour is the absolute probability
+// (square root, so that 0.25 is half-bright): a confident model draws a bright narrow band, an
+// uncertain one a dim smear (uniform over 64 bins is 1/64, nearly black), frames without model
+// output are transparent.
 void Viewer::upload_heat_textures() {
   heat_dirty_ = false;
   if (!probs_ || probs_->frames == 0 || probs_->bins == 0) return;
@@ -64,13 +67,10 @@ void Viewer::upload_heat_textures() {
   }
   std::vector<unsigned char> px(size_t(P.frames) * size_t(P.bins) * 4);
   for (int c = 0; c < kNumChannels; ++c) {
-    for (long f = 0; f < P.frames; ++f) {
-      float mx = 1e-12f;
-      for (int b = 0; b < P.bins; ++b) mx = std::max(mx, P.at(channel_at(c), f, b));
+    for (long f = 0; f < P.frames; ++f)
       for (int b = 0; b < P.bins; ++b)
-        heat_colour(std::sqrt(P.at(channel_at(c), f, b) / mx),
+        heat_colour(std::sqrt(P.at(channel_at(c), f, b)),
                     &px[(size_t(b) * size_t(P.frames) + size_t(f)) * 4]);
-    }
     GLuint id = 0;
     glGenTextures(1, &id);
     glBindTexture(GL_TEXTURE_2D, id);

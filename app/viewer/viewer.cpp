@@ -625,6 +625,8 @@ void Viewer::draw_head(const ImVec4& r) {
     orbit_.pitch = std::clamp(orbit_.pitch + ImGui::GetIO().MouseDelta.y * 0.01f, -1.2f, 1.2f);
   }
   if (ImGui::IsItemHovered()) {
+    // A tooltip, not a label: three panels leave no free corner for it.
+    if (!ImGui::IsItemActive()) ImGui::SetTooltip("drag: orbit  wheel: zoom  double-click: reset");
     orbit_.zoom = std::clamp(orbit_.zoom * std::pow(1.1f, ImGui::GetIO().MouseWheel), 0.3f, 4.0f);
     if (ImGui::IsMouseDoubleClicked(ImGuiMouseButton_Left)) orbit_ = {};
   }
@@ -722,8 +724,6 @@ void Viewer::draw_head_3d(ImDrawList* dl, const ImVec4& r, const std::vector<Hea
                   v[size_t(index(Channel::RY))], v[size_t(index(Channel::RZ))]);
     dl->AddText({x + 10, r.w - 22}, IM_COL32(200, 200, 200, 255), buf);
   }
-  const char* hint = "drag: orbit  wheel: zoom  double-click: reset";
-  dl->AddText({r.z - ImGui::CalcTextSize(hint).x - 10, r.y + 8}, IM_COL32(150, 150, 150, 255), hint);
 }
 
 // A 2D stand-in for the 3D head when upperface_render cannot load or draw it: the same curves drive brows

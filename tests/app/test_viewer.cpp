@@ -428,11 +428,17 @@ item []:
   "predictions": [{"name": "sines", "path": "pred.csv", "model": "none", "decoding": {"mode": "greedy"}}]})";
   const fs::path session = dir / "short.session.json";
   const fs::path out = dir / "short.mp4";
-  auto r = run_script(dir, "open " + session.string() + "\nexport-video " + out.string() +
-                               " pred-vs-gt 320x240\nexpect status-contains exported\nexpect file " +
-                               out.string() + "\nscreenshot after-export status\n");
+  // Unsaved edits are not in the saved session the command reads: that export is refused and says
+  // why; after the undo the document is the saved one and the export runs.
+  auto r = run_script(
+      dir, "open " + session.string() + "\nzoom 0 1.5\nkey d\ndraw-stroke AU01 0.3 4.5 0.8 4.5\n" +
+               "expect modified 1\nexport-video " + (dir / "dirty.mp4").string() +
+               "\nexpect status-contains save first\nkey ctrl+z\nexpect modified 0\n" + "export-video " +
+               out.string() + " pred-vs-gt 320x240\nexpect status-contains exported\nexpect file " +
+               out.string() + "\nscreenshot after-export status\n");
   INFO(r.err);
   REQUIRE(r.code == 0);
+  CHECK_FALSE(fs::exists(dir / "dirty.mp4"));
   // The video, checked with ffprobe: H.264 video and an audio track, as long as the recording.
   auto p = test::run("ffprobe -v error -show_entries stream=codec_type,codec_name,width,height -of csv=p=0 " +
                      out.string());
@@ -442,12 +448,4 @@ item []:
   CHECK(p.out.find("audio") != std::string::npos);
   p = test::run("ffprobe -v error -show_entries format=duration -of csv=p=0 " + out.string());
   CHECK(std::abs(std::atof(p.out.c_str()) - 1.5) < 0.1);
-
-  // Unsaved edits are not in the saved session the command reads: the export is refused and says why.
-  r = run_script(dir, "open " + session.string() +
-                          "\nzoom 0 1.5\nkey d\ndraw-stroke AU01 0.3 4.5 0.8 4.5\nexport-video " +
-                          (dir / "dirty.mp4").string() + "\n");
-  CHECK(r.code == 1);
-  CHECK(r.err.find("save first") != std::string::npos);
-  CHECK_FALSE(fs::exists(dir / "dirty.mp4"));
 }
