@@ -401,8 +401,13 @@ void Viewer::frame() {
   const float W = io.DisplaySize.x - 8;
   const float avail_h = io.DisplaySize.y - origin.y - status_h - 4;
   const float head_h = std::max(150.0f, std::floor(avail_h * 0.27f));
-  rects_.head = {origin.x, origin.y, origin.x + W, origin.y + head_h};
+  // The metrics of a selected span take the right end of the head row (the heads need little width).
+  const bool metrics = show_metrics_ && has_session() && !span_metrics().empty();
+  const float metrics_w = metrics ? std::min(500.0f, W * 0.45f) : 0.0f;
+  rects_.head = {origin.x, origin.y, origin.x + W - (metrics ? metrics_w + 4 : 0), origin.y + head_h};
+  rects_.metrics = metrics ? ImVec4{rects_.head.z + 4, origin.y, origin.x + W, origin.y + head_h} : ImVec4{};
   draw_head(rects_.head);
+  if (metrics) draw_metrics();
   ImGui::SetCursorScreenPos({origin.x, origin.y + head_h + 4});
   const ImVec2 tb = ImGui::GetCursorScreenPos();
   draw_toolbar();
@@ -412,7 +417,6 @@ void Viewer::frame() {
   draw_status();
   draw_dialogs();
   ImGui::End();
-  draw_metrics();
 
   handle_shortcuts();
   run_deferred();
@@ -609,6 +613,10 @@ void Viewer::draw_toolbar() {
       pr.frames() == 0
           ? " (none)"
           : ("" + (data_->prediction_name.empty() ? std::string() : ": " + data_->prediction_name)).c_str());
+  if (compare_) {
+    ImGui::SameLine();
+    ImGui::TextColored(ImVec4(0.47f, 0.9f, 0.47f, 1), "compared: %s", compare_->name.c_str());
+  }
 }
 
 // [SECTION] head view
@@ -983,31 +991,21 @@ void Viewer::draw_dialogs() {
 // [SECTION] metrics of the selected span
 
 void Viewer::draw_metrics() {
-  rects_.metrics = {};
-  if (!show_metrics_ || !has_session()) return;
   const auto& ms = span_metrics();
-  if (ms.empty()) return;
-  const ImGuiIO& io = ImGui::GetIO();
-  ImGui::SetNextWindowPos({io.DisplaySize.x - 8, rects_.head.y + 28}, ImGuiCond_Always, {1, 0});
-  ImGui::SetNextWindowBgAlpha(0.92f);
-  char title[96];
-  std::snprintf(title, sizeof title, "Metrics %.3f - %.3f s###metrics", ms[0].t0, ms[0].t1);
-  if (!ImGui::Begin(title, &show_metrics_,
-                    ImGuiWindowFlags_AlwaysAutoResize | ImGuiWindowFlags_NoMove |
-                        ImGuiWindowFlags_NoCollapse | ImGuiWindowFlags_NoFocusOnAppearing |
-                        ImGuiWindowFlags_NoSavedSettings)) {
-    ImGui::End();
-    return;
-  }
-  const ImVec2 p = ImGui::GetWindowPos(), sz = ImGui::GetWindowSize();
-  rects_.metrics = {p.x, p.y, p.x + sz.x, p.y + sz.y};
+  const ImVec4 r = rects_.metrics;
+  ImGui::SetCursorScreenPos({r.x, r.y});
+  ImGui::BeginChild("##metrics", {r.z - r.x, r.w - r.y}, true);
+  ImGui::Text("Metrics of %.3f - %.3f s", ms[0].t0, ms[0].t1);
+  ImGui::SameLine(ImGui::GetContentRegionMax().x - ImGui::CalcTextSize("hide").x - 8);
+  if (ImGui::SmallButton("hide")) show_metrics_ = false;
   for (const auto& m : ms) {
     const ImU32 col =
         m.prediction.find("(compared)") != std::string::npos ? kComparisonColour : kPredictionColour;
     ImGui::PushStyleColor(ImGuiCol_Text, col);
     ImGui::Text("%s vs ground truth, %ld frames", m.prediction.c_str(), m.ch[0].frames);
     ImGui::PopStyleColor();
-    // Channels as columns, the four metrics as rows: compact enough to sit over the head view.
+    // Channels as columns, the four metrics as rows: compact enough to sit beside the heads.
+    ImGui::PushStyleVar(ImGuiStyleVar_CellPadding, {3, 0});
     if (ImGui::BeginTable(m.prediction.c_str(), 1 + kNumChannels,
                           ImGuiTableFlags_Borders | ImGuiTableFlags_SizingFixedFit)) {
       ImGui::TableSetupColumn("");
@@ -1038,9 +1036,10 @@ void Viewer::draw_metrics() {
       }
       ImGui::EndTable();
     }
+    ImGui::PopStyleVar();
   }
   ImGui::TextDisabled("unfiltered (core/metrics.hpp); AU active above 0.5; '-': undefined");
-  ImGui::End();
+  ImGui::EndChild();
 }
 
 // [SECTION] keyboard shortcuts (ELAN / Praat style; README has the table)
