@@ -1,5 +1,5 @@
-// `upperface train`: trains a model on a corpus (the LSTM baseline now; the transformer once its
-// backward passes exist), with a progress line, per-epoch log, best checkpoint and exact resume.
+// `upperface train`: trains the transformer or the LSTM baseline on a corpus, with a progress line,
+// per-epoch log, best checkpoint and exact resume.
 #include <cstdio>
 #include <sstream>
 
@@ -18,7 +18,7 @@ constexpr const char* kUsage =
     "  loss every epoch, keeps the best model in --out and stops early when it stops improving.\n"
     "  Ctrl-C (or SIGTERM) saves the state and stops; --resume continues exactly where it was, also\n"
     "  after a kill: the state is saved every --checkpoint-every steps and at each epoch end.\n"
-    "  --arch A            lstm (the paper's LSTM baseline) | transformer (default lstm)\n"
+    "  --arch A            transformer (MODEL.md) | lstm (the paper's LSTM baseline) (default lstm)\n"
     "  --split S           sd (IPUs shuffled 80/10/10) | si (speakers held out) (default sd)\n"
     "  --batch N           IPUs per mini-batch (default 128)\n"
     "  --threads N         worker threads; the batch is split into N shards (default 2)\n"
@@ -35,6 +35,10 @@ constexpr const char* kUsage =
     "                      only); repeatable\n"
     "  --enc-units A,B     LSTM encoder units per layer (default 200,100)\n"
     "  --dec-units A,B     LSTM decoder units per layer (default 200,100)\n"
+    "  --d-model N         transformer width (default 64)\n"
+    "  --heads N           transformer attention heads (default 4)\n"
+    "  --d-ff N            transformer feed-forward width (default 400)\n"
+    "  --layers E,M,D      transformer encoder, CMAM and per-channel decoder layers (default 4,4,4)\n"
     "  --checkpoint-every N  steps between state saves besides epoch ends (default 20; 0: epochs only)\n"
     "  --max-steps N       stop (resumably) when the run reaches N steps (default 0: no limit)\n"
     "  --state FILE        the resumable state (default OUT.state)\n"
@@ -101,6 +105,14 @@ int run_train(Args& args) {
   if (!ablate.empty()) o.ablate = ablate;
   if (auto u = args.value({"--enc-units"})) o.enc_units = parse_units(*u, "--enc-units");
   if (auto u = args.value({"--dec-units"})) o.dec_units = parse_units(*u, "--dec-units");
+  o.d_model = int(args.integer({"--d-model"}, o.d_model));
+  o.n_heads = int(args.integer({"--heads"}, o.n_heads));
+  o.d_ff = int(args.integer({"--d-ff"}, o.d_ff));
+  if (auto u = args.value({"--layers"})) {
+    const auto n = parse_units(*u, "--layers");
+    if (n.size() != 3) throw UsageError("--layers needs three counts: encoder,cmam,decoder (e.g. 4,4,4)");
+    o.enc_layers = n[0], o.cmam_layers = n[1], o.dec_layers = n[2];
+  }
   o.checkpoint_every = args.integer({"--checkpoint-every"}, o.checkpoint_every);
   o.max_steps = args.integer({"--max-steps"}, o.max_steps);
   if (auto l = args.value({"--log"})) o.log = *l;
@@ -139,7 +151,8 @@ int run_train(Args& args) {
   return 0;
 }
 
-const Registration reg{{"train", "train a model on a corpus (LSTM baseline; resumable)", kUsage, &run_train}};
+const Registration reg{
+    {"train", "train a model on a corpus (transformer or LSTM baseline; resumable)", kUsage, &run_train}};
 
 }  // namespace
 }  // namespace upperface::cli

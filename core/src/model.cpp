@@ -57,7 +57,8 @@ const std::set<std::string>& known_keys() {
                                        "au_max",
                                        "rot_range_rad",
                                        "dropout",
-                                       "text_embedding"};
+                                       "text_embedding",
+                                       "ablate"};
   return k;
 }
 }  // namespace
@@ -112,6 +113,22 @@ ModelConfig ModelConfig::from_json(const nlohmann::json& j) {
     if (!j["text_embedding"].is_string()) throw Error("config: text_embedding is not a string");
     c.text_embedding = j["text_embedding"].get<std::string>();
   }
+  if (j.contains("ablate")) {
+    if (!j["ablate"].is_array()) throw Error("config: ablate " + j["ablate"].dump() + " is not a list");
+    for (const auto& a : j["ablate"]) {
+      const std::string s = a.is_string() ? a.get<std::string>() : a.dump();
+      if (s == "speech")
+        c.ablate_speech = true;
+      else if (s == "text")
+        c.ablate_text = true;
+      else if (s == "cmam")
+        c.ablate_cmam = true;
+      else if (s == "aur")
+        c.ablate_aur = true;
+      else
+        throw Error("config: ablate " + a.dump() + " is not one of speech, text, cmam, aur");
+    }
+  }
   for (auto it = j.begin(); it != j.end(); ++it)
     if (!known_keys().count(it.key())) c.extra[it.key()] = it.value();
   return c;
@@ -143,7 +160,17 @@ nlohmann::json ModelConfig::to_json() const {
   j["rot_range_rad"] = rot_range_rad;
   j["dropout"] = dropout;
   if (!text_embedding.empty()) j["text_embedding"] = text_embedding;
+  if (const auto a = ablations(); !a.empty()) j["ablate"] = a;
   return j;
+}
+
+std::vector<std::string> ModelConfig::ablations() const {
+  std::vector<std::string> a;
+  if (ablate_speech) a.push_back("speech");
+  if (ablate_text) a.push_back("text");
+  if (ablate_cmam) a.push_back("cmam");
+  if (ablate_aur) a.push_back("aur");
+  return a;
 }
 
 // [SECTION] the tensor table
@@ -198,20 +225,24 @@ std::vector<ParamSpec> param_table(const ModelConfig& c) {
     t.attention(p + ".self_attn", d);
     t.ffn_norms(p, d, ff, 2);
   }
-  for (int i = 0; i < c.cmam_layers; ++i) t.decoder_layer("cmam.layers." + std::to_string(i), d, ff);
+  for (int i = 0; i < (c.ablate_cmam ? 0 : c.cmam_layers); ++i)
+    t.decoder_layer("cmam.layers." + std::to_string(i), d, ff);
   for (int ch = 0; ch < kNumChannels; ++ch) {
     const std::string p = "decoders." + std::to_string(ch);
     t.add(p + ".embed.weight", {V + 1, d}, "(bins+1, d_model)");
     for (int i = 0; i < c.dec_layers; ++i) t.decoder_layer(p + ".layers." + std::to_string(i), d, ff);
   }
-  for (int i = 0; i < 3; ++i) {
+  for (int i = 0; i < (c.ablate_aur ? 0 : 3); ++i) {
     const std::string p = "aur.conv." + std::to_string(i);
     t.add(p + ".weight", {A, i == 0 ? kNumChannels * d : A, 3},
           i == 0 ? "(64, 9*d_model, 3)" : "(64, 64, 3)");
     t.add(p + ".bias", {A}, "(64)");
   }
   for (int ch = 0; ch < kNumChannels; ++ch) {
-    t.add("aur.heads." + std::to_string(ch) + ".weight", {V, A}, "(bins, 64)");
+    if (c.ablate_aur)
+      t.add("aur.heads." + std::to_string(ch) + ".weight", {V, d}, "(bins, d_model) (ablate aur)");
+    else
+      t.add("aur.heads." + std::to_string(ch) + ".weight", {V, A}, "(bins, 64)");
     t.add("aur.heads." + std::to_string(ch) + ".bias", {V}, "(bins)");
   }
   return t.rows;
@@ -246,14 +277,16 @@ ModelWeights bind_weights(const ModelConfig& c, float* base) {
     w.encoder.push_back({attn(p + ".self_attn"), lin(p + ".linear1"), lin(p + ".linear2"), norm(p + ".norm1"),
                          norm(p + ".norm2")});
   }
-  for (int i = 0; i < c.cmam_layers; ++i) w.cmam.push_back(dec("cmam.layers." + std::to_string(i)));
+  for (int i = 0; i < (c.ablate_cmam ? 0 : c.cmam_layers); ++i)
+    w.cmam.push_back(dec("cmam.layers." + std::to_string(i)));
   for (int ch = 0; ch < kNumChannels; ++ch) {
     const std::string p = "decoders." + std::to_string(ch);
     auto& D = w.decoders[size_t(ch)];
     D.embed = at(p + ".embed.weight");
     for (int i = 0; i < c.dec_layers; ++i) D.layers.push_back(dec(p + ".layers." + std::to_string(i)));
   }
-  for (int i = 0; i < 3; ++i) w.aur_conv[size_t(i)] = lin("aur.conv." + std::to_string(i));
+  if (!c.ablate_aur)
+    for (int i = 0; i < 3; ++i) w.aur_conv[size_t(i)] = lin("aur.conv." + std::to_string(i));
   for (int ch = 0; ch < kNumChannels; ++ch) w.aur_heads[size_t(ch)] = lin("aur.heads." + std::to_string(ch));
   return w;
 }

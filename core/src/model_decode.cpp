@@ -142,7 +142,19 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
     nn::relu_forward(y.data(), long(Ba) * A);
   };
 
-  for (int t = 0; t < Tmax; ++t) {
+  int t = 0;
+  // Tokens of channel c at step t from logits (Ba, V).
+  auto choose_channel = [&](int c, int Ba) {
+    for (int r = 0; r < Ba; ++r) {
+      const int b = act[size_t(r)];
+      const uint64_t stream = streams.empty() ? uint64_t(b) : streams[size_t(b)];
+      const int k = choose(logits.data() + long(r) * V, V, opt, stream, t, c);
+      out[size_t(b)](c, t) = k;
+      prev[size_t(b) * C + size_t(c)] = k;
+    }
+  };
+
+  for (; t < Tmax; ++t) {
     act.clear();
     for (int b = 0; b < B; ++b)
       if (t < ipus[size_t(b)]->frames) act.push_back(b);
@@ -192,7 +204,13 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
         nn::ffn_block_forward(x.data(), Ba, lw.linear1, lw.linear2, lw.norm3, dims, hidden.data(), o.data());
       }
       for (int r = 0; r < Ba; ++r) Hc.block(r, c * d, 1, d) = x.row(r);
+      if (cfg.ablate_aur) {  // the channel's own head on H_c; its token feeds only its own next step
+        nn::linear_forward(logits.data(), x.data(), w.aur_heads[size_t(c)].w, w.aur_heads[size_t(c)].b, Ba, d,
+                           V);
+        choose_channel(c, Ba);
+      }
     }
+    if (cfg.ablate_aur) continue;
     // AU/R decoder, one step.
     conv_step(Hc.data(), Cd, hist0, w.aur_conv[0], Ba);
     RowMat y1 = y.topRows(Ba);
@@ -202,13 +220,7 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
     for (int c = 0; c < C; ++c) {
       nn::linear_forward(logits.data(), y.data(), w.aur_heads[size_t(c)].w, w.aur_heads[size_t(c)].b, Ba, A,
                          V);
-      for (int r = 0; r < Ba; ++r) {
-        const int b = act[size_t(r)];
-        const uint64_t stream = streams.empty() ? uint64_t(b) : streams[size_t(b)];
-        const int k = choose(logits.data() + long(r) * V, V, opt, stream, t, c);
-        out[size_t(b)](c, t) = k;
-        prev[size_t(b) * C + size_t(c)] = k;
-      }
+      choose_channel(c, Ba);
     }
   }
   return out;

@@ -2,13 +2,13 @@
 #include <cmath>
 
 #include "upperface/error.hpp"
-#include "upperface/normalise.hpp"
 #include "upperface/model.hpp"
 #include "upperface/nn/activation.hpp"
 #include "upperface/nn/conv1d.hpp"
 #include "upperface/nn/embedding.hpp"
 #include "upperface/nn/linear.hpp"
 #include "upperface/nn/transformer.hpp"
+#include "upperface/normalise.hpp"
 
 namespace upperface {
 
@@ -16,13 +16,13 @@ using nn::RowMat;
 
 namespace {
 // Per word: three masked "same" convolutions with ReLU, the mean over real frames. Out (W, 64).
-RowMat f0_encoder_forward(const ModelWeights& w, const IpuInputs& in) {
+RowMat f0_encoder_forward(const ModelWeights& w, const IpuInputs& in, bool zero_f0) {
   const int W = in.words(), L = int(in.f0.cols()), F = kF0Filters;
   const long rows = long(W) * L;
   RowMat x(rows, 1), h(rows, F), cols(rows, 3 * F);
   // Layer 0 input: (W*L, 1) masked F0.
   for (int wd = 0; wd < W; ++wd)
-    for (int i = 0; i < L; ++i) x(long(wd) * L + i, 0) = in.f0(wd, i) * in.f0_mask(wd, i);
+    for (int i = 0; i < L; ++i) x(long(wd) * L + i, 0) = zero_f0 ? 0.f : in.f0(wd, i) * in.f0_mask(wd, i);
   int ic = 1;
   for (int layer = 0; layer < 3; ++layer) {
     for (int wd = 0; wd < W; ++wd)  // im2col per word: padding never crosses into the next word
@@ -58,15 +58,19 @@ RowMat forward_memory(const Model& m, const IpuInputs& in) {
   const int W = in.words(), d = cfg.d_model;
   const float* mask = in.word_mask.data();
   // Speech stream z (W, d).
-  RowMat f0e = f0_encoder_forward(w, in);
+  RowMat f0e = f0_encoder_forward(w, in, cfg.ablate_speech);
   RowMat z(W, d);
   nn::linear_forward(z.data(), f0e.data(), w.f0_proj.w, w.f0_proj.b, W, kF0Filters, d);
   nn::add_positional_encoding(z.data(), in.word_pos.data(), W, d);
   for (const auto& layer : w.encoder) nn::encoder_layer_forward(z.data(), W, mask, layer, dims);
   // Text stream t (W, d), the master of the CMAM.
   RowMat t(W, d);
-  nn::linear_forward(t.data(), in.text.data(), w.text_proj.w, w.text_proj.b, W, cfg.text_dim, d);
+  if (cfg.ablate_text)  // zeroed embeddings: the projection gives its bias
+    t.rowwise() = Eigen::Map<const Eigen::RowVectorXf>(w.text_proj.b, d);
+  else
+    nn::linear_forward(t.data(), in.text.data(), w.text_proj.w, w.text_proj.b, W, cfg.text_dim, d);
   nn::add_positional_encoding(t.data(), in.word_pos.data(), W, d);
+  if (cfg.ablate_cmam) return t + z;  // no cross-modality attention: the two streams summed
   for (const auto& layer : w.cmam)
     nn::decoder_layer_forward(t.data(), W, mask, false, z.data(), W, mask, layer, dims);
   return t;
@@ -93,6 +97,15 @@ RowMat forward_logits(const Model& m, const IpuInputs& in, const RowMat& memory,
                                 dims);
     H.middleCols(c * d, d) = x;
   }
+  RowMat logits(long(C) * T, V);
+  if (cfg.ablate_aur) {  // a dense head on each channel decoder, no coupling convolutions
+    for (int c = 0; c < C; ++c) {
+      const RowMat Hc = H.middleCols(c * d, d);
+      nn::linear_forward(logits.data() + long(c) * T * V, Hc.data(), w.aur_heads[size_t(c)].w,
+                         w.aur_heads[size_t(c)].b, T, d, V);
+    }
+    return logits;
+  }
   // AU/R decoder: three causal convolutions (T, 9d) -> (T, 64), ReLU, then a head per channel.
   RowMat a = H, b(T, kAurFilters), cols(T, 3 * C * d);
   int ic = C * d;
@@ -103,7 +116,6 @@ RowMat forward_logits(const Model& m, const IpuInputs& in, const RowMat& memory,
     a = b;
     ic = kAurFilters;
   }
-  RowMat logits(long(C) * T, V);
   for (int c = 0; c < C; ++c)
     nn::linear_forward(logits.data() + long(c) * T * V, a.data(), w.aur_heads[size_t(c)].w,
                        w.aur_heads[size_t(c)].b, T, kAurFilters, V);

@@ -1,10 +1,11 @@
-// Multi-head attention forward: scores, masked softmax, weighted sum of values, per head.
+// Multi-head attention: forward (scores, masked softmax, weighted sum of values, per head) and backward.
 #include <cmath>
 #include <limits>
 #include <vector>
 
 #include "upperface/nn/attention.hpp"
 #include "upperface/nn/kernels.hpp"
+#include "upperface/nn/tensor.hpp"
 
 namespace upperface::nn {
 
@@ -32,6 +33,31 @@ void attention_forward(float* out, const float* q, int ldq, const float* k, int 
       for (int h = 0; h < H; ++h)
         for (int j = 0; j < M; ++j)
           probs[(static_cast<long>(h) * N + i) * M + j] = row[static_cast<size_t>(h) * M + j];
+  }
+}
+
+void attention_backward(float* dq, float* dk, float* dv, const float* dout, const float* q, int ldq,
+                        const float* k, int ldk, const float* v, int ldv, const float* probs, int N, int M,
+                        int d, int H) {
+  using SMap = Eigen::Map<RowMat, 0, Eigen::OuterStride<>>;
+  using CSMap = Eigen::Map<const RowMat, 0, Eigen::OuterStride<>>;
+  const int dh = d / H;
+  const float scale = 1.0f / std::sqrt(static_cast<float>(dh));
+  RowMat dP(N, M);
+  for (int h = 0; h < H; ++h) {
+    const CSMap Q(q + h * dh, N, dh, Eigen::OuterStride<>(ldq)),
+        K(k + h * dh, M, dh, Eigen::OuterStride<>(ldk)), Vv(v + h * dh, M, dh, Eigen::OuterStride<>(ldv)),
+        dO(dout + h * dh, N, dh, Eigen::OuterStride<>(d));
+    const CMatMap P(probs + static_cast<long>(h) * N * M, N, M);
+    SMap dQ(dq + h * dh, N, dh, Eigen::OuterStride<>(ldq)), dK(dk + h * dh, M, dh, Eigen::OuterStride<>(ldk)),
+        dV(dv + h * dh, M, dh, Eigen::OuterStride<>(ldv));
+    dV.noalias() += P.transpose() * dO;
+    dP.noalias() = dO * Vv.transpose();
+    // Softmax backward per row: dS = P * (dP - sum_j P dP); masked keys have P = 0 and get nothing.
+    const Eigen::VectorXf rs = (P.array() * dP.array()).rowwise().sum();
+    dP = (P.array() * (dP.colwise() - rs).array()) * scale;
+    dQ.noalias() += dP * K;
+    dK.noalias() += dP.transpose() * Q;
   }
 }
 

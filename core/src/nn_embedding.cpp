@@ -1,4 +1,4 @@
-// Token embedding and sinusoidal position encoding forwards.
+// Token embedding forward/backward and the sinusoidal position encoding.
 #include <cmath>
 #include <string>
 
@@ -17,6 +17,14 @@ void embedding_forward(float* out, const int32_t* tokens, const float* table, in
     const float* e = table + static_cast<long>(tok) * d;
     float* o = out + static_cast<long>(n) * d;
     for (int i = 0; i < d; ++i) o[i] = e[i] * scale;
+  }
+}
+
+void embedding_backward(float* dtable, const float* dout, const int32_t* tokens, int N, int d, float scale) {
+  for (int n = 0; n < N; ++n) {
+    float* e = dtable + static_cast<long>(tokens[n]) * d;
+    const float* g = dout + static_cast<long>(n) * d;
+    for (int i = 0; i < d; ++i) e[i] += scale * g[i];
   }
 }
 

@@ -1,4 +1,6 @@
-// Post-norm transformer encoder and decoder layer forwards, composed from the nn layers.
+// Post-norm transformer encoder and decoder layers composed from the nn layers: eval forwards, and the
+// batched training forwards with dropout beside their backwards.
+#include <algorithm>
 #include <cstddef>
 #include <vector>
 
@@ -7,6 +9,7 @@
 #include "upperface/nn/layernorm.hpp"
 #include "upperface/nn/linear.hpp"
 #include "upperface/nn/transformer.hpp"
+#include "upperface/train/layers.hpp"
 
 namespace upperface::nn {
 
@@ -67,6 +70,185 @@ void decoder_layer_forward(float* x, int N, const float* self_mask, bool causal,
   attention_block(x, N, kv.data(), M, mem_mask, false, w.cross_attn, w.norm2, dims);
   Buf hidden(static_cast<size_t>(N) * dims.d_ff), tmp(static_cast<size_t>(N) * dims.d);
   ffn_block_forward(x, N, w.linear1, w.linear2, w.norm3, dims, hidden.data(), tmp.data());
+}
+
+// [SECTION] training forwards and backwards
+
+namespace {
+void dropout_inplace(float* x, std::vector<float>& keep, long n, const Dropout& drop) {
+  if (!drop.on()) {
+    keep.clear();
+    return;
+  }
+  keep.resize(size_t(n));
+  train::dropout_forward(x, keep.data(), x, size_t(n), drop.p, *drop.rng);
+}
+
+// The tail every block shares: o = dropout(o); r = in + o; x = LN(r).
+void residual_norm_forward(float* x, float* o, BlockCache& c, const LayerNormW& norm, long R, int d,
+                           const Dropout& drop) {
+  dropout_inplace(o, c.keep, R * d, drop);
+  c.r.resize(size_t(R * d));
+  residual_forward(c.r.data(), c.in.data(), o, R * d);
+  c.mean.resize(size_t(R));
+  c.rstd.resize(size_t(R));
+  layernorm_forward(x, c.r.data(), norm.g, norm.b, int(R), d, c.mean.data(), c.rstd.data());
+}
+
+// Backward of that tail: dx holds dL/dy; returns do (R,d) in `dout` and leaves dL/d(in) from the residual
+// path in dx.
+void residual_norm_backward(float* dx, Buf& dout, const BlockCache& c, const LayerNormW& g,
+                            const LayerNormW& w, long R, int d) {
+  dout.assign(size_t(R * d), 0.f);
+  layernorm_backward(dout.data(), g.g, g.b, dx, c.r.data(), w.g, c.mean.data(), c.rstd.data(), int(R), d);
+  std::copy(dout.begin(), dout.end(), dx);  // the residual carries dr to the input unchanged
+  if (!c.keep.empty())
+    for (size_t i = 0; i < dout.size(); ++i) dout[i] *= c.keep[i];
+}
+
+void self_block_train(float* x, int B, int N, const float* mask, bool causal, const AttentionW& w,
+                      const LayerNormW& norm, const LayerDims& dims, BlockCache& c, const Dropout& drop) {
+  const int d = dims.d, H = dims.heads;
+  const long R = long(B) * N;
+  c.in.assign(x, x + R * d);
+  c.proj.resize(size_t(R * 3 * d));
+  linear_forward(c.proj.data(), x, w.in_w, w.in_b, int(R), d, 3 * d);
+  c.probs.resize(size_t(long(B) * H * N * N));
+  c.a.resize(size_t(R * d));
+  for (int b = 0; b < B; ++b) {
+    const float* qkv = c.proj.data() + long(b) * N * 3 * d;
+    attention_forward(c.a.data() + long(b) * N * d, qkv, 3 * d, qkv + d, 3 * d, qkv + 2 * d, 3 * d, N, N, d,
+                      H, mask ? mask + long(b) * N : nullptr, causal, c.probs.data() + long(b) * H * N * N);
+  }
+  Buf o(size_t(R * d));
+  linear_forward(o.data(), c.a.data(), w.out_w, w.out_b, int(R), d, d);
+  residual_norm_forward(x, o.data(), c, norm, R, d, drop);
+}
+
+void self_block_backward(float* dx, const AttentionW& g, const AttentionW& w, const LayerNormW& gn,
+                         const LayerNormW& wn, const LayerDims& dims, const BlockCache& c, int B, int N) {
+  const int d = dims.d, H = dims.heads;
+  const long R = long(B) * N;
+  Buf dout, da(size_t(R * d), 0.f), dqkv(size_t(R * 3 * d), 0.f);
+  residual_norm_backward(dx, dout, c, gn, wn, R, d);
+  linear_backward(da.data(), g.out_w, g.out_b, dout.data(), c.a.data(), w.out_w, int(R), d, d);
+  for (int b = 0; b < B; ++b) {
+    const long o3 = long(b) * N * 3 * d;
+    attention_backward(dqkv.data() + o3, dqkv.data() + o3 + d, dqkv.data() + o3 + 2 * d,
+                       da.data() + long(b) * N * d, c.proj.data() + o3, 3 * d, c.proj.data() + o3 + d, 3 * d,
+                       c.proj.data() + o3 + 2 * d, 3 * d, c.probs.data() + long(b) * H * N * N, N, N, d, H);
+  }
+  linear_backward(dx, g.in_w, g.in_b, dqkv.data(), c.in.data(), w.in_w, int(R), d, 3 * d);
+}
+
+void cross_block_train(float* x, int B, int N, const float* mem, int M, const float* mem_mask,
+                       const AttentionW& w, const LayerNormW& norm, const LayerDims& dims, BlockCache& c,
+                       const Dropout& drop) {
+  const int d = dims.d, H = dims.heads;
+  const long R = long(B) * N;
+  c.in.assign(x, x + R * d);
+  c.proj.resize(size_t(R * d));
+  linear_forward(c.proj.data(), x, w.in_w, w.in_b, int(R), d, d);
+  c.kv.resize(size_t(long(B) * M * 2 * d));
+  cross_kv_forward(c.kv.data(), mem, B * M, w, d);
+  c.probs.resize(size_t(long(B) * H * N * M));
+  c.a.resize(size_t(R * d));
+  for (int b = 0; b < B; ++b) {
+    const float* kv = c.kv.data() + long(b) * M * 2 * d;
+    attention_forward(c.a.data() + long(b) * N * d, c.proj.data() + long(b) * N * d, d, kv, 2 * d, kv + d,
+                      2 * d, N, M, d, H, mem_mask ? mem_mask + long(b) * M : nullptr, false,
+                      c.probs.data() + long(b) * H * N * M);
+  }
+  Buf o(size_t(R * d));
+  linear_forward(o.data(), c.a.data(), w.out_w, w.out_b, int(R), d, d);
+  residual_norm_forward(x, o.data(), c, norm, R, d, drop);
+}
+
+void cross_block_backward(float* dx, float* dmem, const float* mem, int M, const AttentionW& g,
+                          const AttentionW& w, const LayerNormW& gn, const LayerNormW& wn,
+                          const LayerDims& dims, const BlockCache& c, int B, int N) {
+  const int d = dims.d, H = dims.heads;
+  const long R = long(B) * N;
+  Buf dout, da(size_t(R * d), 0.f), dq(size_t(R * d), 0.f), dkv(size_t(long(B) * M * 2 * d), 0.f);
+  residual_norm_backward(dx, dout, c, gn, wn, R, d);
+  linear_backward(da.data(), g.out_w, g.out_b, dout.data(), c.a.data(), w.out_w, int(R), d, d);
+  for (int b = 0; b < B; ++b) {
+    const long okv = long(b) * M * 2 * d;
+    attention_backward(dq.data() + long(b) * N * d, dkv.data() + okv, dkv.data() + okv + d,
+                       da.data() + long(b) * N * d, c.proj.data() + long(b) * N * d, d, c.kv.data() + okv,
+                       2 * d, c.kv.data() + okv + d, 2 * d, c.probs.data() + long(b) * H * N * M, N, M, d, H);
+  }
+  linear_backward(dx, g.in_w, g.in_b, dq.data(), c.in.data(), w.in_w, int(R), d, d);
+  const long dd = long(d) * d;
+  linear_backward(dmem, g.in_w + dd, g.in_b + d, dkv.data(), mem, w.in_w + dd, B * M, d, 2 * d);
+}
+
+void ffn_block_train(float* x, long R, const LinearW& l1, const LinearW& l2, const LayerNormW& norm,
+                     const LayerDims& dims, BlockCache& c, const Dropout& drop) {
+  const int d = dims.d, F = dims.d_ff;
+  c.in.assign(x, x + R * d);
+  c.proj.resize(size_t(R * F));
+  linear_forward(c.proj.data(), x, l1.w, l1.b, int(R), d, F);
+  relu_forward(c.proj.data(), R * F);
+  const float* hidden = c.proj.data();
+  if (drop.on()) {
+    c.a.resize(c.proj.size());
+    c.keep_h.resize(c.proj.size());
+    train::dropout_forward(c.a.data(), c.keep_h.data(), c.proj.data(), c.proj.size(), drop.p, *drop.rng);
+    hidden = c.a.data();
+  } else {
+    c.a.clear();
+    c.keep_h.clear();
+  }
+  Buf o(size_t(R * d));
+  linear_forward(o.data(), hidden, l2.w, l2.b, int(R), F, d);
+  residual_norm_forward(x, o.data(), c, norm, R, d, drop);
+}
+
+void ffn_block_backward(float* dx, const LinearW& g1, const LinearW& g2, const LinearW& l1, const LinearW& l2,
+                        const LayerNormW& gn, const LayerNormW& wn, const LayerDims& dims,
+                        const BlockCache& c, long R) {
+  const int d = dims.d, F = dims.d_ff;
+  Buf dout, dh(size_t(R * F), 0.f), dpre(size_t(R * F), 0.f);
+  residual_norm_backward(dx, dout, c, gn, wn, R, d);
+  const float* hidden = c.keep_h.empty() ? c.proj.data() : c.a.data();
+  linear_backward(dh.data(), g2.w, g2.b, dout.data(), hidden, l2.w, int(R), F, d);
+  if (!c.keep_h.empty())
+    for (size_t i = 0; i < dh.size(); ++i) dh[i] *= c.keep_h[i];
+  relu_backward(dpre.data(), dh.data(), c.proj.data(), R * F);
+  linear_backward(dx, g1.w, g1.b, dpre.data(), c.in.data(), l1.w, int(R), d, F);
+}
+}  // namespace
+
+void encoder_layer_forward_train(float* x, int B, int N, const float* key_mask, const EncoderLayerW& w,
+                                 const LayerDims& dims, EncoderLayerCache& cache, const Dropout& drop) {
+  self_block_train(x, B, N, key_mask, false, w.self_attn, w.norm1, dims, cache.self, drop);
+  ffn_block_train(x, long(B) * N, w.linear1, w.linear2, w.norm2, dims, cache.ffn, drop);
+}
+
+void encoder_layer_backward(float* dx, const EncoderLayerW& g, const EncoderLayerW& w, const LayerDims& dims,
+                            const EncoderLayerCache& cache, int B, int N) {
+  ffn_block_backward(dx, g.linear1, g.linear2, w.linear1, w.linear2, g.norm2, w.norm2, dims, cache.ffn,
+                     long(B) * N);
+  self_block_backward(dx, g.self_attn, w.self_attn, g.norm1, w.norm1, dims, cache.self, B, N);
+}
+
+void decoder_layer_forward_train(float* x, int B, int N, const float* self_mask, bool causal,
+                                 const float* mem, int M, const float* mem_mask, const DecoderLayerW& w,
+                                 const LayerDims& dims, DecoderLayerCache& cache, const Dropout& drop) {
+  self_block_train(x, B, N, self_mask, causal, w.self_attn, w.norm1, dims, cache.self, drop);
+  cross_block_train(x, B, N, mem, M, mem_mask, w.cross_attn, w.norm2, dims, cache.cross, drop);
+  ffn_block_train(x, long(B) * N, w.linear1, w.linear2, w.norm3, dims, cache.ffn, drop);
+}
+
+void decoder_layer_backward(float* dx, float* dmem, const float* mem, int M, const DecoderLayerW& g,
+                            const DecoderLayerW& w, const LayerDims& dims, const DecoderLayerCache& cache,
+                            int B, int N) {
+  ffn_block_backward(dx, g.linear1, g.linear2, w.linear1, w.linear2, g.norm3, w.norm3, dims, cache.ffn,
+                     long(B) * N);
+  cross_block_backward(dx, dmem, mem, M, g.cross_attn, w.cross_attn, g.norm2, w.norm2, dims, cache.cross, B,
+                       N);
+  self_block_backward(dx, g.self_attn, w.self_attn, g.norm1, w.norm1, dims, cache.self, B, N);
 }
 
 }  // namespace upperface::nn

@@ -140,6 +140,7 @@ void write_tensor_results(const std::filesystem::path& path, const TensorResults
     w.add("loss", {1}, &l);
   }
   w.add("greedy", {r.B, kNumChannels, r.T}, r.greedy.data());
+  for (const auto& g : r.grads) w.add("grad." + g.name, g.shape, g.values.data());
   w.write(path);
 }
 

@@ -32,21 +32,6 @@ T sigmoid(T x) {
 }  // namespace
 
 template <class T>
-void linear_forward(T* out, const T* in, const T* w, const T* b, int N, int D, int O) {
-  auto Y = rows(out, N, O, O);
-  Y.noalias() = rows(in, N, D, D) * rows(w, O, D, D).transpose();
-  if (b) Y.rowwise() += Eigen::Map<const Eigen::Matrix<T, 1, Eigen::Dynamic>>(b, O);
-}
-
-template <class T>
-void linear_backward(T* din, T* dw, T* db, const T* dout, const T* in, const T* w, int N, int D, int O) {
-  auto dY = rows(dout, N, O, O);
-  if (din) rows(din, N, D, D).noalias() += dY * rows(w, O, D, D);
-  if (dw) rows(dw, O, D, D).noalias() += dY.transpose() * rows(in, N, D, D);
-  if (db) Eigen::Map<Eigen::Matrix<T, 1, Eigen::Dynamic>>(db, O) += dY.colwise().sum();
-}
-
-template <class T>
 void leaky_relu_forward(T* out, const T* in, size_t n, T alpha) {
   for (size_t i = 0; i < n; ++i) out[i] = in[i] > 0 ? in[i] : alpha * in[i];
 }
@@ -245,8 +230,6 @@ void word_of_frames(int32_t* word_of, const Batch& bt) {
 }
 
 #define UPPERFACE_INSTANTIATE(T)                                                                            \
-  template void linear_forward<T>(T*, const T*, const T*, const T*, int, int, int);                         \
-  template void linear_backward<T>(T*, T*, T*, const T*, const T*, const T*, int, int, int);                \
   template void leaky_relu_forward<T>(T*, const T*, size_t, T);                                             \
   template void leaky_relu_backward<T>(T*, const T*, const T*, size_t, T);                                  \
   template void dropout_forward<T>(T*, T*, const T*, size_t, double, Rng&);                                 \

@@ -4,6 +4,7 @@
 
 #include "train_safetensors.hpp"
 #include "upperface/error.hpp"
+#include "upperface/nn/linear.hpp"
 #include "upperface/train/layers.hpp"
 #include "upperface/train/lstm_model.hpp"
 
@@ -345,7 +346,7 @@ double LstmModel::run(const Batch& bt, bool train, bool backward, Rng* rng, std:
     }
     const int Dh = 2 * layers.back().H;
     wk.logits.resize(size_t(B) * T * V);
-    linear_forward(wk.logits.data(), din, P + head_w_[size_t(c)], P + head_b_[size_t(c)], B * T, Dh, V);
+    nn::linear_forward(wk.logits.data(), din, P + head_w_[size_t(c)], P + head_b_[size_t(c)], B * T, Dh, V);
     if (out_logits)
       for (int b = 0; b < B; ++b)
         std::copy_n(wk.logits.data() + size_t(b) * T * V, size_t(T) * V,
@@ -363,8 +364,8 @@ double LstmModel::run(const Batch& bt, bool train, bool backward, Rng* rng, std:
                                    B * T, V, 1.f);
     auto& dl = wk.dlayer[0];
     dl.assign(size_t(B) * T * Dh, 0.f);
-    linear_backward(dl.data(), G + head_w_[size_t(c)], G + head_b_[size_t(c)], wk.dlogits.data(), din,
-                    P + head_w_[size_t(c)], B * T, Dh, V);
+    nn::linear_backward(dl.data(), G + head_w_[size_t(c)], G + head_b_[size_t(c)], wk.dlogits.data(), din,
+                        P + head_w_[size_t(c)], B * T, Dh, V);
     for (size_t k = layers.size(); k-- > 0;) {
       const float* lin = k ? wk.dec[k - 1].out() : wk.frames.data();
       float* dx;

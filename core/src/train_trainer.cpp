@@ -11,6 +11,7 @@
 #include "upperface/train/lstm_model.hpp"
 #include "upperface/train/optim.hpp"
 #include "upperface/train/trainer.hpp"
+#include "upperface/train/transformer_model.hpp"
 
 namespace upperface::train {
 
@@ -31,10 +32,26 @@ fs::path TrainOptions::log_path() const {
 }
 
 nlohmann::json TrainOptions::trajectory_json() const {
-  return {{"arch", arch},           {"split", split},         {"batch", batch},     {"threads", threads},
-          {"seed", seed},           {"optimizer", optimizer}, {"lr", lr},           {"lr_scale", lr_scale},
-          {"warmup", warmup},       {"clip", clip},           {"dropout", dropout}, {"ablate", ablate},
-          {"enc_units", enc_units}, {"dec_units", dec_units}};
+  return {{"arch", arch},
+          {"split", split},
+          {"batch", batch},
+          {"threads", threads},
+          {"seed", seed},
+          {"optimizer", optimizer},
+          {"lr", lr},
+          {"lr_scale", lr_scale},
+          {"warmup", warmup},
+          {"clip", clip},
+          {"dropout", dropout},
+          {"ablate", ablate},
+          {"enc_units", enc_units},
+          {"dec_units", dec_units},
+          {"transformer", transformer_json()}};
+}
+
+nlohmann::json TrainOptions::transformer_json() const {
+  return {{"d_model", d_model},       {"n_heads", n_heads},         {"d_ff", d_ff},
+          {"enc_layers", enc_layers}, {"cmam_layers", cmam_layers}, {"dec_layers", dec_layers}};
 }
 
 nlohmann::json EpochLog::to_json() const {
@@ -77,10 +94,42 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
       if (u < 1 || u > 4096) throw UsageError("LSTM units must be 1..4096");
     return std::make_unique<LstmModel>(c, opt.seed);
   }
-  if (opt.arch == "transformer")
-    throw Error(
-        "--arch transformer: the transformer's backward passes are not implemented yet; "
-        "train the LSTM baseline with --arch lstm");
+  if (opt.arch == "transformer") {
+    ModelConfig c;
+    c.d_model = opt.d_model;
+    c.n_heads = opt.n_heads;
+    c.d_ff = opt.d_ff;
+    c.enc_layers = opt.enc_layers;
+    c.cmam_layers = opt.cmam_layers;
+    c.dec_layers = opt.dec_layers;
+    c.bins = cc.bins;
+    c.f0_frames_per_word = cc.f0_frames_per_word;
+    c.max_words = cc.max_words;
+    c.max_frames = cc.max_frames;
+    c.text_dim = cc.text_dim;
+    c.fps = cc.fps;
+    c.f0_hop_s = cc.f0_hop_s;
+    c.f0_min_hz = cc.f0_min_hz;
+    c.f0_max_hz = cc.f0_max_hz;
+    c.au_max = cc.au_max;
+    c.rot_range_rad = cc.rot_range_rad;
+    c.dropout = opt.dropout;
+    c.text_embedding = cc.text_embedding;
+    for (const auto& a : opt.ablate) {
+      c.ablate_speech |= a == "speech";
+      c.ablate_text |= a == "text";
+      c.ablate_cmam |= a == "cmam";
+      c.ablate_aur |= a == "aur";
+    }
+    if (c.text_dim < 1)
+      throw Error("--arch transformer needs a corpus with text input (text_dim 0); rebuild it with --text");
+    try {  // the checkpoint reader's own checks (sizes, d_model % n_heads)
+      c = ModelConfig::from_json(c.to_json());
+    } catch (const Error& e) {
+      throw UsageError(std::string("transformer sizes: ") + e.what());
+    }
+    return std::make_unique<TransformerModel>(c, opt.seed);
+  }
   throw UsageError("--arch " + opt.arch + " is not one of lstm, transformer");
 }
 
@@ -292,6 +341,15 @@ TrainOptions read_state_options(const fs::path& state) {
     o.ablate = s.at("ablate").get<std::vector<std::string>>();
     o.enc_units = s.at("enc_units").get<std::vector<int>>();
     o.dec_units = s.at("dec_units").get<std::vector<int>>();
+    if (s.contains("transformer")) {
+      const auto& t = s.at("transformer");
+      o.d_model = t.at("d_model");
+      o.n_heads = t.at("n_heads");
+      o.d_ff = t.at("d_ff");
+      o.enc_layers = t.at("enc_layers");
+      o.cmam_layers = t.at("cmam_layers");
+      o.dec_layers = t.at("dec_layers");
+    }
     o.corpus = s.at("corpus").get<std::string>();
     o.epochs = s.at("epochs");
     o.patience = s.at("patience");
@@ -313,9 +371,18 @@ std::unique_ptr<TrainableModel> load_state_model(const fs::path& state) {
   } catch (const std::exception& e) {
     throw FileError(state, std::string("malformed config: ") + e.what());
   }
-  if (cfg.value("format", "") != "upperface-lstm")
+  std::unique_ptr<TrainableModel> m;
+  if (cfg.value("format", "") == "upperface-lstm") {
+    m = std::make_unique<LstmModel>(LstmConfig::from_json(cfg, state), 0);
+  } else if (cfg.value("format", "") == kModelFormat) {
+    try {
+      m = std::make_unique<TransformerModel>(ModelConfig::from_json(cfg), 0);
+    } catch (const Error& e) {
+      throw FileError(state, e.what());
+    }
+  } else {
     throw FileError(state, "state of an unknown architecture '" + cfg.value("format", "") + "'");
-  auto m = std::make_unique<LstmModel>(LstmConfig::from_json(cfg, state), 0);
+  }
   for (const auto& v : m->views()) {
     const auto& t = st.at("model." + v.name);
     if (t.shape != v.shape) throw FileError(state, "tensor 'model." + v.name + "' has the wrong shape");

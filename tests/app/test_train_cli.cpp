@@ -54,8 +54,13 @@ TEST_CASE("train CLI: trains / writes the best model / the state and a JSON log 
   CHECK(j["synthetic"] == true);
 }
 
-TEST_CASE("train CLI: killed with -9 mid-run / resumed / ends with the parameters of an uninterrupted run") {
-  auto dir = make_corpus("cli_kill");
+namespace {
+// Trains 30 steps straight, and again killed with -9 mid-run then resumed: both end with the same state.
+void kill_and_resume(const std::string& name, const std::string& arch_args) {
+  auto dir = make_corpus(name);
+  auto tiny = [&](const std::filesystem::path& d, const std::string& out) {
+    return ::tiny(d, out) + arch_args;
+  };
   // 30 steps straight (48 training IPUs / 8 = 6 steps per epoch: five epochs and validations).
   auto straight = test::run(tiny(dir, "a.safetensors") + " --epochs 50 --patience 50 --max-steps 30");
   INFO(straight.err);
@@ -79,6 +84,16 @@ TEST_CASE("train CLI: killed with -9 mid-run / resumed / ends with the parameter
   CHECK(load_state_model(dir / "a.safetensors.state")->params() == load_state_model(state)->params());
   // The best checkpoints agree too.
   CHECK(test::slurp((dir / "a.safetensors").string()) == test::slurp((dir / "b.safetensors").string()));
+}
+}  // namespace
+
+TEST_CASE("train CLI: killed with -9 mid-run / resumed / ends with the parameters of an uninterrupted run") {
+  kill_and_resume("cli_kill", "");
+}
+
+TEST_CASE("train CLI: a transformer run killed with -9 resumes to the parameters of an uninterrupted run") {
+  kill_and_resume("cli_kill_tf",
+                  " --arch transformer --d-model 16 --heads 2 --d-ff 24 --layers 1,1,1 --warmup 10");
 }
 
 TEST_CASE("train CLI: SIGTERM saves the state and exits 1 with a resume hint") {

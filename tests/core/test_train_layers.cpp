@@ -40,28 +40,6 @@ void check_grad(const char* what, std::vector<double>& x, const std::vector<doub
 }
 }  // namespace
 
-TEST_CASE("linear: forward by hand and gradients by finite differences") {
-  // out = in · w^T + b with in [1,2], w [1,2]: 1*3 + 2*4 + 0.5
-  double in1[2] = {1, 2}, w1[2] = {3, 4}, b1[1] = {0.5}, out1[1];
-  linear_forward(out1, in1, w1, b1, 1, 2, 1);
-  CHECK(out1[0] == doctest::Approx(11.5));
-
-  Rng r(1);
-  const int N = 3, D = 4, O = 5;
-  auto in = randv(N * D, r), w = randv(O * D, r), b = randv(O, r), R = randv(N * O, r);
-  std::vector<double> out(N * O);
-  auto f = [&] {
-    linear_forward(out.data(), in.data(), w.data(), b.data(), N, D, O);
-    return dot(out, R);
-  };
-  std::vector<double> din(N * D, 0), dw(O * D, 0), db(O, 0);
-  f();
-  linear_backward(din.data(), dw.data(), db.data(), R.data(), in.data(), w.data(), N, D, O);
-  check_grad("linear din", in, din, f);
-  check_grad("linear dw", w, dw, f);
-  check_grad("linear db", b, db, f);
-}
-
 TEST_CASE("leaky_relu: slope alpha below zero / gradients by finite differences") {
   double in[3] = {-2, 0.5, 3}, out[3];
   leaky_relu_forward(out, in, 3, 0.01);

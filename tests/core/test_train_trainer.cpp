@@ -6,8 +6,10 @@
 
 #include "shared_data.hpp"
 #include "upperface/error.hpp"
+#include "upperface/model.hpp"
 #include "upperface/train/lstm_model.hpp"
 #include "upperface/train/trainer.hpp"
+#include "upperface/train/transformer_model.hpp"
 
 using namespace upperface;
 using namespace upperface::train;
@@ -125,7 +127,12 @@ TEST_CASE("trainer: bad options and mismatched resumes are refused clearly") {
   CHECK_THROWS_AS(run_training(o, Progress{}), UsageError);
   o.ablate = {};
   o.arch = "transformer";
-  CHECK_THROWS_WITH_AS(run_training(o, Progress{}), doctest::Contains("--arch lstm"), Error);
+  o.d_model = 10;
+  o.n_heads = 3;
+  CHECK_THROWS_WITH_AS(run_training(o, Progress{}), doctest::Contains("not a multiple of n_heads"),
+                       UsageError);
+  o.arch = "gru";
+  CHECK_THROWS_AS(run_training(o, Progress{}), UsageError);
   o.arch = "lstm";
   o.resume = true;
   CHECK_THROWS_WITH_AS(run_training(o, Progress{}), doctest::Contains("no training state"), FileError);
@@ -158,5 +165,74 @@ TEST_CASE("trainer: speech and text ablations train") {
     CHECK(r.finished);
     auto m = LstmModel::load(o.out);
     CHECK(m->config()["ablate"] == nlohmann::json::array({a}));
+  }
+}
+
+namespace {
+TrainOptions tiny_transformer(const std::filesystem::path& dir) {
+  auto o = tiny_options(dir);
+  o.arch = "transformer";
+  o.d_model = 16;
+  o.n_heads = 2;
+  o.d_ff = 24;
+  o.enc_layers = o.cmam_layers = o.dec_layers = 1;
+  o.warmup = 10;
+  o.lr_scale = 0.3;
+  return o;
+}
+}  // namespace
+
+TEST_CASE("trainer: a short transformer run lowers the validation loss - its checkpoint is a Model") {
+  auto dir = small_corpus("trainer_tf_learns", 20);
+  auto o = tiny_transformer(dir);
+  o.epochs = 12;
+  o.patience = 12;
+  auto corpus = Corpus::open(o.corpus);
+  auto m0 = make_model(o, corpus.config());
+  const auto& val = corpus.split("sd").val;
+  Rng r(0);
+  const double before = m0->forward_backward(corpus.make_batch(val), false, r);
+  std::vector<EpochLog> logs;
+  auto res = run_training(o, Progress{}, [&](const EpochLog& e) { logs.push_back(e); });
+  CHECK(res.finished);
+  MESSAGE("synthetic data, transformer: val loss " << before << " -> " << res.best_val_loss);
+  CHECK(res.best_val_loss < before - 0.1);
+  // The inference core reads the checkpoint and computes the same validation loss.
+  const Model best = Model::load(o.out);
+  CHECK(best.config().d_model == 16);
+  auto tm = TransformerModel::load(o.out);
+  CHECK(tm->forward_backward(corpus.make_batch(val), false, r) ==
+        doctest::Approx(res.best_val_loss).epsilon(1e-5));
+}
+
+TEST_CASE("trainer: a stopped transformer run resumes bit for bit") {
+  auto dir = small_corpus("trainer_tf_resume");
+  auto a = tiny_transformer(dir);
+  a.out = dir / "a.safetensors";
+  a.max_steps = 8;  // 6 steps per epoch: crosses an epoch end
+  CHECK(run_training(a, Progress{}).steps == 8);
+  auto b = tiny_transformer(dir);
+  b.out = dir / "b.safetensors";
+  b.max_steps = 3;
+  CHECK(run_training(b, Progress{}).steps == 3);
+  b.resume = true;
+  b.max_steps = 8;
+  CHECK(run_training(b, Progress{}).steps == 8);
+  CHECK(state_params(a.state_path()) == state_params(b.state_path()));
+  CHECK(read_state_options(b.state_path()).d_model == 16);
+}
+
+TEST_CASE("trainer: transformer ablations train and their checkpoints say so") {
+  auto dir = small_corpus("trainer_tf_ablate");
+  for (const char* a : {"speech", "text", "cmam", "aur"}) {
+    CAPTURE(a);
+    auto o = tiny_transformer(dir);
+    o.out = dir / (std::string(a) + ".safetensors");
+    o.ablate = {a};
+    o.epochs = 1;
+    CHECK(run_training(o, Progress{}).finished);
+    const Model m = Model::load(o.out);
+    CHECK(m.config().ablations() == std::vector<std::string>{a});
+    CHECK(m.config().to_json()["ablate"] == nlohmann::json::array({a}));
   }
 }

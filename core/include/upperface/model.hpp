@@ -35,9 +35,15 @@ struct ModelConfig {
   double fps = 24.0, f0_hop_s = 0.005, f0_min_hz = 50.0, f0_max_hz = 550.0;
   double au_max = 5.0, rot_range_rad = 0.5, dropout = 0.1;
   std::string text_embedding;  // optional: the word-embedding source's name, empty when absent
+  // Optional key "ablate" (README, "Ablations"): parts the model was trained without.
+  //   speech: the F0 input is zeroed;  text: the word embeddings are zeroed;
+  //   cmam: no cmam.layers.* tensors, M = encoder output + (text_proj(text) + PE(word_pos));
+  //   aur: no aur.conv.* tensors, aur.heads.{c} is [bins, d_model] applied to H_c directly.
+  bool ablate_speech = false, ablate_text = false, ablate_cmam = false, ablate_aur = false;
   nlohmann::json extra = nlohmann::json::object();  // keys this reader does not know, kept on save
 
   int bos() const { return bins; }
+  std::vector<std::string> ablations() const;  // in the order speech, text, cmam, aur
   // Parses and checks every key (types, ranges, d_model % n_heads, the channel list).
   // Throws Error("config: ...") naming the key.
   static ModelConfig from_json(const nlohmann::json& j);
@@ -68,8 +74,8 @@ struct ModelWeights {
   std::vector<nn::EncoderLayerW> encoder;
   std::vector<nn::DecoderLayerW> cmam;
   std::array<ChannelDecoderW, kNumChannels> decoders;
-  std::array<nn::LinearW, 3> aur_conv;              // (64, 9d|64, 3), (64)
-  std::array<nn::LinearW, kNumChannels> aur_heads;  // (bins, 64), (bins)
+  std::array<nn::LinearW, 3> aur_conv;              // (64, 9d|64, 3), (64); null when ablate_aur
+  std::array<nn::LinearW, kNumChannels> aur_heads;  // (bins, 64), (bins); (bins, d) when ablate_aur
 };
 ModelWeights bind_weights(const ModelConfig& cfg, float* base);
 

@@ -27,6 +27,13 @@ struct TensorResults {
   std::vector<float> logits;  // empty without tokens_in
   std::optional<double> loss;
   std::vector<int64_t> greedy;
+  // Written as `grad.<name>` (infer-tensors --grads): the loss's gradient for each checkpoint tensor.
+  struct Named {
+    std::string name;
+    Shape shape;
+    std::vector<float> values;
+  };
+  std::vector<Named> grads;
 };
 TensorResults run_tensor_batch(const Model& m, const TensorBatch& batch, const DecodeOptions& opt = {});
 void write_tensor_results(const std::filesystem::path& path, const TensorResults& r);

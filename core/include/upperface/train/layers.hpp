@@ -10,12 +10,8 @@
 
 namespace upperface::train {
 
-// out[N,O] = in[N,D] · w[O,D]^T + b[O]   (b may be null)
-template <class T>
-void linear_forward(T* out, const T* in, const T* w, const T* b, int N, int D, int O);
-// din[N,D] += dout[N,O] · w;  dw[O,D] += dout^T · in;  db[O] += Σ_n dout[n]
-template <class T>
-void linear_backward(T* din, T* dw, T* db, const T* dout, const T* in, const T* w, int N, int D, int O);
+// The linear layer is nn::linear_forward / nn::linear_backward (upperface/nn/linear.hpp), shared with
+// the transformer and inference.
 
 // out[n] = in[n] > 0 ? in[n] : alpha * in[n]
 template <class T>

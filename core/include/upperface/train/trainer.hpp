@@ -27,7 +27,7 @@
 namespace upperface::train {
 
 struct TrainOptions {
-  std::string arch = "lstm";  // "lstm" (the transformer needs its backward pass, not yet written)
+  std::string arch = "lstm";                      // "lstm" or "transformer"
   std::filesystem::path corpus, out, state, log;  // state/log empty: OUT.state, OUT.log.json
   std::string split = "sd";                       // "sd" or "si"
   int batch = 128;
@@ -41,8 +41,10 @@ struct TrainOptions {
   long warmup = 4000;     // adam
   double clip = 0.0;      // global gradient-norm limit; 0: off
   double dropout = 0.1;
-  std::vector<std::string> ablate;  // "speech", "text" (lstm); "cmam", "aur" (transformer only)
+  std::vector<std::string> ablate;  // "speech", "text"; "cmam", "aur" (transformer only)
   std::vector<int> enc_units{200, 100}, dec_units{200, 100};  // lstm sizes
+  // Transformer sizes (MODEL.md's defaults).
+  int d_model = 64, n_heads = 4, d_ff = 400, enc_layers = 4, cmam_layers = 4, dec_layers = 4;
   long checkpoint_every = 20;  // steps between state saves (besides epoch ends); 0: epoch ends only
   long max_steps = 0;          // stop (resumably) once the run's step count reaches this; 0: no limit
   bool resume = false;         // continue from `state`
@@ -51,6 +53,7 @@ struct TrainOptions {
   std::filesystem::path log_path() const;
   // The options that decide the trajectory (a resumed run must agree on all of them).
   nlohmann::json trajectory_json() const;
+  nlohmann::json transformer_json() const;  // the transformer sizes
 };
 
 struct EpochLog {

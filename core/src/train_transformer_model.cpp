@@ -1,0 +1,382 @@
+// The transformer as a TrainableModel: batched teacher-forced forward with dropout, backward, chunking
+// (see upperface/train/transformer_model.hpp).
+#include <algorithm>
+#include <cmath>
+
+#include "upperface/error.hpp"
+#include "upperface/nn/activation.hpp"
+#include "upperface/nn/conv1d.hpp"
+#include "upperface/nn/embedding.hpp"
+#include "upperface/nn/linear.hpp"
+#include "upperface/nn/transformer.hpp"
+#include "upperface/train/layers.hpp"
+#include "upperface/train/transformer_model.hpp"
+
+namespace upperface::train {
+
+namespace {
+using Buf = std::vector<float>;
+constexpr int C = kNumChannels;
+
+void dropout_inplace(Buf& x, Buf& keep, const nn::Dropout& drop) {
+  if (!drop.on()) {
+    keep.clear();
+    return;
+  }
+  keep.resize(x.size());
+  dropout_forward(x.data(), keep.data(), x.data(), x.size(), drop.p, *drop.rng);
+}
+void dropout_back_inplace(Buf& dx, const Buf& keep) {
+  if (keep.empty()) return;
+  for (size_t i = 0; i < dx.size(); ++i) dx[i] *= keep[i];
+}
+void add_into(Buf& a, const Buf& b) {
+  for (size_t i = 0; i < a.size(); ++i) a[i] += b[i];
+}
+}  // namespace
+
+// Activations of one chunk, kept for the backward.
+struct TransformerModel::Work {
+  // F0 encoder over R0 = B*W*L rows.
+  std::array<Buf, 3> f0_in;    // layer inputs: masked F0 (R0,1), then masked ReLU outputs (R0,64)
+  std::array<Buf, 3> f0_cols;  // im2col per layer (R0, 3*ic)
+  std::array<Buf, 3> f0_h;     // ReLU outputs (R0,64)
+  Buf f0_mean;                 // (B*W, 64)
+  Buf z, z_keep;               // speech stream (B*W, d): after the encoder, the CMAM's memory
+  std::vector<nn::EncoderLayerCache> enc;
+  Buf text_in;    // (B*W, E): the text input (zeros with ablate text)
+  Buf t, t_keep;  // text stream (B*W, d); after the CMAM, M
+  std::vector<nn::DecoderLayerCache> cmam;
+  Buf mem;                       // M (B*W, d)
+  std::array<Buf, C> x, x_keep;  // channel decoders: their output H_c (B*T, d), input dropout mask
+  std::array<std::vector<nn::DecoderLayerCache>, C> dec;
+  Buf hcat;                              // (B*T, 9d)
+  std::array<Buf, 3> aur_cols, aur_h;    // (B*T, 3*ic), ReLU outputs (B*T, 64)
+  std::array<Buf, C> probs;              // softmax (B*T, V) per channel
+  std::vector<int32_t> tokens, targets;  // (C, B*T) channel-major
+  Buf weight;                            // (B*T) loss weight of a frame
+  Buf pos;                               // (B*T) frame positions
+};
+
+TransformerModel::TransformerModel(const ModelConfig& cfg, uint64_t seed)
+    : cfg_(cfg), work_(std::make_shared<Work>()) {
+  for (const auto& p : param_table(cfg_)) add_param(p.name, p.shape);
+  finish_params();
+  params_ = Model::random(cfg_, seed).params();
+}
+
+std::unique_ptr<TransformerModel> TransformerModel::load(const std::filesystem::path& path) {
+  const Model m = Model::load(path);
+  auto t = std::make_unique<TransformerModel>(m.config(), 0);
+  t->params_ = m.params();
+  return t;
+}
+
+std::unique_ptr<TrainableModel> TransformerModel::clone() const {
+  auto m = std::make_unique<TransformerModel>(*this);
+  m->work_ = std::make_shared<Work>();  // own activations
+  std::fill(m->grads_.begin(), m->grads_.end(), 0.f);
+  return m;
+}
+
+void TransformerModel::check_batch(const Batch& b) const {
+  b.validate();
+  if (b.L != cfg_.f0_frames_per_word)
+    throw Error("batch has " + std::to_string(b.L) + " F0 frames per word, the model expects " +
+                std::to_string(cfg_.f0_frames_per_word));
+  if (b.E != cfg_.text_dim)
+    throw Error("batch has text_dim " + std::to_string(b.E) + ", the model expects " +
+                std::to_string(cfg_.text_dim));
+  if (b.C != C) throw Error("batch has " + std::to_string(b.C) + " channels, expected 9");
+  for (int i = 0; i < b.B; ++i) {
+    if (b.words(i) < 1) throw Error("batch IPU " + std::to_string(i) + " has no words");
+    const int nt = b.frames(i);
+    for (int c = 0; c < C; ++c)
+      for (int t = 0; t < nt; ++t) {
+        const int32_t v = b.targets[(size_t(i) * C + c) * b.T + t];
+        if (v < 0 || v >= cfg_.bins)
+          throw Error("batch target token " + std::to_string(v) + " is outside 0.." +
+                      std::to_string(cfg_.bins - 1));
+      }
+  }
+}
+
+double TransformerModel::forward_backward(const Batch& batch, bool train, Rng& rng) {
+  return run(batch, train, train, &rng, nullptr);
+}
+
+std::vector<float> TransformerModel::logits(const Batch& batch) { return outputs(batch).logits; }
+
+TransformerModel::Outputs TransformerModel::outputs(const Batch& batch) {
+  Outputs o;
+  o.loss = run(batch, false, false, nullptr, &o);
+  return o;
+}
+
+double TransformerModel::run(const Batch& batch, bool train, bool backward, Rng* rng, Outputs* out) {
+  check_batch(batch);
+  if (batch.B == 0) return 0.0;
+  if (out) {
+    out->memory.assign(size_t(batch.B) * batch.W * cfg_.d_model, 0.f);
+    out->logits.assign(size_t(batch.B) * C * batch.T * cfg_.bins, 0.f);
+  }
+  const double terms = batch.loss_terms();
+  double loss = 0;
+  for (int b0 = 0; b0 < batch.B; b0 += kChunkIpus) {
+    const int b1 = std::min(batch.B, b0 + kChunkIpus);
+    const Batch chunk = batch.B <= kChunkIpus ? Batch() : batch.slice(b0, b1);
+    loss += run_chunk(batch.B <= kChunkIpus ? batch : chunk, terms, train, backward, rng, out, b0, batch.W,
+                      batch.T);
+  }
+  return loss;
+}
+
+double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool train, bool backward, Rng* rng,
+                                   Outputs* out, int out_b0, int out_W, int out_T) {
+  Work& k = *work_;
+  const ModelWeights w = bind_weights(cfg_, params_.data());
+  const ModelWeights g = bind_weights(cfg_, grads_.data());
+  const nn::LayerDims dims{cfg_.d_model, cfg_.n_heads, cfg_.d_ff};
+  const int B = bt.B, W = bt.W, L = bt.L, E = bt.E, T = bt.T, d = cfg_.d_model, V = cfg_.bins;
+  const int F = kF0Filters, A = kAurFilters;
+  const long BW = long(B) * W, BT = long(B) * T, R0 = BW * L;
+  const nn::Dropout drop{train ? rng : nullptr, train ? cfg_.dropout : 0.0};
+  const float* wmask = bt.word_mask.data();
+  const float* fmask = bt.f0_mask.data();
+
+  // ---- F0 encoder: three masked "same" convs per word, ReLU, masked mean, projection.
+  k.f0_in[0].resize(size_t(R0));
+  for (long r = 0; r < R0; ++r)
+    k.f0_in[0][size_t(r)] = cfg_.ablate_speech ? 0.f : bt.f0[size_t(r)] * fmask[r];
+  for (int l = 0; l < 3; ++l) {
+    const int ic = l == 0 ? 1 : F;
+    k.f0_cols[size_t(l)].resize(size_t(R0 * 3 * ic));
+    k.f0_h[size_t(l)].resize(size_t(R0 * F));
+    nn::conv1d_forward(k.f0_h[size_t(l)].data(), k.f0_in[size_t(l)].data(), w.f0_conv[size_t(l)].w,
+                       w.f0_conv[size_t(l)].b, L, ic, F, 3, 1, k.f0_cols[size_t(l)].data(), int(BW));
+    nn::relu_forward(k.f0_h[size_t(l)].data(), R0 * F);
+    if (l < 2) {  // the next conv's input is multiplied by the mask
+      auto& nx = k.f0_in[size_t(l + 1)];
+      nx = k.f0_h[size_t(l)];
+      for (long r = 0; r < R0; ++r)
+        for (int f = 0; f < F; ++f) nx[size_t(r * F + f)] *= fmask[r];
+    }
+  }
+  k.f0_mean.resize(size_t(BW * F));
+  nn::masked_mean_forward(k.f0_mean.data(), k.f0_h[2].data(), fmask, int(BW), L, F);
+
+  // ---- speech stream z and the encoder.
+  k.z.resize(size_t(BW * d));
+  nn::linear_forward(k.z.data(), k.f0_mean.data(), w.f0_proj.w, w.f0_proj.b, int(BW), F, d);
+  nn::add_positional_encoding(k.z.data(), bt.word_pos.data(), int(BW), d);
+  dropout_inplace(k.z, k.z_keep, drop);
+  k.enc.resize(w.encoder.size());
+  for (size_t i = 0; i < w.encoder.size(); ++i)
+    nn::encoder_layer_forward_train(k.z.data(), B, W, wmask, w.encoder[i], dims, k.enc[i], drop);
+
+  // ---- text stream t and the CMAM: M.
+  if (cfg_.ablate_text)
+    k.text_in.assign(size_t(BW * E), 0.f);
+  else
+    k.text_in = bt.text;
+  k.t.resize(size_t(BW * d));
+  nn::linear_forward(k.t.data(), k.text_in.data(), w.text_proj.w, w.text_proj.b, int(BW), E, d);
+  nn::add_positional_encoding(k.t.data(), bt.word_pos.data(), int(BW), d);
+  dropout_inplace(k.t, k.t_keep, drop);
+  k.cmam.resize(w.cmam.size());
+  if (cfg_.ablate_cmam) {
+    k.mem = k.t;
+    add_into(k.mem, k.z);
+  } else {
+    for (size_t i = 0; i < w.cmam.size(); ++i)
+      nn::decoder_layer_forward_train(k.t.data(), B, W, wmask, false, k.z.data(), W, wmask, w.cmam[i], dims,
+                                      k.cmam[i], drop);
+    k.mem = k.t;
+  }
+  if (out)
+    for (int b = 0; b < B; ++b)
+      for (int i = 0; i < W; ++i)
+        std::copy_n(k.mem.data() + (long(b) * W + i) * d, d,
+                    out->memory.data() + ((long(out_b0) + b) * out_W + i) * d);
+
+  // ---- channel decoders.
+  k.tokens.resize(size_t(C * BT));
+  k.targets.resize(size_t(C * BT));
+  k.pos.resize(size_t(BT));
+  k.weight.resize(size_t(BT));
+  for (int b = 0; b < B; ++b)
+    for (int t = 0; t < T; ++t) {
+      const long r = long(b) * T + t;
+      k.pos[size_t(r)] = float(t);
+      k.weight[size_t(r)] = loss_terms > 0 ? float(bt.frame_mask[size_t(r)] / loss_terms) : 0.f;
+      for (int c = 0; c < C; ++c) {
+        k.tokens[size_t(c * BT + r)] = bt.tokens_in[(size_t(b) * C + c) * T + t];
+        k.targets[size_t(c * BT + r)] =
+            bt.frame_mask[size_t(r)] > 0.5f ? bt.targets[(size_t(b) * C + c) * T + t] : 0;
+      }
+    }
+  const float emb_scale = std::sqrt(float(d));
+  for (int c = 0; c < C; ++c) {
+    auto& x = k.x[size_t(c)];
+    x.resize(size_t(BT * d));
+    nn::embedding_forward(x.data(), k.tokens.data() + c * BT, w.decoders[size_t(c)].embed, int(BT), V + 1, d,
+                          emb_scale);
+    nn::add_positional_encoding(x.data(), k.pos.data(), int(BT), d);
+    dropout_inplace(x, k.x_keep[size_t(c)], drop);
+    auto& caches = k.dec[size_t(c)];
+    caches.resize(size_t(cfg_.dec_layers));
+    for (int i = 0; i < cfg_.dec_layers; ++i)
+      nn::decoder_layer_forward_train(x.data(), B, T, nullptr, true, k.mem.data(), W, wmask,
+                                      w.decoders[size_t(c)].layers[size_t(i)], dims, caches[size_t(i)], drop);
+  }
+
+  // ---- AU/R decoder and the loss.
+  const float* head_in = nullptr;  // (BT, head_dim) for every channel unless ablate aur
+  int head_dim = A;
+  if (!cfg_.ablate_aur) {
+    k.hcat.resize(size_t(BT * C * d));
+    for (long r = 0; r < BT; ++r)
+      for (int c = 0; c < C; ++c)
+        std::copy_n(k.x[size_t(c)].data() + r * d, d, k.hcat.data() + (r * C + c) * d);
+    const float* in = k.hcat.data();
+    int ic = C * d;
+    for (int l = 0; l < 3; ++l) {
+      k.aur_cols[size_t(l)].resize(size_t(BT * 3 * ic));
+      k.aur_h[size_t(l)].resize(size_t(BT * A));
+      nn::conv1d_forward(k.aur_h[size_t(l)].data(), in, w.aur_conv[size_t(l)].w, w.aur_conv[size_t(l)].b, T,
+                         ic, A, 3, 2, k.aur_cols[size_t(l)].data(), B);
+      nn::relu_forward(k.aur_h[size_t(l)].data(), BT * A);
+      in = k.aur_h[size_t(l)].data();
+      ic = A;
+    }
+    head_in = in;
+  } else {
+    head_dim = d;
+  }
+  double loss = 0;
+  Buf logits(size_t(BT * V));
+  for (int c = 0; c < C; ++c) {
+    const float* hin = cfg_.ablate_aur ? k.x[size_t(c)].data() : head_in;
+    nn::linear_forward(logits.data(), hin, w.aur_heads[size_t(c)].w, w.aur_heads[size_t(c)].b, int(BT),
+                       head_dim, V);
+    if (out)
+      for (int b = 0; b < B; ++b)
+        std::copy_n(logits.data() + long(b) * T * V, long(T) * V,
+                    out->logits.data() + (((long(out_b0) + b) * C + c) * out_T) * V);
+    k.probs[size_t(c)].resize(logits.size());
+    loss += softmax_cross_entropy_forward(k.probs[size_t(c)].data(), logits.data(), k.targets.data() + c * BT,
+                                          k.weight.data(), int(BT), V);
+  }
+  if (!backward) return loss;
+
+  // ================= backward =================
+  std::array<Buf, C> dx;  // dL/dH_c (BT, d)
+  for (auto& v : dx) v.assign(size_t(BT * d), 0.f);
+  Buf dlogits(size_t(BT * V)), dhead(cfg_.ablate_aur ? 0 : size_t(BT * A), 0.f);
+  for (int c = 0; c < C; ++c) {
+    std::fill(dlogits.begin(), dlogits.end(), 0.f);
+    softmax_cross_entropy_backward(dlogits.data(), k.probs[size_t(c)].data(), k.targets.data() + c * BT,
+                                   k.weight.data(), int(BT), V, 1.f);
+    const float* hin = cfg_.ablate_aur ? k.x[size_t(c)].data() : head_in;
+    nn::linear_backward(cfg_.ablate_aur ? dx[size_t(c)].data() : dhead.data(), g.aur_heads[size_t(c)].w,
+                        g.aur_heads[size_t(c)].b, dlogits.data(), hin, w.aur_heads[size_t(c)].w, int(BT),
+                        head_dim, V);
+  }
+  if (!cfg_.ablate_aur) {
+    Buf dcur = std::move(dhead), dpre, dcols;
+    for (int l = 2; l >= 0; --l) {
+      const int ic = l == 0 ? C * d : A;
+      dpre.assign(size_t(BT * A), 0.f);
+      nn::relu_backward(dpre.data(), dcur.data(), k.aur_h[size_t(l)].data(), BT * A);
+      dcur.assign(size_t(BT * ic), 0.f);
+      dcols.resize(size_t(BT * 3 * ic));
+      nn::conv1d_backward(dcur.data(), g.aur_conv[size_t(l)].w, g.aur_conv[size_t(l)].b, dpre.data(),
+                          k.aur_cols[size_t(l)].data(), w.aur_conv[size_t(l)].w, T, ic, A, 3, 2, dcols.data(),
+                          B);
+    }
+    for (long r = 0; r < BT; ++r)
+      for (int c = 0; c < C; ++c) std::copy_n(dcur.data() + (r * C + c) * d, d, dx[size_t(c)].data() + r * d);
+  }
+  Buf dmem(size_t(BW * d), 0.f);
+  for (int c = 0; c < C; ++c) {
+    auto& dxc = dx[size_t(c)];
+    for (int i = cfg_.dec_layers - 1; i >= 0; --i)
+      nn::decoder_layer_backward(
+          dxc.data(), dmem.data(), k.mem.data(), W, g.decoders[size_t(c)].layers[size_t(i)],
+          w.decoders[size_t(c)].layers[size_t(i)], dims, k.dec[size_t(c)][size_t(i)], B, T);
+    dropout_back_inplace(dxc, k.x_keep[size_t(c)]);
+    nn::embedding_backward(g.decoders[size_t(c)].embed, dxc.data(), k.tokens.data() + c * BT, int(BT), d,
+                           emb_scale);
+  }
+  // M = CMAM(t, z) or t + z.
+  Buf dt = dmem, dz(size_t(BW * d), 0.f);
+  if (cfg_.ablate_cmam) {
+    dz = dmem;
+  } else {
+    for (size_t i = w.cmam.size(); i-- > 0;) {
+      // The CMAM's memory is the encoder output z (unchanged since), its queries t.
+      nn::decoder_layer_backward(dt.data(), dz.data(), k.z.data(), W, g.cmam[i], w.cmam[i], dims, k.cmam[i],
+                                 B, W);
+    }
+  }
+  dropout_back_inplace(dt, k.t_keep);
+  nn::linear_backward(nullptr, g.text_proj.w, g.text_proj.b, dt.data(), k.text_in.data(), w.text_proj.w,
+                      int(BW), E, d);
+  for (size_t i = w.encoder.size(); i-- > 0;)
+    nn::encoder_layer_backward(dz.data(), g.encoder[i], w.encoder[i], dims, k.enc[i], B, W);
+  dropout_back_inplace(dz, k.z_keep);
+  Buf dmean(size_t(BW * F), 0.f);
+  nn::linear_backward(dmean.data(), g.f0_proj.w, g.f0_proj.b, dz.data(), k.f0_mean.data(), w.f0_proj.w,
+                      int(BW), F, d);
+  Buf dh(size_t(R0 * F), 0.f), dpre, din, dcols;
+  nn::masked_mean_backward(dh.data(), dmean.data(), fmask, int(BW), L, F);
+  for (int l = 2; l >= 0; --l) {
+    const int ic = l == 0 ? 1 : F;
+    dpre.assign(size_t(R0 * F), 0.f);
+    nn::relu_backward(dpre.data(), dh.data(), k.f0_h[size_t(l)].data(), R0 * F);
+    if (l > 0) {
+      din.assign(size_t(R0 * ic), 0.f);
+      dcols.resize(size_t(R0 * 3 * ic));
+    }
+    nn::conv1d_backward(l > 0 ? din.data() : nullptr, g.f0_conv[size_t(l)].w, g.f0_conv[size_t(l)].b,
+                        dpre.data(), k.f0_cols[size_t(l)].data(), w.f0_conv[size_t(l)].w, L, ic, F, 3, 1,
+                        dcols.data(), int(BW));
+    if (l > 0) {  // the input was the previous ReLU output times the mask
+      dh.assign(size_t(R0 * F), 0.f);
+      for (long r = 0; r < R0; ++r)
+        for (int f = 0; f < F; ++f) dh[size_t(r * F + f)] = din[size_t(r * F + f)] * fmask[r];
+    }
+  }
+  return loss;
+}
+
+Batch batch_from_tensors(const TensorBatch& tb, const ModelConfig& cfg) {
+  if (tb.tokens_in.empty() || tb.targets.empty() || tb.frame_mask.empty())
+    throw Error("gradients need tokens_in, targets and frame_mask in the inputs");
+  Batch b;
+  b.resize(tb.B, tb.W, cfg.f0_frames_per_word, cfg.text_dim, tb.T);
+  const int L = b.L, E = b.E, W = b.W, T = b.T;
+  for (int i = 0; i < tb.B; ++i) {
+    const IpuInputs& in = tb.ipus[size_t(i)];
+    for (int w = 0; w < W; ++w) {
+      const size_t bw = size_t(i) * W + size_t(w);
+      b.word_pos[bw] = in.word_pos(w);
+      b.word_mask[bw] = in.word_mask(w);
+      for (int l = 0; l < L; ++l) {
+        b.f0[bw * L + size_t(l)] = in.f0(w, l);
+        b.f0_mask[bw * L + size_t(l)] = in.f0_mask(w, l);
+      }
+      for (int e = 0; e < E; ++e) b.text[bw * E + size_t(e)] = in.text(w, e);
+    }
+    for (int c = 0; c < C; ++c)
+      for (int t = 0; t < T; ++t) {
+        b.tokens_in[(size_t(i) * C + c) * T + t] = tb.tokens_in[size_t(i)](c, t);
+        b.targets[(size_t(i) * C + c) * T + t] = tb.targets[size_t(i)](c, t);
+      }
+    for (int t = 0; t < T; ++t) b.frame_mask[size_t(i) * T + t] = tb.frame_mask[size_t(i)](t);
+  }
+  b.validate();
+  return b;
+}
+
+}  // namespace upperface::train

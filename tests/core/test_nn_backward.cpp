@@ -1,0 +1,307 @@
+// Backward passes of the nn layers (linear, ReLU, LayerNorm, attention, conv1d, masked mean, embedding,
+// transformer encoder/decoder layers with dropout) against central finite differences of their forwards.
+#include <doctest/doctest.h>
+
+#include <cmath>
+#include <functional>
+#include <vector>
+
+#include "upperface/nn/activation.hpp"
+#include "upperface/nn/attention.hpp"
+#include "upperface/nn/conv1d.hpp"
+#include "upperface/nn/embedding.hpp"
+#include "upperface/nn/layernorm.hpp"
+#include "upperface/nn/linear.hpp"
+#include "upperface/nn/transformer.hpp"
+#include "upperface/train/batch.hpp"
+
+using namespace upperface;
+using Vec = std::vector<float>;
+
+namespace {
+Vec randv(size_t n, train::Rng& r, double a = 1.0) {
+  Vec v(n);
+  for (auto& x : v) x = float((2 * r.uniform() - 1) * a);
+  return v;
+}
+double dot(const Vec& a, const Vec& b) {
+  double s = 0;
+  for (size_t i = 0; i < a.size(); ++i) s += double(a[i]) * b[i];
+  return s;
+}
+// Central differences of f (a float forward, summed in double) with respect to every entry of x, against
+// the analytic gradient g. Float forwards need a larger step than double ones: eps 1e-2 keeps rounding
+// noise near 1e-5 while the curvature error stays near 1e-4.
+void check_grad(const char* what, Vec& x, const Vec& g, const std::function<double()>& f, double eps = 1e-2,
+                double tol = 2e-3) {
+  REQUIRE(g.size() == x.size());
+  double worst = 0;
+  for (size_t i = 0; i < x.size(); ++i) {
+    const float keep = x[i];
+    x[i] = float(keep + eps);
+    const double fp = f();
+    x[i] = float(keep - eps);
+    const double fm = f();
+    x[i] = keep;
+    const double num = (fp - fm) / (2 * eps);
+    worst = std::max(worst, std::abs(num - g[i]) / std::max(1.0, std::abs(num)));
+  }
+  INFO(what << ": worst relative error " << worst);
+  CHECK(worst < tol);
+}
+}  // namespace
+
+TEST_CASE("nn linear: forward by hand and gradients by finite differences") {
+  float in1[2] = {1, 2}, w1[2] = {3, 4}, b1[1] = {0.5f}, out1[1];
+  nn::linear_forward(out1, in1, w1, b1, 1, 2, 1);
+  CHECK(out1[0] == doctest::Approx(11.5));
+  train::Rng r(1);
+  for (const int N : {3, 40}) {  // few rows take the dot-product kernel, many the GEMM
+    const int C = 5, O = 7;
+    auto in = randv(size_t(N) * C, r), w = randv(size_t(O) * C, r), b = randv(O, r),
+         R = randv(size_t(N) * O, r);
+    Vec out(size_t(N) * O);
+    auto f = [&] {
+      nn::linear_forward(out.data(), in.data(), w.data(), b.data(), N, C, O);
+      return dot(out, R);
+    };
+    Vec din(in.size(), 0.f), dw(w.size(), 0.f), db(b.size(), 0.f);
+    nn::linear_backward(din.data(), dw.data(), db.data(), R.data(), in.data(), w.data(), N, C, O);
+    check_grad("linear din", in, din, f);
+    check_grad("linear dw", w, dw, f);
+    check_grad("linear db", b, db, f);
+  }
+}
+
+TEST_CASE("nn relu and layernorm: gradients by finite differences") {
+  train::Rng r(2);
+  const int N = 4, C = 6;
+  auto x = randv(size_t(N) * C, r), R = randv(x.size(), r);
+  for (auto& v : x) v += v > 0 ? 0.1f : -0.1f;  // away from the kink, where differences are meaningless
+  Vec y(x.size());
+  auto frelu = [&] {
+    y = x;
+    nn::relu_forward(y.data(), long(y.size()));
+    return dot(y, R);
+  };
+  frelu();
+  Vec dx(x.size(), 0.f);
+  nn::relu_backward(dx.data(), R.data(), y.data(), long(y.size()));
+  check_grad("relu dx", x, dx, frelu);
+
+  auto g = randv(C, r), b = randv(C, r);
+  Vec mean(N), rstd(N);
+  auto fln = [&] {
+    nn::layernorm_forward(y.data(), x.data(), g.data(), b.data(), N, C, mean.data(), rstd.data());
+    return dot(y, R);
+  };
+  fln();
+  Vec dxl(x.size(), 0.f), dg(C, 0.f), dbb(C, 0.f);
+  nn::layernorm_backward(dxl.data(), dg.data(), dbb.data(), R.data(), x.data(), g.data(), mean.data(),
+                         rstd.data(), N, C);
+  check_grad("layernorm dx", x, dxl, fln);
+  check_grad("layernorm dg", g, dg, fln);
+  check_grad("layernorm db", b, dbb, fln);
+}
+
+TEST_CASE("nn attention: gradients by finite differences (key mask - causal - cross)") {
+  train::Rng r(3);
+  const int d = 8, H = 2;
+  struct Case {
+    int N, M;
+    bool causal, masked;
+  };
+  for (const Case cs : {Case{5, 5, false, true}, Case{6, 6, true, false}, Case{4, 7, false, true}}) {
+    CAPTURE(cs.N);
+    CAPTURE(cs.causal);
+    const int N = cs.N, M = cs.M;
+    auto q = randv(size_t(N) * d, r), k = randv(size_t(M) * d, r), v = randv(size_t(M) * d, r);
+    auto R = randv(size_t(N) * d, r);
+    Vec mask(size_t(M), 1.f);
+    if (cs.masked) mask[size_t(M - 1)] = mask[size_t(M - 2)] = 0.f;
+    Vec out(size_t(N) * d), probs(size_t(H) * N * M);
+    auto f = [&] {
+      nn::attention_forward(out.data(), q.data(), d, k.data(), d, v.data(), d, N, M, d, H,
+                            cs.masked ? mask.data() : nullptr, cs.causal, probs.data());
+      return dot(out, R);
+    };
+    f();
+    Vec dq(q.size(), 0.f), dk(k.size(), 0.f), dv(v.size(), 0.f);
+    nn::attention_backward(dq.data(), dk.data(), dv.data(), R.data(), q.data(), d, k.data(), d, v.data(), d,
+                           probs.data(), N, M, d, H);
+    check_grad("attention dq", q, dq, f);
+    check_grad("attention dk", k, dk, f);
+    check_grad("attention dv", v, dv, f);
+    if (cs.masked)  // a masked key neither gets nor gives anything
+      for (int i = 0; i < d; ++i) CHECK(dk[size_t(M - 1) * d + size_t(i)] == 0.f);
+  }
+}
+
+TEST_CASE("nn conv1d (same and causal) and the masked mean: gradients by finite differences") {
+  train::Rng r(4);
+  const int T = 6, IC = 3, OC = 4, K = 3;
+  for (const int pad : {1, 2}) {
+    CAPTURE(pad);
+    auto x = randv(size_t(T) * IC, r), w = randv(size_t(OC) * IC * K, r), b = randv(OC, r);
+    auto R = randv(size_t(T) * OC, r);
+    Vec out(size_t(T) * OC), cols(size_t(T) * IC * K), dcols(cols.size());
+    auto f = [&] {
+      nn::conv1d_forward(out.data(), x.data(), w.data(), b.data(), T, IC, OC, K, pad, cols.data());
+      return dot(out, R);
+    };
+    f();
+    Vec dx(x.size(), 0.f), dw(w.size(), 0.f), db(b.size(), 0.f);
+    nn::conv1d_backward(dx.data(), dw.data(), db.data(), R.data(), cols.data(), w.data(), T, IC, OC, K, pad,
+                        dcols.data());
+    check_grad("conv1d dx", x, dx, f);
+    check_grad("conv1d dw", w, dw, f);
+    check_grad("conv1d db", b, db, f);
+    if (pad == 2)  // causal: the last frame's output does not depend on any later frame
+      for (int ic = 0; ic < IC; ++ic) CHECK(std::isfinite(dx[size_t(ic)]));
+  }
+  const int W = 3, L = 4, C = 2;
+  auto x = randv(size_t(W) * L * C, r), R = randv(size_t(W) * C, r);
+  Vec mask = {1, 1, 0, 0, 1, 1, 1, 1, 0, 0, 0, 0};  // the last word is padding
+  Vec out(size_t(W) * C);
+  auto f = [&] {
+    nn::masked_mean_forward(out.data(), x.data(), mask.data(), W, L, C);
+    return dot(out, R);
+  };
+  f();
+  CHECK(out[0] == doctest::Approx((x[0] + x[2]) / 2));
+  CHECK(out[4] == 0.f);
+  Vec dx(x.size(), 0.f);
+  nn::masked_mean_backward(dx.data(), R.data(), mask.data(), W, L, C);
+  check_grad("masked mean dx", x, dx, f);
+}
+
+TEST_CASE("nn embedding: scaled lookup gradient by finite differences") {
+  train::Rng r(5);
+  const int V = 5, d = 4, N = 6;
+  auto table = randv(size_t(V) * d, r), R = randv(size_t(N) * d, r);
+  const int32_t tok[N] = {0, 3, 3, 4, 1, 3};
+  Vec out(size_t(N) * d);
+  auto f = [&] {
+    nn::embedding_forward(out.data(), tok, table.data(), N, V, d, 2.5f);
+    return dot(out, R);
+  };
+  f();
+  Vec dt(table.size(), 0.f);
+  nn::embedding_backward(dt.data(), R.data(), tok, N, d, 2.5f);
+  check_grad("embedding dtable", table, dt, f);
+  for (int i = 0; i < d; ++i) CHECK(dt[size_t(2 * d + i)] == 0.f);  // token 2 is never used
+}
+
+namespace {
+// A decoder layer's weights inside one flat buffer (and the same layout for its gradient).
+struct FlatLayer {
+  Vec p;
+  nn::DecoderLayerW bind(float* base, int d, int F) const {
+    float* at = base;
+    auto take = [&](long n) {
+      float* r = at;
+      at += n;
+      return r;
+    };
+    auto attn = [&] {
+      nn::AttentionW a;
+      a.in_w = take(3L * d * d), a.in_b = take(3L * d), a.out_w = take(long(d) * d), a.out_b = take(d);
+      return a;
+    };
+    nn::DecoderLayerW w;
+    w.self_attn = attn();
+    w.cross_attn = attn();
+    w.linear1 = {take(long(F) * d), take(F)};
+    w.linear2 = {take(long(d) * F), take(d)};
+    w.norm1 = {take(d), take(d)};
+    w.norm2 = {take(d), take(d)};
+    w.norm3 = {take(d), take(d)};
+    return w;
+  }
+  static long size(int d, int F) { return 2 * (4L * d * d + 4L * d) + 2L * d * F + F + d + 6L * d; }
+};
+}  // namespace
+
+TEST_CASE(
+    "nn transformer layers: batched training forward equals eval per sequence - gradients by "
+    "finite differences with dropout") {
+  train::Rng r(6);
+  const nn::LayerDims dims{8, 2, 12};
+  const int d = dims.d, F = dims.d_ff, B = 2, N = 5, M = 4;
+  FlatLayer L;
+  L.p = randv(size_t(FlatLayer::size(d, F)), r, 0.5);
+  nn::DecoderLayerW w = L.bind(L.p.data(), d, F);
+  for (int i = 0; i < d; ++i) w.norm1.g[i] += 1.f, w.norm2.g[i] += 1.f, w.norm3.g[i] += 1.f;
+  nn::EncoderLayerW ew{w.self_attn, w.linear1, w.linear2, w.norm1, w.norm2};
+  auto x0 = randv(size_t(B) * N * d, r), mem = randv(size_t(B) * M * d, r), R = randv(x0.size(), r);
+  Vec self_mask = {1, 1, 1, 1, 1, 1, 1, 1, 0, 0}, mem_mask = {1, 1, 1, 0, 1, 1, 1, 1};
+
+  SUBCASE("eval mode matches the inference forwards") {
+    Vec x = x0, xe = x0;
+    nn::DecoderLayerCache dc;
+    nn::decoder_layer_forward_train(x.data(), B, N, nullptr, true, mem.data(), M, mem_mask.data(), w, dims,
+                                    dc, {});
+    for (int b = 0; b < B; ++b)
+      nn::decoder_layer_forward(xe.data() + b * N * d, N, nullptr, true, mem.data() + b * M * d, M,
+                                mem_mask.data() + b * M, w, dims);
+    for (size_t i = 0; i < x.size(); ++i) CHECK(x[i] == doctest::Approx(xe[i]).epsilon(1e-5));
+    x = x0, xe = x0;
+    nn::EncoderLayerCache ec;
+    nn::encoder_layer_forward_train(x.data(), B, N, self_mask.data(), ew, dims, ec, {});
+    for (int b = 0; b < B; ++b)
+      nn::encoder_layer_forward(xe.data() + b * N * d, N, self_mask.data() + b * N, ew, dims);
+    for (size_t i = 0; i < x.size(); ++i) CHECK(x[i] == doctest::Approx(xe[i]).epsilon(1e-5));
+  }
+
+  for (const double p : {0.0, 0.3}) {
+    CAPTURE(p);
+    // The same seed before every forward gives the same dropout masks, so differences stay meaningful.
+    train::Rng drng(7);
+    const nn::Dropout drop{&drng, p};
+    Vec x;
+    nn::DecoderLayerCache dc;
+    auto fdec = [&] {
+      drng.reseed(7);
+      x = x0;
+      nn::decoder_layer_forward_train(x.data(), B, N, nullptr, true, mem.data(), M, mem_mask.data(), w, dims,
+                                      dc, drop);
+      return dot(x, R);
+    };
+    Vec xin = x0;
+    auto fdec_x = [&] {
+      std::swap(xin, x0);
+      const double v = fdec();
+      std::swap(xin, x0);
+      return v;
+    };
+    fdec();
+    Vec grad(L.p.size(), 0.f), dmem(mem.size(), 0.f), dx = R;
+    const nn::DecoderLayerW g = L.bind(grad.data(), d, F);
+    nn::decoder_layer_backward(dx.data(), dmem.data(), mem.data(), M, g, w, dims, dc, B, N);
+    check_grad("decoder layer dx", xin, dx, fdec_x, 2e-3, 5e-3);
+    check_grad("decoder layer dmem", mem, dmem, fdec, 2e-3, 5e-3);
+    check_grad("decoder layer dweights", L.p, grad, fdec, 2e-3, 5e-3);
+
+    nn::EncoderLayerCache ec;
+    auto fenc = [&] {
+      drng.reseed(7);
+      x = x0;
+      nn::encoder_layer_forward_train(x.data(), B, N, self_mask.data(), ew, dims, ec, drop);
+      return dot(x, R);
+    };
+    fenc();
+    std::fill(grad.begin(), grad.end(), 0.f);
+    const nn::DecoderLayerW ge = L.bind(grad.data(), d, F);
+    dx = R;
+    nn::encoder_layer_backward(dx.data(), {ge.self_attn, ge.linear1, ge.linear2, ge.norm1, ge.norm2}, ew,
+                               dims, ec, B, N);
+    check_grad("encoder layer dweights", L.p, grad, fenc, 2e-3, 5e-3);
+    auto fenc_x = [&] {
+      std::swap(xin, x0);
+      const double v = fenc();
+      std::swap(xin, x0);
+      return v;
+    };
+    check_grad("encoder layer dx", xin, dx, fenc_x, 2e-3, 5e-3);
+  }
+}

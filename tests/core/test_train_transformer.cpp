@@ -1,0 +1,277 @@
+// The trainable transformer: gradient parity with the independent PyTorch implementation
+// (../shared/fixtures/parity/small: every grad.* tensor, memory, logits, loss), chunking, ablations.
+#include <doctest/doctest.h>
+
+#include <cmath>
+
+#include "shared_data.hpp"
+#include "upperface/model.hpp"
+#include "upperface/tensor_io.hpp"
+#include "upperface/train/transformer_model.hpp"
+
+using namespace upperface;
+
+namespace {
+struct GradParity {
+  ModelConfig cfg;
+  train::Batch batch;
+  SafeTensors expected;
+  std::unique_ptr<train::TransformerModel> model;
+};
+GradParity load_grad_parity(const std::filesystem::path& dir) {
+  auto m = train::TransformerModel::load(dir / "model.safetensors");
+  ModelConfig cfg = m->cfg();
+  auto tb = read_tensor_batch(SafeTensors::read(dir / "inputs.safetensors"), cfg);
+  auto batch = train::batch_from_tensors(tb, cfg);
+  // The fixture's gradients are of the eval-mode loss: no dropout.
+  cfg.dropout = 0.0;
+  auto nm = std::make_unique<train::TransformerModel>(cfg, 0);
+  nm->params() = m->params();
+  return {cfg, std::move(batch), SafeTensors::read(dir / "expected.safetensors"), std::move(nm)};
+}
+GradParity load_grad_parity() { return load_grad_parity(test::shared("fixtures/parity/small")); }
+
+// Memory, logits and loss at the fixture README's tolerances, then every grad.* tensor within
+// 1e-4 * max(1, max |expected|).
+void check_grad_parity(GradParity& p) {
+  auto& m = *p.model;
+  const auto& bt = p.batch;
+  const int B = bt.B, W = bt.W, T = bt.T, d = p.cfg.d_model, V = p.cfg.bins, C = kNumChannels;
+
+  const auto o = m.outputs(bt);
+  const auto mem = p.expected.floats("memory");
+  REQUIRE(mem.size() == o.memory.size());
+  double max_mem = 0;
+  for (int b = 0; b < B; ++b)
+    for (int w = 0; w < W; ++w)
+      if (bt.word_mask[size_t(b * W + w)] > 0.5f)
+        for (int i = 0; i < d; ++i) {
+          const size_t k = size_t((long(b) * W + w) * d + i);
+          max_mem = std::max(max_mem, double(std::abs(mem[k] - o.memory[k])));
+        }
+  MESSAGE("memory max |diff| = " << max_mem);
+  CHECK(max_mem <= 1e-4);
+  const auto lg = p.expected.floats("logits");
+  REQUIRE(lg.size() == o.logits.size());
+  double max_lg = 0;
+  for (int b = 0; b < B; ++b)
+    for (int c = 0; c < C; ++c)
+      for (int t = 0; t < T; ++t)
+        if (bt.frame_mask[size_t(b * T + t)] > 0.5f)
+          for (int v = 0; v < V; ++v) {
+            const size_t k = size_t(((long(b) * C + c) * T + t) * V + v);
+            max_lg = std::max(max_lg, double(std::abs(lg[k] - o.logits[k])));
+          }
+  MESSAGE("logits max |diff| = " << max_lg);
+  CHECK(max_lg <= 1e-4);
+  const double loss_ref = p.expected.floats("loss")[0];
+  CHECK(std::abs(o.loss - loss_ref) <= 1e-4 * std::abs(loss_ref));
+
+  m.zero_grads();
+  train::Rng rng(1);
+  const double loss = m.forward_backward(bt, true, rng);
+  CHECK(std::abs(loss - loss_ref) <= 1e-4 * std::abs(loss_ref));
+  int compared = 0;
+  double worst = 0;
+  std::string worst_name;
+  for (const auto& v : m.views()) {
+    const auto* t = p.expected.find("grad." + v.name);
+    REQUIRE_MESSAGE(t != nullptr, "expected.safetensors has no grad." << v.name);
+    const auto e = p.expected.floats("grad." + v.name);
+    REQUIRE(e.size() == v.numel());
+    double emax = 0, dmax = 0;
+    for (size_t i = 0; i < e.size(); ++i) {
+      emax = std::max(emax, double(std::abs(e[i])));
+      dmax = std::max(dmax, double(std::abs(e[i] - m.grads()[v.offset + i])));
+    }
+    const double rel = dmax / std::max(1.0, emax);
+    if (rel > worst) worst = rel, worst_name = v.name;
+    CAPTURE(v.name);
+    CHECK(dmax <= 1e-4 * std::max(1.0, emax));
+    ++compared;
+  }
+  MESSAGE(compared << " gradients compared; worst " << worst_name << " at " << worst
+                   << " of max(1, max|expected|)");
+  CHECK(compared == int(param_table(p.cfg).size()));
+  int grads_in_file = 0;  // and the fixture has no gradient this model lacks
+  for (const auto& t : p.expected.tensors()) grads_in_file += t.name.rfind("grad.", 0) == 0;
+  CHECK(grads_in_file == compared);
+}
+}  // namespace
+
+TEST_CASE("gradient parity: every grad tensor - memory - logits - loss match PyTorch") {
+  REQUIRE_SHARED("fixtures/parity/small/expected.safetensors");
+  auto p = load_grad_parity();
+  check_grad_parity(p);
+}
+
+TEST_CASE("gradient parity of the ablations: cmam and aur fixtures made by tools/torch_reference.py") {
+  for (const char* a : {"cmam", "aur"}) {
+    CAPTURE(a);
+    const auto dir =
+        std::filesystem::path(UPPERFACE_SOURCE_DIR) / "tests/fixtures" / (std::string("parity_ablate_") + a);
+    REQUIRE(std::filesystem::exists(dir / "expected.safetensors"));
+    auto p = load_grad_parity(dir);
+    CHECK(p.cfg.ablations() == std::vector<std::string>{a});
+    check_grad_parity(p);
+    // Free-running decoding of the inference core honours the ablation too.
+    const Model model = Model::load(dir / "model.safetensors");
+    const auto tb = read_tensor_batch(SafeTensors::read(dir / "inputs.safetensors"), model.config());
+    const auto r = run_tensor_batch(model, tb);
+    const auto gr = p.expected.ints("greedy");
+    REQUIRE(gr.size() == r.greedy.size());
+    long mismatches = 0;
+    for (int b = 0; b < tb.B; ++b)
+      for (int c = 0; c < kNumChannels; ++c)
+        for (int t = 0; t < tb.T; ++t)
+          if (tb.frame_mask[size_t(b)](t) > 0.5f) {
+            const size_t k = size_t((long(b) * kNumChannels + c) * tb.T + t);
+            mismatches += gr[k] != r.greedy[k];
+          }
+    CHECK(mismatches == 0);
+  }
+}
+
+TEST_CASE("transformer training: chunked batches give the same loss and gradients as one chunk") {
+  REQUIRE_SHARED("fixtures/parity/small/expected.safetensors");
+  auto p = load_grad_parity();
+  // Six IPUs: the fixture's three twice, so the batch runs as two chunks of at most four.
+  train::Batch big;
+  const auto& s = p.batch;
+  big.resize(2 * s.B, s.W, s.L, s.E, s.T);
+  auto dup = [&](auto& dst, const auto& src) {
+    std::copy(src.begin(), src.end(), dst.begin());
+    std::copy(src.begin(), src.end(), dst.begin() + long(src.size()));
+  };
+  dup(big.f0, s.f0), dup(big.f0_mask, s.f0_mask), dup(big.text, s.text), dup(big.word_pos, s.word_pos);
+  dup(big.word_mask, s.word_mask), dup(big.tokens_in, s.tokens_in), dup(big.targets, s.targets);
+  dup(big.frame_mask, s.frame_mask);
+  auto& m = *p.model;
+  train::Rng rng(1);
+  m.zero_grads();
+  const double l1 = m.forward_backward(s, true, rng);
+  const auto g1 = m.grads();
+  m.zero_grads();
+  const double l2 = m.forward_backward(big, true, rng);
+  CHECK(l2 == doctest::Approx(l1).epsilon(1e-5));  // the same IPUs twice: the same mean
+  double worst = 0, gmax = 0;
+  for (size_t i = 0; i < g1.size(); ++i) {
+    worst = std::max(worst, double(std::abs(g1[i] - m.grads()[i])));
+    gmax = std::max(gmax, double(std::abs(g1[i])));
+  }
+  CHECK(worst <= 1e-5 * std::max(1.0, gmax));
+}
+
+namespace {
+ModelConfig tiny_config() {
+  ModelConfig c;
+  c.d_model = 16;
+  c.n_heads = 2;
+  c.d_ff = 24;
+  c.enc_layers = c.cmam_layers = c.dec_layers = 1;
+  c.bins = 8;
+  c.f0_frames_per_word = 6;
+  c.text_dim = 5;
+  return c;
+}
+// Two IPUs of different lengths with random inputs and targets.
+train::Batch tiny_batch(const ModelConfig& c, uint64_t seed) {
+  train::Rng r(seed);
+  train::Batch b;
+  b.resize(2, 3, c.f0_frames_per_word, c.text_dim, 7);
+  const int words[2] = {3, 2}, frames[2] = {7, 5};
+  for (int i = 0; i < 2; ++i) {
+    for (int w = 0; w < words[i]; ++w) {
+      const size_t bw = size_t(i * 3 + w);
+      b.word_mask[bw] = 1.f;
+      b.word_pos[bw] = 2.f * float(w);
+      for (int l = 0; l < c.f0_frames_per_word - w; ++l) {
+        b.f0[bw * size_t(c.f0_frames_per_word) + size_t(l)] = float(r.uniform());
+        b.f0_mask[bw * size_t(c.f0_frames_per_word) + size_t(l)] = 1.f;
+      }
+      for (int e = 0; e < c.text_dim; ++e) b.text[bw * size_t(c.text_dim) + size_t(e)] = r.normal();
+    }
+    for (int t = 0; t < frames[i]; ++t) {
+      b.frame_mask[size_t(i * 7 + t)] = 1.f;
+      for (int ch = 0; ch < kNumChannels; ++ch) {
+        const size_t k = (size_t(i) * kNumChannels + size_t(ch)) * 7 + size_t(t);
+        b.targets[k] = int32_t(r.below(uint64_t(c.bins)));
+        b.tokens_in[k] = t == 0 ? c.bos() : b.targets[k - 1];
+      }
+    }
+  }
+  return b;
+}
+IpuInputs ipu_of(const train::Batch& b, int i, const ModelConfig& c) {
+  IpuInputs in;
+  const int W = b.W, L = b.L, E = b.E;
+  in.f0.resize(W, L);
+  in.f0_mask.resize(W, L);
+  in.text.resize(W, E);
+  in.word_pos.resize(W);
+  in.word_mask.resize(W);
+  for (int w = 0; w < W; ++w) {
+    const size_t bw = size_t(i * W + w);
+    for (int l = 0; l < L; ++l)
+      in.f0(w, l) = b.f0[bw * size_t(L) + size_t(l)],
+               in.f0_mask(w, l) = b.f0_mask[bw * size_t(L) + size_t(l)];
+    for (int e = 0; e < E; ++e) in.text(w, e) = b.text[bw * size_t(E) + size_t(e)];
+    in.word_pos(w) = b.word_pos[bw];
+    in.word_mask(w) = b.word_mask[bw];
+  }
+  in.frames = b.frames(i);
+  (void)c;
+  return in;
+}
+}  // namespace
+
+TEST_CASE("ablations: tensor table - checkpoint round trip - training logits equal the inference core's") {
+  for (const char* a : {"none", "speech", "text", "cmam", "aur"}) {
+    CAPTURE(a);
+    ModelConfig c = tiny_config();
+    const std::string s = a;
+    c.ablate_speech = s == "speech", c.ablate_text = s == "text", c.ablate_cmam = s == "cmam",
+    c.ablate_aur = s == "aur";
+    const auto table = param_table(c);
+    auto has = [&](const std::string& n) {
+      return std::any_of(table.begin(), table.end(), [&](const ParamSpec& p) { return p.name == n; });
+    };
+    CHECK(has("cmam.layers.0.norm1.weight") == (s != "cmam"));
+    CHECK(has("aur.conv.0.weight") == (s != "aur"));
+    for (const auto& p : table)
+      if (p.name == "aur.heads.3.weight") CHECK(p.shape == Shape{8, s == "aur" ? 16 : kAurFilters});
+    train::TransformerModel tm(c, 5);
+    const auto path = test::scratch("ablate_" + s) / "m.safetensors";
+    tm.save(path);
+    const Model m = Model::load(path);
+    CHECK(m.config().ablations() == c.ablations());
+    // The trainer's batched forward and the inference core's per-IPU forward agree.
+    const auto bt = tiny_batch(c, 9);
+    const auto o = tm.outputs(bt);
+    for (int i = 0; i < bt.B; ++i) {
+      const IpuInputs in = ipu_of(bt, i, c);
+      const nn::RowMat M = forward_memory(m, in);
+      Tokens tok(kNumChannels, bt.T);
+      for (int ch = 0; ch < kNumChannels; ++ch)
+        for (int t = 0; t < bt.T; ++t)
+          tok(ch, t) = bt.tokens_in[(size_t(i) * kNumChannels + size_t(ch)) * size_t(bt.T) + size_t(t)];
+      const nn::RowMat lg = forward_logits(m, in, M, tok);
+      double worst = 0;
+      for (int ch = 0; ch < kNumChannels; ++ch)
+        for (int t = 0; t < in.frames; ++t)
+          for (int v = 0; v < c.bins; ++v)
+            worst = std::max(
+                worst, double(std::abs(
+                           lg(long(ch) * bt.T + t, v) -
+                           o.logits[((size_t(i) * kNumChannels + size_t(ch)) * size_t(bt.T) + size_t(t)) * 8 +
+                                    size_t(v)])));
+      CHECK(worst < 1e-4);
+      // KV-cached decoding (the aur ablation has its own step path) equals re-running the prefix.
+      CHECK(decode(m, in, {}) == decode_naive(m, in, {}));
+    }
+  }
+  // A checkpoint that names an unknown ablation is refused.
+  auto j = tiny_config().to_json();
+  j["ablate"] = {"nose"};
+  CHECK_THROWS_WITH(ModelConfig::from_json(j), doctest::Contains("not one of speech, text, cmam, aur"));
+}
