@@ -1,5 +1,7 @@
 // Linear layer forward over plain buffers: the dispatched dot-product kernel for the few rows of a
 // decoding step, Eigen's packed GEMM for long sequences; the backward as two GEMMs.
+#include <vector>
+
 #include "upperface/nn/kernels.hpp"
 #include "upperface/nn/linear.hpp"
 #include "upperface/nn/tensor.hpp"
@@ -19,6 +21,30 @@ void linear_forward(float* out, const float* inp, const float* w, const float* b
 void linear_backward(float* dinp, float* dw, float* db, const float* dout, const float* inp, const float* w,
                      int N, int C, int OC) {
   const CMatMap dY(dout, N, OC);
+  if (N > kLinearKernelMaxRows && kernels_use_avx2()) {
+    // Both products as matmul_bt on transposed copies: its AVX paths are chosen at run time, while
+    // Eigen's GEMM is compiled for the build's plain x86-64 (SSE2). Transposes cost O(N*(C+OC)),
+    // the products O(N*C*OC).
+    // Scratch that only grows: fresh large buffers per call would cost page faults and zeroing.
+    thread_local std::vector<float> a, bm, prod;
+    auto grow = [](std::vector<float>& v, long n) {
+      if (long(v.size()) < n) v.resize(size_t(n));
+      return v.data();
+    };
+    if (dinp) {  // dinp += dY (N,OC) * W (OC,C) = dY * (W^T)^T
+      MatMap(grow(bm, long(C) * OC), C, OC) = CMatMap(w, OC, C).transpose();
+      matmul_bt(grow(prod, long(N) * C), dout, bm.data(), nullptr, N, OC, C);
+      MatMap(dinp, N, C) += CMatMap(prod.data(), N, C);
+    }
+    if (dw) {  // dw += dY^T (OC,N) * X (N,C) = dY^T * (X^T)^T
+      MatMap(grow(a, long(OC) * N), OC, N) = dY.transpose();
+      MatMap(grow(bm, long(C) * N), C, N) = CMatMap(inp, N, C).transpose();
+      matmul_bt(grow(prod, long(OC) * C), a.data(), bm.data(), nullptr, OC, N, C);
+      MatMap(dw, OC, C) += CMatMap(prod.data(), OC, C);
+    }
+    if (db) Eigen::Map<Eigen::RowVectorXf>(db, OC) += dY.colwise().sum();
+    return;
+  }
   if (dinp) MatMap(dinp, N, C).noalias() += dY * CMatMap(w, OC, C);
   if (dw) MatMap(dw, OC, C).noalias() += dY.transpose() * CMatMap(inp, N, C);
   if (db) Eigen::Map<Eigen::RowVectorXf>(db, OC) += dY.colwise().sum();

@@ -75,6 +75,23 @@ void decoder_layer_forward(float* x, int N, const float* self_mask, bool causal,
 // [SECTION] training forwards and backwards
 
 namespace {
+// Per-thread scratch that only grows (fresh large buffers per block would cost page faults and zeroing).
+struct Scratch {
+  Buf o, dout, da, dq, dkv;
+};
+Scratch& scratch() {
+  thread_local Scratch s;
+  return s;
+}
+float* grow(Buf& v, long n) {
+  if (long(v.size()) < n) v.resize(size_t(n));
+  return v.data();
+}
+float* zeros(Buf& v, long n) {
+  float* p = grow(v, n);
+  std::fill(p, p + n, 0.f);
+  return p;
+}
 void dropout_inplace(float* x, std::vector<float>& keep, long n, const Dropout& drop) {
   if (!drop.on()) {
     keep.clear();
@@ -120,25 +137,27 @@ void self_block_train(float* x, int B, int N, const float* mask, bool causal, co
     attention_forward(c.a.data() + long(b) * N * d, qkv, 3 * d, qkv + d, 3 * d, qkv + 2 * d, 3 * d, N, N, d,
                       H, mask ? mask + long(b) * N : nullptr, causal, c.probs.data() + long(b) * H * N * N);
   }
-  Buf o(size_t(R * d));
-  linear_forward(o.data(), c.a.data(), w.out_w, w.out_b, int(R), d, d);
-  residual_norm_forward(x, o.data(), c, norm, R, d, drop);
+  float* o = grow(scratch().o, R * d);
+  linear_forward(o, c.a.data(), w.out_w, w.out_b, int(R), d, d);
+  residual_norm_forward(x, o, c, norm, R, d, drop);
 }
 
 void self_block_backward(float* dx, const AttentionW& g, const AttentionW& w, const LayerNormW& gn,
                          const LayerNormW& wn, const LayerDims& dims, const BlockCache& c, int B, int N) {
   const int d = dims.d, H = dims.heads;
   const long R = long(B) * N;
-  Buf dout, da(size_t(R * d), 0.f), dqkv(size_t(R * 3 * d), 0.f);
-  residual_norm_backward(dx, dout, c, gn, wn, R, d);
-  linear_backward(da.data(), g.out_w, g.out_b, dout.data(), c.a.data(), w.out_w, int(R), d, d);
+  Scratch& s = scratch();
+  residual_norm_backward(dx, s.dout, c, gn, wn, R, d);
+  float* da = zeros(s.da, R * d);
+  float* dqkv = zeros(s.dq, R * 3 * d);
+  linear_backward(da, g.out_w, g.out_b, s.dout.data(), c.a.data(), w.out_w, int(R), d, d);
   for (int b = 0; b < B; ++b) {
     const long o3 = long(b) * N * 3 * d;
-    attention_backward(dqkv.data() + o3, dqkv.data() + o3 + d, dqkv.data() + o3 + 2 * d,
-                       da.data() + long(b) * N * d, c.proj.data() + o3, 3 * d, c.proj.data() + o3 + d, 3 * d,
-                       c.proj.data() + o3 + 2 * d, 3 * d, c.probs.data() + long(b) * H * N * N, N, N, d, H);
+    attention_backward(dqkv + o3, dqkv + o3 + d, dqkv + o3 + 2 * d, da + long(b) * N * d, c.proj.data() + o3,
+                       3 * d, c.proj.data() + o3 + d, 3 * d, c.proj.data() + o3 + 2 * d, 3 * d,
+                       c.probs.data() + long(b) * H * N * N, N, N, d, H);
   }
-  linear_backward(dx, g.in_w, g.in_b, dqkv.data(), c.in.data(), w.in_w, int(R), d, 3 * d);
+  linear_backward(dx, g.in_w, g.in_b, dqkv, c.in.data(), w.in_w, int(R), d, 3 * d);
 }
 
 void cross_block_train(float* x, int B, int N, const float* mem, int M, const float* mem_mask,
@@ -159,9 +178,9 @@ void cross_block_train(float* x, int B, int N, const float* mem, int M, const fl
                       2 * d, N, M, d, H, mem_mask ? mem_mask + long(b) * M : nullptr, false,
                       c.probs.data() + long(b) * H * N * M);
   }
-  Buf o(size_t(R * d));
-  linear_forward(o.data(), c.a.data(), w.out_w, w.out_b, int(R), d, d);
-  residual_norm_forward(x, o.data(), c, norm, R, d, drop);
+  float* o = grow(scratch().o, R * d);
+  linear_forward(o, c.a.data(), w.out_w, w.out_b, int(R), d, d);
+  residual_norm_forward(x, o, c, norm, R, d, drop);
 }
 
 void cross_block_backward(float* dx, float* dmem, const float* mem, int M, const AttentionW& g,
@@ -169,18 +188,21 @@ void cross_block_backward(float* dx, float* dmem, const float* mem, int M, const
                           const LayerDims& dims, const BlockCache& c, int B, int N) {
   const int d = dims.d, H = dims.heads;
   const long R = long(B) * N;
-  Buf dout, da(size_t(R * d), 0.f), dq(size_t(R * d), 0.f), dkv(size_t(long(B) * M * 2 * d), 0.f);
-  residual_norm_backward(dx, dout, c, gn, wn, R, d);
-  linear_backward(da.data(), g.out_w, g.out_b, dout.data(), c.a.data(), w.out_w, int(R), d, d);
+  Scratch& s = scratch();
+  residual_norm_backward(dx, s.dout, c, gn, wn, R, d);
+  float* da = zeros(s.da, R * d);
+  float* dq = zeros(s.dq, R * d);
+  float* dkv = zeros(s.dkv, long(B) * M * 2 * d);
+  linear_backward(da, g.out_w, g.out_b, s.dout.data(), c.a.data(), w.out_w, int(R), d, d);
   for (int b = 0; b < B; ++b) {
     const long okv = long(b) * M * 2 * d;
-    attention_backward(dq.data() + long(b) * N * d, dkv.data() + okv, dkv.data() + okv + d,
-                       da.data() + long(b) * N * d, c.proj.data() + long(b) * N * d, d, c.kv.data() + okv,
-                       2 * d, c.kv.data() + okv + d, 2 * d, c.probs.data() + long(b) * H * N * M, N, M, d, H);
+    attention_backward(dq + long(b) * N * d, dkv + okv, dkv + okv + d, da + long(b) * N * d,
+                       c.proj.data() + long(b) * N * d, d, c.kv.data() + okv, 2 * d, c.kv.data() + okv + d,
+                       2 * d, c.probs.data() + long(b) * H * N * M, N, M, d, H);
   }
-  linear_backward(dx, g.in_w, g.in_b, dq.data(), c.in.data(), w.in_w, int(R), d, d);
+  linear_backward(dx, g.in_w, g.in_b, dq, c.in.data(), w.in_w, int(R), d, d);
   const long dd = long(d) * d;
-  linear_backward(dmem, g.in_w + dd, g.in_b + d, dkv.data(), mem, w.in_w + dd, B * M, d, 2 * d);
+  linear_backward(dmem, g.in_w + dd, g.in_b + d, dkv, mem, w.in_w + dd, B * M, d, 2 * d);
 }
 
 void ffn_block_train(float* x, long R, const LinearW& l1, const LinearW& l2, const LayerNormW& norm,
@@ -200,23 +222,27 @@ void ffn_block_train(float* x, long R, const LinearW& l1, const LinearW& l2, con
     c.a.clear();
     c.keep_h.clear();
   }
-  Buf o(size_t(R * d));
-  linear_forward(o.data(), hidden, l2.w, l2.b, int(R), F, d);
-  residual_norm_forward(x, o.data(), c, norm, R, d, drop);
+  float* o = grow(scratch().o, R * d);
+  linear_forward(o, hidden, l2.w, l2.b, int(R), F, d);
+  residual_norm_forward(x, o, c, norm, R, d, drop);
 }
 
 void ffn_block_backward(float* dx, const LinearW& g1, const LinearW& g2, const LinearW& l1, const LinearW& l2,
                         const LayerNormW& gn, const LayerNormW& wn, const LayerDims& dims,
                         const BlockCache& c, long R) {
   const int d = dims.d, F = dims.d_ff;
-  Buf dout, dh(size_t(R * F), 0.f), dpre(size_t(R * F), 0.f);
-  residual_norm_backward(dx, dout, c, gn, wn, R, d);
+  Scratch& s = scratch();
+  residual_norm_backward(dx, s.dout, c, gn, wn, R, d);
   const float* hidden = c.keep_h.empty() ? c.proj.data() : c.a.data();
-  linear_backward(dh.data(), g2.w, g2.b, dout.data(), hidden, l2.w, int(R), F, d);
+  float* dh = zeros(s.da, R * F);
+  linear_backward(dh, g2.w, g2.b, s.dout.data(), hidden, l2.w, int(R), F, d);
+  // Back through dropout and the ReLU in one pass (relu_backward's rule: where its output > 0).
+  const float* y = c.proj.data();
   if (!c.keep_h.empty())
-    for (size_t i = 0; i < dh.size(); ++i) dh[i] *= c.keep_h[i];
-  relu_backward(dpre.data(), dh.data(), c.proj.data(), R * F);
-  linear_backward(dx, g1.w, g1.b, dpre.data(), c.in.data(), l1.w, int(R), d, F);
+    for (long i = 0; i < R * F; ++i) dh[i] = y[i] > 0.f ? dh[i] * c.keep_h[size_t(i)] : 0.f;
+  else
+    for (long i = 0; i < R * F; ++i) dh[i] = y[i] > 0.f ? dh[i] : 0.f;
+  linear_backward(dx, g1.w, g1.b, dh, c.in.data(), l1.w, int(R), d, F);
 }
 }  // namespace
 

@@ -56,6 +56,9 @@ struct TransformerModel::Work {
   std::vector<int32_t> tokens, targets;  // (C, B*T) channel-major
   Buf weight;                            // (B*T) loss weight of a frame
   Buf pos;                               // (B*T) frame positions
+  // Gradient buffers of the backward, kept so that their memory is reused across chunks and steps.
+  std::array<Buf, C> dx;
+  Buf logits, dlogits, dhead, dcur, dpre, dcols, dmem, dt, dz, dmean, dh, din;
 };
 
 TransformerModel::TransformerModel(const ModelConfig& cfg, uint64_t seed)
@@ -254,7 +257,8 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
     head_dim = d;
   }
   double loss = 0;
-  Buf logits(size_t(BT * V));
+  Buf& logits = k.logits;
+  logits.resize(size_t(BT * V));
   for (int c = 0; c < C; ++c) {
     const float* hin = cfg_.ablate_aur ? k.x[size_t(c)].data() : head_in;
     nn::linear_forward(logits.data(), hin, w.aur_heads[size_t(c)].w, w.aur_heads[size_t(c)].b, int(BT),
@@ -270,9 +274,11 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
   if (!backward) return loss;
 
   // ================= backward =================
-  std::array<Buf, C> dx;  // dL/dH_c (BT, d)
+  auto& dx = k.dx;  // dL/dH_c (BT, d)
   for (auto& v : dx) v.assign(size_t(BT * d), 0.f);
-  Buf dlogits(size_t(BT * V)), dhead(cfg_.ablate_aur ? 0 : size_t(BT * A), 0.f);
+  Buf &dlogits = k.dlogits, &dhead = k.dhead;
+  dlogits.resize(size_t(BT * V));
+  dhead.assign(cfg_.ablate_aur ? 0 : size_t(BT * A), 0.f);
   for (int c = 0; c < C; ++c) {
     std::fill(dlogits.begin(), dlogits.end(), 0.f);
     softmax_cross_entropy_backward(dlogits.data(), k.probs[size_t(c)].data(), k.targets.data() + c * BT,
@@ -283,7 +289,8 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
                         head_dim, V);
   }
   if (!cfg_.ablate_aur) {
-    Buf dcur = std::move(dhead), dpre, dcols;
+    Buf &dcur = k.dcur, &dpre = k.dpre, &dcols = k.dcols;
+    dcur.swap(dhead);
     for (int l = 2; l >= 0; --l) {
       const int ic = l == 0 ? C * d : A;
       dpre.assign(size_t(BT * A), 0.f);
@@ -297,7 +304,8 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
     for (long r = 0; r < BT; ++r)
       for (int c = 0; c < C; ++c) std::copy_n(dcur.data() + (r * C + c) * d, d, dx[size_t(c)].data() + r * d);
   }
-  Buf dmem(size_t(BW * d), 0.f);
+  Buf& dmem = k.dmem;
+  dmem.assign(size_t(BW * d), 0.f);
   for (int c = 0; c < C; ++c) {
     auto& dxc = dx[size_t(c)];
     for (int i = cfg_.dec_layers - 1; i >= 0; --i)
@@ -309,7 +317,9 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
                            emb_scale);
   }
   // M = CMAM(t, z) or t + z.
-  Buf dt = dmem, dz(size_t(BW * d), 0.f);
+  Buf &dt = k.dt, &dz = k.dz;
+  dt = dmem;
+  dz.assign(size_t(BW * d), 0.f);
   if (cfg_.ablate_cmam) {
     dz = dmem;
   } else {
@@ -325,10 +335,12 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
   for (size_t i = w.encoder.size(); i-- > 0;)
     nn::encoder_layer_backward(dz.data(), g.encoder[i], w.encoder[i], dims, k.enc[i], B, W);
   dropout_back_inplace(dz, k.z_keep);
-  Buf dmean(size_t(BW * F), 0.f);
+  Buf& dmean = k.dmean;
+  dmean.assign(size_t(BW * F), 0.f);
   nn::linear_backward(dmean.data(), g.f0_proj.w, g.f0_proj.b, dz.data(), k.f0_mean.data(), w.f0_proj.w,
                       int(BW), F, d);
-  Buf dh(size_t(R0 * F), 0.f), dpre, din, dcols;
+  Buf &dh = k.dh, &dpre = k.dpre, &din = k.din, &dcols = k.dcols;
+  dh.assign(size_t(R0 * F), 0.f);
   nn::masked_mean_backward(dh.data(), dmean.data(), fmask, int(BW), L, F);
   for (int l = 2; l >= 0; --l) {
     const int ic = l == 0 ? 1 : F;

@@ -129,9 +129,12 @@ TEST_CASE("train and corpus CLI: bad inputs give one clear error and the right e
   r = test::run(tiny(dir, "m.safetensors") + " --ablate cmam");
   CHECK(r.code == 2);
   CHECK(r.err.find("transformer only") != std::string::npos);
-  r = test::run(tiny(dir, "m.safetensors") + " --arch transformer");
-  CHECK(r.code == 1);
-  CHECK(r.err.find("--arch lstm") != std::string::npos);
+  r = test::run(tiny(dir, "m.safetensors") + " --arch transformer --heads 3");
+  CHECK(r.code == 2);
+  CHECK(r.err.find("not a multiple of n_heads") != std::string::npos);
+  r = test::run(tiny(dir, "m.safetensors") + " --arch transformer --layers 1,1");
+  CHECK(r.code == 2);
+  CHECK(r.err.find("--layers needs three counts") != std::string::npos);
   r = test::run(tiny(dir, "m.safetensors") + " --enc-units 8,x");
   CHECK(r.code == 2);
   r = test::run(cli + " train --out " + (dir / "z.safetensors").string() + " --resume");
