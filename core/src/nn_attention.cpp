@@ -43,6 +43,26 @@ void attention_backward(float* dq, float* dk, float* dv, const float* dout, cons
   using CSMap = Eigen::Map<const RowMat, 0, Eigen::OuterStride<>>;
   const int dh = d / H;
   const float scale = 1.0f / std::sqrt(static_cast<float>(dh));
+  if (kernels_use_avx512()) {
+    // The four products through the register-blocked GEMM on transposed copies (Eigen here is SSE2).
+    thread_local RowMat pt, dP, vt, dSt;
+    pt.resize(M, N), dP.resize(N, M), vt.resize(dh, M), dSt.resize(M, N);
+    for (int h = 0; h < H; ++h) {
+      const CMatMap P(probs + static_cast<long>(h) * N * M, N, M);
+      const float* dO = dout + h * dh;
+      pt = P.transpose();
+      gemm_nn(dv + h * dh, ldv, pt.data(), N, dO, d, M, dh, N, true);  // dV += P^T dO
+      for (int j = 0; j < M; ++j)
+        for (int i = 0; i < dh; ++i) vt(i, j) = v[static_cast<long>(j) * ldv + h * dh + i];
+      gemm_nn(dP.data(), M, dO, d, vt.data(), M, N, M, dh, false);  // dP = dO V^T
+      const Eigen::VectorXf rs = (P.array() * dP.array()).rowwise().sum();
+      dP = (P.array() * (dP.colwise() - rs).array()) * scale;                    // dS, scaled
+      gemm_nn(dq + h * dh, ldq, dP.data(), M, k + h * dh, ldk, N, dh, M, true);  // dQ += dS K
+      dSt = dP.transpose();
+      gemm_nn(dk + h * dh, ldk, dSt.data(), N, q + h * dh, ldq, M, dh, N, true);  // dK += dS^T Q
+    }
+    return;
+  }
   RowMat dP(N, M);
   for (int h = 0; h < H; ++h) {
     const CSMap Q(q + h * dh, N, dh, Eigen::OuterStride<>(ldq)),

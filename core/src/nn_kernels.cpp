@@ -402,6 +402,78 @@ __attribute__((target("avx2,fma"))) bool attend_head_avx2(float* out, float* att
 }
 #endif
 
+#ifdef UPPERFACE_X86
+// One tile of c: MR rows x (16 or 32) columns, masks k0 / k1 for a partial last column block.
+template <int MR, bool TWO>
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) inline void gemm_tile_avx512(float* c, int ldc,
+                                                                                  const float* a, int lda,
+                                                                                  const float* b, int ldb,
+                                                                                  int K, __mmask16 k0,
+                                                                                  __mmask16 k1, bool acc) {
+  __m512 c0[MR], c1[MR];
+  for (int i = 0; i < MR; ++i) c0[i] = c1[i] = _mm512_setzero_ps();
+  for (int k = 0; k < K; ++k) {
+    const float* bk = b + long(k) * ldb;
+    const __m512 b0 = _mm512_maskz_loadu_ps(k0, bk);
+    const __m512 b1 = TWO ? _mm512_maskz_loadu_ps(k1, bk + 16) : _mm512_setzero_ps();
+    for (int i = 0; i < MR; ++i) {
+      const __m512 ai = _mm512_set1_ps(a[long(i) * lda + k]);
+      c0[i] = _mm512_fmadd_ps(ai, b0, c0[i]);
+      if (TWO) c1[i] = _mm512_fmadd_ps(ai, b1, c1[i]);
+    }
+  }
+  for (int i = 0; i < MR; ++i) {
+    float* ci = c + long(i) * ldc;
+    if (acc) c0[i] = _mm512_add_ps(c0[i], _mm512_maskz_loadu_ps(k0, ci));
+    _mm512_mask_storeu_ps(ci, k0, c0[i]);
+    if (TWO) {
+      if (acc) c1[i] = _mm512_add_ps(c1[i], _mm512_maskz_loadu_ps(k1, ci + 16));
+      _mm512_mask_storeu_ps(ci + 16, k1, c1[i]);
+    }
+  }
+}
+
+template <bool TWO>
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) void gemm_rows_avx512(float* c, int ldc, const float* a,
+                                                                           int lda, const float* b, int ldb,
+                                                                           int M, int K, __mmask16 k0,
+                                                                           __mmask16 k1, bool acc) {
+  int m = 0;
+  for (; m + 6 <= M; m += 6)
+    gemm_tile_avx512<6, TWO>(c + long(m) * ldc, ldc, a + long(m) * lda, lda, b, ldb, K, k0, k1, acc);
+  float* cm = c + long(m) * ldc;
+  const float* am = a + long(m) * lda;
+  switch (M - m) {
+    case 5:
+      return gemm_tile_avx512<5, TWO>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
+    case 4:
+      return gemm_tile_avx512<4, TWO>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
+    case 3:
+      return gemm_tile_avx512<3, TWO>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
+    case 2:
+      return gemm_tile_avx512<2, TWO>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
+    case 1:
+      return gemm_tile_avx512<1, TWO>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
+    default:
+      return;
+  }
+}
+
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) void gemm_nn_avx512(float* c, int ldc, const float* a,
+                                                                         int lda, const float* b, int ldb,
+                                                                         int M, int N, int K, bool acc) {
+  auto mask = [](int n) { return n >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << n) - 1u); };
+  // Column blocks of 32 outer: the (K, 32) panel of b stays in cache while every row block passes.
+  for (int n = 0; n < N; n += 32) {
+    const int w = std::min(32, N - n);
+    if (w > 16)
+      gemm_rows_avx512<true>(c + n, ldc, a, lda, b + n, ldb, M, K, mask(16), mask(w - 16), acc);
+    else
+      gemm_rows_avx512<false>(c + n, ldc, a, lda, b + n, ldb, M, K, mask(w), 0, acc);
+  }
+}
+#endif
+
 bool detect_avx512() {
 #ifdef UPPERFACE_X86
   __builtin_cpu_init();
@@ -458,6 +530,21 @@ void matmul_bt(float* out, const float* x, const float* w, const float* b, int N
   }
 #endif
   matmul_bt_generic(out, x, w, b, N, C, OC);
+}
+
+bool gemm_nn(float* c, int ldc, const float* a, int lda, const float* b, int ldb, int M, int N, int K,
+             bool accumulate) {
+#ifdef UPPERFACE_X86
+  if (kernels_use_avx512()) {
+    if (!accumulate && K == 0)
+      for (int m = 0; m < M; ++m) std::fill(c + long(m) * ldc, c + long(m) * ldc + N, 0.f);
+    else
+      gemm_nn_avx512(c, ldc, a, lda, b, ldb, M, N, K, accumulate);
+    return true;
+  }
+#endif
+  (void)c, (void)ldc, (void)a, (void)lda, (void)b, (void)ldb, (void)M, (void)N, (void)K, (void)accumulate;
+  return false;
 }
 
 bool attend_head(float* out, float* att, const float* q, const float* k, int ldk, const float* v, int ldv,

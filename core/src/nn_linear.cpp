@@ -1,5 +1,6 @@
 // Linear layer forward over plain buffers: the dispatched dot-product kernel for the few rows of a
 // decoding step, Eigen's packed GEMM for long sequences; the backward as two GEMMs.
+#include <algorithm>
 #include <vector>
 
 #include "upperface/nn/kernels.hpp"
@@ -8,7 +9,24 @@
 
 namespace upperface::nn {
 
+namespace {
+// Scratch that only grows: fresh large buffers per call would cost page faults and zeroing.
+float* grow(std::vector<float>& v, long n) {
+  if (long(v.size()) < n) v.resize(size_t(n));
+  return v.data();
+}
+}  // namespace
+
 void linear_forward(float* out, const float* inp, const float* w, const float* b, int N, int C, int OC) {
+  if (N >= 64 && kernels_use_avx512()) {
+    // Long sequences (training): the register-blocked GEMM on W^T, transposed once per call.
+    thread_local std::vector<float> wt;
+    MatMap(grow(wt, long(C) * OC), C, OC) = CMatMap(w, OC, C).transpose();
+    if (b)
+      for (int n = 0; n < N; ++n) std::copy(b, b + OC, out + long(n) * OC);
+    gemm_nn(out, OC, inp, C, wt.data(), OC, N, OC, C, b != nullptr);
+    return;
+  }
   if (N <= kLinearKernelMaxRows || kernels_use_avx2()) {
     matmul_bt(out, inp, w, b, N, C, OC);
     return;
@@ -21,16 +39,22 @@ void linear_forward(float* out, const float* inp, const float* w, const float* b
 void linear_backward(float* dinp, float* dw, float* db, const float* dout, const float* inp, const float* w,
                      int N, int C, int OC) {
   const CMatMap dY(dout, N, OC);
+  if (N > kLinearKernelMaxRows && kernels_use_avx512()) {
+    thread_local std::vector<float> dyt;
+    if (dinp) gemm_nn(dinp, C, dout, OC, w, C, N, C, OC, true);  // dinp += dY (N,OC) * W (OC,C)
+    if (dw) {                                                    // dw += dY^T (OC,N) * X (N,C)
+      MatMap(grow(dyt, long(OC) * N), OC, N) = dY.transpose();
+      gemm_nn(dw, C, dyt.data(), N, inp, C, OC, C, N, true);
+    }
+    if (db) Eigen::Map<Eigen::RowVectorXf>(db, OC) += dY.colwise().sum();
+    return;
+  }
   if (N > kLinearKernelMaxRows && kernels_use_avx2()) {
     // Both products as matmul_bt on transposed copies: its AVX paths are chosen at run time, while
     // Eigen's GEMM is compiled for the build's plain x86-64 (SSE2). Transposes cost O(N*(C+OC)),
     // the products O(N*C*OC).
     // Scratch that only grows: fresh large buffers per call would cost page faults and zeroing.
     thread_local std::vector<float> a, bm, prod;
-    auto grow = [](std::vector<float>& v, long n) {
-      if (long(v.size()) < n) v.resize(size_t(n));
-      return v.data();
-    };
     if (dinp) {  // dinp += dY (N,OC) * W (OC,C) = dY * (W^T)^T
       MatMap(grow(bm, long(C) * OC), C, OC) = CMatMap(w, OC, C).transpose();
       matmul_bt(grow(prod, long(N) * C), dout, bm.data(), nullptr, N, OC, C);

@@ -10,6 +10,7 @@
 #include "upperface/nn/attention.hpp"
 #include "upperface/nn/conv1d.hpp"
 #include "upperface/nn/embedding.hpp"
+#include "upperface/nn/kernels.hpp"
 #include "upperface/nn/layernorm.hpp"
 #include "upperface/nn/linear.hpp"
 #include "upperface/nn/transformer.hpp"
@@ -303,5 +304,37 @@ TEST_CASE(
       return v;
     };
     check_grad("encoder layer dx", xin, dx, fenc_x, 2e-3, 5e-3);
+  }
+}
+
+TEST_CASE("nn gemm_nn: register-blocked tiles with row and column tails - strides - accumulate") {
+  if (!nn::kernels_use_avx512()) {
+    MESSAGE("skipped: no AVX-512 on this machine (gemm_nn returns false and callers use other paths)");
+    return;
+  }
+  train::Rng r(8);
+  struct Dims {
+    int M, N, K;
+  };
+  for (const Dims s : {Dims{1, 1, 1}, Dims{7, 16, 5}, Dims{13, 33, 64}, Dims{6, 50, 3}, Dims{20, 400, 17}}) {
+    CAPTURE(s.M);
+    CAPTURE(s.N);
+    const int lda = s.K + 3, ldb = s.N + 5, ldc = s.N + 2;  // strides wider than the rows
+    auto a = randv(size_t(s.M) * lda, r), b = randv(size_t(s.K) * ldb, r), c0 = randv(size_t(s.M) * ldc, r);
+    for (const bool acc : {false, true}) {
+      Vec c = c0;
+      REQUIRE(nn::gemm_nn(c.data(), ldc, a.data(), lda, b.data(), ldb, s.M, s.N, s.K, acc));
+      double worst = 0;
+      for (int m = 0; m < s.M; ++m)
+        for (int n = 0; n < ldc; ++n) {
+          double want = n < s.N ? 0.0 : c0[size_t(m * ldc + n)];  // beyond N: untouched
+          if (n < s.N) {
+            for (int k = 0; k < s.K; ++k) want += double(a[size_t(m * lda + k)]) * b[size_t(k * ldb + n)];
+            if (acc) want += c0[size_t(m * ldc + n)];
+          }
+          worst = std::max(worst, std::abs(want - c[size_t(m * ldc + n)]));
+        }
+      CHECK(worst < 1e-4);
+    }
   }
 }

@@ -6,6 +6,7 @@
 
 #include "shared_data.hpp"
 #include "upperface/model.hpp"
+#include "upperface/nn/kernels.hpp"
 #include "upperface/tensor_io.hpp"
 #include "upperface/train/transformer_model.hpp"
 
@@ -102,7 +103,16 @@ void check_grad_parity(GradParity& p) {
 TEST_CASE("gradient parity: every grad tensor - memory - logits - loss match PyTorch") {
   REQUIRE_SHARED("fixtures/parity/small/expected.safetensors");
   auto p = load_grad_parity();
-  check_grad_parity(p);
+  // Every kernel path this machine can run: AVX-512 GEMM, AVX2 dot products, portable/Eigen.
+  for (const auto set : {nn::KernelSet::best, nn::KernelSet::avx2, nn::KernelSet::portable}) {
+    nn::limit_kernels(set);
+    const std::string kernels = nn::kernels_use_avx512() ? "avx512"
+                                : nn::kernels_use_avx2() ? "avx2"
+                                                         : "portable";
+    CAPTURE(kernels);
+    check_grad_parity(p);
+  }
+  nn::limit_kernels(nn::KernelSet::best);
 }
 
 TEST_CASE("gradient parity of the ablations: cmam and aur fixtures made by tools/torch_reference.py") {

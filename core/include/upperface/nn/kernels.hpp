@@ -14,6 +14,13 @@ void matmul_bt(float* out, const float* x, const float* w, const float* b, int N
 bool attend_head(float* out, float* att, const float* q, const float* k, int ldk, const float* v, int ldv,
                  int M, int dh, float scale, const float* key_mask);
 
+// c (M,N) = a (M,K) * b (K,N), or c += a * b with accumulate; row-major with leading dimensions
+// lda, ldb, ldc. Register-blocked outer products (6 rows x 32 columns of c in registers), the GEMM of
+// the training backward and of long forwards. AVX-512 only: returns false, touching nothing, on a
+// machine without it (or when the kernels are limited), so that callers keep their other path.
+bool gemm_nn(float* c, int ldc, const float* a, int lda, const float* b, int ldb, int M, int N, int K,
+             bool accumulate);
+
 // True when the AVX2+FMA (resp. AVX-512) kernels are in use on this machine.
 bool kernels_use_avx2();
 bool kernels_use_avx512();
