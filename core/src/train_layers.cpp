@@ -44,8 +44,14 @@ void leaky_relu_backward(T* din, const T* dout, const T* in, size_t n, T alpha) 
 template <class T>
 void dropout_forward(T* out, T* keep, const T* in, size_t n, double p, Rng& rng) {
   const T scale = T(1.0 / (1.0 - p));
+  // Four 16-bit draws per 64-bit word (a unit is dropped when its draw < p * 65536): the transformer
+  // draws millions of masks per step, and p is kept to 1/65536.
+  const uint64_t thr = uint64_t(std::llround(p * 65536.0));
+  uint64_t bits = 0;
   for (size_t i = 0; i < n; ++i) {
-    keep[i] = rng.uniform() < p ? T(0) : scale;
+    if (i % 4 == 0) bits = rng.next();
+    keep[i] = (bits & 0xFFFF) < thr ? T(0) : scale;
+    bits >>= 16;
     out[i] = in[i] * keep[i];
   }
 }
