@@ -1,10 +1,17 @@
-// Bench `train`: training throughput of the LSTM baseline (IPUs per second, forward + backward +
-// optimiser step) on synthetic batches of the shapes, with the one-thread run as the
-// same-run baseline for the threading ratio.
+// Bench `train`: training throughput (IPUs per second, forward + backward + optimiser step) on
+// synthetic batches of the shapes: the LSTM baseline (one thread as the same-run baseline
+// for the threading ratio) and the transformer, with PyTorch running the same shapes in the same
+// run (tools/torch_reference.py bench) as the transformer's baseline.
+#include <sys/wait.h>
+
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <string>
 
 #include "bench.hpp"
+#include "upperface/error.hpp"
 #include "upperface/train/lstm_model.hpp"
 #include "upperface/train/optim.hpp"
 #include "upperface/train/trainer.hpp"
@@ -15,7 +22,8 @@ namespace {
 
 using namespace upperface::train;
 
-// Synthetic batch: B IPUs of W words (L F0 frames each, E-dim embeddings) and T frames.
+// Synthetic batch: B IPUs of W words (L F0 frames each, E-dim embeddings) and T frames, every
+// word and frame real; tokens_in is BOS (= V) then the targets shifted right, as in training.
 Batch synthetic_batch(int B, int W, int L, int E, int T, int V, uint64_t seed) {
   Batch b;
   b.resize(B, W, L, E, T);
@@ -33,32 +41,48 @@ Batch synthetic_batch(int B, int W, int L, int E, int T, int V, uint64_t seed) {
       b.frame_mask[size_t(i) * T + t] = 1;
       for (int c = 0; c < b.C; ++c) b.targets[(size_t(i) * b.C + c) * T + t] = int32_t(r.below(size_t(V)));
     }
+    for (int c = 0; c < b.C; ++c) {
+      const size_t row = (size_t(i) * b.C + c) * T;
+      b.tokens_in[row] = int32_t(V);
+      for (int t = 1; t < T; ++t) b.tokens_in[row + t] = b.targets[row + t - 1];
+    }
   }
   return b;
 }
 
-// IPUs per second of full training steps with `threads` shards.
-double measure(LstmModel& model, const Batch& batch, int threads, int steps) {
+// IPUs per second of full training steps (sharded forward+backward over `threads` replicas, then
+// one optimiser update), after `warmup` steps that are run but not timed.
+double measure(TrainableModel& model, Optimizer& opt, const Batch& batch, int threads, int warmup,
+               int steps) {
   std::vector<std::unique_ptr<TrainableModel>> replicas;
   for (int i = 0; i < threads; ++i) replicas.push_back(model.clone());
-  RmsProp opt(model.num_params(), RmsPropConfig{});
-  const auto t0 = std::chrono::steady_clock::now();
-  for (int s = 0; s < steps; ++s) {
+  auto step = [&](int s) {
     parallel_forward_backward(model, replicas, batch, true, 1, uint64_t(s + 1));
     opt.step(model.params(), model.grads());
-  }
+  };
+  for (int s = 0; s < warmup; ++s) step(s);
+  const auto t0 = std::chrono::steady_clock::now();
+  for (int s = 0; s < steps; ++s) step(warmup + s);
   const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return double(batch.B) * steps / secs;
 }
 
-void run(const BenchOptions& opt, nlohmann::json& out) {
+// The 1-minute load average: the machine is shared, and a loaded one slows both sides of a ratio
+// unevenly, so every training figure carries the load it was measured under.
+double load_1min() {
+  double l[1] = {-1};
+  return getloadavg(l, 1) == 1 ? l[0] : -1;
+}
+
+void bench_lstm(const BenchOptions& opt, nlohmann::json& out) {
   LstmConfig cfg;  // the baseline's default sizes: 200/100 units, 64 bins, 100 F0 frames, 768-dim text
   LstmModel model(cfg, 1);
   const int B = 32, W = 16, T = 124;
   const Batch batch = synthetic_batch(B, W, cfg.f0_frames_per_word, cfg.text_dim, T, cfg.bins, 7);
   const int steps = opt.quick ? 1 : 2;  // one step of 32 full-size IPUs is ~7 GFLOP per IPU
-  const double one = measure(model, batch, 1, steps);
-  const double many = measure(model, batch, opt.threads, steps);
+  RmsProp opt1(model.num_params(), RmsPropConfig{}), optn(model.num_params(), RmsPropConfig{});
+  const double one = measure(model, opt1, batch, 1, 0, steps);
+  const double many = measure(model, optn, batch, opt.threads, 0, steps);
   out["train_lstm_ipus_per_s"] = many;
   out["train_lstm"] = {{"data", "synthetic batches"},
                        {"batch", B},
@@ -69,14 +93,135 @@ void run(const BenchOptions& opt, nlohmann::json& out) {
                        {"steps", steps},
                        {"ipus_per_s", many},
                        {"one_thread_ipus_per_s", one},
-                       {"thread_speedup", many / one}};
+                       {"thread_speedup", many / one},
+                       {"load_1min", load_1min()}};
   std::fprintf(stderr,
                "  LSTM baseline training (synthetic batches of %d IPUs, %d words, %d frames): %.2f IPUs/s "
                "with %d threads, %.2f with 1 (x%.2f)\n",
                B, W, T, many, opt.threads, one, many / one);
 }
 
-const BenchRegistration reg{{"train", "LSTM baseline training throughput (synthetic batches)", &run}};
+// The transformer's default config on the bundled GloVe text (text_dim 100).
+constexpr int kBatch = 32, kWords = 16, kFrames = 124, kTextDim = 100;
+
+// C++ transformer training; returns IPUs/s, or 0 with `train_transformer.skipped` set when the
+// trainer refuses the architecture (before the transformer's backward pass exists).
+double bench_transformer(const BenchOptions& opt, nlohmann::json& out) {
+  TrainOptions to;
+  to.arch = "transformer";
+  to.threads = opt.threads;
+  CorpusConfig cc;
+  cc.text_dim = kTextDim;
+  nlohmann::json& j = out["train_transformer"];
+  j = {{"data", "synthetic batches"}, {"batch", kBatch},      {"words", kWords},
+       {"frames", kFrames},           {"text_dim", kTextDim}, {"threads", opt.threads}};
+  std::unique_ptr<TrainableModel> model;
+  try {
+    model = make_model(to, cc);
+  } catch (const Error& e) {
+    j["skipped"] = std::string("the trainer refuses the transformer: ") + e.what();
+    std::fprintf(stderr, "  transformer training: skipped (%s)\n", e.what());
+    return 0;
+  }
+  const nlohmann::json cfg = model->config();
+  AdamConfig ac;
+  ac.d_model = cfg.value("d_model", 64.0);
+  Adam adam(model->num_params(), ac);
+  const Batch batch =
+      synthetic_batch(kBatch, kWords, cc.f0_frames_per_word, cc.text_dim, kFrames, cc.bins, 7);
+  const int warmup = opt.quick ? 1 : 2, steps = opt.quick ? 1 : 3;
+  const double load0 = load_1min();
+  const double ips = measure(*model, adam, batch, opt.threads, warmup, steps);
+  j.update({{"params", model->num_params()},
+            {"d_model", cfg.value("d_model", 0)},
+            {"warmup_steps", warmup},
+            {"steps", steps},
+            {"ipus_per_s", ips},
+            {"load_1min_before", load0},
+            {"load_1min_after", load_1min()}});
+  out["train_ipus_per_s"] = ips;
+  std::fprintf(stderr,
+               "  transformer training (synthetic batches of %d IPUs, %d words, %d frames, %zu params): "
+               "%.2f IPUs/s with %d threads\n",
+               kBatch, kWords, kFrames, model->num_params(), ips, opt.threads);
+  return ips;
+}
+
+std::string shell_quote(const std::string& s) {
+  std::string q = "'";
+  for (char c : s) q += c == '\'' ? std::string("'\\''") : std::string(1, c);
+  return q + "'";
+}
+
+// PyTorch on the same shapes, through tools/torch_reference.py in a child process. Returns IPUs/s,
+// or 0 with `train_pytorch.skipped` saying why (no python3-torch, no script, the script failed).
+double bench_pytorch(const BenchOptions& opt, nlohmann::json& out) {
+  const std::string python = "/usr/bin/python3";
+  const std::filesystem::path script =
+      std::filesystem::path(UPPERFACE_ASSETS_DIR).parent_path() / "tools" / "torch_reference.py";
+  nlohmann::json& j = out["train_pytorch"];
+  j = nlohmann::json::object();
+  auto skip = [&](const std::string& why) {
+    j["skipped"] = why;
+    std::fprintf(stderr, "  PyTorch training: skipped (%s)\n", why.c_str());
+    return 0.0;
+  };
+  if (!std::filesystem::exists(script)) return skip(script.string() + " not found");
+  if (std::system((python + " -c 'import torch' >/dev/null 2>&1").c_str()) != 0)
+    return skip(python +
+                " -c 'import torch' failed: install Debian's python3-torch and libopenblas0-pthread "
+                "(optional, for this baseline only)");
+  const int warmup = 1, steps = opt.quick ? 1 : 3;
+  const std::string cmd = python + " " + shell_quote(script.string()) + " bench --json --threads " +
+                          std::to_string(opt.threads) + " --batch " + std::to_string(kBatch) + " --words " +
+                          std::to_string(kWords) + " --frames " + std::to_string(kFrames) + " --text-dim " +
+                          std::to_string(kTextDim) + " --warmup " + std::to_string(warmup) + " --steps " +
+                          std::to_string(steps);
+  std::fprintf(stderr, "  PyTorch training: %s\n", cmd.c_str());
+  const double load0 = load_1min();
+  FILE* p = popen(cmd.c_str(), "r");
+  if (!p) return skip("cannot start " + python);
+  std::string text;
+  char buf[4096];
+  for (size_t n; (n = std::fread(buf, 1, sizeof buf, p)) > 0;) text.append(buf, n);
+  const int status = pclose(p);
+  if (status != 0 || !WIFEXITED(status) || WEXITSTATUS(status) != 0)
+    return skip(script.filename().string() + " bench failed (exit status " + std::to_string(status) + ")");
+  // The result is the last line of its stdout.
+  const size_t end = text.find_last_not_of("\n");
+  const size_t begin = end == std::string::npos ? 0 : text.rfind('\n', end) + 1;
+  nlohmann::json r = nlohmann::json::parse(text.substr(begin, end - begin + 1), nullptr, false);
+  if (!r.is_object() || !r.contains("ipus_per_s") || !r["ipus_per_s"].is_number())
+    return skip(script.filename().string() + " bench printed no result line");
+  j = r;
+  j["data"] = "synthetic batches";
+  j["load_1min_before"] = load0;
+  j["load_1min_after"] = load_1min();
+  const double ips = r["ipus_per_s"].get<double>();
+  out["train_pytorch_ipus_per_s"] = ips;
+  std::fprintf(stderr, "  PyTorch %s training (%s BLAS), same shapes: %.2f IPUs/s with %d threads\n",
+               r.value("torch", std::string("?")).c_str(), r.value("blas", std::string("?")).c_str(), ips,
+               r.value("threads", 0));
+  return ips;
+}
+
+void run(const BenchOptions& opt, nlohmann::json& out) {
+  bench_lstm(opt, out);
+  const double ours = bench_transformer(opt, out);
+  const double torch = bench_pytorch(opt, out);
+  if (ours > 0 && torch > 0) {
+    out["train_speedup_vs_pytorch"] = ours / torch;
+    std::fprintf(stderr, "  transformer training vs PyTorch: x%.2f\n", ours / torch);
+  } else {
+    std::fprintf(stderr, "  transformer training vs PyTorch: no ratio (%s)\n",
+                 ours > 0 ? "PyTorch was skipped" : "the C++ transformer trainer was skipped");
+  }
+}
+
+const BenchRegistration reg{{"train",
+                             "training throughput (synthetic batches): LSTM baseline, transformer, and "
+                             "PyTorch on the same shapes when /usr/bin/python3 has torch",
+                             &run}};
 
 }  // namespace
 }  // namespace upperface::cli
