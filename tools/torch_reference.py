@@ -42,16 +42,25 @@ def read_safetensors(path):
     n = struct.unpack("<Q", blob[:8])[0]
     if n > len(blob) - 8:
         raise ValueError(f"{path}: header size {n} exceeds the file")
-    header = json.loads(blob[8 : 8 + n].decode("utf-8"))
+    try:
+        header = json.loads(blob[8 : 8 + n].decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: the header is not JSON ({e})")
+    if not isinstance(header, dict):
+        raise ValueError(f"{path}: the header is not a JSON object")
     meta = header.pop("__metadata__", {}) or {}
     data = blob[8 + n :]
     out = {}
     for name, info in header.items():
-        s, e = info["data_offsets"]
-        if info["dtype"] not in _DTYPES or e > len(data):
-            raise ValueError(f"{path}: tensor {name}: bad dtype or offsets")
-        t = torch.frombuffer(bytearray(data[s:e]), dtype=_DTYPES[info["dtype"]]) if e > s else torch.empty(0)
-        out[name] = t.reshape(info["shape"]).clone()
+        try:
+            s, e = info["data_offsets"]
+            dt = _DTYPES[info["dtype"]]
+            if not 0 <= s <= e <= len(data):
+                raise ValueError("offsets outside the data")
+            t = torch.frombuffer(bytearray(data[s:e]), dtype=dt) if e > s else torch.empty(0, dtype=dt)
+            out[name] = t.reshape(info["shape"]).clone()
+        except (KeyError, TypeError, ValueError, RuntimeError) as err:
+            raise ValueError(f"{path}: tensor {name}: malformed entry ({err})")
     return out, meta
 
 
@@ -177,6 +186,9 @@ class UpperFace(nn.Module):
             self.cmam = Stack([_dec_layer(cfg) for _ in range(cfg["cmam_layers"])])
         self.decoders = nn.ModuleList([ChannelDecoder(cfg) for _ in cfg["channels"]])
         self.aur = AuR(cfg, "aur" in self.ablate)
+        # Training only: after every PE sum (z, t, each decoder input), as the C++ trainer does;
+        # inside the layers PyTorch's own. No parameters, so no state_dict entry.
+        self.drop = nn.Dropout(cfg["dropout"])
 
     def memory(self, f0, f0_mask, text, word_pos, word_mask):
         """-> M [B,W,d] (valid on real words)."""
@@ -186,10 +198,10 @@ class UpperFace(nn.Module):
             text = torch.zeros_like(text)
         pad = word_mask < 0.5  # [B,W] True on padding
         pe = positional_encoding(word_pos, self.cfg["d_model"])  # [B,W,d]
-        z = self.f0_encoder(f0, f0_mask) + pe
+        z = self.drop(self.f0_encoder(f0, f0_mask) + pe)
         for layer in self.encoder.layers:
             z = layer(z, src_key_padding_mask=pad)
-        t = self.text_proj(text) + pe
+        t = self.drop(self.text_proj(text) + pe)
         if "cmam" in self.ablate:
             return z + t  # speech encoding plus projected text, no cross-attention
         for layer in self.cmam.layers:
@@ -205,7 +217,7 @@ class UpperFace(nn.Module):
         pe = positional_encoding(torch.arange(T, dtype=torch.float32), d)  # [T,d]
         H = []
         for c, dec in enumerate(self.decoders):
-            x = dec.embed(tokens_in[:, c]) * math.sqrt(d) + pe  # [B,T,d]
+            x = self.drop(dec.embed(tokens_in[:, c]) * math.sqrt(d) + pe)  # [B,T,d]
             for layer in dec.layers:
                 x = layer(x, M, tgt_mask=causal, memory_key_padding_mask=pad)
             H.append(x)
