@@ -454,11 +454,12 @@ def cmd_bench(args):
 
     for _ in range(args.warmup):
         step()
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     for _ in range(args.steps):
         step()
-    secs = time.perf_counter() - t0
-    res = {"ipus_per_s": args.batch * args.steps / secs, "seconds": secs, "steps": args.steps,
+    secs, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    res = {"ipus_per_s": args.batch * args.steps / secs, "seconds": secs,
+           "cpu_s_per_ipu": cpu / (args.batch * args.steps), "steps": args.steps,
            "warmup_steps": args.warmup, "batch": args.batch, "words": args.words, "frames": args.frames,
            "threads": torch.get_num_threads(), "params": sum(p.numel() for p in model.parameters()),
            "torch": torch.__version__, "blas": blas_library()}

@@ -3,6 +3,7 @@
 // for the threading ratio) and the transformer, with PyTorch running the same shapes in the same
 // run (tools/torch_reference.py bench) as the transformer's baseline.
 #include <sys/wait.h>
+#include <time.h>
 
 #include <chrono>
 #include <cstdio>
@@ -50,10 +51,22 @@ Batch synthetic_batch(int B, int W, int L, int E, int T, int V, uint64_t seed) {
   return b;
 }
 
-// IPUs per second of full training steps (sharded forward+backward over `threads` replicas, then
-// one optimiser update), after `warmup` steps that are run but not timed.
-double measure(TrainableModel& model, Optimizer& opt, const Batch& batch, int threads, int warmup,
-               int steps) {
+// Process CPU seconds (all threads): with other jobs on the machine, wall time measures the share
+// the scheduler gave us as much as our work, so the CPU time per IPU is reported beside it.
+double cpu_seconds() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return double(ts.tv_sec) + 1e-9 * double(ts.tv_nsec);
+}
+
+struct Speed {
+  double ipus_per_s = 0;
+  double cpu_s_per_ipu = 0;
+};
+
+// Full training steps (sharded forward+backward over `threads` replicas, then one optimiser
+// update), after `warmup` steps that are run but not timed.
+Speed measure(TrainableModel& model, Optimizer& opt, const Batch& batch, int threads, int warmup, int steps) {
   std::vector<std::unique_ptr<TrainableModel>> replicas;
   for (int i = 0; i < threads; ++i) replicas.push_back(model.clone());
   auto step = [&](int s) {
@@ -61,10 +74,12 @@ double measure(TrainableModel& model, Optimizer& opt, const Batch& batch, int th
     opt.step(model.params(), model.grads());
   };
   for (int s = 0; s < warmup; ++s) step(s);
+  const double cpu0 = cpu_seconds();
   const auto t0 = std::chrono::steady_clock::now();
   for (int s = 0; s < steps; ++s) step(warmup + s);
   const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  return double(batch.B) * steps / secs;
+  const double ipus = double(batch.B) * steps;
+  return {ipus / secs, (cpu_seconds() - cpu0) / ipus};
 }
 
 // The 1-minute load average: the machine is shared, and a loaded one slows both sides of a ratio
@@ -81,8 +96,8 @@ void bench_lstm(const BenchOptions& opt, nlohmann::json& out) {
   const Batch batch = synthetic_batch(B, W, cfg.f0_frames_per_word, cfg.text_dim, T, cfg.bins, 7);
   const int steps = opt.quick ? 1 : 2;  // one step of 32 full-size IPUs is ~7 GFLOP per IPU
   RmsProp opt1(model.num_params(), RmsPropConfig{}), optn(model.num_params(), RmsPropConfig{});
-  const double one = measure(model, opt1, batch, 1, 0, steps);
-  const double many = measure(model, optn, batch, opt.threads, 0, steps);
+  const double one = measure(model, opt1, batch, 1, 0, steps).ipus_per_s;
+  const double many = measure(model, optn, batch, opt.threads, 0, steps).ipus_per_s;
   out["train_lstm_ipus_per_s"] = many;
   out["train_lstm"] = {{"data", "synthetic batches"},
                        {"batch", B},
@@ -131,8 +146,10 @@ double bench_transformer(const BenchOptions& opt, nlohmann::json& out) {
       synthetic_batch(kBatch, kWords, cc.f0_frames_per_word, cc.text_dim, kFrames, cc.bins, 7);
   const int warmup = opt.quick ? 1 : 2, steps = opt.quick ? 1 : 3;
   const double load0 = load_1min();
-  const double ips = measure(*model, adam, batch, opt.threads, warmup, steps);
+  const Speed sp = measure(*model, adam, batch, opt.threads, warmup, steps);
+  const double ips = sp.ipus_per_s;
   j.update({{"params", model->num_params()},
+            {"cpu_s_per_ipu", sp.cpu_s_per_ipu},
             {"d_model", cfg.value("d_model", 0)},
             {"warmup_steps", warmup},
             {"steps", steps},
@@ -142,8 +159,8 @@ double bench_transformer(const BenchOptions& opt, nlohmann::json& out) {
   out["train_ipus_per_s"] = ips;
   std::fprintf(stderr,
                "  transformer training (synthetic batches of %d IPUs, %d words, %d frames, %zu params): "
-               "%.2f IPUs/s with %d threads\n",
-               kBatch, kWords, kFrames, model->num_params(), ips, opt.threads);
+               "%.2f IPUs/s with %d threads (%.2f CPU s per IPU)\n",
+               kBatch, kWords, kFrames, model->num_params(), ips, opt.threads, sp.cpu_s_per_ipu);
   return ips;
 }
 
@@ -211,7 +228,11 @@ void run(const BenchOptions& opt, nlohmann::json& out) {
   const double torch = bench_pytorch(opt, out);
   if (ours > 0 && torch > 0) {
     out["train_speedup_vs_pytorch"] = ours / torch;
-    std::fprintf(stderr, "  transformer training vs PyTorch: x%.2f\n", ours / torch);
+    const double cpu_ours = out["train_transformer"]["cpu_s_per_ipu"].get<double>();
+    const double cpu_torch = out["train_pytorch"].value("cpu_s_per_ipu", 0.0);
+    if (cpu_ours > 0 && cpu_torch > 0) out["train_cpu_speedup_vs_pytorch"] = cpu_torch / cpu_ours;
+    std::fprintf(stderr, "  transformer training vs PyTorch: x%.2f in IPUs/s, x%.2f in CPU time per IPU\n",
+                 ours / torch, cpu_ours > 0 && cpu_torch > 0 ? cpu_torch / cpu_ours : 0.0);
   } else {
     std::fprintf(stderr, "  transformer training vs PyTorch: no ratio (%s)\n",
                  ours > 0 ? "PyTorch was skipped" : "the C++ transformer trainer was skipped");
