@@ -1,5 +1,5 @@
 // `upperface render`: exports a session as an H.264 video with its audio as AAC, rendered offscreen
-// through OSMesa. Frame k shows time k / fps; the video has round(audio duration * fps) frames.
+// through OSMesa. Frame k shows time start + k / fps; the video has round(duration * fps) frames.
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -8,6 +8,7 @@
 
 #include "command.hpp"
 #include "compose.hpp"
+#include "export_video.hpp"
 #include "progress_line.hpp"
 #include "session_curves.hpp"
 #include "upperface/render/video.hpp"
@@ -18,6 +19,16 @@ namespace {
 std::string pred_label(const SessionCurves& sc) {
   return "predicted: " + sc.prediction_name +
          (sc.prediction && sc.prediction->synthetic ? " (synthetic)" : "");
+}
+
+double seconds_value(const char* name, const std::string& v) {
+  try {
+    size_t used = 0;
+    const double x = std::stod(v, &used);
+    if (used == v.size() && std::isfinite(x)) return x;
+  } catch (const std::exception&) {
+  }
+  throw UsageError(std::string(name) + " takes a number of seconds, got '" + v + "'");
 }
 
 int run_render(Args& args) {
@@ -36,8 +47,14 @@ int run_render(Args& args) {
   const std::string frames_dir = args.value_or({"--frames"}, "");
   const std::string show = args.value_or({"--show"}, "");
   const std::string pred_name = args.value_or({"--prediction"}, "");
+  const double start_s = args.number({"--start"}, 0.0);
+  const auto end_opt = args.value({"--end"});
+  const double end_s = end_opt ? seconds_value("--end", *end_opt) : 0.0;
+  const std::string audio_path = args.value_or({"--audio"}, "");
+  const auto offset_opt = args.value({"--audio-offset"});
+  const bool no_labels = args.flag({"--no-labels"});
   render::VideoOptions vo;
-  vo.preset = args.value_or({"--preset"}, "superfast");
+  const std::string preset = args.value_or({"--preset"}, "");
   vo.crf = int(args.integer({"--crf"}, 20));
   const auto pos = args.positionals(1, 1);
   if (opt.width < 16 || opt.height < 16 || opt.width > 4096 || opt.height > 4096 || opt.width % 2 ||
@@ -48,6 +65,13 @@ int run_render(Args& args) {
   if (!(fps >= 1 && fps <= 120)) throw UsageError("--fps must be 1..120");
   if (vo.crf < 0 || vo.crf > 51) throw UsageError("--crf must be 0..51");
   if (!show.empty() && show != "pred" && show != "gt") throw UsageError("--show must be pred or gt");
+  if (!(start_s >= 0)) throw UsageError("--start must be >= 0 seconds");
+  if (end_opt && !(end_s > start_s)) throw UsageError("--end must be after --start");
+  const double audio_offset =
+      offset_opt ? seconds_value("--audio-offset", *offset_opt) : (audio_path.empty() ? start_s : 0.0);
+  if (!(audio_offset >= 0)) throw UsageError("--audio-offset must be >= 0 seconds");
+  if (offset_opt && audio_path.empty())
+    throw UsageError("--audio-offset needs --audio (the session's audio is cut at --start)");
 
   const SessionCurves sc = load_session_curves(pos[0], pred_name);
   std::vector<const Curves*> panels;
@@ -63,41 +87,46 @@ int run_render(Args& args) {
     panels = {use_gt ? &*sc.ground_truth : &*sc.prediction};
     opt.labels = {use_gt ? (sc.gt_synthetic ? "ground truth (synthetic)" : "ground truth") : pred_label(sc)};
   }
+  if (no_labels) opt.labels.clear();
 
-  const double audio_s = render::probe_duration_s(sc.audio);
-  const long n = std::max(1L, std::lround(audio_s * fps));
+  // The sound track: the session's audio from --start, or --audio FILE from --audio-offset.
+  const std::filesystem::path audio = audio_path.empty() ? sc.audio : std::filesystem::path(audio_path);
+  if (audio.empty()) throw UsageError("a curves CSV has no audio: pass --audio FILE");
+  const double audio_s = render::probe_duration_s(audio);
+  const double avail_s = audio_s - audio_offset;
+  if (!(avail_s > 0))
+    throw FileError(audio, "lasts " + std::to_string(audio_s) + " s: nothing to play from " +
+                               std::to_string(audio_offset) + " s");
+  const double duration_s = end_opt ? end_s - start_s : avail_s;
+  if (duration_s > avail_s + 0.5 / fps)
+    throw FileError(audio, "holds only " + std::to_string(avail_s) + " s of audio after " +
+                               std::to_string(audio_offset) + " s; the cut needs " +
+                               std::to_string(duration_s) + " s");
+
+  ExportJob job;
+  job.panels = panels;
+  job.start_s = start_s;
+  job.frames = frames_for(duration_s, fps);
+  job.frames_dir = frames_dir;
   const render::Head head = load_head_or_default(head_path);
   Compositor comp(head, load_mapping_or_default(mapping_path), opt);
-  if (!frames_dir.empty()) std::filesystem::create_directories(frames_dir);
   vo.width = opt.width;
   vo.height = opt.height;
   vo.fps = fps;
-  vo.audio = sc.audio;
-  render::VideoWriter video(out, vo);
+  vo.audio = audio;
+  vo.audio_offset_s = audio_offset;
+  vo.audio_duration_s = duration_s;
+  vo.preset = preset.empty() ? default_preset(opt.width, opt.height) : preset;
   install_stop_handler();
   ProgressLine progress("render");
-  cv::Mat bgr;
-  for (long k = 0; k < n; ++k) {
-    if (stop_flag().load()) throw Error("stopped: no video written (run the command again to redo it)");
-    const double t = double(k) / fps;
-    std::vector<std::array<float, kNumChannels>> rows;
-    for (const Curves* c : panels) rows.push_back(render::sample_curves(*c, t));
-    std::vector<const float*> vals;
-    for (auto& r : rows) vals.push_back(r.data());
-    const cv::Mat& frame = comp.compose(vals, t);
-    video.write(frame.data);
-    if (!frames_dir.empty()) {
-      cv::cvtColor(frame, bgr, cv::COLOR_RGB2BGR);
-      char name[32];
-      std::snprintf(name, sizeof name, "frame_%06ld.png", k);
-      const auto p = std::filesystem::path(frames_dir) / name;
-      if (!cv::imwrite(p.string(), bgr)) throw FileError(p, "cannot write the frame");
-    }
-    progress(k + 1, n, out);
+  try {
+    export_video(comp, job, vo, out, progress.sink());
+  } catch (const Interrupted&) {
+    throw Error("stopped: no video written (run the command again to redo it)");
   }
-  video.finish();
-  std::printf("%s: %ld frames at %g fps (%.3f s; audio %.3f s), %dx%d\n", out.c_str(), n, fps,
-              double(n) / fps, audio_s, opt.width, opt.height);
+  std::printf("%s: %ld frames at %g fps from t = %g s (%.3f s; audio %.3f s from %g s of %s), %dx%d\n",
+              out.c_str(), job.frames, fps, start_s, double(job.frames) / fps, duration_s, audio_offset,
+              audio.filename().c_str(), opt.width, opt.height);
   return 0;
 }
 
@@ -106,10 +135,14 @@ const Registration reg{
      "usage: upperface render SESSION.json -o OUT.mp4 [--head FILE.glb] [--mapping FILE.json]\n"
      "         [--width 640] [--height 480] [--fps 25] [--layout single|pred-vs-gt]\n"
      "         [--mouth blur|still] [--frames DIR] [--show pred|gt] [--prediction NAME]\n"
-     "         [--msaa N]\n"
-     "         [--blinks] [--preset superfast] [--crf 20]\n"
+     "         [--msaa N] [--start S] [--end S] [--audio FILE] [--audio-offset S]\n"
+     "         [--blinks] [--no-labels] [--preset P] [--crf 20]\n"
      "  Frame k shows the curves at t = k / fps; the video has round(audio seconds * fps) frames\n"
      "  and carries the session's audio as AAC, so it lasts as long as the audio to within a frame.\n"
+     "  --start S --end S    cut: frame 0 shows the curves at S, the video lasts end - start (default:\n"
+     "                       to the end of the audio); the session's audio is cut at the same times\n"
+     "  --audio FILE         play another recording instead (e.g. a mismatched stimulus), from\n"
+     "  --audio-offset S     S seconds into it (default 0); it must hold the whole cut\n"
      "  --layout single      one head: the prediction (or --show gt: the ground truth)\n"
      "  --layout pred-vs-gt  prediction (left) and ground truth (right), labelled\n"
      "  --mouth blur         blur the mouth (the heads have no lip motion); still: leave it closed\n"
@@ -117,7 +150,8 @@ const Registration reg{
      "  --blinks             add idle blinks, labelled on the frame as not predicted\n"
      "  --prediction NAME    which prediction of the session (default: the last one)\n"
      "  --msaa N             anti-aliasing samples (default 4 up to 640x480, 0 above: speed)\n"
-     "  --preset P --crf Q   x264 settings (default superfast, 20)\n",
+     "  --no-labels          no text on the frames (perception-study stimuli)\n"
+     "  --preset P --crf Q   x264 settings (default superfast up to 640x480, ultrafast above; CRF 20)\n",
      &run_render}};
 
 }  // namespace

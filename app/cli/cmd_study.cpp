@@ -1,5 +1,6 @@
 // `upperface study`: prepare a study folder from a plan (orders, questionnaire, job list) and
 // analyse the ratings (report in Markdown, JSON and CSV plus a Fig. 2 style plot).
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -128,6 +129,148 @@ int run_prepare(const fs::path& plan_path, const StudyOptions& o) {
   return 0;
 }
 
+// Session files named on the command line: files as they are, folders searched (recursively, in
+// sorted order) for *.session.json and session.json (what `upperface say` writes).
+std::vector<fs::path> find_sessions(const std::vector<std::string>& args) {
+  std::vector<fs::path> out;
+  for (const auto& a : args) {
+    if (fs::is_directory(a)) {
+      std::vector<fs::path> found;
+      for (const auto& e : fs::recursive_directory_iterator(a))
+        if (e.is_regular_file() && (e.path().filename() == "session.json" ||
+                                    e.path().filename().string().ends_with(".session.json")))
+          found.push_back(e.path());
+      if (found.empty()) throw FileError(a, "holds no session.json or *.session.json file");
+      std::sort(found.begin(), found.end());
+      out.insert(out.end(), found.begin(), found.end());
+    } else if (fs::is_regular_file(a)) {
+      out.emplace_back(a);
+    } else {
+      throw FileError(a, "no such session file or folder");
+    }
+  }
+  return out;
+}
+
+// The options of `study plan`, read before the positionals (Args reads options first).
+struct PlanArgs {
+  std::optional<std::string> model, baseline, n, seed, participants, min_s, max_s, name, fps, width, height,
+      mouth;
+  std::vector<std::string> temperatures;
+  void read(Args& args) {
+    model = args.value({"--model", "-m"});
+    baseline = args.value({"--baseline"});
+    temperatures = args.values({"--temperature"});
+    n = args.value({"--n"});
+    seed = args.value({"--seed"});
+    participants = args.value({"--participants"});
+    min_s = args.value({"--min-s"});
+    max_s = args.value({"--max-s"});
+    name = args.value({"--name"});
+    fps = args.value({"--fps"});
+    width = args.value({"--width"});
+    height = args.value({"--height"});
+    mouth = args.value({"--mouth"});
+  }
+  bool any() const {
+    return model || baseline || n || seed || participants || min_s || max_s || name || fps || width ||
+           height || mouth || !temperatures.empty();
+  }
+};
+
+double plan_number(const std::optional<std::string>& v, const char* name, double fallback) {
+  if (!v) return fallback;
+  try {
+    size_t used = 0;
+    const double x = std::stod(*v, &used);
+    if (used == v->size() && std::isfinite(x)) return x;
+  } catch (const std::exception&) {
+  }
+  throw UsageError(std::string(name) + " takes a number, got '" + *v + "'");
+}
+long plan_integer(const std::optional<std::string>& v, const char* name, long fallback) {
+  const double x = plan_number(v, name, double(fallback));
+  if (x != std::floor(x) || std::fabs(x) > 1e15)
+    throw UsageError(std::string(name) + " takes a whole number");
+  return long(x);
+}
+
+int run_plan(const PlanArgs& a, const std::optional<std::string>& conditions, const std::string& out,
+             const std::vector<std::string>& session_args) {
+  if (out.empty()) throw UsageError("study plan needs -o PLAN.json");
+  if (session_args.empty()) throw UsageError("study plan needs session files or folders");
+  study::PlanRequest req;
+  const auto& model = a.model;
+  const auto& baseline = a.baseline;
+  const std::string conds = conditions.value_or("");
+  const auto& temps = a.temperatures;
+  req.n = int(plan_integer(a.n, "--n", 12));
+  req.seed = uint64_t(plan_integer(a.seed, "--seed", 42));
+  req.participants = int(plan_integer(a.participants, "--participants", 24));
+  req.min_s = plan_number(a.min_s, "--min-s", 1.0);
+  req.max_s = plan_number(a.max_s, "--max-s", 8.0);
+  req.name = a.name.value_or(fs::path(out).stem().string());
+  const double fps = plan_number(a.fps, "--fps", 24.0);
+  const long width = plan_integer(a.width, "--width", 640), height = plan_integer(a.height, "--height", 480);
+  const std::string mouth = a.mouth.value_or("blur");
+  if (req.n < 1 || req.n > 10000) throw UsageError("--n must be 1..10000");
+  if (!(req.min_s >= 0 && req.max_s > req.min_s)) throw UsageError("--min-s and --max-s: 0 <= min < max");
+  req.render = {{"fps", fps}, {"width", width}, {"height", height}, {"mouth", mouth}};
+  // Conditions: M, GT and E by default, BASE with --baseline, one sampling variant per --temperature.
+  std::vector<std::string> ids = conds.empty() ? std::vector<std::string>{"M", "GT"} : split_list(conds);
+  if (conds.empty()) {
+    if (baseline) ids.push_back("BASE");
+    ids.push_back("E");
+  }
+  auto abs = [](const std::string& p) { return fs::absolute(p).lexically_normal().string(); };
+  for (const auto& id : ids) {
+    if (id == "GT") {
+      req.conditions.push_back({{"id", "GT"}, {"kind", "ground_truth"}});
+    } else if (id == "M" || id == "E") {
+      if (!model) throw UsageError("condition " + id + " needs --model CHECKPOINT");
+      req.conditions.push_back(
+          {{"id", id}, {"kind", id == "M" ? "model" : "mismatched"}, {"model", abs(*model)}});
+    } else if (id == "BASE") {
+      if (!baseline) throw UsageError("condition BASE needs --baseline CHECKPOINT");
+      req.conditions.push_back({{"id", "BASE"}, {"kind", "baseline"}, {"model", abs(*baseline)}});
+    } else {
+      throw UsageError("--conditions: '" + id +
+                       "' is not M, GT, BASE or E (add variants with --temperature)");
+    }
+  }
+  for (const auto& t : temps) {
+    if (!model) throw UsageError("--temperature needs --model CHECKPOINT");
+    double v = 0;
+    try {
+      v = std::stod(t);
+    } catch (const std::exception&) {
+      throw UsageError("--temperature: '" + t + "' is not a number");
+    }
+    if (!(v > 0 && v <= 10)) throw UsageError("--temperature must be in (0, 10]");
+    std::string id = "M_T" + t;
+    for (auto& ch : id)
+      if (ch == '.') ch = '_';
+    req.conditions.push_back({{"id", id},
+                              {"kind", "model"},
+                              {"label", "M (T = " + t + ")"},
+                              {"model", abs(*model)},
+                              {"options", {{"temperature", v}}}});
+  }
+  req.sessions = find_sessions(session_args);
+  const nlohmann::json plan = study::generate_plan(req, out);
+  upperface::write_file_atomic(out, plan.dump(2) + "\n");
+  const auto p = study::parse_plan(plan, out);
+  double lo = 1e9, hi = 0;
+  for (const auto& u : p.ipus) {
+    lo = std::min(lo, u.duration_s());
+    hi = std::max(hi, u.duration_s());
+  }
+  std::printf("%s: %zu IPUs (%.2f-%.2f s) from %zu sessions x %zu conditions, design %s, %d participants\n",
+              out.c_str(), p.ipus.size(), lo, hi, req.sessions.size(), p.conditions.size(),
+              p.design == study::Design::Split ? "split" : "full", p.participants);
+  return 0;
+}
+
 int run_study(Args& args) {
   // Args has no sub-commands: every option of both actions is read first, then the positionals
   // are the action and its file.
@@ -138,9 +281,17 @@ int run_study(Args& args) {
   o.level = args.value({"--level"});
   o.per_participant = args.flag({"--per-participant"});
   o.title = args.value_or({"--title"}, "");
-  const auto pos = args.positionals(1, 2);
+  PlanArgs plan_args;
+  plan_args.read(args);
+  const auto pos = args.positionals(1, 100000);
+  if (pos[0] == "plan") {
+    if (o.attention_answer || o.level || o.per_participant || !o.title.empty())
+      throw UsageError("--per-participant, --attention-answer, --level and --title belong to study analyze");
+    return run_plan(plan_args, o.conditions, o.out, {pos.begin() + 1, pos.end()});
+  }
+  if (plan_args.any()) throw UsageError("--model, --baseline, --n, ... belong to study plan");
   if (pos[0] != "analyze" && pos[0] != "prepare")
-    throw UsageError("unknown action '" + pos[0] + "' (expected analyze or prepare)");
+    throw UsageError("unknown action '" + pos[0] + "' (expected plan, prepare or analyze)");
   if (pos.size() != 2) throw UsageError("study " + pos[0] + " needs one file argument");
   return pos[0] == "analyze" ? run_analyze(pos[1], o) : run_prepare(pos[1], o);
 }
@@ -149,6 +300,17 @@ const char* kUsage =
     "usage: upperface study analyze RATINGS.csv [-o DIR] [--conditions M,GT,BASE,E] [--per-participant]\n"
     "                               [--attention-answer N] [--level 0.95] [--title TEXT]\n"
     "       upperface study prepare PLAN.json -o DIR\n"
+    "       upperface study plan SESSIONS... -o PLAN.json --model M.safetensors [--baseline B.safetensors]\n"
+    "                            [--n 12] [--conditions M,GT,BASE,E] [--temperature T ...] [--seed 42]\n"
+    "                            [--participants 24] [--min-s 1] [--max-s 8] [--name NAME]\n"
+    "                            [--fps 24] [--width 640] [--height 480] [--mouth blur|still|visible]\n"
+    "\n"
+    "plan: writes a study plan choosing --n IPUs from the sessions (files, or folders searched for\n"
+    "  *.session.json and session.json, e.g. `say` outputs), stratified by duration: the candidates between "
+    "--min-s\n"
+    "  and --max-s sorted by duration are cut into n equal strata and one is drawn from each (seeded);\n"
+    "  redrawn until the E pairing exists. Conditions default to M, GT, BASE (with --baseline) and E;\n"
+    "  each --temperature T adds a sampling variant M_T<T>. Then: upperface stimuli PLAN.json -o DIR.\n"
     "\n"
     "analyze: per factor, per-condition means with t intervals, one-way between-subjects ANOVA (F, df,\n"
     "  p, eta squared), Fisher's LSD pairwise t tests, Shapiro-Wilk per condition and Mann-Whitney U\n"

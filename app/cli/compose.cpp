@@ -1,6 +1,7 @@
 // Frame composition for exports: offscreen rendering, read-back, mouth blur and labels.
 #include "compose.hpp"
 
+#include <cmath>
 #include <filesystem>
 #include <opencv2/imgproc.hpp>
 
@@ -40,7 +41,8 @@ Compositor::Compositor(const render::Head& head, const render::AuMapping& mappin
       opt_(std::move(opt)),
       renderer_(head),
       target_(opt_.width, opt_.height, opt_.msaa >= 0 ? opt_.msaa : default_msaa(opt_.width, opt_.height)),
-      builder_(head, render::resolve_mapping(head, mapping), opt_.frame) {
+      builder_(head, render::resolve_mapping(head, mapping), opt_.frame),
+      post_(opt_) {
   panel_w_ = opt_.layout == Layout::single ? opt_.width : opt_.width / 2;
   camera_ = render::default_camera(head, float(panel_w_) / float(opt_.height));
   states_.resize(size_t(panels()));
@@ -58,49 +60,108 @@ void Compositor::draw(const std::vector<const float*>& values, double t) {
   }
 }
 
+FrameMarks Compositor::marks() const {
+  FrameMarks m;
+  for (int p = 0; p < panels(); ++p)
+    m.mouths.push_back(opt_.mouth == MouthMode::blur
+                           ? render::mouth_on_screen(head_, states_[size_t(p)], panel_w_, opt_.height)
+                           : std::nullopt);
+  return m;
+}
+
 void Compositor::draw_only(const std::vector<const float*>& values, double t) {
   draw(values, t);
   render::OffscreenTarget::finish();
 }
 
+FrameMarks Compositor::draw_and_queue(const std::vector<const float*>& values, double t) {
+  draw(values, t);
+  target_.start_read();
+  return marks();
+}
+
 const cv::Mat& Compositor::compose(const std::vector<const float*>& values, double t) {
   draw(values, t);
   target_.read_rgb(frame_.data);
-  for (int p = 0; p < panels(); ++p) {
-    const int x0 = p * panel_w_;
-    if (opt_.mouth == MouthMode::blur) {
-      if (auto r = render::mouth_on_screen(head_, states_[size_t(p)], panel_w_, opt_.height)) {
-        // Heads without lip motion: blur the mouth (inside a feathered ellipse, so no box edges)
-        // so that viewers do not read a frozen mouth.
-        cv::Rect roi(x0 + r->x - r->w / 2, r->y - r->h / 2, r->w * 2, r->h * 2);
-        roi &= cv::Rect(x0, 0, panel_w_, opt_.height);
-        if (roi.width > 4 && roi.height > 4) {
-          cv::Mat sub = frame_(roi);
-          const int k = (std::min(r->w, r->h) / 2) | 1;  // small enough not to smear the nose in
-          cv::GaussianBlur(sub, blurred_, cv::Size(k, k), 0);
-          cv::GaussianBlur(blurred_, blurred_, cv::Size(k, k), 0);
-          mask_.create(roi.size(), CV_32F);
-          mask_.setTo(0);
-          const cv::Point c(x0 + r->x + r->w / 2 - roi.x, r->y + r->h / 2 - roi.y);
-          cv::ellipse(mask_, c, cv::Size(r->w / 2, r->h / 2), 0, 0, 360, cv::Scalar(1), -1, cv::LINE_AA);
-          cv::GaussianBlur(mask_, mask_, cv::Size((k / 2) | 1, (k / 2) | 1), 0);
-          for (int y = 0; y < roi.height; ++y) {
-            auto* d = sub.ptr<cv::Vec3b>(y);
-            const auto* b = blurred_.ptr<cv::Vec3b>(y);
-            const float* m = mask_.ptr<float>(y);
-            for (int x = 0; x < roi.width; ++x)
-              for (int ch = 0; ch < 3; ++ch)
-                d[x][ch] = uchar(std::lround(d[x][ch] + m[x] * (float(b[x][ch]) - float(d[x][ch]))));
-          }
-        }
+  post_.apply(frame_, marks());
+  return frame_;
+}
+
+FramePost::FramePost(ComposeOptions opt) : opt_(std::move(opt)) {
+  panel_w_ = opt_.layout == Layout::single ? opt_.width : opt_.width / 2;
+}
+
+// Heads without lip motion: blur the mouth so that viewers do not read a frozen mouth. Only
+// pixels inside the mouth ellipse change, and only colours from inside it are averaged
+// (normalised convolution: blur(image * support) / blur(support)), so the skin under the nose
+// keeps its sharpness and no nose shading or background is smeared into the lips. The blend weight is an
+// ellipse shrunk by the feather width and then blurred, so it fades to 0 at the ellipse's edge.
+void FramePost::blur_mouth(cv::Mat& rgb, int x0, const render::ScreenEllipse& e) {
+  // Semi-axes: a little wider than the mouth (its corners) and tall enough that the whole lips
+  // are inside the fully blurred core, yet below the nose base (about 0.7 of the mouth's
+  // half-width above the lips' centre on the bundled head).
+  const float ax = 1.25f * e.ax, ay = 1.4f * e.ay;
+  const float deg = e.angle_rad * 180.0f / float(M_PI);
+  const cv::RotatedRect box(cv::Point2f(float(x0) + e.cx, e.cy), cv::Size2f(2 * ax, 2 * ay), deg);
+  cv::Rect roi = box.boundingRect();
+  roi.x -= 1, roi.y -= 1, roi.width += 2, roi.height += 2;
+  roi &= cv::Rect(x0, 0, panel_w_, opt_.height);
+  if (roi.width <= 4 || roi.height <= 4) return;
+  const cv::Point lc(int(std::lround(float(x0) + e.cx)) - roi.x, int(std::lround(e.cy)) - roi.y);
+  const int k = (std::max(3, int(ay * 1.6f))) | 1;  // blur kernel: wider than the lips are tall
+  const int feather = std::max(1, int(ay * 0.3f));
+  cv::Mat sub = rgb(roi), subf;
+  support_.create(roi.size(), CV_32F);
+  support_.setTo(0);
+  cv::ellipse(support_, lc, cv::Size(int(ax), int(ay)), deg, 0, 360, cv::Scalar(1), -1, cv::LINE_8);
+  // Leave out the background (grey-blue, where a turned head's cheek contour crosses the ellipse):
+  // skin and lips are red over blue in every head we draw (clay included).
+  for (int y = 0; y < roi.height; ++y) {
+    const auto* px = sub.ptr<cv::Vec3b>(y);
+    float* sp = support_.ptr<float>(y);
+    for (int x = 0; x < roi.width; ++x)
+      if (int(px[x][0]) <= int(px[x][2]) + 8) sp[x] = 0.0f;
+  }
+  sub.convertTo(subf, CV_32FC3);
+  cv::Mat support3;
+  cv::merge(std::vector<cv::Mat>{support_, support_, support_}, support3);
+  cv::GaussianBlur(subf.mul(support3), blurred_, cv::Size(k, k), 0, 0, cv::BORDER_CONSTANT);
+  cv::GaussianBlur(support_, weight_, cv::Size(k, k), 0, 0, cv::BORDER_CONSTANT);
+  mask_.create(roi.size(), CV_32F);
+  mask_.setTo(0);
+  const cv::Size inner(std::max(1, int(ax) - feather), std::max(1, int(ay) - feather));
+  cv::ellipse(mask_, lc, inner, deg, 0, 360, cv::Scalar(1), -1, cv::LINE_AA);
+  const int fk = (2 * feather) | 1;
+  cv::GaussianBlur(mask_, mask_, cv::Size(fk, fk), 0, 0, cv::BORDER_CONSTANT);
+  for (int y = 0; y < roi.height; ++y) {
+    auto* d = sub.ptr<cv::Vec3b>(y);
+    const auto* b = blurred_.ptr<cv::Vec3f>(y);
+    const float* w = weight_.ptr<float>(y);
+    const float* m = mask_.ptr<float>(y);
+    const float* s = support_.ptr<float>(y);
+    for (int x = 0; x < roi.width; ++x) {
+      const float a = m[x] * s[x];  // never outside the ellipse
+      if (a <= 0.0f || w[x] <= 1e-4f) continue;
+      for (int ch = 0; ch < 3; ++ch) {
+        const float v = b[x][ch] / w[x];
+        d[x][ch] = cv::saturate_cast<uchar>(float(d[x][ch]) + a * (v - float(d[x][ch])));
       }
     }
+  }
+}
+
+void FramePost::apply(cv::Mat& rgb, const FrameMarks& marks) {
+  const int panels = opt_.layout == Layout::single ? 1 : 2;
+  for (int p = 0; p < panels; ++p) {
+    const int x0 = p * panel_w_;
+    if (opt_.mouth == MouthMode::blur && size_t(p) < marks.mouths.size() && marks.mouths[size_t(p)])
+      blur_mouth(rgb, x0, *marks.mouths[size_t(p)]);
     const double scale = std::max(0.45, opt_.height / 720.0);
     auto text = [&](const std::string& s, int y, double sc) {
       const int thick = std::max(1, int(std::lround(2 * sc)));
-      cv::putText(frame_, s, cv::Point(x0 + int(14 * scale), y), cv::FONT_HERSHEY_SIMPLEX, sc,
+      cv::putText(rgb, s, cv::Point(x0 + int(14 * scale), y), cv::FONT_HERSHEY_SIMPLEX, sc,
                   cv::Scalar(0, 0, 0), thick + 2, cv::LINE_AA);
-      cv::putText(frame_, s, cv::Point(x0 + int(14 * scale), y), cv::FONT_HERSHEY_SIMPLEX, sc,
+      cv::putText(rgb, s, cv::Point(x0 + int(14 * scale), y), cv::FONT_HERSHEY_SIMPLEX, sc,
                   cv::Scalar(240, 240, 240), thick, cv::LINE_AA);
     };
     if (size_t(p) < opt_.labels.size() && !opt_.labels[size_t(p)].empty())
@@ -108,8 +169,7 @@ const cv::Mat& Compositor::compose(const std::vector<const float*>& values, doub
     if (opt_.frame.idle_blinks)
       text("idle blinks: not predicted", opt_.height - int(14 * scale), 0.55 * scale);
   }
-  if (panels() == 2) cv::line(frame_, {panel_w_, 0}, {panel_w_, opt_.height}, cv::Scalar(20, 20, 20), 2);
-  return frame_;
+  if (panels == 2) cv::line(rgb, {panel_w_, 0}, {panel_w_, opt_.height}, cv::Scalar(20, 20, 20), 2);
 }
 
 }  // namespace upperface::cli

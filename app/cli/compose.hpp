@@ -3,6 +3,7 @@
 #pragma once
 #include <memory>
 #include <opencv2/core.hpp>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -34,6 +35,25 @@ struct ComposeOptions {
 
 int default_msaa(int width, int height);
 
+// What the CPU post-processing of one frame needs from its GL side: each panel's mouth on screen.
+struct FrameMarks {
+  std::vector<std::optional<render::ScreenEllipse>> mouths;  // [panel]
+};
+
+// The CPU half of a frame: mouth blur and labels on read-back RGB rows. Needs no GL context, so
+// the export pipeline runs it on its encoding thread; one instance per thread (scratch buffers).
+class FramePost {
+ public:
+  explicit FramePost(ComposeOptions opt);
+  void apply(cv::Mat& rgb, const FrameMarks& marks);  // rgb: [height][width] CV_8UC3
+
+ private:
+  void blur_mouth(cv::Mat& rgb, int x0, const render::ScreenEllipse& e);
+  ComposeOptions opt_;
+  int panel_w_;
+  cv::Mat blurred_, support_, weight_, mask_;
+};
+
 class Compositor {
  public:
   Compositor(const render::Head& head, const render::AuMapping& mapping, ComposeOptions opt);
@@ -43,10 +63,16 @@ class Compositor {
   const cv::Mat& compose(const std::vector<const float*>& values, double t);
   // Only draws (no read-back): the render-only baseline of the benchmark.
   void draw_only(const std::vector<const float*>& values, double t);
+  // Pipelined export: draws and queues an asynchronous read-back (at most two in flight); the
+  // rows come from target().map_oldest(), then FramePost::apply with the returned marks.
+  FrameMarks draw_and_queue(const std::vector<const float*>& values, double t);
+  render::OffscreenTarget& target() { return target_; }
+  const ComposeOptions& options() const { return opt_; }
   const render::FrameState& last_state(int panel) const { return states_[size_t(panel)]; }
 
  private:
   void draw(const std::vector<const float*>& values, double t);
+  FrameMarks marks() const;
   const render::Head& head_;
   ComposeOptions opt_;
   render::OsmesaContext gl_;
@@ -55,7 +81,8 @@ class Compositor {
   render::FrameBuilder builder_;
   render::Camera camera_;
   std::vector<render::FrameState> states_;
-  cv::Mat frame_, blurred_, mask_;
+  FramePost post_;
+  cv::Mat frame_;
   int panel_w_;
 };
 

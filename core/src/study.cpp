@@ -10,6 +10,7 @@
 #include <fstream>
 #include <map>
 #include <mutex>
+#include <numeric>
 #include <random>
 #include <set>
 #include <sstream>
@@ -386,6 +387,9 @@ Plan parse_plan(const json& j, const fs::path& file) {
       for (const char* ext : {".json", ".session"})
         if (stem.size() > std::strlen(ext) && stem.ends_with(ext))
           stem.resize(stem.size() - std::strlen(ext));
+      // `upperface say` writes DIR/session.json: name its IPUs after the folder instead.
+      if (stem == "session" && !resolved.parent_path().filename().empty())
+        stem = resolved.parent_path().filename().string();
       for (size_t q = 0; q < found.size(); ++q) {
         if (found[q].duration_s() < min_s || found[q].duration_s() > max_s) continue;
         PlanIpu ipu;
@@ -450,6 +454,107 @@ Plan load_plan(const fs::path& file) {
     throw FileError(file, std::string("not valid JSON: ") + e.what());
   }
   return parse_plan(j, file);
+}
+
+// [SECTION] generating a plan
+
+json generate_plan(const PlanRequest& req, const fs::path& plan_file) {
+  if (req.n < 1 || req.n > 10000) throw FileError(plan_file, "the number of IPUs must be 1..10000");
+  if (req.sessions.empty()) throw FileError(plan_file, "no sessions to choose IPUs from");
+  json base = {{"format", "upperface-study-plan"},
+               {"version", 1},
+               {"name", req.name},
+               {"seed", req.seed},
+               {"participants", req.participants},
+               {"render", req.render},
+               {"conditions", req.conditions}};
+  // Candidates: every IPU of the sessions within the durations (the E pairing is checked later,
+  // on the chosen subset, so the candidate pass leaves E out).
+  json cand_plan = base;
+  cand_plan["design"] = "full";
+  cand_plan["attention_checks"] = {{"count", 0}};
+  json non_e = json::array();
+  for (const auto& c : req.conditions)
+    if (c.value("kind", "") != "mismatched") non_e.push_back(c);
+  const bool has_e = non_e.size() != req.conditions.size();
+  if (!non_e.empty()) cand_plan["conditions"] = non_e;
+  json sessions = json::array();
+  for (const auto& s : req.sessions) sessions.push_back(fs::absolute(s).lexically_normal().string());
+  cand_plan["sessions"] = sessions;
+  cand_plan["select"] = {{"min_s", req.min_s}, {"max_s", req.max_s}};
+  Plan cands;
+  try {
+    cands = parse_plan(cand_plan, plan_file);
+  } catch (const FileError& e) {
+    // A session too short for every condition is still an error about the request.
+    if (std::string(e.what()).find("IPUs for") == std::string::npos) throw;
+    throw FileError(plan_file, "too few IPUs in the sessions between " + std::to_string(req.min_s) + " and " +
+                                   std::to_string(req.max_s) + " s (" + e.what() + ")");
+  }
+  const size_t N = cands.ipus.size(), n = size_t(req.n);
+  if (N < n)
+    throw FileError(plan_file, "the sessions have " + std::to_string(N) + " IPUs between " +
+                                   std::to_string(req.min_s) + " and " + std::to_string(req.max_s) +
+                                   " s, fewer than the " + std::to_string(n) + " asked for");
+  std::vector<size_t> order(N);
+  std::iota(order.begin(), order.end(), size_t(0));
+  std::stable_sort(order.begin(), order.end(), [&](size_t a, size_t b) {
+    return cands.ipus[a].duration_s() < cands.ipus[b].duration_s();
+  });
+  const size_t k = req.conditions.size();
+  Rng rng(mix(req.seed, 0x9A));
+  std::string last_error;
+  for (int attempt = 0; attempt < (has_e ? 200 : 1); ++attempt) {
+    json ipus = json::array();
+    auto add = [&](const PlanIpu& u) {
+      ipus.push_back({{"id", u.id},
+                      {"session", u.session.string()},
+                      {"utterance", u.utterance},
+                      {"start_s", u.start_s},
+                      {"end_s", u.end_s}});
+    };
+    // Without E: n strata, one IPU each. With E: ceil(n / 2) strata, two IPUs each, the second
+    // from another utterance with the nearest duration, so that every IPU has a donor of similar
+    // length among the chosen ones.
+    const size_t strata = has_e ? (n + 1) / 2 : n;
+    for (size_t s = 0; s < strata && ipus.size() < n; ++s) {
+      const size_t lo = s * N / strata, hi = (s + 1) * N / strata;  // stratum s of the sorted candidates
+      const size_t first = order[lo + rng.below(hi - lo)];
+      add(cands.ipus[first]);
+      if (!has_e || ipus.size() == n) continue;
+      size_t best = N;
+      double best_gap = 1e18;
+      uint64_t best_key = 0;
+      for (size_t q = lo; q < hi; ++q) {
+        const PlanIpu& c = cands.ipus[order[q]];
+        if (order[q] == first) continue;
+        // Another utterance first (E never pairs within one); the same one only as a last resort.
+        const double gap = std::fabs(c.duration_s() - cands.ipus[first].duration_s()) +
+                           (c.utterance == cands.ipus[first].utterance ? 1e9 : 0.0);
+        const uint64_t key = rng.g();  // seeded tie-break
+        if (gap < best_gap - 1e-9 || (std::fabs(gap - best_gap) <= 1e-9 && key < best_key)) {
+          best = order[q];
+          best_gap = gap;
+          best_key = key;
+        }
+      }
+      if (best < N) add(cands.ipus[best]);
+    }
+    json out = base;
+    out["design"] = k > 0 && n % k == 0 ? "split" : "full";
+    out["ipus"] = ipus;
+    try {
+      parse_plan(out, plan_file);  // validates, including the E pairing
+      return out;
+    } catch (const FileError& e) {
+      last_error = e.what();
+      if (!has_e) throw;
+    }
+  }
+  throw FileError(plan_file, "no draw of " + std::to_string(n) +
+                                 " IPUs in 200 tries has an E pairing (widen the durations, add sessions or "
+                                 "raise the tolerance); last: " +
+                                 last_error);
 }
 
 // [SECTION] pairing and stimuli

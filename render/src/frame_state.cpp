@@ -101,7 +101,7 @@ FrameState FrameBuilder::at(const Curves& curves, double t, const Camera& camera
   return from_values(v.data(), t, camera);
 }
 
-std::optional<ScreenRect> mouth_on_screen(const Head& head, const FrameState& s, int width, int height) {
+std::optional<ScreenEllipse> mouth_on_screen(const Head& head, const FrameState& s, int width, int height) {
   if (head.mouth_radius <= 0 || width <= 0 || height <= 0) return std::nullopt;
   const glm::mat3 R = openface_rotation_to_gltf(s.rotation.x, s.rotation.y, s.rotation.z);
   const glm::vec3 c = head.pivot + R * (head.mouth_centre - head.pivot);
@@ -111,18 +111,21 @@ std::optional<ScreenRect> mouth_on_screen(const Head& head, const FrameState& s,
     if (q.w <= 1e-6f) return std::nullopt;
     return glm::vec2((q.x / q.w * 0.5f + 0.5f) * float(width), (0.5f - q.y / q.w * 0.5f) * float(height));
   };
-  const glm::vec3 right = glm::normalize(glm::cross(s.camera.target - s.camera.eye, s.camera.up));
-  auto pc = px(c), pr = px(c + right * head.mouth_radius);
-  if (!pc || !pr) return std::nullopt;
-  const float rx = std::max(2.0f, glm::length(*pr - *pc));
-  const float ry = 0.36f * rx;
-  ScreenRect r;
-  r.x = std::max(0, int(pc->x - rx));
-  r.y = std::max(0, int(pc->y - ry));
-  r.w = std::min(width, int(pc->x + rx)) - r.x;
-  r.h = std::min(height, int(pc->y + ry)) - r.y;
-  if (r.w <= 0 || r.h <= 0) return std::nullopt;
-  return r;
+  // The head's own axes (glTF: x to the subject's left, y up), turned with the head.
+  const glm::vec3 side = R * glm::vec3(1, 0, 0) * head.mouth_radius;
+  const glm::vec3 up = R * glm::vec3(0, 1, 0) * (0.36f * head.mouth_radius);
+  auto pc = px(c), pl = px(c - side), pr = px(c + side), pu = px(c + up), pd = px(c - up);
+  if (!pc || !pl || !pr || !pu || !pd) return std::nullopt;
+  ScreenEllipse e;
+  e.cx = pc->x;
+  e.cy = pc->y;
+  e.ax = std::max(2.0f, 0.5f * glm::length(*pr - *pl));
+  e.ay = std::max(1.0f, 0.5f * glm::length(*pu - *pd));
+  e.angle_rad = std::atan2(pr->y - pl->y, pr->x - pl->x);
+  const float reach = std::max(e.ax, e.ay);
+  if (e.cx + reach < 0 || e.cy + reach < 0 || e.cx - reach > float(width) || e.cy - reach > float(height))
+    return std::nullopt;
+  return e;
 }
 
 }  // namespace upperface::render

@@ -2,8 +2,6 @@
 // the neck pivot and the mouth region; resolves an AU mapping against the head's blendshapes.
 #include "upperface/render/head.hpp"
 
-#include "gltf_node.hpp"
-
 #include <tiny_gltf.h>
 
 #include <algorithm>
@@ -15,6 +13,7 @@
 #include <glm/gtc/type_ptr.hpp>
 #include <map>
 
+#include "gltf_node.hpp"
 #include "upperface/error.hpp"
 #include "upperface/render/blendshapes.hpp"
 
@@ -210,7 +209,6 @@ glm::mat4 gltf_local_matrix(const tinygltf::Node& n) {
   return m;
 }
 
-
 Head load_head(const std::filesystem::path& path) {
   const tinygltf::Model model = read_model(path);
   Head head;
@@ -380,8 +378,9 @@ Head load_head(const std::filesystem::path& path) {
     head.pivot = glm::vec3(hb.centre().x, hb.min.y + 0.2f * hb.size().y, hb.centre().z);
   }
   if (!mouth_empty) {
+    // The centre of the lips' bounds, not their front: the corners lie behind the front, so a
+    // front point swings further than the visible mouth when the head turns.
     head.mouth_centre = mouth.centre();
-    head.mouth_centre.z = mouth.max.z;
     head.mouth_radius = 0.62f * std::max(mouth.size().x, mouth.size().y);
   } else {
     head.mouth_centre = glm::vec3(hb.centre().x, hb.min.y + 0.3f * hb.size().y, hb.max.z);

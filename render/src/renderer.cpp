@@ -258,12 +258,20 @@ OffscreenTarget::OffscreenTarget(int width, int height, int samples) : w_(width)
   glFramebufferRenderbuffer(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_RENDERBUFFER, color_);
   if (glCheckFramebufferStatus(GL_FRAMEBUFFER) != GL_FRAMEBUFFER_COMPLETE)
     throw Error("the resolve framebuffer is incomplete");
+  glGenBuffers(2, pbo_);
+  for (unsigned b : pbo_) {
+    glBindBuffer(GL_PIXEL_PACK_BUFFER, b);
+    glBufferData(GL_PIXEL_PACK_BUFFER, GLsizeiptr(size_t(width) * size_t(height) * 3), nullptr,
+                 GL_STREAM_READ);
+  }
+  glBindBuffer(GL_PIXEL_PACK_BUFFER, 0);
   glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_);
-  flip_.resize(size_t(width) * size_t(height) * 3);
   check_gl("creating the offscreen framebuffer");
 }
 
 OffscreenTarget::~OffscreenTarget() {
+  if (mapped_) unmap();
+  glDeleteBuffers(2, pbo_);
   glDeleteFramebuffers(1, &ms_fbo_);
   glDeleteFramebuffers(1, &fbo_);
   glDeleteRenderbuffers(1, &ms_color_);
@@ -275,18 +283,57 @@ void OffscreenTarget::finish() { glFinish(); }
 
 void OffscreenTarget::bind() { glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_); }
 
-void OffscreenTarget::read_rgb(unsigned char* out) {
+// Resolves the samples into the single-sample buffer with the rows flipped (GL's bottom-up rows
+// become the video's top-down rows) and leaves that buffer bound for reading.
+void OffscreenTarget::resolve_flipped() {
   glBindFramebuffer(GL_READ_FRAMEBUFFER, ms_fbo_);
   glBindFramebuffer(GL_DRAW_FRAMEBUFFER, fbo_);
-  glBlitFramebuffer(0, 0, w_, h_, 0, 0, w_, h_, GL_COLOR_BUFFER_BIT, GL_NEAREST);
+  glBlitFramebuffer(0, 0, w_, h_, 0, h_, w_, 0, GL_COLOR_BUFFER_BIT, GL_NEAREST);
   glBindFramebuffer(GL_READ_FRAMEBUFFER, fbo_);
   glPixelStorei(GL_PACK_ALIGNMENT, 1);
-  glReadPixels(0, 0, w_, h_, GL_RGB, GL_UNSIGNED_BYTE, flip_.data());
-  const size_t row = size_t(w_) * 3;
-  for (int y = 0; y < h_; ++y)
-    std::memcpy(out + size_t(y) * row, flip_.data() + size_t(h_ - 1 - y) * row, row);
+}
+
+void OffscreenTarget::read_rgb(unsigned char* out) {
+  resolve_flipped();
+  glReadPixels(0, 0, w_, h_, GL_RGB, GL_UNSIGNED_BYTE, out);
   glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_);
   check_gl("reading back the frame");
+}
+
+void OffscreenTarget::start_read() {
+  if (pending_ >= 2) throw Error("OffscreenTarget: two read-backs are already queued");
+  if (mapped_) throw Error("OffscreenTarget: start_read while a frame is mapped");
+  resolve_flipped();
+  glBindBuffer(GL_PIXEL_PACK_BUFFER, pbo_[next_]);
+  glReadPixels(0, 0, w_, h_, GL_RGB, GL_UNSIGNED_BYTE, nullptr);  // into the PBO: returns at once
+  glBindBuffer(GL_PIXEL_PACK_BUFFER, 0);
+  glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_);
+  next_ ^= 1;
+  ++pending_;
+  check_gl("queueing the read-back");
+}
+
+const unsigned char* OffscreenTarget::map_oldest() {
+  if (pending_ == 0) throw Error("OffscreenTarget: no read-back is queued");
+  if (mapped_) throw Error("OffscreenTarget: a frame is already mapped");
+  const int oldest = pending_ == 2 ? next_ : next_ ^ 1;
+  glBindBuffer(GL_PIXEL_PACK_BUFFER, pbo_[oldest]);
+  auto* p = static_cast<const unsigned char*>(glMapBuffer(GL_PIXEL_PACK_BUFFER, GL_READ_ONLY));
+  glBindBuffer(GL_PIXEL_PACK_BUFFER, 0);
+  if (!p) throw Error("OpenGL: cannot map the read-back buffer");
+  mapped_ = true;
+  --pending_;
+  mapped_index_ = oldest;
+  return p;
+}
+
+void OffscreenTarget::unmap() {
+  if (!mapped_) return;
+  glBindBuffer(GL_PIXEL_PACK_BUFFER, pbo_[mapped_index_]);
+  glUnmapBuffer(GL_PIXEL_PACK_BUFFER);
+  glBindBuffer(GL_PIXEL_PACK_BUFFER, 0);
+  mapped_ = false;
+  check_gl("unmapping the read-back");
 }
 
 }  // namespace upperface::render

@@ -53,7 +53,16 @@ VideoWriter::VideoWriter(std::filesystem::path out, VideoOptions opt)
       "rgb24",      "-s",           std::to_string(opt_.width) + "x" + std::to_string(opt_.height),
       "-framerate", fmt(opt_.fps),  "-i",
       "pipe:0"};
-  if (!opt_.audio.empty()) a.insert(a.end(), {"-i", opt_.audio.string()});
+  if (!(opt_.audio_offset_s >= 0) || !(opt_.audio_duration_s >= 0))
+    throw Error("audio offset " + fmt(opt_.audio_offset_s) + " s and duration " + fmt(opt_.audio_duration_s) +
+                " s must not be negative");
+  if (!opt_.audio.empty()) {
+    // Input options: ffmpeg decodes from the start and drops samples before the offset, so the
+    // cut is sample-exact for PCM audio.
+    if (opt_.audio_offset_s > 0) a.insert(a.end(), {"-ss", fmt(opt_.audio_offset_s)});
+    if (opt_.audio_duration_s > 0) a.insert(a.end(), {"-t", fmt(opt_.audio_duration_s)});
+    a.insert(a.end(), {"-i", opt_.audio.string()});
+  }
   a.insert(a.end(), {"-map", "0:v:0"});
   if (!opt_.audio.empty()) a.insert(a.end(), {"-map", "1:a:0", "-c:a", "aac", "-b:a", "160k"});
   a.insert(a.end(), {"-c:v", "libx264", "-preset", opt_.preset, "-crf", std::to_string(opt_.crf), "-pix_fmt",

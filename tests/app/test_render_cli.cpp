@@ -150,3 +150,73 @@ TEST_CASE("pose renders a PNG still, make-head writes a loadable head") {
   r = test::run(kCli + " pose -o " + q(dir / "p.png") + " --AU01 9");
   CHECK(r.code == 2);
 }
+
+namespace {
+// Peak level (dB) of a file's audio as ffmpeg's volumedetect measures it.
+double max_volume_db(const fs::path& f) {
+  auto r = test::run("ffmpeg -nostdin -hide_banner -i " + q(f) + " -af volumedetect -f null - 2>&1");
+  const auto at = r.out.find("max_volume: ");
+  REQUIRE(at != std::string::npos);
+  return std::stod(r.out.substr(at + 12));
+}
+}  // namespace
+
+TEST_CASE("render --start/--end cuts the session: frame 0 shows the start, the audio is cut alike") {
+  auto dir = test::scratch("cli_render_cut");
+  auto session = make_session(dir);
+  // 0.4 .. 1.0 s at 25 fps: 15 frames; the AU01 step at 0.6 s is frame (0.6 - 0.4) * 25 = 5.
+  auto r = test::run(kCli + " render " + q(session) + " -o " + q(dir / "cut.mp4") +
+                     " --width 96 --height 64 --fps 25 --show gt --start 0.4 --end 1.0 --frames " +
+                     q(dir / "frames"));
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  CHECK(probe(dir / "cut.mp4", "-select_streams v:0 -count_frames -show_entries stream=nb_read_frames") ==
+        "15\n");
+  const double audio_s =
+      std::stod(probe(dir / "cut.mp4", "-select_streams a:0 -show_entries stream=duration"));
+  CHECK(std::abs(audio_s - 0.6) <= 1.0 / 25.0);
+  auto frame = [&](int k) {
+    char n[32];
+    std::snprintf(n, sizeof n, "frame_%06d.png", k);
+    return test::slurp((dir / "frames" / n).string());
+  };
+  REQUIRE(!frame(14).empty());
+  CHECK_FALSE(fs::exists(dir / "frames/frame_000015.png"));
+  CHECK(frame(3) == frame(4));
+  CHECK(frame(4) != frame(5));
+  CHECK(frame(5) == frame(6));
+}
+
+TEST_CASE("render --audio plays another recording from --audio-offset (a mismatched stimulus)") {
+  auto dir = test::scratch("cli_render_audio");
+  auto session = make_session(dir);
+  // Another recording: 1.5 s of silence, then 1.5 s of a loud tone.
+  Audio b;
+  b.sample_rate = 16000;
+  for (int i = 0; i < 16000 * 3; ++i)
+    b.samples.push_back(i < 24000 ? 0.0f : 0.5f * float(std::sin(2 * M_PI * 440.0 * i / 16000.0)));
+  write_wav(dir / "b.wav", b);
+  const std::string base = kCli + " render " + q(session) + " --width 64 --height 48 --fps 25 --show gt ";
+  auto r = test::run(base + "-o " + q(dir / "loud.mp4") + " --start 0 --end 1.2 --audio " + q(dir / "b.wav") +
+                     " --audio-offset 1.6");
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  CHECK(probe(dir / "loud.mp4", "-select_streams v:0 -count_frames -show_entries stream=nb_read_frames") ==
+        "30\n");
+  CHECK(std::abs(std::stod(probe(dir / "loud.mp4", "-select_streams a:0 -show_entries stream=duration")) -
+                 1.2) <= 1.0 / 25.0);
+  CHECK(max_volume_db(dir / "loud.mp4") > -12.0);
+  r = test::run(base + "-o " + q(dir / "quiet.mp4") + " --end 1.2 --audio " + q(dir / "b.wav"));
+  REQUIRE(r.code == 0);
+  CHECK(max_volume_db(dir / "quiet.mp4") < -60.0);  // the silent first second and a bit
+  // The cut must fit in the audio: one error naming the audio file; bad times are usage errors.
+  r = test::run(base + "-o " + q(dir / "x.mp4") + " --end 1.2 --audio " + q(dir / "b.wav") +
+                " --audio-offset 2.5");
+  CHECK(r.code == 1);
+  CHECK(r.err.find("b.wav") != std::string::npos);
+  CHECK(r.err.find("holds only") != std::string::npos);
+  CHECK_FALSE(fs::exists(dir / "x.mp4"));
+  CHECK(test::run(base + "-o " + q(dir / "x.mp4") + " --start 1.0 --end 0.5").code == 2);
+  CHECK(test::run(base + "-o " + q(dir / "x.mp4") + " --audio-offset 1").code == 2);
+  CHECK(test::run(base + "-o " + q(dir / "x.mp4") + " --end soon").code == 2);
+}

@@ -2,7 +2,9 @@
 // a complete study folder, resuming, and a real-audio study over the MFA recordings.
 #include <doctest/doctest.h>
 
+#include <cmath>
 #include <fstream>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <sstream>
 
@@ -182,7 +184,10 @@ TEST_CASE("stimuli: a complete, resumable study folder with an external render c
   CHECK(r.code == 0);
   CHECK(count_lines(log) == 16);
   // Usage errors.
-  CHECK(test::run(base).code == 2);  // no renderer chosen
+  // Without --render-cmd the in-process renderer loads the checkpoints first: the stand-ins fail.
+  r = test::run(base);
+  CHECK(r.code == 1);
+  CHECK(r.err.find("m.safetensors") != std::string::npos);
   CHECK(test::run(base + " --render-cmd 'touch {outt}'").code == 2);
   CHECK(test::run(base + " --plan-only -j 0").code == 2);
   write(dir / "bad.json", "{\"format\": \"upperface-study-plan\", \"participants\": -1}");
@@ -231,4 +236,166 @@ TEST_CASE("stimuli over real recordings: audio cut with ffmpeg, E plays the pair
             e["source_ipu"].get<std::string>().substr(0, 4));
     }
   }
+}
+
+namespace {
+// A session of `seconds` of a gliding tone with two IPUs of words and synthetic ground truth
+// (AU01 ramps up over the session, so every cut shows a different brow height).
+fs::path tone_session(const fs::path& dir, const std::string& name, double seconds,
+                      const std::string& words) {
+  const int rate = 16000, n = int(seconds * rate);
+  {
+    // 16-bit PCM WAV by hand (the app tests link only the core, which has write_wav, but keep
+    // this fixture independent of the code under test).
+    std::ofstream f(dir / (name + ".wav"), std::ios::binary);
+    auto u32 = [&](uint32_t v) { f.write(reinterpret_cast<const char*>(&v), 4); };
+    auto u16 = [&](uint16_t v) { f.write(reinterpret_cast<const char*>(&v), 2); };
+    f.write("RIFF", 4);
+    u32(uint32_t(36 + 2 * n));
+    f.write("WAVEfmt ", 8);
+    u32(16), u16(1), u16(1), u32(uint32_t(rate)), u32(uint32_t(2 * rate)), u16(2), u16(16);
+    f.write("data", 4);
+    u32(uint32_t(2 * n));
+    double phase = 0;
+    for (int i = 0; i < n; ++i) {
+      phase += 2 * M_PI * (140.0 + 60.0 * i / n) / rate;
+      u16(uint16_t(int16_t(6000 * std::sin(phase))));
+    }
+  }
+  write(dir / (name + ".words.csv"), "start_s,end_s,word\n" + words);
+  {
+    std::ofstream f(dir / (name + ".gt.csv"));
+    f << "frame,timestamp,AU01_r,AU02_r,AU04_r,AU05_r,AU06_r,AU07_r,pose_Rx,pose_Ry,pose_Rz,fps,synthetic,"
+         "source\n";
+    const int frames = int(seconds * 25);
+    for (int k = 0; k < frames; ++k)
+      f << k + 1 << "," << k / 25.0 << "," << 5.0 * k / frames << ",0,0,0,0,0,0," << 0.2 * k / frames
+        << ",0,25,1,synthetic:test-ramp\n";
+  }
+  write(dir / (name + ".session.json"),
+        json{{"format", "upperface-session"},
+             {"version", 1},
+             {"audio", name + ".wav"},
+             {"words", {{"path", name + ".words.csv"}}},
+             {"ground_truth", {{"path", name + ".gt.csv"}, {"synthetic", true}}}}
+            .dump());
+  return dir / (name + ".session.json");
+}
+
+std::string probe_one(const fs::path& f, const std::string& what) {
+  auto r = test::run("ffprobe -v error " + what + " -of default=noprint_wrappers=1:nokey=1 " + f.string());
+  REQUIRE(r.code == 0);
+  return r.out;
+}
+}  // namespace
+
+TEST_CASE("stimuli in process: M, GT, BASE, E and a sampling variant rendered with their sound") {
+  const auto dir = test::scratch("cli_stimuli_inproc");
+  fs::create_directories(dir);
+  const std::string words = "0.10,0.45,hello\n0.50,0.90,world\n1.20,1.55,good\n1.60,1.90,morning\n";
+  tone_session(dir, "s0", 2.0, words);
+  tone_session(dir, "s1", 2.1, "0.10,0.45,the\n0.50,0.85,house\n1.20,1.55,is\n1.60,1.95,red\n");
+  for (const char* m : {"m", "base"}) {
+    auto r = test::run(cli() + " init-model -o " + (dir / m).string() +
+                       ".safetensors --text-dim 100 --text-embedding wink-glove-100d-50k --seed " +
+                       (std::string(m) == "m" ? "3" : "4"));
+    REQUIRE(r.code == 0);
+  }
+  json plan = {{"format", "upperface-study-plan"},
+               {"version", 1},
+               {"name", "inproc"},
+               {"seed", 5},
+               {"participants", 5},
+               {"design", "full"},
+               {"render", {{"fps", 12}, {"width", 64}, {"height", 48}, {"mouth", "blur"}}},
+               {"conditions",
+                {{{"id", "M"}, {"kind", "model"}, {"model", "m.safetensors"}},
+                 {{"id", "GT"}, {"kind", "ground_truth"}},
+                 {{"id", "BASE"}, {"kind", "baseline"}, {"model", "base.safetensors"}},
+                 {{"id", "E"}, {"kind", "mismatched"}, {"model", "m.safetensors"}},
+                 {{"id", "M_T07"},
+                  {"kind", "model"},
+                  {"model", "m.safetensors"},
+                  {"options", {{"temperature", 0.7}, {"seed", 9}}}}}},
+               {"sessions", {"s0.session.json", "s1.session.json"}},
+               {"select", {{"min_s", 0.5}, {"max_s", 2.0}}}};
+  write(dir / "plan.json", plan.dump(2));
+  const std::string cmd =
+      cli() + " stimuli " + (dir / "plan.json").string() + " -o " + (dir / "study").string();
+  auto r = test::run(cmd + " -j 2");
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  const json m = json::parse(std::ifstream(dir / "study/manifest.json"));
+  REQUIRE(m["stimuli"].size() == 20);  // 5 conditions x 4 IPUs
+  std::map<std::string, std::string> sums;
+  for (const auto& e : m["stimuli"]) {
+    const auto path = dir / "study" / e["file"].get<std::string>();
+    CAPTURE(e.dump());
+    CHECK(probe_one(path, "-select_streams v:0 -show_entries stream=codec_name") == "h264\n");
+    CHECK(probe_one(path, "-select_streams a:0 -show_entries stream=codec_name") == "aac\n");
+    CHECK(probe_one(path, "-select_streams v:0 -show_entries stream=width,height") == "64\n48\n");
+    const double d = e["duration_s"].get<double>();
+    const long frames =
+        std::stol(probe_one(path, "-select_streams v:0 -count_frames -show_entries stream=nb_read_frames"));
+    CHECK(frames == std::lround(d * 12));
+    CHECK(std::abs(std::stod(probe_one(path, "-select_streams a:0 -show_entries stream=duration")) - d) <=
+          1.0 / 12);
+    sums[e["condition"].get<std::string>() + "|" + e["source_ipu"].get<std::string>()] = e["sha256"];
+    if (e["condition"] == "E")
+      CHECK(e["audio_ipu"].get<std::string>().substr(0, 2) !=
+            e["source_ipu"].get<std::string>().substr(0, 2));
+  }
+  // Different motion gives different videos: M vs GT, M vs BASE (another checkpoint), M vs the
+  // sampled variant; E shows M's motion with other audio, so it differs from M too.
+  for (const char* ipu : {"s0_1", "s1_2"}) {
+    const std::string u(ipu);
+    CHECK(sums["M|" + u] != sums["GT|" + u]);
+    CHECK(sums["M|" + u] != sums["BASE|" + u]);
+    CHECK(sums["M|" + u] != sums["M_T07|" + u]);
+    CHECK(sums["M|" + u] != sums["E|" + u]);
+  }
+  // Resumable: a rerun renders nothing.
+  r = test::run(cmd);
+  CHECK(r.code == 0);
+  CHECK(r.out.find("0 rendered, 20 already done") != std::string::npos);
+  // A bad condition option is one error naming the plan and the key, before anything renders.
+  plan["conditions"][4]["options"] = {{"temprature", 0.7}};
+  write(dir / "bad.json", plan.dump(2));
+  r = test::run(cli() + " stimuli " + (dir / "bad.json").string() + " -o " + (dir / "bad").string());
+  CHECK(r.code == 1);
+  CHECK(r.err.find("bad.json: conditions[4].options: unknown option 'temprature'") != std::string::npos);
+  CHECK_FALSE(fs::exists(dir / "bad"));
+}
+
+TEST_CASE("study plan: a plan over sessions in one command, then stimuli renders it") {
+  const auto dir = test::scratch("cli_study_plan");
+  fs::create_directories(dir / "corpus");
+  const std::string words = "0.10,0.45,hello\n0.50,0.90,world\n1.20,1.55,good\n1.60,1.90,morning\n";
+  tone_session(dir / "corpus", "s0", 2.0, words);
+  tone_session(dir / "corpus", "s1", 2.1, "0.10,0.45,the\n0.50,0.85,house\n1.20,1.55,is\n1.60,1.95,red\n");
+  auto r = test::run(cli() + " init-model -o " + (dir / "m.safetensors").string() +
+                     " --text-dim 100 --text-embedding wink-glove-100d-50k");
+  REQUIRE(r.code == 0);
+  r = test::run(cli() + " study plan " + (dir / "corpus").string() + " --model " +
+                (dir / "m.safetensors").string() +
+                " --n 4 --min-s 0.5 --max-s 2 --participants 4 --width 64 " + "--height 48 --fps 10 -o " +
+                (dir / "plan.json").string());
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  const json plan = json::parse(std::ifstream(dir / "plan.json"));
+  CHECK(plan["ipus"].size() == 4);
+  CHECK(plan["conditions"].size() == 3);  // M, GT, E
+  CHECK(plan["design"] == "full");        // 4 IPUs is not a multiple of 3 conditions
+  r = test::run(cli() + " stimuli " + (dir / "plan.json").string() + " -o " + (dir / "study").string());
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  CHECK(json::parse(std::ifstream(dir / "study/manifest.json"))["stimuli"].size() == 12);
+  // Usage errors and too few IPUs.
+  CHECK(test::run(cli() + " study plan " + (dir / "corpus").string() + " -o p.json").code ==
+        2);  // no --model
+  r = test::run(cli() + " study plan " + (dir / "corpus").string() + " --model " +
+                (dir / "m.safetensors").string() + " --n 40 --min-s 0.5 -o " + (dir / "p.json").string());
+  CHECK(r.code == 1);
+  CHECK(r.err.find("fewer than the 40 asked for") != std::string::npos);
+  CHECK(test::run(cli() + " study plan " + (dir / "nothing").string() + " --model x -o p.json").code == 1);
 }

@@ -1,6 +1,7 @@
 // Study kit: plan validation, E pairing, Williams orders, questionnaire, resumable stimuli, ratings.
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <atomic>
 #include <fstream>
 #include <map>
@@ -531,5 +532,89 @@ TEST_CASE("plan sessions: IPUs found by segmenting real recordings' word tiers")
     const std::string msg = describe(e);
     CHECK(msg.find("plan.json: sessions[0]: not a usable session: ") != std::string::npos);
     CHECK(msg.find("broken.session.json") != std::string::npos);
+  }
+}
+
+TEST_CASE("study plan generation: n IPUs stratified by duration, E paired, seeded") {
+  const auto dir = test::scratch("study_generate");
+  // Three sessions, each with 8 IPUs of 1.0, 1.5, ..., 4.5 s separated by 0.5 s pauses (words of
+  // 0.4 s with 0.1 s gaps inside an IPU, shorter than the 0.2 s IPU threshold).
+  std::vector<fs::path> sessions;
+  for (const char* name : {"s1", "s2", "s3"}) {
+    const std::string nm(name);
+    std::string words = "start_s,end_s,word\n";
+    double t = 0.5;
+    for (int i = 0; i < 8; ++i) {
+      const double dur = 1.0 + 0.5 * i, end = t + dur;
+      for (double w = t; w < end - 1e-9; w += 0.5)
+        words += std::to_string(w) + "," + std::to_string(w + 0.5 >= end - 1e-9 ? end : w + 0.4) + ",la\n";
+      t = end + 0.5;
+    }
+    touch(dir / (nm + ".wav"));
+    touch(dir / (nm + ".words.csv"), words);
+    touch(dir / (nm + ".gt.csv"));
+    touch(dir / (nm + ".session.json"), json{{"format", "upperface-session"},
+                                             {"version", 1},
+                                             {"audio", nm + ".wav"},
+                                             {"words", {{"path", nm + ".words.csv"}}},
+                                             {"ground_truth", {{"path", nm + ".gt.csv"}}}}
+                                            .dump());
+    sessions.push_back(dir / (nm + ".session.json"));
+  }
+  touch(dir / "m.safetensors");
+  PlanRequest req;
+  req.sessions = sessions;
+  req.n = 8;
+  req.min_s = 0.9;
+  req.max_s = 5.0;
+  req.participants = 8;
+  req.conditions =
+      json::array({{{"id", "M"}, {"kind", "model"}, {"model", (dir / "m.safetensors").string()}},
+                   {{"id", "GT"}, {"kind", "ground_truth"}},
+                   {{"id", "E"}, {"kind", "mismatched"}, {"model", (dir / "m.safetensors").string()}},
+                   {{"id", "M2"}, {"kind", "model"}, {"model", (dir / "m.safetensors").string()}}});
+  const json j = generate_plan(req, dir / "plan.json");
+  const Plan p = parse(j, dir);
+  REQUIRE(p.ipus.size() == 8);
+  CHECK(p.design == Design::Split);
+  // 24 candidates (8 durations x 3 sessions) sorted by duration; with E, 4 strata of 6: stratum s
+  // holds the IPUs of 1.0 + s and 1.5 + s seconds. Each gives one drawn IPU and the nearest-length
+  // IPU of another session, i.e. one of the same length.
+  std::vector<double> d;
+  for (const auto& u : p.ipus) d.push_back(u.duration_s());
+  std::sort(d.begin(), d.end());
+  for (int s = 0; s < 4; ++s) {
+    CHECK(d[size_t(2 * s)] == doctest::Approx(d[size_t(2 * s + 1)]).epsilon(0.01));
+    CHECK(d[size_t(2 * s)] >= 1.0 + s - 0.02);
+    CHECK(d[size_t(2 * s)] <= 1.5 + s + 0.02);
+  }
+  const auto donors = pair_audio_donors(p);
+  for (size_t i = 0; i < donors.size(); ++i) CHECK(p.ipus[donors[i]].utterance != p.ipus[i].utterance);
+  // Without E: 8 strata of 3, one IPU each, so the chosen durations are exactly 1.0, 1.5, ..., 4.5.
+  PlanRequest no_e = req;
+  no_e.conditions.erase(2);
+  const Plan pn = parse(generate_plan(no_e, dir / "plan.json"), dir);
+  REQUIRE(pn.ipus.size() == 8);
+  std::vector<double> dn;
+  for (const auto& u : pn.ipus) dn.push_back(u.duration_s());
+  std::sort(dn.begin(), dn.end());
+  for (int s = 0; s < 8; ++s) CHECK(dn[size_t(s)] == doctest::Approx(1.0 + 0.5 * s).epsilon(0.02));
+  // Seeded: same seed, same plan; another seed, another draw of sessions.
+  CHECK(generate_plan(req, dir / "plan.json") == j);
+  bool differs = false;
+  for (uint64_t seed = 1; seed < 6 && !differs; ++seed) {
+    PlanRequest r2 = req;
+    r2.seed = seed;
+    differs = generate_plan(r2, dir / "plan.json")["ipus"] != j["ipus"];
+  }
+  CHECK(differs);
+  // Too few candidates: one clear error naming the plan file.
+  PlanRequest big = req;
+  big.n = 30;
+  try {
+    generate_plan(big, dir / "plan.json");
+    FAIL("expected an error");
+  } catch (const FileError& e) {
+    CHECK(std::string(e.what()).find("plan.json: the sessions have 24 IPUs") != std::string::npos);
   }
 }

@@ -2,6 +2,7 @@
 // rotation moves the face the way OpenFace's axes and signs say.
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <glm/glm.hpp>
@@ -173,4 +174,32 @@ TEST_CASE("the Face Cap head loads as it is and its brows move with AU01") {
   CHECK(d.cy < 0.5 * r.h);
   const Diff none = diff(r.shoot(pose({{Channel::AU06, 1.0f}})), r.shoot(pose({{Channel::AU06, 1.0f}})), 0);
   CHECK(none.count == 0);
+}
+
+TEST_CASE("asynchronous read-back through two PBOs gives the synchronous pixels, oldest first") {
+  Rig r(kDefaultHead, 128, 96);
+  const auto va = pose({{Channel::AU01, 4.0f}}), vb = pose({{Channel::RY, 0.4f}});
+  const Shot a = r.shoot(va), b = r.shoot(vb);
+  REQUIRE(a.rgb != b.rgb);
+  // Rows come out top first: the top row is background (grey-blue), the face is in the middle.
+  CHECK(a.at(64, 0, 2) >= a.at(64, 0, 0));
+  CHECK(a.at(64, 48, 0) > a.at(64, 48, 2) + 30);
+  auto draw = [&](const std::array<float, kNumChannels>& v) {
+    r.target->bind();
+    r.renderer->draw(r.builder.from_values(v.data(), 0.0, r.camera), 0, 0, r.w, r.h);
+    r.target->start_read();
+  };
+  const size_t bytes = a.rgb.size();
+  draw(va);
+  draw(vb);  // two reads in flight
+  CHECK(r.target->pending() == 2);
+  CHECK_THROWS_AS(r.target->start_read(), Error);  // a third would overwrite the oldest
+  const unsigned char* p = r.target->map_oldest();
+  CHECK(std::equal(p, p + bytes, a.rgb.begin()));
+  r.target->unmap();
+  p = r.target->map_oldest();
+  CHECK(std::equal(p, p + bytes, b.rgb.begin()));
+  r.target->unmap();
+  CHECK(r.target->pending() == 0);
+  CHECK_THROWS_AS(r.target->map_oldest(), Error);
 }

@@ -107,6 +107,31 @@ struct Plan {
 Plan parse_plan(const nlohmann::json& j, const std::filesystem::path& file);
 Plan load_plan(const std::filesystem::path& file);
 
+// [SECTION] generating a plan from sessions
+
+// What `study plan` asks for: n IPUs chosen from the sessions' IPUs (segmented as `sessions` in a
+// plan is), with the given conditions and render settings.
+struct PlanRequest {
+  std::string name = "study";
+  uint64_t seed = 42;
+  int participants = 24;
+  int n = 12;                       // IPUs to choose
+  double min_s = 1.0, max_s = 8.0;  // candidate IPU durations
+  std::vector<std::filesystem::path> sessions;
+  nlohmann::json conditions = nlohmann::json::array();  // the plan's "conditions" array
+  nlohmann::json render = nlohmann::json::object();     // the plan's "render" object
+};
+
+// A validated plan (JSON, explicit "ipus") for `plan_file`. Stratified by duration: the candidate
+// IPUs sorted by duration are cut into n strata of (nearly) equal count and one IPU is drawn from
+// each with the seed, so short and long IPUs are represented as in the sessions. With an E
+// condition there are ceil(n / 2) strata of two IPUs: one drawn, and the one of another
+// utterance nearest to it in duration, so that each has a donor of similar length; the draw is
+// repeated (up to 200 times, seeded) until the E pairing exists.
+// Design "split" when n is a multiple of the conditions, else "full". Throws FileError naming
+// the plan file (or a session) when there are fewer than n candidates or no draw can be paired.
+nlohmann::json generate_plan(const PlanRequest& req, const std::filesystem::path& plan_file);
+
 // [SECTION] stimuli and the E pairing rule
 
 // For each IPU, the IPU whose audio it is played with in a mismatched (E) condition: a different

@@ -58,10 +58,13 @@ class FrameBuilder {
 // Channel values at time t: linear interpolation between curve frames, held at the ends.
 std::array<float, kNumChannels> sample_curves(const Curves& c, double t);
 
-// The mouth as a screen rectangle (pixels, y down) for a viewport, or nullopt if it is behind.
-struct ScreenRect {
-  int x = 0, y = 0, w = 0, h = 0;
+// The mouth on screen (pixels, y down) as an ellipse that turns with the head: semi-axis `ax`
+// along the projection of the head's left-right axis (the mouth's width, `angle_rad` from +x
+// towards +y), `ay` along its up axis (0.36 of the width: lips and a margin). nullopt when the
+// mouth is behind the camera or off the viewport.
+struct ScreenEllipse {
+  float cx = 0, cy = 0, ax = 0, ay = 0, angle_rad = 0;
 };
-std::optional<ScreenRect> mouth_on_screen(const Head& head, const FrameState& s, int width, int height);
+std::optional<ScreenEllipse> mouth_on_screen(const Head& head, const FrameState& s, int width, int height);
 
 }  // namespace upperface::render

@@ -12,6 +12,8 @@ struct VideoOptions {
   int width = 640, height = 480;
   double fps = 25.0;
   std::filesystem::path audio;       // WAV/any ffmpeg-readable file; empty = no sound track
+  double audio_offset_s = 0;         // where in `audio` the sound track starts
+  double audio_duration_s = 0;       // how much of it; 0 = to its end
   std::string preset = "superfast";  // x264 preset: ~2x faster than veryfast at CRF 20, larger files
   int crf = 20;
   int threads = 2;
