@@ -1,12 +1,16 @@
 // `upperface corpus build|info`: builds the training corpus from a recordings list, or summarises one.
 #include <algorithm>
+#include <chrono>
 #include <cstdio>
 #include <iostream>
+#include <optional>
 
 #include "command.hpp"
 #include "progress_line.hpp"
+#include "upperface/arctic.hpp"
 #include "upperface/embedding_table.hpp"
 #include "upperface/train/corpus_build.hpp"
+#include "upperface/train/demo_corpus.hpp"
 
 namespace upperface::cli {
 
@@ -14,6 +18,7 @@ namespace {
 
 constexpr const char* kUsage =
     "usage: upperface corpus build --list recordings.json --out DIR [options]\n"
+    "       upperface corpus demo -o DIR [--voices N] [--prompts N] [--jobs N] [--seed N] [--force]\n"
     "       upperface corpus info DIR\n"
     "  build: extracts per-word F0, embeddings and target tokens of every IPU of every listed\n"
     "  recording into DIR (recordings/<id>.safetensors + manifest.json with the SD and SI splits).\n"
@@ -39,7 +44,59 @@ constexpr const char* kUsage =
     "  --si-test SPK        a test speaker of the SI split (repeatable; default drawn)\n"
     "  --threads N          recordings processed in parallel (default 2)\n"
     "  --force              rebuild every recording\n"
+    "  demo: the SYNTHETIC demo corpus in one command: the CMU ARCTIC prompts spoken by N espeak-ng\n"
+    "  voices (speakers with their own language, gender variant, pitch, rate and gesture style),\n"
+    "  synthetic ground truth from the rule-based generator, then the corpus as `build` makes it\n"
+    "  (built-in GloVe embeddings; SI: the last two speakers are the test set, the one before them\n"
+    "  validation). Sources go to DIR/source/. Re-running skips what exists; Ctrl-C stops, the\n"
+    "  next run continues.\n"
+    "  --voices N           speakers, 1..12 (default 8)\n"
+    "  --prompts N          the first N prompts (default 0: all 1,132)\n"
+    "  --prompts-file FILE  prompts in cmuarctic.data syntax (default: the bundled ARCTIC list)\n"
+    "  --jobs N             worker threads (default 2; espeak-ng itself runs one at a time)\n"
+    "  --seed, --si-val, --si-test, --force, --bins, --fps, ...: as for build\n"
     "  info: prints the corpus summary as JSON (recordings, speakers, IPUs per split).\n";
+
+// `corpus demo`: synthesis stage, then the corpus build, each with its own progress line.
+int run_demo(const std::filesystem::path& out, train::DemoCorpusOptions opt,
+             const std::string& prompts_file) {
+  const auto prompts = read_arctic_prompts(prompts_file);
+  const auto table = load_builtin_embeddings(UPPERFACE_ASSETS_DIR);
+  opt.embeddings = &table;
+  install_stop_handler();
+  ProgressLine synth_line("demo corpus: speech + synthetic ground truth");
+  std::optional<ProgressLine> build_line;  // started when the stage starts, so its rate is its own
+  const Progress build_sink{[&](long d, long t, std::string_view what) {
+                              if (!build_line) build_line.emplace("demo corpus: features");
+                              (*build_line)(d, t, what);
+                            },
+                            &stop_flag()};
+  const auto t0 = std::chrono::steady_clock::now();
+  train::DemoCorpusReport rep;
+  try {
+    rep = train::build_demo_corpus(prompts, out, opt, synth_line.sink(), build_sink);
+  } catch (const Interrupted&) {
+    std::fprintf(stderr,
+                 "\nupperface corpus demo: interrupted; what is finished is kept, run the same command "
+                 "again to continue\n");
+    return 1;
+  }
+  const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  for (const auto& [id, err] : rep.failed)
+    std::fprintf(stderr, "skipped utterance %s: %s\n", id.c_str(), err.c_str());
+  for (const auto& [id, err] : rep.build.failed)
+    std::fprintf(stderr, "skipped recording %s: %s\n", id.c_str(), err.c_str());
+  std::string test, val;
+  for (const auto& s : rep.si_test_speakers) test += " " + s;
+  for (const auto& s : rep.si_val_speakers) val += " " + s;
+  std::printf(
+      "%s: SYNTHETIC demo corpus, %d speakers; %d utterances generated, %d reused, %zu failed "
+      "(%.0f s of speech); corpus: %d recordings built, %d reused, %zu failed, %ld IPUs; SI test:%s, "
+      "SI val:%s; %.1f s\n",
+      out.c_str(), opt.speakers, rep.generated, rep.reused, rep.failed.size(), rep.speech_s, rep.build.built,
+      rep.build.reused, rep.build.failed.size(), rep.build.ipus, test.c_str(), val.c_str(), secs);
+  return 0;
+}
 
 int run_corpus(Args& args) {
   using namespace upperface::train;
@@ -59,8 +116,13 @@ int run_corpus(Args& args) {
   opt.split.si_test_speakers = args.values({"--si-test"});
   opt.threads = int(args.integer({"--threads"}, 2));
   opt.force = args.flag({"--force"});
+  const long voices = args.integer({"--voices"}, -1);  // -1: not given
+  const long prompts = args.integer({"--prompts"}, 0), jobs = args.integer({"--jobs"}, 2);
+  const auto prompts_file = args.value({"--prompts-file"});
   const auto pos = args.positionals(1, 2);
   const std::string& sub = pos[0];
+  if (sub != "demo" && (voices != -1 || prompts_file || prompts != 0 || jobs != 2))
+    throw UsageError("--voices, --prompts, --prompts-file and --jobs apply only to 'corpus demo'");
 
   if (sub == "info") {
     if (pos.size() != 2) throw UsageError("corpus info needs the corpus folder");
@@ -85,9 +147,10 @@ int run_corpus(Args& args) {
     std::cout << j.dump(2) << "\n";
     return 0;
   }
-  if (sub != "build") throw UsageError("unknown corpus subcommand '" + sub + "' (build, info)");
-  if (pos.size() != 1) throw UsageError("corpus build takes no positional argument");
-  if (!list) throw UsageError("missing required option --list");
+  if (sub != "build" && sub != "demo")
+    throw UsageError("unknown corpus subcommand '" + sub + "' (build, demo, info)");
+  if (pos.size() != 1) throw UsageError("corpus " + sub + " takes no positional argument");
+  if (sub == "build" && !list) throw UsageError("missing required option --list");
   if (!out) throw UsageError("missing required option --out");
   if (seed < 0) throw UsageError("--seed must be non-negative");
   opt.split.seed = uint64_t(seed);
@@ -98,6 +161,28 @@ int run_corpus(Args& args) {
   if (opt.cfg.max_words < 1 || opt.cfg.max_frames < 1)
     throw UsageError("--max-words and --max-frames must be positive");
 
+  if (sub == "demo") {
+    if (list || text != "auto" || opt.words_tier != "words" || opt.threads != 2)
+      throw UsageError(
+          "--list, --text, --tier and --threads do not apply to 'corpus demo' (--jobs sets threads)");
+    DemoCorpusOptions d;
+    const long n = voices == -1 ? 8 : voices;
+    if (n < 1 || n > kMaxDemoSpeakers)
+      throw UsageError("--voices must be 1.." + std::to_string(kMaxDemoSpeakers));
+    if (prompts < 0 || prompts > 100000) throw UsageError("--prompts must be 0..100000");
+    if (jobs < 1 || jobs > 64) throw UsageError("--jobs must be 1..64");
+    d.speakers = int(n);
+    d.prompts = int(prompts);
+    d.jobs = int(jobs);
+    d.seed = uint64_t(seed);
+    d.force = opt.force;
+    d.cfg = opt.cfg;
+    d.si_test_speakers = opt.split.si_test_speakers;
+    d.si_val_speakers = opt.split.si_val_speakers;
+    return run_demo(*out, d,
+                    prompts_file ? *prompts_file
+                                 : (std::filesystem::path(UPPERFACE_ASSETS_DIR) / "cmuarctic.data").string());
+  }
   auto recs = read_recordings_list(*list);
   size_t with_npy = 0;
   for (const auto& r : recs) with_npy += !r.embeddings.empty();

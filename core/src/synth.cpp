@@ -2,8 +2,11 @@
 #include "upperface/synth.hpp"
 
 #include <espeak-ng/speak_lib.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
 #include <cmath>
 #include <cstring>
 #include <mutex>
@@ -147,6 +150,126 @@ std::vector<Token> tokenize(std::string_view text) {
   return out;
 }
 
+// Call with the mutex held (or in a child process of its own).
+Collector run_espeak(const std::string& name, const Voice& voice, std::string_view text) {
+  Collector col;
+  ensure_initialised();
+  espeak_SetSynthCallback(on_synth);
+  if (espeak_SetVoiceByName(name.c_str()) != EE_OK)
+    throw Error("espeak-ng: cannot select voice '" + voice.spec() + "'");
+  espeak_SetParameter(espeakRATE, voice.rate, 0);
+  espeak_SetParameter(espeakPITCH, voice.pitch, 0);
+  espeak_SetParameter(espeakRANGE, voice.range, 0);
+  std::string buf(text);
+  if (espeak_Synth(buf.c_str(), buf.size() + 1, 0, POS_CHARACTER, 0, espeakCHARS_UTF8, nullptr, &col) !=
+      EE_OK)
+    throw Error("espeak-ng: synthesis failed");
+  espeak_Synchronize();
+  return col;
+}
+
+std::string voice_file_locked(const std::string& language) {
+  std::lock_guard lock(engine_mutex());
+  ensure_initialised();
+  return voice_file(language);
+}
+
+bool write_all(int fd, const void* data, size_t n) {
+  const char* p = static_cast<const char*>(data);
+  while (n > 0) {
+    const ssize_t k = ::write(fd, p, n);
+    if (k < 0 && errno == EINTR) continue;
+    if (k <= 0) return false;
+    p += k;
+    n -= size_t(k);
+  }
+  return true;
+}
+
+// espeak-ng keeps state across calls in function statics (the pitch-flutter phase of its wave
+// generator), so in-process output depends on everything synthesised before. A child forked from
+// a parent that never synthesises starts from the same state every time, and several children can
+// run at once. Child -> parent on a pipe: u8 ok, then (ok) u64 samples, shorts, u64 events, events
+// or (failed) the error text.
+Collector run_espeak_isolated(const std::string& name, const Voice& voice, std::string_view text) {
+  int fds[2];
+  pid_t pid;
+  {
+    // No parent thread is inside espeak-ng while the child is made.
+    std::lock_guard lock(engine_mutex());
+    ensure_initialised();
+    if (::pipe(fds) != 0)
+      throw Error(std::string("espeak-ng: cannot create a pipe: ") + std::strerror(errno));
+    pid = ::fork();
+    if (pid < 0) {
+      ::close(fds[0]);
+      ::close(fds[1]);
+      throw Error(std::string("espeak-ng: cannot fork: ") + std::strerror(errno));
+    }
+    if (pid == 0) {  // the child: single-threaded, never returns
+      ::close(fds[0]);
+      const int fd = fds[1];
+      uint8_t ok = 0;
+      std::string msg;
+      Collector col;
+      try {
+        col = run_espeak(name, voice, text);
+        ok = 1;
+      } catch (const std::exception& e) {
+        msg = e.what();
+      } catch (...) {
+        msg = "espeak-ng: unknown failure";
+      }
+      bool good = write_all(fd, &ok, 1);
+      if (ok) {
+        const uint64_t ns = col.samples.size(), ne = col.words.size();
+        good = good && write_all(fd, &ns, 8) && write_all(fd, col.samples.data(), ns * sizeof(short)) &&
+               write_all(fd, &ne, 8) && write_all(fd, col.words.data(), ne * sizeof(WordEvent));
+      } else {
+        good = good && write_all(fd, msg.data(), msg.size());
+      }
+      ::_exit(good ? 0 : 1);
+    }
+  }
+  ::close(fds[1]);
+  std::string bytes;
+  char buf[65536];
+  for (;;) {
+    const ssize_t k = ::read(fds[0], buf, sizeof buf);
+    if (k < 0 && errno == EINTR) continue;
+    if (k <= 0) break;
+    bytes.append(buf, size_t(k));
+  }
+  ::close(fds[0]);
+  int status = 0;
+  while (::waitpid(pid, &status, 0) < 0 && errno == EINTR) {
+  }
+  if (bytes.empty() || !WIFEXITED(status))
+    throw Error("espeak-ng: the synthesis process " +
+                std::string(WIFSIGNALED(status) ? "was killed by signal " + std::to_string(WTERMSIG(status))
+                                                : "ended without a result"));
+  if (bytes[0] != 1) throw Error(bytes.substr(1));
+  Collector col;
+  size_t at = 1;
+  auto take = [&](void* dst, size_t n) {
+    if (bytes.size() - at < n) throw Error("espeak-ng: the synthesis process sent a truncated result");
+    std::memcpy(dst, bytes.data() + at, n);
+    at += n;
+  };
+  uint64_t ns = 0, ne = 0;
+  take(&ns, 8);
+  if (ns > (bytes.size() - at) / sizeof(short))
+    throw Error("espeak-ng: the synthesis process sent a truncated result");
+  col.samples.resize(ns);
+  take(col.samples.data(), ns * sizeof(short));
+  take(&ne, 8);
+  if (ne > (bytes.size() - at) / sizeof(WordEvent))
+    throw Error("espeak-ng: the synthesis process sent a truncated result");
+  col.words.resize(ne);
+  take(col.words.data(), ne * sizeof(WordEvent));
+  return col;
+}
+
 }  // namespace
 
 Voice Voice::parse(std::string_view spec) {
@@ -193,23 +316,12 @@ Speech synthesize(std::string_view text, const Voice& voice, const SynthOptions&
   if (voice.rate < espeakRATE_MINIMUM || voice.rate > espeakRATE_MAXIMUM)
     throw Error("voice rate must be 80..450 words per minute");
 
-  Collector col;
-  {
+  const std::string name =
+      voice_file_locked(voice.language) + (voice.variant.empty() ? "" : "+" + voice.variant);
+  Collector col = options.isolated ? run_espeak_isolated(name, voice, text) : [&] {
     std::lock_guard lock(engine_mutex());
-    ensure_initialised();
-    espeak_SetSynthCallback(on_synth);
-    std::string name = voice_file(voice.language) + (voice.variant.empty() ? "" : "+" + voice.variant);
-    if (espeak_SetVoiceByName(name.c_str()) != EE_OK)
-      throw Error("espeak-ng: cannot select voice '" + voice.spec() + "'");
-    espeak_SetParameter(espeakRATE, voice.rate, 0);
-    espeak_SetParameter(espeakPITCH, voice.pitch, 0);
-    espeak_SetParameter(espeakRANGE, voice.range, 0);
-    std::string buf(text);
-    if (espeak_Synth(buf.c_str(), buf.size() + 1, 0, POS_CHARACTER, 0, espeakCHARS_UTF8, nullptr, &col) !=
-        EE_OK)
-      throw Error("espeak-ng: synthesis failed");
-    espeak_Synchronize();
-  }
+    return run_espeak(name, voice, text);
+  }();
   if (col.samples.empty()) throw Error("espeak-ng produced no audio");
 
   Speech sp;

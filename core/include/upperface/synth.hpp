@@ -6,7 +6,8 @@
 // Word starts are espeak-ng's own espeakEVENT_WORD sample positions. A word ends where the next
 // word starts, unless the end of its span is silent for at least `min_pause_s` (a pause, e.g. at a
 // comma): then it ends where its sound ends, and the silence is a gap between words. espeak-ng's
-// engine is global, so calls are serialised with a mutex (safe from any thread, not parallel).
+// engine is global, so calls are serialised with a mutex (safe from any thread, not parallel), or
+// each runs in a child process of its own (SynthOptions::isolated: parallel and order-independent).
 #pragma once
 #include <string>
 #include <string_view>
@@ -40,6 +41,11 @@ struct SynthOptions {
   double tail_silence_s = 0.5;  // and after it (lets the last movements settle)
   double min_pause_s = 0.05;    // a silent end of a word's span at least this long is a pause
   double silence_rms = 1e-3;    // 5 ms frames below this RMS (-60 dBFS) count as silent
+  // Synthesise in a child process (fork): espeak-ng keeps state between calls (its pitch-flutter
+  // phase), so in-process audio depends on what was said before; a child of a process that never
+  // synthesises in-process starts from the same state, so the same text and voice give the same
+  // samples in any order, and children run in parallel. Off: in-process, serialised.
+  bool isolated = false;
 };
 
 struct Speech {
