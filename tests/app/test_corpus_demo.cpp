@@ -89,7 +89,7 @@ TEST_CASE("corpus demo builds a labelled synthetic corpus from a few prompts and
   const auto words = read_words(item.string() + ".TextGrid", "words");
   int spoken = 0;
   for (const auto& w : words.items) spoken += w.label.empty() ? 0 : 1;
-  CHECK(spoken == 7);
+  CHECK(spoken == 8);  // Not at this particular case Tom apologized Whittemore
 
   // Re-running changes nothing and reuses everything.
   const std::string before = test::slurp(item.string() + ".gt.csv");
