@@ -32,6 +32,8 @@ const char* kUsage =
     "                        (0: every assertion held, 1: one failed, 2: a bad script)\n"
     "  --screenshots DIR     where the script's `screenshot` commands write PNGs (default .)\n"
     "  --bench-frames N      draw N frames while playing SESSION, print {\"fps\": ...} as JSON\n"
+    "  --bench-profile       also time the head and timeline redraws (glFinish around each, which\n"
+    "                        itself costs some fps)\n"
     "  --size WxH            window size (default 1280x800)\n"
     "  --head-2d             start with the 2D schematic head instead of the 3D head\n"
     "  --head-scale S        render the 3D heads at S times the panel's resolution (0.25..2,\n"
@@ -44,7 +46,7 @@ struct Options {
   long bench_frames = 0;
   double autosave_every = 20;
   double head_scale = 1.0;
-  bool head_2d = false;
+  bool head_2d = false, bench_profile = false;
   int width = 1280, height = 800;
 };
 
@@ -75,6 +77,8 @@ Options parse(int argc, char** argv) {
       o.head_scale = std::strtod(v.c_str(), &end);
       if (*end || !(o.head_scale >= 0.25 && o.head_scale <= 2))
         throw upperface::UsageError("--head-scale needs a factor in 0.25..2, got '" + v + "'");
+    } else if (a == "--bench-profile") {
+      o.bench_profile = true;
     } else if (a == "--head-2d") {
       o.head_2d = true;
     } else if (a == "--autosave-every") {
@@ -97,6 +101,8 @@ Options parse(int argc, char** argv) {
     }
   }
   if (o.bench_frames > 0 && o.session.empty()) throw upperface::UsageError("--bench-frames needs a SESSION");
+  if (o.bench_profile && o.bench_frames == 0)
+    throw upperface::UsageError("--bench-profile needs --bench-frames");
   return o;
 }
 
@@ -157,7 +163,7 @@ int run(const Options& o) {
   vo.autosave_every_s = o.autosave_every;
   vo.head_3d = !o.head_2d;
   vo.head_scale = float(o.head_scale);
-  vo.profile = o.bench_frames > 0;
+  vo.profile = o.bench_profile;
   auto viewer = std::make_unique<upperface::viewer::Viewer>(vo);
   g_viewer = viewer.get();
   glfwSetDropCallback(win, on_drop);
@@ -258,11 +264,13 @@ int run(const Options& o) {
         j["ui_ms_per_frame"] = 1000 * ui_s / double(o.bench_frames);
         j["gl_ms_per_frame"] = 1000 * gl_s / double(o.bench_frames);
         j["vertices_per_frame"] = vertices / o.bench_frames;
-        const auto& pr = viewer->profile();
-        j["head_ms_per_frame"] = 1000 * pr.head_s / double(o.bench_frames);
-        j["head_redraws"] = pr.head_draws;
-        j["timeline_ms_per_frame"] = 1000 * pr.timeline_s / double(o.bench_frames);
-        j["timeline_redraws"] = pr.timeline_draws;
+        if (o.bench_profile) {
+          const auto& pr = viewer->profile();
+          j["head_ms_per_frame"] = 1000 * pr.head_s / double(o.bench_frames);
+          j["head_redraws"] = pr.head_draws;
+          j["timeline_ms_per_frame"] = 1000 * pr.timeline_s / double(o.bench_frames);
+          j["timeline_redraws"] = pr.timeline_draws;
+        }
         bench[phases[phase]] = j;
         phase_frame = 0;
         if (++phase == 3) {
