@@ -186,27 +186,23 @@ TEST_CASE("bin probabilities: the side file round-trips and bad files are refuse
   w.add("lo", {kNumChannels}, one);
   w.write(dir / "other.safetensors");
   refused(dir / "other.safetensors", "not a bin-probability file");
-  SafeTensorsWriter w2;
-  w2.set_metadata("format", "upperface-bin-probabilities");
-  w2.set_metadata("version", "1");
-  w2.set_metadata("fps", "24");
-  w2.set_metadata("channels", "AU01,AU02,AU04,AU05,AU06,AU07,RX,RY,RZ");
-  w2.add("probabilities", {3, 5, 4}, p.p.data());
-  w2.add("lo", {kNumChannels}, p.lo.data());
-  w2.add("hi", {kNumChannels}, p.hi.data());
-  w2.write(dir / "shape.safetensors");
+  // A file in the format's layout, written here with the generic safetensors writer.
+  auto write_like = [&](const std::filesystem::path& f, const Shape& shape, const float* probs) {
+    SafeTensorsWriter sw;
+    sw.set_metadata("format", "upperface-bin-probabilities");
+    sw.set_metadata("version", "1");
+    sw.set_metadata("fps", "24");
+    sw.set_metadata("channels", "AU01,AU02,AU04,AU05,AU06,AU07,RX,RY,RZ");
+    sw.add("probabilities", shape, probs);
+    sw.add("lo", {kNumChannels}, p.lo.data());
+    sw.add("hi", {kNumChannels}, p.hi.data());
+    sw.write(f);
+  };
+  write_like(dir / "shape.safetensors", {3, 5, 4}, p.p.data());
   refused(dir / "shape.safetensors", "expected [9, frames, bins]");
-  SafeTensorsWriter w3;
-  w3.set_metadata("format", "upperface-bin-probabilities");
-  w3.set_metadata("version", "1");
-  w3.set_metadata("fps", "24");
-  w3.set_metadata("channels", "AU01,AU02,AU04,AU05,AU06,AU07,RX,RY,RZ");
   std::vector<float> neg(p.p);
   neg[3] = -0.5f;
-  w3.add("probabilities", {kNumChannels, 5, 4}, neg.data());
-  w3.add("lo", {kNumChannels}, p.lo.data());
-  w3.add("hi", {kNumChannels}, p.hi.data());
-  w3.write(dir / "neg.safetensors");
+  write_like(dir / "neg.safetensors", {kNumChannels, 5, 4}, neg.data());
   refused(dir / "neg.safetensors", "outside [0, 1]");
   // Truncated and missing files.
   const std::string bytes = slurp(path);
