@@ -5,10 +5,12 @@
 #include <GLFW/glfw3.h>
 #include <stb_image_write.h>
 
+#include <chrono>
 #include <cmath>
 #include <fstream>
 #include <map>
 #include <sstream>
+#include <thread>
 
 #include "upperface/error.hpp"
 
@@ -269,8 +271,9 @@ void Script::before_frame(Viewer& v, ImGuiIO& io) {
         ++sub_;
       } else if (!v.predicting()) {
         next();
-      } else if (++sub_ > 30 * 600) {
-        return fail("the prediction did not finish in 18000 frames");
+      } else if (std::this_thread::sleep_for(std::chrono::milliseconds(20)); ++sub_ > 50 * 600) {
+        // Waiting frames sleep: the worker (or the child) needs the CPU more than the UI does.
+        return fail("the prediction did not finish in 10 minutes");
       }
     } else if (op == "keep-comparison") {
       if (!need_session()) return;
@@ -317,8 +320,8 @@ void Script::before_frame(Viewer& v, ImGuiIO& io) {
       } else if (!v.exporting()) {
         if (v.last_export_result().rfind("exported", 0) != 0) return fail(v.last_export_result());
         next();
-      } else if (++sub_ > 30 * 600) {
-        return fail("the export did not finish in 18000 frames");
+      } else if (std::this_thread::sleep_for(std::chrono::milliseconds(20)); ++sub_ > 50 * 600) {
+        return fail("the export did not finish in 10 minutes");
       }
     } else if (op == "quit") {
       pc_ = cmds_.size();

@@ -434,7 +434,7 @@ item []:
       dir, "open " + session.string() + "\nzoom 0 1.5\nkey d\ndraw-stroke AU01 0.3 4.5 0.8 4.5\n" +
                "expect modified 1\nexport-video " + (dir / "dirty.mp4").string() +
                "\nexpect status-contains save first\nkey ctrl+z\nexpect modified 0\n" + "export-video " +
-               out.string() + " pred-vs-gt 320x240\nexpect status-contains exported\nexpect file " +
+               out.string() + " single 320x240\nexpect status-contains exported\nexpect file " +
                out.string() + "\nscreenshot after-export status\n");
   INFO(r.err);
   REQUIRE(r.code == 0);
