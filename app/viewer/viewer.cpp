@@ -728,8 +728,11 @@ void Viewer::draw_head_3d(ImDrawList* dl, const ImVec4& r, const std::vector<Hea
     dl->AddText({x + 10, r.y + 8}, panels[p].colour, panels[p].label.c_str());
     char buf[96];
     const auto& v = rows[p];
-    std::snprintf(buf, sizeof buf, "pitch %+.3f  yaw %+.3f  roll %+.3f rad", v[size_t(index(Channel::RX))],
-                  v[size_t(index(Channel::RY))], v[size_t(index(Channel::RZ))]);
+    // Narrow slots (three heads) get the short form, so the texts of neighbours do not overlap.
+    std::snprintf(buf, sizeof buf,
+                  slot < 330 ? "p %+.2f y %+.2f r %+.2f rad" : "pitch %+.3f  yaw %+.3f  roll %+.3f rad",
+                  v[size_t(index(Channel::RX))], v[size_t(index(Channel::RY))],
+                  v[size_t(index(Channel::RZ))]);
     dl->AddText({x + 10, r.w - 22}, IM_COL32(200, 200, 200, 255), buf);
   }
 }
