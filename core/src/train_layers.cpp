@@ -44,14 +44,11 @@ void leaky_relu_backward(T* din, const T* dout, const T* in, size_t n, T alpha) 
 template <class T>
 void dropout_forward(T* out, T* keep, const T* in, size_t n, double p, Rng& rng) {
   const T scale = T(1.0 / (1.0 - p));
-  // Four 16-bit draws per 64-bit word (a unit is dropped when its draw < p * 65536): the transformer
-  // draws millions of masks per step, and p is kept to 1/65536.
-  const uint64_t thr = uint64_t(std::llround(p * 65536.0));
-  uint64_t bits = 0;
+  // rng.uniform() < p compared as integers: uniform() is (next() >> 11) * 2^-53, exact, so this draws
+  // exactly uniform()'s masks without the conversions (the transformer draws millions per step).
+  const uint64_t thr = uint64_t(std::ceil(std::ldexp(p, 53)));
   for (size_t i = 0; i < n; ++i) {
-    if (i % 4 == 0) bits = rng.next();
-    keep[i] = (bits & 0xFFFF) < thr ? T(0) : scale;
-    bits >>= 16;
+    keep[i] = (rng.next() >> 11) < thr ? T(0) : scale;
     out[i] = in[i] * keep[i];
   }
 }

@@ -19,8 +19,8 @@ void leaky_relu_forward(T* out, const T* in, size_t n, T alpha);
 template <class T>
 void leaky_relu_backward(T* din, const T* dout, const T* in, size_t n, T alpha);
 
-// Inverted dropout: keep[n] = 1/(1-p) with probability 1-p (p rounded to a multiple of 1/65536), else 0;
-// out = in * keep (out may alias in).
+// Inverted dropout: keep[n] = 1/(1-p) with probability 1-p, else 0 (unit n dropped when the n-th
+// rng.uniform() < p); out = in * keep (out may alias in).
 template <class T>
 void dropout_forward(T* out, T* keep, const T* in, size_t n, double p, Rng& rng);
 template <class T>
