@@ -92,6 +92,28 @@ void Batch::validate() const {
   }
 }
 
+void Batch::check_fits(int f0_frames_per_word, int text_dim, int bins) const {
+  validate();
+  if (L != f0_frames_per_word)
+    throw Error("batch has " + std::to_string(L) + " F0 frames per word, the model expects " +
+                std::to_string(f0_frames_per_word));
+  if (E != text_dim)
+    throw Error("batch has text_dim " + std::to_string(E) + ", the model expects " +
+                std::to_string(text_dim));
+  if (C != kNumChannels) throw Error("batch has " + std::to_string(C) + " channels, expected 9");
+  for (int i = 0; i < B; ++i) {
+    if (words(i) < 1) throw Error("batch IPU " + std::to_string(i) + " has no words");
+    const int nt = frames(i);
+    for (int c = 0; c < C; ++c)
+      for (int t = 0; t < nt; ++t) {
+        const int32_t v = targets[(size_t(i) * C + c) * T + t];
+        if (v < 0 || v >= bins)
+          throw Error("batch target token " + std::to_string(v) + " is outside 0.." +
+                      std::to_string(bins - 1));
+      }
+  }
+}
+
 namespace {
 uint64_t splitmix(uint64_t& x) {
   uint64_t z = (x += 0x9e3779b97f4a7c15ull);

@@ -259,24 +259,7 @@ std::unique_ptr<TrainableModel> LstmModel::clone() const {
 }
 
 void LstmModel::check_batch(const Batch& b) const {
-  b.validate();
-  if (b.L != cfg_.f0_frames_per_word)
-    throw Error("batch has " + std::to_string(b.L) + " F0 frames per word, the model expects " +
-                std::to_string(cfg_.f0_frames_per_word));
-  if (b.E != cfg_.text_dim)
-    throw Error("batch has text_dim " + std::to_string(b.E) + ", the model expects " +
-                std::to_string(cfg_.text_dim));
-  if (b.C != kNumChannels) throw Error("batch has " + std::to_string(b.C) + " channels, expected 9");
-  for (int i = 0; i < b.B; ++i) {
-    const int nt = b.frames(i);
-    for (int c = 0; c < b.C; ++c)
-      for (int t = 0; t < nt; ++t) {
-        const int32_t v = b.targets[(size_t(i) * b.C + c) * b.T + t];
-        if (v < 0 || v >= cfg_.bins)
-          throw Error("batch target token " + std::to_string(v) + " is outside 0.." +
-                      std::to_string(cfg_.bins - 1));
-      }
-  }
+  b.check_fits(cfg_.f0_frames_per_word, cfg_.text_dim, cfg_.bins);
 }
 
 double LstmModel::forward_backward(const Batch& batch, bool train, Rng& rng) {

@@ -32,21 +32,14 @@ fs::path TrainOptions::log_path() const {
 }
 
 nlohmann::json TrainOptions::trajectory_json() const {
-  return {{"arch", arch},
-          {"split", split},
-          {"batch", batch},
-          {"threads", threads},
-          {"seed", seed},
-          {"optimizer", optimizer},
-          {"lr", lr},
-          {"lr_scale", lr_scale},
-          {"warmup", warmup},
-          {"clip", clip},
-          {"dropout", dropout},
-          {"ablate", ablate},
-          {"enc_units", enc_units},
-          {"dec_units", dec_units},
-          {"transformer", transformer_json()}};
+  nlohmann::json j = {
+      {"arch", arch},           {"split", split},         {"batch", batch},     {"threads", threads},
+      {"seed", seed},           {"optimizer", optimizer}, {"lr", lr},           {"lr_scale", lr_scale},
+      {"warmup", warmup},       {"clip", clip},           {"dropout", dropout}, {"ablate", ablate},
+      {"enc_units", enc_units}, {"dec_units", dec_units}};
+  // Only the transformer's runs record its sizes, so that LSTM states written before they existed resume.
+  if (arch == "transformer") j["transformer"] = transformer_json();
+  return j;
 }
 
 nlohmann::json TrainOptions::transformer_json() const {
@@ -58,6 +51,25 @@ nlohmann::json EpochLog::to_json() const {
   return {{"epoch", epoch}, {"step", step},       {"train_loss", train_loss}, {"val_loss", val_loss},
           {"lr", lr},       {"seconds", seconds}, {"ipus_per_s", ipus_per_s}, {"best", best}};
 }
+
+namespace {
+// The data keys a model copies from its corpus (LstmConfig and ModelConfig name them alike).
+template <class ModelCfg>
+void copy_corpus_keys(ModelCfg& c, const CorpusConfig& cc) {
+  c.bins = cc.bins;
+  c.f0_frames_per_word = cc.f0_frames_per_word;
+  c.max_words = cc.max_words;
+  c.max_frames = cc.max_frames;
+  c.text_dim = cc.text_dim;
+  c.fps = cc.fps;
+  c.f0_hop_s = cc.f0_hop_s;
+  c.f0_min_hz = cc.f0_min_hz;
+  c.f0_max_hz = cc.f0_max_hz;
+  c.au_max = cc.au_max;
+  c.rot_range_rad = cc.rot_range_rad;
+  c.text_embedding = cc.text_embedding;
+}
+}  // namespace
 
 std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const CorpusConfig& cc) {
   for (const auto& a : opt.ablate)
@@ -72,19 +84,8 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
     LstmConfig c;
     c.enc_units = opt.enc_units;
     c.dec_units = opt.dec_units;
-    c.bins = cc.bins;
-    c.f0_frames_per_word = cc.f0_frames_per_word;
-    c.max_words = cc.max_words;
-    c.max_frames = cc.max_frames;
-    c.text_dim = cc.text_dim;
-    c.fps = cc.fps;
-    c.f0_hop_s = cc.f0_hop_s;
-    c.f0_min_hz = cc.f0_min_hz;
-    c.f0_max_hz = cc.f0_max_hz;
-    c.au_max = cc.au_max;
-    c.rot_range_rad = cc.rot_range_rad;
+    copy_corpus_keys(c, cc);
     c.dropout = opt.dropout;
-    c.text_embedding = cc.text_embedding;
     for (const auto& a : opt.ablate) (a == "speech" ? c.ablate_speech : c.ablate_text) = true;
     if (c.enc_units.empty() || c.dec_units.empty())
       throw UsageError("LSTM layer sizes need at least one layer");
@@ -102,19 +103,8 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
     c.enc_layers = opt.enc_layers;
     c.cmam_layers = opt.cmam_layers;
     c.dec_layers = opt.dec_layers;
-    c.bins = cc.bins;
-    c.f0_frames_per_word = cc.f0_frames_per_word;
-    c.max_words = cc.max_words;
-    c.max_frames = cc.max_frames;
-    c.text_dim = cc.text_dim;
-    c.fps = cc.fps;
-    c.f0_hop_s = cc.f0_hop_s;
-    c.f0_min_hz = cc.f0_min_hz;
-    c.f0_max_hz = cc.f0_max_hz;
-    c.au_max = cc.au_max;
-    c.rot_range_rad = cc.rot_range_rad;
+    copy_corpus_keys(c, cc);
     c.dropout = opt.dropout;
-    c.text_embedding = cc.text_embedding;
     for (const auto& a : opt.ablate) {
       c.ablate_speech |= a == "speech";
       c.ablate_text |= a == "text";

@@ -161,3 +161,43 @@ TEST_CASE("bench --only model --quick reports the model's speed and memory keys"
   }
   CHECK(j["model_params"] == 3975936);  // the default config, as MODEL.md counts it
 }
+
+TEST_CASE("infer-tensors --grads writes every parameter's gradient matching PyTorch - needs targets") {
+  REQUIRE_SHARED("fixtures/parity/small/expected.safetensors");
+  const auto dir = test::scratch("infer_tensors_grads");
+  const auto fx = test::shared("fixtures/parity/small");
+  const auto out = dir / "out.safetensors";
+  auto r = test::run(cli() + " infer-tensors --model " + (fx / "model.safetensors").string() + " --inputs " +
+                     (fx / "inputs.safetensors").string() + " -o " + out.string() + " --grads");
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  const auto got = upperface::SafeTensors::read(out);
+  const auto want = upperface::SafeTensors::read(fx / "expected.safetensors");
+  int compared = 0;
+  for (const auto& t : want.tensors()) {
+    if (t.name.rfind("grad.", 0) != 0) continue;
+    CAPTURE(t.name);
+    REQUIRE(got.find(t.name) != nullptr);
+    const auto g = got.floats(t.name), e = want.floats(t.name);
+    REQUIRE(g.size() == e.size());
+    double emax = 0, dmax = 0;
+    for (size_t i = 0; i < e.size(); ++i)
+      emax = std::max(emax, double(std::abs(e[i]))), dmax = std::max(dmax, double(std::abs(e[i] - g[i])));
+    CHECK(dmax <= 1e-4 * std::max(1.0, emax));
+    ++compared;
+  }
+  CHECK(compared == 409);
+  // Without targets there is no loss to differentiate: one clear error naming the inputs.
+  const auto ins = upperface::SafeTensors::read(fx / "inputs.safetensors");
+  upperface::SafeTensorsWriter w;
+  for (const char* n : {"f0", "f0_mask", "text", "word_pos", "word_mask"})
+    w.add(n, ins.at(n).shape, ins.floats(n).data());
+  w.add("tokens_in", ins.at("tokens_in").shape, ins.ints("tokens_in").data());  // frames known, no loss
+  w.write(dir / "no_targets.safetensors");
+  r = test::run(cli() + " infer-tensors --model " + (fx / "model.safetensors").string() + " --inputs " +
+                (dir / "no_targets.safetensors").string() + " -o " + (dir / "o.safetensors").string() +
+                " --grads");
+  CHECK(r.code == 1);
+  CHECK(r.err.find("no_targets.safetensors: --grads needs tokens_in, targets and frame_mask") !=
+        std::string::npos);
+}

@@ -6,6 +6,7 @@
 #include <functional>
 #include <vector>
 
+#include "grad_check.hpp"
 #include "upperface/nn/activation.hpp"
 #include "upperface/nn/attention.hpp"
 #include "upperface/nn/conv1d.hpp"
@@ -20,36 +21,9 @@ using namespace upperface;
 using Vec = std::vector<float>;
 
 namespace {
-Vec randv(size_t n, train::Rng& r, double a = 1.0) {
-  Vec v(n);
-  for (auto& x : v) x = float((2 * r.uniform() - 1) * a);
-  return v;
-}
-double dot(const Vec& a, const Vec& b) {
-  double s = 0;
-  for (size_t i = 0; i < a.size(); ++i) s += double(a[i]) * b[i];
-  return s;
-}
-// Central differences of f (a float forward, summed in double) with respect to every entry of x, against
-// the analytic gradient g. Float forwards need a larger step than double ones: eps 1e-2 keeps rounding
-// noise near 1e-5 while the curvature error stays near 1e-4.
-void check_grad(const char* what, Vec& x, const Vec& g, const std::function<double()>& f, double eps = 1e-2,
-                double tol = 2e-3) {
-  REQUIRE(g.size() == x.size());
-  double worst = 0;
-  for (size_t i = 0; i < x.size(); ++i) {
-    const float keep = x[i];
-    x[i] = float(keep + eps);
-    const double fp = f();
-    x[i] = float(keep - eps);
-    const double fm = f();
-    x[i] = keep;
-    const double num = (fp - fm) / (2 * eps);
-    worst = std::max(worst, std::abs(num - g[i]) / std::max(1.0, std::abs(num)));
-  }
-  INFO(what << ": worst relative error " << worst);
-  CHECK(worst < tol);
-}
+Vec randv(size_t n, train::Rng& r, double a = 1.0) { return test::randv<float>(n, r, a); }
+using test::check_grad;
+using test::dot;
 }  // namespace
 
 TEST_CASE("nn linear: forward by hand and gradients by finite differences") {

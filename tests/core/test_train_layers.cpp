@@ -5,40 +5,14 @@
 #include <functional>
 #include <vector>
 
+#include "grad_check.hpp"
 #include "upperface/train/layers.hpp"
 
 using namespace upperface::train;
 
-namespace {
-std::vector<double> randv(size_t n, Rng& r, double a = 1.0) {
-  std::vector<double> v(n);
-  for (auto& x : v) x = (2 * r.uniform() - 1) * a;
-  return v;
-}
-double dot(const std::vector<double>& a, const std::vector<double>& b) {
-  double s = 0;
-  for (size_t i = 0; i < a.size(); ++i) s += a[i] * b[i];
-  return s;
-}
-// Central differences of f with respect to every entry of x, against the analytic gradient g.
-void check_grad(const char* what, std::vector<double>& x, const std::vector<double>& g,
-                const std::function<double()>& f, double eps = 1e-6, double tol = 1e-6) {
-  REQUIRE(g.size() == x.size());
-  double worst = 0;
-  for (size_t i = 0; i < x.size(); ++i) {
-    const double keep = x[i];
-    x[i] = keep + eps;
-    const double fp = f();
-    x[i] = keep - eps;
-    const double fm = f();
-    x[i] = keep;
-    const double num = (fp - fm) / (2 * eps);
-    worst = std::max(worst, std::abs(num - g[i]) / std::max(1.0, std::abs(num)));
-  }
-  INFO(what << ": worst relative error " << worst);
-  CHECK(worst < tol);
-}
-}  // namespace
+using test::check_grad;
+using test::dot;
+using test::randv;
 
 TEST_CASE("leaky_relu: slope alpha below zero / gradients by finite differences") {
   double in[3] = {-2, 0.5, 3}, out[3];

@@ -31,6 +31,9 @@ struct Batch {
   Batch slice(int begin, int end) const;
   // Throws upperface::Error when buffer sizes disagree with the shape or masks are not prefixes.
   void validate() const;
+  // validate(), then throws Error unless the batch fits a model: f0_frames_per_word L, text_dim E, the
+  // nine channels, at least one word per IPU and every real frame's target in 0..bins-1.
+  void check_fits(int f0_frames_per_word, int text_dim, int bins) const;
 };
 
 // xoshiro256** seeded through splitmix64: small state, identical on every platform, serialisable.
