@@ -285,3 +285,31 @@ TEST_CASE("ablations: tensor table - checkpoint round trip - training logits equ
   j["ablate"] = {"nose"};
   CHECK_THROWS_WITH(ModelConfig::from_json(j), doctest::Contains("not one of speech, text, cmam, aur"));
 }
+
+TEST_CASE("transformer training: batches that do not fit the model and non-transformer files are refused") {
+  ModelConfig c = tiny_config();
+  train::TransformerModel m(c, 1);
+  train::Rng rng(1);
+  auto bt = tiny_batch(c, 3);
+  auto wrong_l = bt;
+  wrong_l.resize(bt.B, bt.W, bt.L + 1, bt.E, bt.T);
+  CHECK_THROWS_WITH(m.forward_backward(wrong_l, true, rng), doctest::Contains("F0 frames per word"));
+  auto bad_target = bt;
+  bad_target.targets[0] = c.bins;  // frame 0 of IPU 0 is real
+  CHECK_THROWS_WITH(m.forward_backward(bad_target, true, rng), doctest::Contains("outside 0..7"));
+  auto bad_token = bt;
+  bad_token.tokens_in[0] = c.bins + 1;  // beyond BOS
+  CHECK_THROWS_WITH(m.forward_backward(bad_token, true, rng), doctest::Contains("outside 0..8"));
+  auto no_words = bt;
+  for (int w = 0; w < bt.W; ++w) no_words.word_mask[size_t(w)] = 0.f;
+  CHECK_THROWS_WITH(m.forward_backward(no_words, true, rng), doctest::Contains("has no words"));
+  // An LSTM checkpoint is not a transformer: the loader names the file and the format.
+  const auto dir = test::scratch("tf_bad_load");
+  SafeTensorsWriter w;
+  w.set_metadata("config", R"({"format": "upperface-lstm", "version": 1})");
+  const float x = 0.f;
+  w.add("decoders.0.head.bias", {1}, &x);
+  w.write(dir / "lstm.safetensors");
+  CHECK_THROWS_WITH(train::TransformerModel::load(dir / "lstm.safetensors"),
+                    doctest::Contains("unknown format \"upperface-lstm\""));
+}
