@@ -40,6 +40,23 @@ TrainOptions tiny_options(const std::filesystem::path& dir) {
   o.checkpoint_every = 2;
   return o;
 }
+// Trains with `o` after measuring the validation loss of the untrained model (same seed, same init).
+struct Learned {
+  Corpus corpus;
+  std::vector<IpuRef> val;
+  double before;
+  TrainResult res;
+  std::vector<EpochLog> logs;
+};
+Learned train_and_compare(const TrainOptions& o) {
+  Learned l{Corpus::open(o.corpus), {}, 0.0, {}, {}};
+  l.val = l.corpus.split("sd").val;
+  Rng r(0);
+  l.before = make_model(o, l.corpus.config())->forward_backward(l.corpus.make_batch(l.val), false, r);
+  l.res = run_training(o, Progress{}, [&](const EpochLog& e) { l.logs.push_back(e); });
+  CHECK(l.res.finished);
+  return l;
+}
 std::vector<float> state_params(const std::filesystem::path& state) {
   return load_state_model(state)->params();
 }
@@ -51,15 +68,9 @@ TEST_CASE("trainer: a short run lowers the validation loss and keeps the best ch
   o.epochs = 12;
   o.patience = 12;
   o.lr = 1e-2;
-  // Validation loss of the untrained model (same seed, same init).
-  auto corpus = Corpus::open(o.corpus);
-  auto m0 = make_model(o, corpus.config());
-  const auto& val = corpus.split("sd").val;
+  const Learned l = train_and_compare(o);
+  const auto& [corpus, val, before, res, logs] = l;
   Rng r(0);
-  const double before = m0->forward_backward(corpus.make_batch(val), false, r);
-  std::vector<EpochLog> logs;
-  auto res = run_training(o, Progress{}, [&](const EpochLog& e) { logs.push_back(e); });
-  CHECK(res.finished);
   REQUIRE(logs.size() == 12);
   MESSAGE("synthetic data: val loss " << before << " -> " << res.best_val_loss);
   CHECK(res.best_val_loss < before - 0.15);
@@ -187,14 +198,9 @@ TEST_CASE("trainer: a short transformer run lowers the validation loss - its che
   auto o = tiny_transformer(dir);
   o.epochs = 12;
   o.patience = 12;
-  auto corpus = Corpus::open(o.corpus);
-  auto m0 = make_model(o, corpus.config());
-  const auto& val = corpus.split("sd").val;
+  const Learned l = train_and_compare(o);
+  const auto& [corpus, val, before, res, logs] = l;
   Rng r(0);
-  const double before = m0->forward_backward(corpus.make_batch(val), false, r);
-  std::vector<EpochLog> logs;
-  auto res = run_training(o, Progress{}, [&](const EpochLog& e) { logs.push_back(e); });
-  CHECK(res.finished);
   MESSAGE("synthetic data, transformer: val loss " << before << " -> " << res.best_val_loss);
   CHECK(res.best_val_loss < before - 0.1);
   // The inference core reads the checkpoint and computes the same validation loss.
