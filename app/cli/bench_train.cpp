@@ -10,6 +10,8 @@
 #include <cstdlib>
 #include <filesystem>
 #include <string>
+#include <utility>
+#include <variant>
 
 #include "bench.hpp"
 #include "upperface/error.hpp"
@@ -170,8 +172,42 @@ std::string shell_quote(const std::string& s) {
   return q + "'";
 }
 
-// PyTorch on the same shapes, through tools/torch_reference.py in a child process. Returns IPUs/s,
-// or 0 with `train_pytorch.skipped` saying why (no python3-torch, no script, the script failed).
+// One run of `tools/torch_reference.py bench` under `env` (an `env ...` prefix); the result line it
+// prints, or a string saying why there is none.
+std::variant<nlohmann::json, std::string> run_pytorch(const std::string& env, const std::string& args,
+                                                      const std::string& script_name) {
+  const std::string cmd = env + " " + args;
+  std::fprintf(stderr, "  PyTorch training: %s\n", cmd.c_str());
+  const double load0 = load_1min();
+  FILE* p = popen(cmd.c_str(), "r");
+  if (!p) return std::string("cannot start ") + cmd;
+  std::string text;
+  char buf[4096];
+  for (size_t n; (n = std::fread(buf, 1, sizeof buf, p)) > 0;) text.append(buf, n);
+  const int status = pclose(p);
+  if (status != 0 || !WIFEXITED(status) || WEXITSTATUS(status) != 0)
+    return script_name + " bench failed (exit status " + std::to_string(status) + ")";
+  // The result is the last line of its stdout.
+  const size_t end = text.find_last_not_of('\n');
+  const size_t begin = end == std::string::npos ? 0 : text.rfind('\n', end) + 1;
+  nlohmann::json r = nlohmann::json::parse(text.substr(begin, end - begin + 1), nullptr, false);
+  if (!r.is_object() || !r.contains("ipus_per_s") || !r["ipus_per_s"].is_number() ||
+      !(r["ipus_per_s"].get<double>() > 0))
+    return script_name + " bench printed no result line";
+  r["load_1min_before"] = load0;
+  r["load_1min_after"] = load_1min();
+  std::fprintf(stderr, "  PyTorch %s training (%s BLAS), same shapes: %.2f IPUs/s with %d threads\n",
+               r.value("torch", std::string("?")).c_str(), r.value("blas", std::string("?")).c_str(),
+               r["ipus_per_s"].get<double>(), r.value("threads", 0));
+  return r;
+}
+
+// PyTorch on the same shapes, through tools/torch_reference.py in child processes. Returns the best
+// IPUs/s, or 0 with `train_pytorch.skipped` saying why (no python3-torch, no script, it failed).
+// It runs twice: with OpenMP's default wait policy and with OMP_WAIT_POLICY=PASSIVE. On a loaded
+// machine the default (spinning at every barrier while the partner thread is descheduled) made
+// PyTorch's two threads ~4x slower than passive waiting; the baseline is the faster of the two, so
+// that the ratio is against the best PyTorch we can configure, not against a scheduling accident.
 double bench_pytorch(const BenchOptions& opt, nlohmann::json& out) {
   const std::string python = "/usr/bin/python3";
   const std::filesystem::path script =
@@ -189,36 +225,26 @@ double bench_pytorch(const BenchOptions& opt, nlohmann::json& out) {
                 " -c 'import torch' failed: install Debian's python3-torch and libopenblas0-pthread "
                 "(optional, for this baseline only)");
   const int warmup = 1, steps = opt.quick ? 1 : 3;
-  const std::string cmd = python + " " + shell_quote(script.string()) + " bench --json --threads " +
-                          std::to_string(opt.threads) + " --batch " + std::to_string(kBatch) + " --words " +
-                          std::to_string(kWords) + " --frames " + std::to_string(kFrames) + " --text-dim " +
-                          std::to_string(kTextDim) + " --warmup " + std::to_string(warmup) + " --steps " +
-                          std::to_string(steps);
-  std::fprintf(stderr, "  PyTorch training: %s\n", cmd.c_str());
-  const double load0 = load_1min();
-  FILE* p = popen(cmd.c_str(), "r");
-  if (!p) return skip("cannot start " + python);
-  std::string text;
-  char buf[4096];
-  for (size_t n; (n = std::fread(buf, 1, sizeof buf, p)) > 0;) text.append(buf, n);
-  const int status = pclose(p);
-  if (status != 0 || !WIFEXITED(status) || WEXITSTATUS(status) != 0)
-    return skip(script.filename().string() + " bench failed (exit status " + std::to_string(status) + ")");
-  // The result is the last line of its stdout.
-  const size_t end = text.find_last_not_of("\n");
-  const size_t begin = end == std::string::npos ? 0 : text.rfind('\n', end) + 1;
-  nlohmann::json r = nlohmann::json::parse(text.substr(begin, end - begin + 1), nullptr, false);
-  if (!r.is_object() || !r.contains("ipus_per_s") || !r["ipus_per_s"].is_number())
-    return skip(script.filename().string() + " bench printed no result line");
-  j = r;
+  const std::string args = python + " " + shell_quote(script.string()) + " bench --json --threads " +
+                           std::to_string(opt.threads) + " --batch " + std::to_string(kBatch) + " --words " +
+                           std::to_string(kWords) + " --frames " + std::to_string(kFrames) + " --text-dim " +
+                           std::to_string(kTextDim) + " --warmup " + std::to_string(warmup) + " --steps " +
+                           std::to_string(steps);
+  nlohmann::json runs = nlohmann::json::array(), best;
+  for (const auto& [policy, env] : {std::pair<std::string, std::string>{"default", "env -u OMP_WAIT_POLICY"},
+                                    {"PASSIVE", "env OMP_WAIT_POLICY=PASSIVE"}}) {
+    auto r = run_pytorch(env, args, script.filename().string());
+    if (auto* why = std::get_if<std::string>(&r)) return skip(*why);
+    auto& res = std::get<nlohmann::json>(r);
+    res["omp_wait_policy"] = policy;
+    if (best.is_null() || res["ipus_per_s"].get<double>() > best["ipus_per_s"].get<double>()) best = res;
+    runs.push_back(res);
+  }
+  j = best;  // the baseline's figures at the top level, every run under "runs"
   j["data"] = "synthetic batches";
-  j["load_1min_before"] = load0;
-  j["load_1min_after"] = load_1min();
-  const double ips = r["ipus_per_s"].get<double>();
+  j["runs"] = runs;
+  const double ips = best["ipus_per_s"].get<double>();
   out["train_pytorch_ipus_per_s"] = ips;
-  std::fprintf(stderr, "  PyTorch %s training (%s BLAS), same shapes: %.2f IPUs/s with %d threads\n",
-               r.value("torch", std::string("?")).c_str(), r.value("blas", std::string("?")).c_str(), ips,
-               r.value("threads", 0));
   return ips;
 }
 
