@@ -154,10 +154,11 @@ TEST_CASE("pose renders a PNG still, make-head writes a loadable head") {
 namespace {
 // Peak level (dB) of a file's audio as ffmpeg's volumedetect measures it.
 double max_volume_db(const fs::path& f) {
-  auto r = test::run("ffmpeg -nostdin -hide_banner -i " + q(f) + " -af volumedetect -f null - 2>&1");
-  const auto at = r.out.find("max_volume: ");
+  auto r = test::run("ffmpeg -nostdin -hide_banner -i " + q(f) + " -af volumedetect -f null -");
+  const std::string log = r.out + r.err;
+  const auto at = log.find("max_volume: ");
   REQUIRE(at != std::string::npos);
-  return std::stod(r.out.substr(at + 12));
+  return std::stod(log.substr(at + 12));
 }
 }  // namespace
 
@@ -219,4 +220,45 @@ TEST_CASE("render --audio plays another recording from --audio-offset (a mismatc
   CHECK(test::run(base + "-o " + q(dir / "x.mp4") + " --start 1.0 --end 0.5").code == 2);
   CHECK(test::run(base + "-o " + q(dir / "x.mp4") + " --audio-offset 1").code == 2);
   CHECK(test::run(base + "-o " + q(dir / "x.mp4") + " --end soon").code == 2);
+}
+
+TEST_CASE("mouth blur changes the lips and leaves the nose's shadow just above them untouched") {
+  auto dir = test::scratch("cli_mouth_blur");
+  const int w = 320, h = 240;
+  auto rgb = [&](const std::string& mouth) {
+    const fs::path png = dir / (mouth + ".png"), raw = dir / (mouth + ".rgb");
+    auto r = test::run(kCli + " pose -o " + q(png) + " --width 320 --height 240 --mouth " + mouth);
+    REQUIRE(r.code == 0);
+    REQUIRE(test::run("ffmpeg -v error -y -i " + q(png) + " -f rawvideo -pix_fmt rgb24 " + q(raw)).code == 0);
+    const std::string b = test::slurp(raw.string());
+    REQUIRE(b.size() == size_t(w * h * 3));
+    return b;
+  };
+  const std::string still = rgb("still"), blur = rgb("blur");
+  auto at = [&](const std::string& b, int x, int y, int c) {
+    return int((unsigned char)b[size_t((y * w + x) * 3 + c)]);
+  };
+  auto lum = [&](const std::string& b, int x, int y) {
+    return 0.299 * at(b, x, y, 0) + 0.587 * at(b, x, y, 1) + 0.114 * at(b, x, y, 2);
+  };
+  int min_y = h, max_y = -1;
+  long changed = 0;
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      int m = 0;
+      for (int c = 0; c < 3; ++c) m = std::max(m, std::abs(at(still, x, y, c) - at(blur, x, y, c)));
+      if (m > 2) ++changed, min_y = std::min(min_y, y), max_y = std::max(max_y, y);
+    }
+  REQUIRE(changed > 100);
+  // The nose's shadow, found in the unblurred image: going down the centre column from the middle
+  // of the face, the first rows darker than 0.6 of the skin there.
+  const double skin = lum(still, w / 2, h / 2);
+  int y = h / 2;
+  while (y < h && lum(still, w / 2, y) >= 0.6 * skin) ++y;
+  REQUIRE(y < h);
+  int shadow_end = y;
+  while (shadow_end + 1 < h && lum(still, w / 2, shadow_end + 1) < 0.6 * skin) ++shadow_end;
+  MESSAGE("nose shadow rows " << y << ".." << shadow_end << ", blurred rows " << min_y << ".." << max_y);
+  CHECK(min_y > shadow_end);     // nothing of the nose's shadow is blurred
+  CHECK(max_y - min_y < h / 6);  // a band around the lips, not the lower face
 }

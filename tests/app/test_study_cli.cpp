@@ -295,6 +295,7 @@ TEST_CASE("stimuli in process: M, GT, BASE, E and a sampling variant rendered wi
   const std::string words = "0.10,0.45,hello\n0.50,0.90,world\n1.20,1.55,good\n1.60,1.90,morning\n";
   tone_session(dir, "s0", 2.0, words);
   tone_session(dir, "s1", 2.1, "0.10,0.45,the\n0.50,0.85,house\n1.20,1.55,is\n1.60,1.95,red\n");
+  tone_session(dir, "s2", 2.0, "0.10,0.45,one\n0.50,0.88,more\n1.20,1.55,time\n1.60,1.92,please\n");
   for (const char* m : {"m", "base"}) {
     auto r = test::run(cli() + " init-model -o " + (dir / m).string() +
                        ".safetensors --text-dim 100 --text-embedding wink-glove-100d-50k --seed " +
@@ -317,7 +318,7 @@ TEST_CASE("stimuli in process: M, GT, BASE, E and a sampling variant rendered wi
                   {"kind", "model"},
                   {"model", "m.safetensors"},
                   {"options", {{"temperature", 0.7}, {"seed", 9}}}}}},
-               {"sessions", {"s0.session.json", "s1.session.json"}},
+               {"sessions", {"s0.session.json", "s1.session.json", "s2.session.json"}},
                {"select", {{"min_s", 0.5}, {"max_s", 2.0}}}};
   write(dir / "plan.json", plan.dump(2));
   const std::string cmd =
@@ -326,7 +327,7 @@ TEST_CASE("stimuli in process: M, GT, BASE, E and a sampling variant rendered wi
   INFO(r.err);
   REQUIRE(r.code == 0);
   const json m = json::parse(std::ifstream(dir / "study/manifest.json"));
-  REQUIRE(m["stimuli"].size() == 20);  // 5 conditions x 4 IPUs
+  REQUIRE(m["stimuli"].size() == 30);  // 5 conditions x 6 IPUs
   std::map<std::string, std::string> sums;
   for (const auto& e : m["stimuli"]) {
     const auto path = dir / "study" / e["file"].get<std::string>();
@@ -357,7 +358,7 @@ TEST_CASE("stimuli in process: M, GT, BASE, E and a sampling variant rendered wi
   // Resumable: a rerun renders nothing.
   r = test::run(cmd);
   CHECK(r.code == 0);
-  CHECK(r.out.find("0 rendered, 20 already done") != std::string::npos);
+  CHECK(r.out.find("0 rendered, 30 already done") != std::string::npos);
   // A bad condition option is one error naming the plan and the key, before anything renders.
   plan["conditions"][4]["options"] = {{"temprature", 0.7}};
   write(dir / "bad.json", plan.dump(2));
