@@ -206,7 +206,7 @@ int run_plan(const PlanArgs& a, const std::optional<std::string>& conditions, co
   const auto& temps = a.temperatures;
   req.n = int(plan_integer(a.n, "--n", 12));
   req.seed = uint64_t(plan_integer(a.seed, "--seed", 42));
-  req.participants = int(plan_integer(a.participants, "--participants", 24));
+  req.participants = int(plan_integer(a.participants, "--participants", 0));
   req.min_s = plan_number(a.min_s, "--min-s", 1.0);
   req.max_s = plan_number(a.max_s, "--max-s", 8.0);
   req.name = a.name.value_or(fs::path(out).stem().string());
@@ -302,7 +302,7 @@ const char* kUsage =
     "       upperface study prepare PLAN.json -o DIR\n"
     "       upperface study plan SESSIONS... -o PLAN.json --model M.safetensors [--baseline B.safetensors]\n"
     "                            [--n 12] [--conditions M,GT,BASE,E] [--temperature T ...] [--seed 42]\n"
-    "                            [--participants 24] [--min-s 1] [--max-s 8] [--name NAME]\n"
+    "                            [--participants N] [--min-s 1] [--max-s 8] [--name NAME]\n"
     "                            [--fps 24] [--width 640] [--height 480] [--mouth blur|still|visible]\n"
     "\n"
     "plan: writes a study plan choosing --n IPUs from the sessions (files, or folders searched for\n"
@@ -310,7 +310,8 @@ const char* kUsage =
     "--min-s\n"
     "  and --max-s sorted by duration are cut into n equal strata and one is drawn from each (seeded);\n"
     "  redrawn until the E pairing exists. Conditions default to M, GT, BASE (with --baseline) and E;\n"
-    "  each --temperature T adds a sampling variant M_T<T>. Then: upperface stimuli PLAN.json -o DIR.\n"
+    "  each --temperature T adds a sampling variant M_T<T>. --participants defaults to the smallest\n"
+    "  multiple of the Williams square's rows >= 24 (exact balance). Then: upperface stimuli PLAN.json.\n"
     "\n"
     "analyze: per factor, per-condition means with t intervals, one-way between-subjects ANOVA (F, df,\n"
     "  p, eta squared), Fisher's LSD pairwise t tests, Shapiro-Wilk per condition and Mann-Whitney U\n"

@@ -461,11 +461,16 @@ Plan load_plan(const fs::path& file) {
 json generate_plan(const PlanRequest& req, const fs::path& plan_file) {
   if (req.n < 1 || req.n > 10000) throw FileError(plan_file, "the number of IPUs must be 1..10000");
   if (req.sessions.empty()) throw FileError(plan_file, "no sessions to choose IPUs from");
+  // Exact position balance needs a multiple of the square's rows (k for even k, 2k for odd k).
+  const int k_all = int(req.conditions.size()), rows = k_all % 2 ? 2 * k_all : k_all;
+  const int participants = req.participants > 0
+                               ? req.participants
+                               : std::max(1, rows) * ((24 + std::max(1, rows) - 1) / std::max(1, rows));
   json base = {{"format", "upperface-study-plan"},
                {"version", 1},
                {"name", req.name},
                {"seed", req.seed},
-               {"participants", req.participants},
+               {"participants", participants},
                {"render", req.render},
                {"conditions", req.conditions}};
   // Candidates: every IPU of the sessions within the durations (the E pairing is checked later,

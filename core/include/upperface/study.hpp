@@ -114,7 +114,7 @@ Plan load_plan(const std::filesystem::path& file);
 struct PlanRequest {
   std::string name = "study";
   uint64_t seed = 42;
-  int participants = 24;
+  int participants = 0;             // 0: the smallest multiple of the Williams square's rows that is >= 24
   int n = 12;                       // IPUs to choose
   double min_s = 1.0, max_s = 8.0;  // candidate IPU durations
   std::vector<std::filesystem::path> sessions;
