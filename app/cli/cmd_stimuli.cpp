@@ -197,8 +197,11 @@ class InProcessRenderer {
     co.height = plan.height;
     // "visible": the heads have no lip motion, so showing the mouth means leaving it closed.
     co.mouth = plan.mouth == "blur" ? MouthMode::blur : MouthMode::still;
-    // No labels: participants must not see which condition they are rating.
-    Compositor comp(head_, mapping_, co);
+    // No labels: participants must not see which condition they are rating. One compositor (GL
+    // context, compiled shaders, uploaded head) per worker thread, reused for all its stimuli:
+    // llvmpipe compiles shaders on first use, which costs more than a short stimulus.
+    thread_local std::unique_ptr<Compositor> comp;
+    if (!comp) comp = std::make_unique<Compositor>(head_, mapping_, co);
     ExportJob job;
     job.panels = {&motion};
     job.start_s = src.start_s;
@@ -214,7 +217,7 @@ class InProcessRenderer {
     vo.audio_duration_s = s.duration_s;
     Progress stop_only;
     stop_only.stop = &stop_flag();
-    export_video(comp, job, vo, out, stop_only);
+    export_video(*comp, job, vo, out, stop_only);
   }
 
  private:

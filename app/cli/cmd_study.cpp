@@ -155,7 +155,7 @@ std::vector<fs::path> find_sessions(const std::vector<std::string>& args) {
 // The options of `study plan`, read before the positionals (Args reads options first).
 struct PlanArgs {
   std::optional<std::string> model, baseline, n, seed, participants, min_s, max_s, name, fps, width, height,
-      mouth;
+      mouth, corpus, speakers;
   std::vector<std::string> temperatures;
   void read(Args& args) {
     model = args.value({"--model", "-m"});
@@ -171,6 +171,8 @@ struct PlanArgs {
     width = args.value({"--width"});
     height = args.value({"--height"});
     mouth = args.value({"--mouth"});
+    corpus = args.value({"--corpus"});
+    speakers = args.value({"--speakers"});
   }
   bool any() const {
     return model || baseline || n || seed || participants || min_s || max_s || name || fps || width ||
@@ -198,7 +200,11 @@ long plan_integer(const std::optional<std::string>& v, const char* name, long fa
 int run_plan(const PlanArgs& a, const std::optional<std::string>& conditions, const std::string& out,
              const std::vector<std::string>& session_args) {
   if (out.empty()) throw UsageError("study plan needs -o PLAN.json");
-  if (session_args.empty()) throw UsageError("study plan needs session files or folders");
+  if (session_args.empty() && !a.corpus)
+    throw UsageError("study plan needs --corpus DIR or session files or folders");
+  if (a.speakers && !a.corpus) throw UsageError("--speakers needs --corpus");
+  if (a.speakers && *a.speakers != "si-test" && *a.speakers != "all")
+    throw UsageError("--speakers must be si-test or all");
   study::PlanRequest req;
   const auto& model = a.model;
   const auto& baseline = a.baseline;
@@ -256,7 +262,15 @@ int run_plan(const PlanArgs& a, const std::optional<std::string>& conditions, co
                               {"model", abs(*model)},
                               {"options", {{"temperature", v}}}});
   }
-  req.sessions = find_sessions(session_args);
+  req.sessions = session_args.empty() ? std::vector<fs::path>{} : find_sessions(session_args);
+  if (a.corpus) {
+    // A corpus holds features, not sessions: write one per recording beside the plan.
+    const fs::path dir = fs::path(out).parent_path() / (fs::path(out).stem().string() + ".sessions");
+    const auto made = study::write_corpus_sessions(*a.corpus, dir, a.speakers.value_or("si-test"));
+    req.sessions.insert(req.sessions.end(), made.begin(), made.end());
+    std::printf("%s: %zu sessions of the corpus's %s speakers\n", dir.c_str(), made.size(),
+                a.speakers.value_or("si-test") == "all" ? "" : "SI test");
+  }
   const nlohmann::json plan = study::generate_plan(req, out);
   upperface::write_file_atomic(out, plan.dump(2) + "\n");
   const auto p = study::parse_plan(plan, out);
@@ -300,16 +314,19 @@ const char* kUsage =
     "usage: upperface study analyze RATINGS.csv [-o DIR] [--conditions M,GT,BASE,E] [--per-participant]\n"
     "                               [--attention-answer N] [--level 0.95] [--title TEXT]\n"
     "       upperface study prepare PLAN.json -o DIR\n"
-    "       upperface study plan SESSIONS... -o PLAN.json --model M.safetensors [--baseline B.safetensors]\n"
+    "       upperface study plan (--corpus DIR [--speakers si-test|all] | SESSIONS...) -o PLAN.json\n"
+    "                            --model M.safetensors [--baseline B.safetensors]\n"
     "                            [--n 12] [--conditions M,GT,BASE,E] [--temperature T ...] [--seed 42]\n"
     "                            [--participants N] [--min-s 1] [--max-s 8] [--name NAME]\n"
     "                            [--fps 24] [--width 640] [--height 480] [--mouth blur|still|visible]\n"
     "\n"
     "plan: writes a study plan choosing --n IPUs from the sessions (files, or folders searched for\n"
-    "  *.session.json and session.json, e.g. `say` outputs), stratified by duration: the candidates between "
-    "--min-s\n"
-    "  and --max-s sorted by duration are cut into n equal strata and one is drawn from each (seeded);\n"
-    "  redrawn until the E pairing exists. Conditions default to M, GT, BASE (with --baseline) and E;\n"
+    "  *.session.json and session.json, e.g. `say` outputs) or from a training corpus (--corpus: the\n"
+    "  recordings of its SI test speakers, or all, as sessions in PLAN.sessions/), stratified by\n"
+    "  duration: the candidates between --min-s and --max-s sorted by duration are cut into equal\n"
+    "  strata and one is drawn from each (seeded); with E, n/2 strata of two IPUs of similar length\n"
+    "  from different sessions, redrawn until the E pairing exists. Conditions default to M, GT, BASE (with "
+    "--baseline) and E;\n"
     "  each --temperature T adds a sampling variant M_T<T>. --participants defaults to the smallest\n"
     "  multiple of the Williams square's rows >= 24 (exact balance). Then: upperface stimuli PLAN.json.\n"
     "\n"

@@ -458,6 +458,62 @@ Plan load_plan(const fs::path& file) {
 
 // [SECTION] generating a plan
 
+std::vector<fs::path> write_corpus_sessions(const fs::path& corpus_dir, const fs::path& out_dir,
+                                            const std::string& speakers) {
+  const fs::path mf = corpus_dir / "manifest.json";
+  if (speakers != "si-test" && speakers != "all")
+    throw Error("corpus speakers must be si-test or all, got '" + speakers + "'");
+  std::ifstream f(mf);
+  if (!f) throw FileError(mf, "cannot open the corpus manifest");
+  json m;
+  try {
+    m = json::parse(f);
+  } catch (const json::parse_error& e) {
+    throw FileError(mf, std::string("not valid JSON: ") + e.what());
+  }
+  if (!m.is_object() || m.value("format", "") != "upperface-corpus" || !m.contains("recordings") ||
+      !m["recordings"].is_array())
+    throw FileError(mf, "not an upperface corpus manifest (format \"upperface-corpus\" with \"recordings\")");
+  std::set<std::string> wanted;
+  if (speakers == "si-test") {
+    const json* si = m.contains("splits") && m["splits"].contains("si") ? &m["splits"]["si"] : nullptr;
+    if (!si || !si->contains("test_speakers") || !(*si)["test_speakers"].is_array() ||
+        (*si)["test_speakers"].empty())
+      throw FileError(mf, "splits.si has no test_speakers (a corpus of fewer than three speakers); use all");
+    for (const auto& s : (*si)["test_speakers"]) wanted.insert(s.get<std::string>());
+  }
+  std::vector<fs::path> out;
+  fs::create_directories(out_dir);
+  for (size_t i = 0; i < m["recordings"].size(); ++i) {
+    const json& r = m["recordings"][i];
+    const std::string where = "recordings[" + std::to_string(i) + "]";
+    try {
+      const std::string id = r.at("id"), speaker = r.at("speaker");
+      if (!wanted.empty() && !wanted.count(speaker)) continue;
+      const json& in = r.at("inputs");
+      auto path_of = [&](const char* key) {
+        if (!in.contains(key) || !in[key].is_object())
+          throw FileError(mf, where + ".inputs." + key + ": missing");
+        return fs::path(in[key].at("path").get<std::string>());
+      };
+      Session s;
+      s.name = id + " (" + speaker + ")";
+      s.audio = path_of("audio");
+      s.words.path = path_of("words");
+      s.words.tier = in.value("words_tier", "words");
+      s.ground_truth =
+          SessionGroundTruth{path_of("openface"), in.value("synthetic", r.value("synthetic", false))};
+      const fs::path sp = out_dir / (id + ".session.json");
+      save_session(s, sp);
+      out.push_back(sp);
+    } catch (const json::exception& e) {
+      throw FileError(mf, where + ": " + e.what());
+    }
+  }
+  if (out.empty()) throw FileError(mf, "no recording of the chosen speakers");
+  return out;
+}
+
 json generate_plan(const PlanRequest& req, const fs::path& plan_file) {
   if (req.n < 1 || req.n > 10000) throw FileError(plan_file, "the number of IPUs must be 1..10000");
   if (req.sessions.empty()) throw FileError(plan_file, "no sessions to choose IPUs from");

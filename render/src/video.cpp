@@ -69,8 +69,12 @@ VideoWriter::VideoWriter(std::filesystem::path out, VideoOptions opt)
                      "yuv420p", "-threads", std::to_string(opt_.threads), "-movflags", "+faststart", "-f",
                      "mp4", tmp_.string()});
 
+  // Close-on-exec: another thread may spawn its own ffmpeg meanwhile (stimuli render in parallel);
+  // if that child inherited this pipe's write end, closing ours would never give this ffmpeg its
+  // end of input and both would wait forever. The dup2 onto stdin below clears the flag there.
   int fds[2];
-  if (pipe(fds) != 0) throw Error(std::string("cannot create a pipe to ffmpeg: ") + std::strerror(errno));
+  if (pipe2(fds, O_CLOEXEC) != 0)
+    throw Error(std::string("cannot create a pipe to ffmpeg: ") + std::strerror(errno));
   posix_spawn_file_actions_t fa;
   posix_spawn_file_actions_init(&fa);
   posix_spawn_file_actions_adddup2(&fa, fds[0], 0);

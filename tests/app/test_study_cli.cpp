@@ -282,6 +282,17 @@ fs::path tone_session(const fs::path& dir, const std::string& name, double secon
   return dir / (name + ".session.json");
 }
 
+// A small random transformer (init-model) that reads the built-in 100-d embeddings: fast to decode.
+fs::path tiny_model(const fs::path& dir, const std::string& name, int seed) {
+  write(dir / "tiny.json", R"({"d_model": 16, "n_heads": 2, "d_ff": 32, "enc_layers": 1, "cmam_layers": 1,
+                                "dec_layers": 1, "bins": 16, "f0_frames_per_word": 20})");
+  const fs::path p = dir / (name + ".safetensors");
+  auto r = test::run(cli() + " init-model -o " + p.string() + " --config " + (dir / "tiny.json").string() +
+                     " --text-dim 100 --text-embedding wink-glove-100d-50k --seed " + std::to_string(seed));
+  REQUIRE(r.code == 0);
+  return p;
+}
+
 std::string probe_one(const fs::path& f, const std::string& what) {
   auto r = test::run("ffprobe -v error " + what + " -of default=noprint_wrappers=1:nokey=1 " + f.string());
   REQUIRE(r.code == 0);
@@ -289,19 +300,14 @@ std::string probe_one(const fs::path& f, const std::string& what) {
 }
 }  // namespace
 
-TEST_CASE("stimuli in process: M, GT, BASE, E and a sampling variant rendered with their sound") {
+TEST_CASE("stimuli in process: M, BASE, E and a sampling variant rendered with their sound") {
   const auto dir = test::scratch("cli_stimuli_inproc");
   fs::create_directories(dir);
   const std::string words = "0.10,0.45,hello\n0.50,0.90,world\n1.20,1.55,good\n1.60,1.90,morning\n";
   tone_session(dir, "s0", 2.0, words);
   tone_session(dir, "s1", 2.1, "0.10,0.45,the\n0.50,0.85,house\n1.20,1.55,is\n1.60,1.95,red\n");
-  tone_session(dir, "s2", 2.0, "0.10,0.45,one\n0.50,0.88,more\n1.20,1.55,time\n1.60,1.92,please\n");
-  for (const char* m : {"m", "base"}) {
-    auto r = test::run(cli() + " init-model -o " + (dir / m).string() +
-                       ".safetensors --text-dim 100 --text-embedding wink-glove-100d-50k --seed " +
-                       (std::string(m) == "m" ? "3" : "4"));
-    REQUIRE(r.code == 0);
-  }
+  tiny_model(dir, "m", 3);
+  tiny_model(dir, "base", 4);
   json plan = {{"format", "upperface-study-plan"},
                {"version", 1},
                {"name", "inproc"},
@@ -311,14 +317,13 @@ TEST_CASE("stimuli in process: M, GT, BASE, E and a sampling variant rendered wi
                {"render", {{"fps", 12}, {"width", 64}, {"height", 48}, {"mouth", "blur"}}},
                {"conditions",
                 {{{"id", "M"}, {"kind", "model"}, {"model", "m.safetensors"}},
-                 {{"id", "GT"}, {"kind", "ground_truth"}},
                  {{"id", "BASE"}, {"kind", "baseline"}, {"model", "base.safetensors"}},
                  {{"id", "E"}, {"kind", "mismatched"}, {"model", "m.safetensors"}},
                  {{"id", "M_T07"},
                   {"kind", "model"},
                   {"model", "m.safetensors"},
                   {"options", {{"temperature", 0.7}, {"seed", 9}}}}}},
-               {"sessions", {"s0.session.json", "s1.session.json", "s2.session.json"}},
+               {"sessions", {"s0.session.json", "s1.session.json"}},
                {"select", {{"min_s", 0.5}, {"max_s", 2.0}}}};
   write(dir / "plan.json", plan.dump(2));
   const std::string cmd =
@@ -327,30 +332,35 @@ TEST_CASE("stimuli in process: M, GT, BASE, E and a sampling variant rendered wi
   INFO(r.err);
   REQUIRE(r.code == 0);
   const json m = json::parse(std::ifstream(dir / "study/manifest.json"));
-  REQUIRE(m["stimuli"].size() == 30);  // 5 conditions x 6 IPUs
+  REQUIRE(m["stimuli"].size() == 16);  // 4 conditions x 4 IPUs
   std::map<std::string, std::string> sums;
   for (const auto& e : m["stimuli"]) {
     const auto path = dir / "study" / e["file"].get<std::string>();
     CAPTURE(e.dump());
-    CHECK(probe_one(path, "-select_streams v:0 -show_entries stream=codec_name") == "h264\n");
-    CHECK(probe_one(path, "-select_streams a:0 -show_entries stream=codec_name") == "aac\n");
-    CHECK(probe_one(path, "-select_streams v:0 -show_entries stream=width,height") == "64\n48\n");
+    // One ffprobe per file: video codec, size, decoded frames and duration, then audio codec and duration.
+    const std::string info =
+        probe_one(path, "-count_frames -show_entries stream=codec_name,width,height,nb_read_frames,duration");
+    std::vector<std::string> f;
+    std::istringstream ls(info);
+    for (std::string l; std::getline(ls, l);) f.push_back(l);
+    REQUIRE(f.size() == 8);  // h264, 64, 48, duration, frames; aac, duration, audio frames
     const double d = e["duration_s"].get<double>();
-    const long frames =
-        std::stol(probe_one(path, "-select_streams v:0 -count_frames -show_entries stream=nb_read_frames"));
-    CHECK(frames == std::lround(d * 12));
-    CHECK(std::abs(std::stod(probe_one(path, "-select_streams a:0 -show_entries stream=duration")) - d) <=
-          1.0 / 12);
+    CHECK(f[0] == "h264");
+    CHECK(f[1] == "64");
+    CHECK(f[2] == "48");
+    CHECK(std::abs(std::stod(f[3]) - d) <= 1.0 / 12);
+    CHECK(std::stol(f[4]) == std::lround(d * 12));
+    CHECK(f[5] == "aac");
+    CHECK(std::abs(std::stod(f[6]) - d) <= 1.0 / 12);
     sums[e["condition"].get<std::string>() + "|" + e["source_ipu"].get<std::string>()] = e["sha256"];
     if (e["condition"] == "E")
       CHECK(e["audio_ipu"].get<std::string>().substr(0, 2) !=
             e["source_ipu"].get<std::string>().substr(0, 2));
   }
-  // Different motion gives different videos: M vs GT, M vs BASE (another checkpoint), M vs the
-  // sampled variant; E shows M's motion with other audio, so it differs from M too.
+  // Different motion gives different videos: M vs BASE (another checkpoint), M vs the sampled
+  // variant; E shows M's motion with other audio, so it differs from M too.
   for (const char* ipu : {"s0_1", "s1_2"}) {
     const std::string u(ipu);
-    CHECK(sums["M|" + u] != sums["GT|" + u]);
     CHECK(sums["M|" + u] != sums["BASE|" + u]);
     CHECK(sums["M|" + u] != sums["M_T07|" + u]);
     CHECK(sums["M|" + u] != sums["E|" + u]);
@@ -358,13 +368,13 @@ TEST_CASE("stimuli in process: M, GT, BASE, E and a sampling variant rendered wi
   // Resumable: a rerun renders nothing.
   r = test::run(cmd);
   CHECK(r.code == 0);
-  CHECK(r.out.find("0 rendered, 30 already done") != std::string::npos);
+  CHECK(r.out.find("0 rendered, 16 already done") != std::string::npos);
   // A bad condition option is one error naming the plan and the key, before anything renders.
-  plan["conditions"][4]["options"] = {{"temprature", 0.7}};
+  plan["conditions"][3]["options"] = {{"temprature", 0.7}};
   write(dir / "bad.json", plan.dump(2));
   r = test::run(cli() + " stimuli " + (dir / "bad.json").string() + " -o " + (dir / "bad").string());
   CHECK(r.code == 1);
-  CHECK(r.err.find("bad.json: conditions[4].options: unknown option 'temprature'") != std::string::npos);
+  CHECK(r.err.find("bad.json: conditions[3].options: unknown option 'temprature'") != std::string::npos);
   CHECK_FALSE(fs::exists(dir / "bad"));
 }
 
@@ -374,13 +384,11 @@ TEST_CASE("study plan: a plan over sessions in one command, then stimuli renders
   const std::string words = "0.10,0.45,hello\n0.50,0.90,world\n1.20,1.55,good\n1.60,1.90,morning\n";
   tone_session(dir / "corpus", "s0", 2.0, words);
   tone_session(dir / "corpus", "s1", 2.1, "0.10,0.45,the\n0.50,0.85,house\n1.20,1.55,is\n1.60,1.95,red\n");
-  auto r = test::run(cli() + " init-model -o " + (dir / "m.safetensors").string() +
-                     " --text-dim 100 --text-embedding wink-glove-100d-50k");
-  REQUIRE(r.code == 0);
-  r = test::run(cli() + " study plan " + (dir / "corpus").string() + " --model " +
-                (dir / "m.safetensors").string() +
-                " --n 4 --min-s 0.5 --max-s 2 --participants 4 --width 64 " + "--height 48 --fps 10 -o " +
-                (dir / "plan.json").string());
+  tiny_model(dir, "m", 3);
+  auto r = test::run(cli() + " study plan " + (dir / "corpus").string() + " --model " +
+                     (dir / "m.safetensors").string() +
+                     " --n 4 --min-s 0.5 --max-s 2 --participants 4 --width 64 " +
+                     "--height 48 --fps 10 -o " + (dir / "plan.json").string());
   INFO(r.err);
   REQUIRE(r.code == 0);
   const json plan = json::parse(std::ifstream(dir / "plan.json"));

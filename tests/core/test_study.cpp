@@ -10,6 +10,7 @@
 
 #include "shared_data.hpp"
 #include "upperface/error.hpp"
+#include "upperface/session.hpp"
 #include "upperface/sha256.hpp"
 #include "upperface/study.hpp"
 #include "upperface/study_analysis.hpp"
@@ -617,4 +618,54 @@ TEST_CASE("study plan generation: n IPUs stratified by duration, E paired, seede
   } catch (const FileError& e) {
     CHECK(std::string(e.what()).find("plan.json: the sessions have 24 IPUs") != std::string::npos);
   }
+}
+
+TEST_CASE("a corpus manifest's SI test speakers become sessions for a study plan") {
+  const auto dir = test::scratch("study_corpus_sessions");
+  // A hand-written manifest in the layout corpus build writes: three recordings of speakers a, b, c,
+  // with b the SI test speaker.
+  json recs = json::array();
+  for (const char* id : {"a1", "b1", "b2", "c1"}) {
+    const std::string nm(id);
+    touch(dir / "src" / (nm + ".wav"));
+    touch(dir / "src" / (nm + ".words.csv"), "start_s,end_s,word\n0.1,1.5,hello\n");
+    touch(dir / "src" / (nm + ".gt.csv"));
+    auto stamp = [&](const std::string& f) {
+      return json{{"path", (dir / "src" / f).string()}, {"size", 1}};
+    };
+    recs.push_back({{"id", nm},
+                    {"speaker", nm.substr(0, 1)},
+                    {"file", "recordings/" + nm + ".safetensors"},
+                    {"inputs",
+                     {{"audio", stamp(nm + ".wav")},
+                      {"words", stamp(nm + ".words.csv")},
+                      {"openface", stamp(nm + ".gt.csv")},
+                      {"embeddings", nullptr},
+                      {"words_tier", "words"},
+                      {"synthetic", true}}}});
+  }
+  touch(dir / "corpus/manifest.json",
+        json{{"format", "upperface-corpus"},
+             {"version", 1},
+             {"recordings", recs},
+             {"splits", {{"si", {{"test_speakers", {"b"}}, {"val_speakers", {"c"}}}}}}}
+            .dump());
+  const auto made = write_corpus_sessions(dir / "corpus", dir / "sessions");
+  REQUIRE(made.size() == 2);
+  CHECK(made[0].filename() == "b1.session.json");
+  CHECK(made[1].filename() == "b2.session.json");
+  const Session s = load_session(made[1]);
+  CHECK(fs::equivalent(s.audio, dir / "src/b2.wav"));
+  REQUIRE(s.ground_truth);
+  CHECK(s.ground_truth->synthetic);
+  CHECK(write_corpus_sessions(dir / "corpus", dir / "all", "all").size() == 4);
+  // A manifest without SI test speakers, or no manifest: one error naming the manifest.
+  touch(dir / "two/manifest.json", json{{"format", "upperface-corpus"}, {"recordings", recs}}.dump());
+  try {
+    write_corpus_sessions(dir / "two", dir / "x");
+    FAIL("expected an error");
+  } catch (const FileError& e) {
+    CHECK(std::string(e.what()).find("manifest.json: splits.si has no test_speakers") != std::string::npos);
+  }
+  CHECK_THROWS_AS(write_corpus_sessions(dir / "none", dir / "x"), FileError);
 }

@@ -122,6 +122,15 @@ struct PlanRequest {
   nlohmann::json render = nlohmann::json::object();     // the plan's "render" object
 };
 
+// Sessions for the recordings of a training corpus (corpus.hpp: DIR/manifest.json records each
+// recording's audio, words, OpenFace ground truth and speaker): one `<id>.session.json` per
+// recording written into `out_dir`, for the SI split's test speakers (`speakers` = "si-test") or
+// every recording ("all"). Returns their paths in manifest order. Throws FileError naming the
+// manifest when it is unreadable, has no SI test speakers, or a recording lacks an input.
+std::vector<std::filesystem::path> write_corpus_sessions(const std::filesystem::path& corpus_dir,
+                                                         const std::filesystem::path& out_dir,
+                                                         const std::string& speakers = "si-test");
+
 // A validated plan (JSON, explicit "ipus") for `plan_file`. Stratified by duration: the candidate
 // IPUs sorted by duration are cut into n strata of (nearly) equal count and one IPU is drawn from
 // each with the seed, so short and long IPUs are represented as in the sessions. With an E
