@@ -11,7 +11,7 @@
 #include "upperface/embedding_table.hpp"
 #include "upperface/ipu.hpp"
 #include "upperface/precomputed_embeddings.hpp"
-#include "upperface/predict.hpp"
+#include "upperface/predictor.hpp"
 #include "upperface/session.hpp"
 #include "upperface/textgrid.hpp"
 
@@ -20,7 +20,7 @@ namespace upperface::cli {
 namespace {
 namespace fs = std::filesystem;
 
-std::unique_ptr<WordEmbeddings> open_embeddings(const Model& m, const Tier& words,
+std::unique_ptr<WordEmbeddings> open_embeddings(const Predictor& m, const Tier& words,
                                                 const std::optional<std::string>& vectors,
                                                 const std::optional<std::string>& table) {
   if (vectors) {
@@ -98,8 +98,8 @@ int run_predict(Args& args) {
   if (session_path && !out_path)
     out_path = (session_path->parent_path() / (session_path->stem().string() + "." + name + ".csv")).string();
 
-  Eigen::setNbThreads(1);  // parallel over IPUs, never inside one
-  const Model model = Model::load(model_path);
+  Eigen::setNbThreads(1);                               // parallel over IPUs, never inside one
+  const Predictor model = Predictor::load(model_path);  // the transformer or the LSTM baseline
   const Audio audio = read_audio(*audio_path);
   const Tier words = read_words(*words_path, tier.value_or("words"));
   const auto emb = open_embeddings(model, words, vectors, table);
@@ -143,8 +143,10 @@ const Registration reg{
      "usage: upperface predict SESSION.json --model M.safetensors [--name NAME] [-o PRED.csv] [options]\n"
      "       upperface predict --audio A.wav --words W.TextGrid [--tier words] --model M.safetensors -o "
      "PRED.csv\n"
+     "  M is a transformer (upperface-transformer) or an LSTM baseline (upperface-lstm) checkpoint.\n"
      "  Tracks F0, cuts the words into IPUs (silences > 0.2 s), embeds the words, decodes every IPU\n"
-     "  (KV-cached, IPUs in parallel) and writes AU01..AU07 and pose_Rx..Rz at the model's fps in\n"
+     "  (transformer: KV-cached; LSTM: argmax or a sample of its per-frame logits; IPUs in parallel)\n"
+     "  and writes AU01..AU07 and pose_Rx..Rz at the model's fps in\n"
      "  OpenFace's columns. Between IPUs the face eases to rest (AU 0, rotation = centre) and back.\n"
      "  With a session, the CSV (default SESSION.NAME.csv beside it) is recorded as prediction NAME\n"
      "  (default 'greedy' or 'sampled'), replacing one of the same name.\n"

@@ -4,8 +4,7 @@
 #include "playback.hpp"
 #include "upperface/embedding_table.hpp"
 #include "upperface/error.hpp"
-#include "upperface/model.hpp"
-#include "upperface/predict.hpp"
+#include "upperface/predictor.hpp"
 
 namespace upperface::viewer {
 
@@ -26,7 +25,7 @@ void InferenceJob::run() {
   };
   try {
     set_stage("loading " + req_.model.filename().string());
-    const Model model = Model::load(req_.model);
+    const Predictor model = Predictor::load(req_.model);  // the transformer or the LSTM baseline
     set_stage("loading word embeddings");
     const EmbeddingTable emb = load_builtin_embeddings(req_.assets);
     PredictOptions opt;

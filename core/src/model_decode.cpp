@@ -72,6 +72,17 @@ struct Chooser {
 };
 }  // namespace
 
+Tokens choose_tokens(const float* logits, int T, int V, const DecodeOptions& opt, uint64_t stream) {
+  check_options(opt);
+  if (T < 0 || V < 1) throw Error("choose_tokens: bad shape");
+  Tokens out(kNumChannels, T);
+  Chooser choose;
+  for (int c = 0; c < kNumChannels; ++c)
+    for (int t = 0; t < T; ++t)
+      out(c, t) = choose(logits + (size_t(c) * size_t(T) + size_t(t)) * size_t(V), V, opt, stream, t, c);
+  return out;
+}
+
 std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInputs*>& ipus,
                                  const DecodeOptions& opt, const std::vector<uint64_t>& streams) {
   check_options(opt);

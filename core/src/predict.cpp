@@ -13,8 +13,13 @@ namespace upperface {
 std::vector<PlacedIpu> prepare_ipus(const Model& m, const Audio& audio, const Tier& words,
                                     const WordEmbeddings& emb, const PredictOptions& opt,
                                     const Progress& progress) {
-  const auto& cfg = m.config();
   m.check_embeddings(emb);
+  return prepare_ipus(m.config(), audio, words, emb, opt, progress);
+}
+
+std::vector<PlacedIpu> prepare_ipus(const ModelConfig& cfg, const Audio& audio, const Tier& words,
+                                    const WordEmbeddings& emb, const PredictOptions& opt,
+                                    const Progress& progress) {
   if (audio.samples.empty() || audio.sample_rate <= 0) throw Error("predict: empty audio");
   F0Options fo;
   fo.hop_s = cfg.f0_hop_s;

@@ -109,6 +109,13 @@ Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long
   for (auto& t : pool) t.join();
   if (failure) std::rethrow_exception(failure);
 
+  return join_ipus(cfg, ipus, tokens, total_frames, opt);
+}
+
+Curves join_ipus(const ModelConfig& cfg, const std::vector<PlacedIpu>& ipus,
+                 const std::vector<Tokens>& tokens, long total_frames, const UtteranceOptions& opt) {
+  if (tokens.size() != ipus.size()) throw Error("join_ipus: one token matrix per IPU is needed");
+  const int n = int(ipus.size());
   Curves out;
   out.fps = cfg.fps;
   out.values = decltype(out.values)::Zero(total_frames, kNumChannels);

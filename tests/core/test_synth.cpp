@@ -87,3 +87,26 @@ TEST_CASE("bad voices and empty text are clear errors") {
   v.rate = 10;
   CHECK_THROWS_WITH_AS(synthesize("hello", v), doctest::Contains("rate"), Error);
 }
+
+TEST_CASE("isolated synthesis gives the same samples whatever was synthesised before") {
+  SynthOptions iso;
+  iso.isolated = true;
+  const std::string a = "Author of the danger trail, Philip Steels, etc.";
+  const auto first = synthesize(a, Voice::parse("en-us+m3"), iso);
+  const auto other = synthesize("For the twentieth time that evening the two men shook hands.",
+                                Voice::parse("en-gb+f2"), iso);
+  const auto again = synthesize(a, Voice::parse("en-us+m3"), iso);
+  CHECK(first.audio.samples == again.audio.samples);
+  REQUIRE(first.words.size() == again.words.size());
+  for (size_t i = 0; i < first.words.size(); ++i) {
+    CHECK(first.words[i].start_s == again.words[i].start_s);
+    CHECK(first.words[i].end_s == again.words[i].end_s);
+  }
+  CHECK(other.audio.samples != first.audio.samples);
+  CHECK(first.words.size() == 8);
+  // A failure inside the child process comes back as the same error.
+  Voice bad;
+  bad.language = "xx-nosuch";
+  CHECK_THROWS_WITH_AS(synthesize("hello", bad, iso), doctest::Contains("cannot select voice 'xx-nosuch'"),
+                       Error);
+}

@@ -147,6 +147,10 @@ Tokens decode(const Model& m, const IpuInputs& in, const DecodeOptions& opt, uin
 // The authors' way, for baselines and checks: re-runs the whole teacher-forced prefix at every step.
 Tokens decode_naive(const Model& m, const IpuInputs& in, const DecodeOptions& opt, uint64_t stream = 0);
 
+// Tokens [C,T] from per-frame logits [C,T,V] (a model that scores every frame at once, e.g. the LSTM
+// baseline): argmax, or a draw by the sampler decode() uses, from (opt.seed, stream, t, c).
+Tokens choose_tokens(const float* logits, int T, int V, const DecodeOptions& opt, uint64_t stream = 0);
+
 // ---- units ----
 struct RotationCentre {
   std::array<double, 3> rad{0.0, 0.0, 0.0};  // RX, RY, RZ added back after denormalising

@@ -26,6 +26,11 @@ std::vector<PlacedIpu> prepare_ipus(const Model& m, const Audio& audio, const Ti
                                     const WordEmbeddings& emb, const PredictOptions& opt,
                                     const Progress& progress = {});
 
+// The same from a checkpoint's data keys alone (any architecture; `emb` is not checked against them).
+std::vector<PlacedIpu> prepare_ipus(const ModelConfig& cfg, const Audio& audio, const Tier& words,
+                                    const WordEmbeddings& emb, const PredictOptions& opt,
+                                    const Progress& progress = {});
+
 // prepare_ipus + decode_utterance over the whole audio: ceil(duration * fps) frames.
 Curves predict_curves(const Model& m, const Audio& audio, const Tier& words, const WordEmbeddings& emb,
                       const PredictOptions& opt, const Progress& progress = {});

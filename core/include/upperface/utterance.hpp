@@ -34,6 +34,11 @@ struct UtteranceOptions {
 Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long total_frames,
                         const UtteranceOptions& opt, const Progress& progress = {});
 
+// The joining step of decode_utterance: each IPU's tokens [C,T] to curves (tokens_to_curves with
+// opt.centre) at its start frame, then the rest rule in the gaps. Throws Error when IPUs overlap.
+Curves join_ipus(const ModelConfig& cfg, const std::vector<PlacedIpu>& ipus,
+                 const std::vector<Tokens>& tokens, long total_frames, const UtteranceOptions& opt);
+
 // The rest-return rule alone: fills the frames of `curves` outside every [start, start+frames) span
 // (flags 0 in `covered`) by easing from the previous span's last value to rest and from rest to the
 // next span's first value. Exposed for tests.
