@@ -70,6 +70,13 @@ struct Chooser {
     return idx[n - 1];
   }
 };
+// dst (V) = softmax(logits (V)) at temperature 1.
+void softmax_row(float* dst, const float* logits, int V) {
+  const float mx = *std::max_element(logits, logits + V);
+  double sum = 0;
+  for (int v = 0; v < V; ++v) sum += dst[v] = std::exp(logits[v] - mx);
+  for (int v = 0; v < V; ++v) dst[v] = float(dst[v] / sum);
+}
 }  // namespace
 
 Tokens choose_tokens(const float* logits, int T, int V, const DecodeOptions& opt, uint64_t stream) {
@@ -84,7 +91,8 @@ Tokens choose_tokens(const float* logits, int T, int V, const DecodeOptions& opt
 }
 
 std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInputs*>& ipus,
-                                 const DecodeOptions& opt, const std::vector<uint64_t>& streams) {
+                                 const DecodeOptions& opt, const std::vector<uint64_t>& streams,
+                                 std::vector<RowMat>* probs) {
   check_options(opt);
   const auto& cfg = m.config();
   const auto& w = m.weights();
@@ -121,6 +129,10 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
                              w.decoders[size_t(c)].layers[size_t(l)].cross_attn, d);
     out[size_t(b)] = Tokens::Zero(C, ipus[size_t(b)]->frames);
   }
+  if (probs) {
+    probs->resize(size_t(B));
+    for (int b = 0; b < B; ++b) (*probs)[size_t(b)] = RowMat::Zero(long(C) * ipus[size_t(b)]->frames, V);
+  }
 
   // Step buffers for the Ba active IPUs (rows).
   RowMat x(B, d), qkv(B, 3 * d), a(B, d), o(B, d), hidden(B, cfg.d_ff), Hc(B, Cd), cols(B, 3 * Cd);
@@ -153,7 +165,22 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
     nn::relu_forward(y.data(), long(Ba) * A);
   };
 
-  for (int t = 0; t < Tmax; ++t) {
+  int t = 0;
+  // Tokens of channel c at step t from logits (Ba, V).
+  auto choose_channel = [&](int c, int Ba) {
+    for (int r = 0; r < Ba; ++r) {
+      const int b = act[size_t(r)];
+      const uint64_t stream = streams.empty() ? uint64_t(b) : streams[size_t(b)];
+      const int k = choose(logits.data() + long(r) * V, V, opt, stream, t, c);
+      out[size_t(b)](c, t) = k;
+      prev[size_t(b) * C + size_t(c)] = k;
+      if (probs)
+        softmax_row((*probs)[size_t(b)].row(long(c) * ipus[size_t(b)]->frames + t).data(),
+                    logits.data() + long(r) * V, V);
+    }
+  };
+
+  for (; t < Tmax; ++t) {
     act.clear();
     for (int b = 0; b < B; ++b)
       if (t < ipus[size_t(b)]->frames) act.push_back(b);
@@ -203,7 +230,13 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
         nn::ffn_block_forward(x.data(), Ba, lw.linear1, lw.linear2, lw.norm3, dims, hidden.data(), o.data());
       }
       for (int r = 0; r < Ba; ++r) Hc.block(r, c * d, 1, d) = x.row(r);
+      if (cfg.ablate_aur) {  // the channel's own head on H_c; its token feeds only its own next step
+        nn::linear_forward(logits.data(), x.data(), w.aur_heads[size_t(c)].w, w.aur_heads[size_t(c)].b, Ba, d,
+                           V);
+        choose_channel(c, Ba);
+      }
     }
+    if (cfg.ablate_aur) continue;
     // AU/R decoder, one step.
     conv_step(Hc.data(), Cd, hist0, w.aur_conv[0], Ba);
     RowMat y1 = y.topRows(Ba);
@@ -213,13 +246,7 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
     for (int c = 0; c < C; ++c) {
       nn::linear_forward(logits.data(), y.data(), w.aur_heads[size_t(c)].w, w.aur_heads[size_t(c)].b, Ba, A,
                          V);
-      for (int r = 0; r < Ba; ++r) {
-        const int b = act[size_t(r)];
-        const uint64_t stream = streams.empty() ? uint64_t(b) : streams[size_t(b)];
-        const int k = choose(logits.data() + long(r) * V, V, opt, stream, t, c);
-        out[size_t(b)](c, t) = k;
-        prev[size_t(b) * C + size_t(c)] = k;
-      }
+      choose_channel(c, Ba);
     }
   }
   return out;

@@ -116,8 +116,8 @@ void Predictor::check_embeddings(const WordEmbeddings& emb, const std::string& m
 }
 
 Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, long total_frames,
-                        const UtteranceOptions& opt, const Progress& progress) {
-  if (p.transformer()) return decode_utterance(*p.transformer(), ipus, total_frames, opt, progress);
+                        const UtteranceOptions& opt, const Progress& progress, BinProbabilities* probs) {
+  if (p.transformer()) return decode_utterance(*p.transformer(), ipus, total_frames, opt, progress, probs);
   if (opt.threads < 1) throw Error("decode_utterance: threads must be >= 1");
   if (total_frames < 0) throw Error("decode_utterance: negative length");
   const ModelConfig& cfg = p.config();
@@ -135,6 +135,7 @@ Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, 
     tasks.emplace_back(order.begin() + i, order.begin() + std::min(n, i + batch));
 
   std::vector<Tokens> tokens(static_cast<size_t>(n));
+  std::vector<nn::RowMat> ipu_probs(probs ? size_t(n) : 0);  // per IPU (C*T, V)
   std::atomic<size_t> next{0};
   std::atomic<long> done{0};
   std::exception_ptr failure;
@@ -160,6 +161,15 @@ Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, 
                         size_t(T) * V, own.data() + size_t(c) * size_t(T) * size_t(V));
           const int i = tasks[ti][j];
           tokens[size_t(i)] = choose_tokens(own.data(), T, V, opt.decode, uint64_t(i));
+          if (probs) {
+            nn::RowMat& pr = ipu_probs[size_t(i)];
+            pr = Eigen::Map<const nn::RowMat>(own.data(), long(kNumChannels) * T, V);
+            for (long r = 0; r < pr.rows(); ++r) {  // softmax at temperature 1
+              pr.row(r).array() -= pr.row(r).maxCoeff();
+              pr.row(r) = pr.row(r).array().exp().matrix();
+              pr.row(r) /= pr.row(r).sum();
+            }
+          }
         }
         const long d = done.fetch_add(long(in.size())) + long(in.size());
         std::lock_guard<std::mutex> lk(mu);
@@ -177,16 +187,16 @@ Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, 
   worker();
   for (auto& t : pool) t.join();
   if (failure) std::rethrow_exception(failure);
-  return join_ipus(cfg, ipus, tokens, total_frames, opt);
+  return join_ipus(cfg, ipus, tokens, total_frames, opt, probs ? &ipu_probs : nullptr, probs);
 }
 
 Curves predict_curves(const Predictor& p, const Audio& audio, const Tier& words, const WordEmbeddings& emb,
-                      const PredictOptions& opt, const Progress& progress) {
+                      const PredictOptions& opt, const Progress& progress, BinProbabilities* probs) {
   p.check_embeddings(emb);
   const auto ipus = prepare_ipus(p.config(), audio, words, emb, opt, {nullptr, progress.stop});
   long total = long(std::ceil(audio.duration_s() * p.config().fps - 1e-9));
   for (const auto& q : ipus) total = std::max(total, q.start_frame + q.inputs.frames);
-  return decode_utterance(p, ipus, total, opt.utterance, progress);
+  return decode_utterance(p, ipus, total, opt.utterance, progress, probs);
 }
 
 }  // namespace upperface

@@ -32,21 +32,6 @@ T sigmoid(T x) {
 }  // namespace
 
 template <class T>
-void linear_forward(T* out, const T* in, const T* w, const T* b, int N, int D, int O) {
-  auto Y = rows(out, N, O, O);
-  Y.noalias() = rows(in, N, D, D) * rows(w, O, D, D).transpose();
-  if (b) Y.rowwise() += Eigen::Map<const Eigen::Matrix<T, 1, Eigen::Dynamic>>(b, O);
-}
-
-template <class T>
-void linear_backward(T* din, T* dw, T* db, const T* dout, const T* in, const T* w, int N, int D, int O) {
-  auto dY = rows(dout, N, O, O);
-  if (din) rows(din, N, D, D).noalias() += dY * rows(w, O, D, D);
-  if (dw) rows(dw, O, D, D).noalias() += dY.transpose() * rows(in, N, D, D);
-  if (db) Eigen::Map<Eigen::Matrix<T, 1, Eigen::Dynamic>>(db, O) += dY.colwise().sum();
-}
-
-template <class T>
 void leaky_relu_forward(T* out, const T* in, size_t n, T alpha) {
   for (size_t i = 0; i < n; ++i) out[i] = in[i] > 0 ? in[i] : alpha * in[i];
 }
@@ -59,8 +44,14 @@ void leaky_relu_backward(T* din, const T* dout, const T* in, size_t n, T alpha) 
 template <class T>
 void dropout_forward(T* out, T* keep, const T* in, size_t n, double p, Rng& rng) {
   const T scale = T(1.0 / (1.0 - p));
+  // Four 16-bit draws per 64-bit word (a unit is dropped when its draw < p * 65536): the transformer
+  // draws millions of masks per step, and p is kept to 1/65536.
+  const uint64_t thr = uint64_t(std::llround(p * 65536.0));
+  uint64_t bits = 0;
   for (size_t i = 0; i < n; ++i) {
-    keep[i] = rng.uniform() < p ? T(0) : scale;
+    if (i % 4 == 0) bits = rng.next();
+    keep[i] = (bits & 0xFFFF) < thr ? T(0) : scale;
+    bits >>= 16;
     out[i] = in[i] * keep[i];
   }
 }
@@ -245,8 +236,6 @@ void word_of_frames(int32_t* word_of, const Batch& bt) {
 }
 
 #define UPPERFACE_INSTANTIATE(T)                                                                            \
-  template void linear_forward<T>(T*, const T*, const T*, const T*, int, int, int);                         \
-  template void linear_backward<T>(T*, T*, T*, const T*, const T*, const T*, int, int, int);                \
   template void leaky_relu_forward<T>(T*, const T*, size_t, T);                                             \
   template void leaky_relu_backward<T>(T*, const T*, const T*, size_t, T);                                  \
   template void dropout_forward<T>(T*, T*, const T*, size_t, double, Rng&);                                 \

@@ -58,12 +58,15 @@ class Predictor {
 
 // decode_utterance (utterance.hpp) for either architecture. LSTM: all frames of an IPU at once,
 // greedy = argmax per frame, sampling = the transformer's sampler (temperature, top-p, the IPU's
-// random stream); IPUs run in batches of up to kMaxLockstepBatch on opt.threads threads.
+// random stream); IPUs run in batches of up to kMaxLockstepBatch on opt.threads threads. probs: as
+// for the transformer, softmax of the logits at temperature 1 at every frame an IPU covers.
 Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, long total_frames,
-                        const UtteranceOptions& opt, const Progress& progress = {});
+                        const UtteranceOptions& opt, const Progress& progress = {},
+                        BinProbabilities* probs = nullptr);
 
 // predict_curves (predict.hpp) for either architecture.
 Curves predict_curves(const Predictor& p, const Audio& audio, const Tier& words, const WordEmbeddings& emb,
-                      const PredictOptions& opt, const Progress& progress = {});
+                      const PredictOptions& opt, const Progress& progress = {},
+                      BinProbabilities* probs = nullptr);
 
 }  // namespace upperface
