@@ -1,5 +1,5 @@
 // `upperface demo`: the main job of the quick start. Speaks the bundled sentence into a session,
-// adds the default model's prediction when one is bundled, then opens the session in the viewer
+// with the default model's prediction when one is bundled, then opens the session in the viewer
 // when a display exists, or renders it to a video with sound when there is none.
 #include <unistd.h>
 
@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "command.hpp"
+#include "upperface/session.hpp"
 
 namespace upperface::cli {
 namespace {
@@ -18,10 +19,12 @@ namespace {
 namespace fs = std::filesystem;
 
 const char* kUsage =
-    "usage: upperface demo [-o DIR] [--text \"TEXT\"] [--voice V] [--video] [--width W --height H]\n"
+    "usage: upperface demo [-o DIR] [--text \"TEXT\"] [--voice V] [--model M] [--video] [--width W --height "
+    "H]\n"
     "  1. speaks the bundled sentence (assets/demo_sentence.txt) or TEXT with espeak-ng into\n"
     "     DIR/session.json (default DIR: ./upperface-demo), with SYNTHETIC ground truth;\n"
-    "  2. adds the default model's prediction when assets/model.safetensors exists;\n"
+    "  2. with it, the prediction of the default model (assets/model.safetensors, else the LSTM\n"
+    "     baseline assets/baseline-lstm.safetensors; --model as for `say`);\n"
     "  3. opens the session in upperface-view when $DISPLAY is set (close the window to finish),\n"
     "     otherwise (or with --video) renders DIR/demo.mp4 with sound.\n";
 
@@ -60,22 +63,18 @@ int run_demo(Args& args) {
   auto text = args.value({"--text"});
   const std::string voice = args.value_or({"--voice"}, "en-us");
   const bool video = args.flag({"--video"});
+  const auto model = args.value({"--model", "-m"});
   const std::string width = std::to_string(args.integer({"--width"}, 640));
   const std::string height = std::to_string(args.integer({"--height"}, 480));
   args.positionals(0, 0);
   const std::string sentence = text ? *text : read_sentence(assets / "demo_sentence.txt");
 
-  if (int rc = run_sub("say", {sentence, "-o", out.string(), "--voice", voice})) return rc;
+  std::vector<std::string> say = {sentence, "-o", out.string(), "--voice", voice};
+  if (model) say.insert(say.end(), {"--model", *model});
+  if (int rc = run_sub("say", say)) return rc;
   const fs::path session = out / "session.json";
-  const fs::path model = assets / "model.safetensors";
-  bool predicted = false;
-  if (fs::exists(model)) {
-    if (int rc = run_sub("predict", {session.string(), "--model", model.string()})) return rc;
-    predicted = true;
-  } else {
-    std::fprintf(stderr, "demo: no default model bundled (%s); showing the synthetic ground truth\n",
-                 model.string().c_str());
-  }
+  const bool predicted = !load_session(session).predictions.empty();
+  if (!predicted) std::fprintf(stderr, "demo: no model bundled; showing the synthetic ground truth\n");
 
   const char* display = std::getenv("DISPLAY");
   fs::path viewer = viewer_path();
@@ -94,12 +93,13 @@ int run_demo(Args& args) {
     r.insert(r.end(), {"--show", "gt"});
   }
   if (int rc = run_sub("render", r)) return rc;
-  std::printf("demo: wrote %s (no display; open %s in upperface-view to explore it)\n",
-              mp4.string().c_str(), session.string().c_str());
+  std::printf("demo: wrote %s (no display; open %s in upperface-view to explore it)\n", mp4.string().c_str(),
+              session.string().c_str());
   return 0;
 }
 
-const Registration reg{{"demo", "the quick start's main job: say the bundled sentence, predict, view or render",
+const Registration reg{{"demo",
+                        "the quick start's main job: say the bundled sentence, predict, view or render",
                         kUsage, &run_demo}};
 
 }  // namespace

@@ -1,8 +1,14 @@
 // `upperface say "TEXT" -o DIR`: speech, words, synthetic ground truth and a session from text.
+#include <Eigen/Core>
 #include <cstdio>
+#include <filesystem>
+#include <optional>
 
 #include "command.hpp"
 #include "progress_line.hpp"
+#include "upperface/embedding_table.hpp"
+#include "upperface/error.hpp"
+#include "upperface/predictor.hpp"
 #include "upperface/say.hpp"
 
 namespace upperface::cli {
@@ -10,11 +16,13 @@ namespace {
 
 const char* kUsage =
     "usage: upperface say \"TEXT\" -o DIR [--voice V] [--pitch P] [--rate R] [--range G]\n"
-    "                     [--style S] [--speaker N] [--seed N] [--list-voices]\n"
+    "                     [--style S] [--speaker N] [--seed N] [--model M|default|baseline|none]\n"
+    "                     [--list-voices]\n"
     "  Speaks TEXT with espeak-ng and writes into DIR:\n"
     "    speech.wav                  22050 Hz mono, 16-bit\n"
     "    words.TextGrid              tier \"words\": espeak-ng's word timings, pauses as empty intervals\n"
     "    ground_truth_synthetic.csv  SYNTHETIC curves from the rule-based generator (24 fps)\n"
+    "    prediction_NAME.csv         the model's prediction (NAME: the checkpoint's file stem)\n"
     "    session.json                opens in upperface-view and `upperface render`\n"
     "  --voice V      LANG[+VARIANT]: en-us (default), en-gb, en-sc (Scottish), en-gb-x-rp, en-029,\n"
     "                 en-us-nyc, ...; variants m1..m8, f1..f5, klatt, ... (e.g. en-gb+f2)\n"
@@ -24,7 +32,23 @@ const char* kUsage =
     "                 reserved, nodder, frowner\n"
     "  --speaker N    speaker seed (default 1): each (style, N) is its own speaker\n"
     "  --seed N       seed of the gestures' randomness (default 1); the same seed gives the same curves\n"
+    "  --model M      the checkpoint that predicts (transformer or LSTM baseline): a file, 'default'\n"
+    "                 (assets/model.safetensors), 'baseline' (assets/baseline-lstm.safetensors) or\n"
+    "                 'none'. Without --model: the default model, else the baseline, else none.\n"
     "  --list-voices  print the English voices and the variants, then exit\n";
+
+namespace fs = std::filesystem;
+
+// The checkpoint `say` predicts with, or empty for none (see --model).
+fs::path choose_model(const std::optional<std::string>& arg) {
+  const fs::path assets = UPPERFACE_ASSETS_DIR;
+  const fs::path def = assets / "model.safetensors", base = assets / "baseline-lstm.safetensors";
+  if (!arg) return fs::exists(def) ? def : fs::exists(base) ? base : fs::path();
+  if (*arg == "none") return {};
+  const fs::path p = *arg == "default" ? def : *arg == "baseline" ? base : fs::path(*arg);
+  if (!fs::exists(p)) throw FileError(p, "no such checkpoint (--model)");
+  return p;
+}
 
 uint64_t seed_arg(Args& args, std::initializer_list<std::string_view> names, long fallback) {
   long v = args.integer(names, fallback);
@@ -50,6 +74,7 @@ int run(Args& args) {
   opt.style = args.value_or({"--style"}, "neutral");
   opt.speaker_seed = seed_arg(args, {"--speaker"}, 1);
   opt.seed = seed_arg(args, {"--seed"}, 1);
+  const auto model_arg = args.value({"--model", "-m"});
   auto text = args.positionals(1, 1);
   if (pitch < 0 || pitch > 100) throw UsageError("--pitch must be 0..100");
   if (range < 0 || range > 100) throw UsageError("--range must be 0..100");
@@ -64,9 +89,33 @@ int run(Args& args) {
   opt.voice.rate = int(rate);
   opt.voice.range = int(range);
 
+  const fs::path model_path = choose_model(model_arg);
+  // Loaded before anything is written: a broken checkpoint fails the command, not half of it.
+  std::optional<Predictor> model;
+  std::optional<EmbeddingTable> table;
+  if (!model_path.empty()) {
+    model.emplace(Predictor::load(model_path));
+    table.emplace(load_builtin_embeddings(UPPERFACE_ASSETS_DIR));
+    model->check_embeddings(*table, model_path.string());
+  }
+
   ProgressLine line("say");
   SayResult r = say_to_folder(text[0], out, opt, line.sink());
-  // (The default model's prediction is attached here with attach_prediction once a model exists.)
+  if (model) {
+    Eigen::setNbThreads(1);  // parallel over IPUs, never inside one
+    const Tier words{"words", false, r.utterance.speech.words};
+    Curves c = predict_curves(*model, r.utterance.speech.audio, words, *table, {});
+    c.source = "model:" + model_path.filename().string();
+    c.synthetic = false;
+    attach_prediction(r, model_path.stem().string(), c, model_path.string(),
+                      {{"mode", "greedy"}, {"arch", model->arch()}, {"embeddings", table->name()}});
+    std::printf("%s: prediction of %s (%s)\n", r.session.predictions.back().path.string().c_str(),
+                model_path.string().c_str(), model->arch().c_str());
+  } else {
+    std::printf(
+        "no model to predict with (--model, or assets/model.safetensors / "
+        "assets/baseline-lstm.safetensors): ground truth only\n");
+  }
   std::printf("%s: %zu words, %.2f s of speech (%s); ground truth is SYNTHETIC (%s, style %s)\n",
               r.session_path.string().c_str(), r.utterance.speech.words.size(),
               r.utterance.speech.audio.duration_s(), opt.voice.spec().c_str(), kProsodyGeneratorName,
@@ -75,7 +124,8 @@ int run(Args& args) {
 }
 
 const Registration reg{
-    {"say", "speak a sentence with espeak-ng into a session (audio, words, synthetic truth)", kUsage, &run}};
+    {"say", "speak a sentence with espeak-ng into a session (audio, words, synthetic truth, prediction)",
+     kUsage, &run}};
 
 }  // namespace
 }  // namespace upperface::cli
