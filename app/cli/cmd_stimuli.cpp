@@ -19,7 +19,7 @@
 #include "upperface/audio.hpp"
 #include "upperface/curves.hpp"
 #include "upperface/embedding_table.hpp"
-#include "upperface/predict.hpp"
+#include "upperface/predictor.hpp"
 #include "upperface/session.hpp"
 #include "upperface/study.hpp"
 #include "upperface/textgrid.hpp"
@@ -176,7 +176,7 @@ class InProcessRenderer {
       if (plan.conditions[ci].kind != study::ConditionKind::GroundTruth) {
         options_[ci] = condition_predict_options(plan, ci);
         if (!models_.count(plan.conditions[ci].model)) {
-          models_.emplace(plan.conditions[ci].model, Model::load(plan.conditions[ci].model));
+          models_.emplace(plan.conditions[ci].model, Predictor::load(plan.conditions[ci].model));
           if (models_.at(plan.conditions[ci].model).config().text_embedding == "precomputed")
             throw FileError(plan.conditions[ci].model,
                             "expects per-word vectors (text_embedding \"precomputed\"), which stimuli "
@@ -264,7 +264,7 @@ class InProcessRenderer {
       if (!session.ground_truth) throw FileError(session_path, "has no ground truth for condition " + c.id);
       return read_curves_csv(session.ground_truth->path);
     }
-    const Model& model = models_.at(c.model);
+    const Predictor& model = models_.at(c.model);  // the transformer or the LSTM baseline
     const Audio audio = read_audio(session.audio);
     const Tier words = read_words(session.words.path, session.words.tier);
     Curves out = predict_curves(model, audio, words, *table_, options_.at(ci));
@@ -275,7 +275,7 @@ class InProcessRenderer {
 
   render::Head head_;
   render::AuMapping mapping_;
-  std::map<fs::path, Model> models_;
+  std::map<fs::path, Predictor> models_;
   std::map<size_t, PredictOptions> options_;
   std::unique_ptr<EmbeddingTable> table_;
   std::mutex m_;

@@ -112,6 +112,16 @@ Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long
   for (auto& t : pool) t.join();
   if (failure) std::rethrow_exception(failure);
 
+  return join_ipus(cfg, ipus, tokens, total_frames, opt, probs ? &ipu_probs : nullptr, probs);
+}
+
+Curves join_ipus(const ModelConfig& cfg, const std::vector<PlacedIpu>& ipus,
+                 const std::vector<Tokens>& tokens, long total_frames, const UtteranceOptions& opt,
+                 const std::vector<nn::RowMat>* ipu_probs, BinProbabilities* probs) {
+  if (tokens.size() != ipus.size()) throw Error("join_ipus: one token matrix per IPU is needed");
+  if (probs && (!ipu_probs || ipu_probs->size() != ipus.size()))
+    throw Error("join_ipus: one probability matrix per IPU is needed");
+  const int n = int(ipus.size());
   Curves out;
   out.fps = cfg.fps;
   out.values = decltype(out.values)::Zero(total_frames, kNumChannels);
@@ -149,7 +159,7 @@ Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long
         for (long f = 0; f < T; ++f) {
           const long g = p.start_frame + f;
           if (g < 0 || g >= total_frames) continue;
-          const float* src = ipu_probs[size_t(i)].row(long(c) * T + f).data();
+          const float* src = (*ipu_probs)[size_t(i)].row(long(c) * T + f).data();
           std::copy(src, src + V, probs->row(channel_at(c), g));
         }
     }
