@@ -31,6 +31,9 @@ constexpr const char* kUsage =
     "  --warmup N          Adam warm-up steps (default 4000)\n"
     "  --clip X            clip the gradient's global norm to X (default 0: off)\n"
     "  --dropout X         dropout rate (default 0.1)\n"
+    "  --token-dropout P   transformer: replace each previous-frame input token by BOS with\n"
+    "                      probability P in training, so the model must use speech and text (default 0)\n"
+    "  --init M.safetensors  start from this checkpoint's parameters (same architecture and sizes)\n"
     "  --ablate WHAT       speech (F0 zeroed) | text (embeddings zeroed) | cmam | aur (transformer\n"
     "                      only); repeatable\n"
     "  --enc-units A,B     LSTM encoder units per layer (default 200,100)\n"
@@ -101,6 +104,8 @@ int run_train(Args& args) {
   o.clip = args.number({"--clip"}, o.clip);
   if (o.clip < 0) throw UsageError("--clip must be >= 0");
   o.dropout = args.number({"--dropout"}, o.dropout);
+  o.token_dropout = args.number({"--token-dropout"}, o.token_dropout);
+  if (auto i = args.value({"--init"})) o.init = *i;
   auto ablate = args.values({"--ablate"});
   if (!ablate.empty()) o.ablate = ablate;
   if (auto u = args.value({"--enc-units"})) o.enc_units = parse_units(*u, "--enc-units");

@@ -39,6 +39,9 @@ nlohmann::json TrainOptions::trajectory_json() const {
       {"enc_units", enc_units}, {"dec_units", dec_units}};
   // Only the transformer's runs record its sizes, so that LSTM states written before they existed resume.
   if (arch == "transformer") j["transformer"] = transformer_json();
+  // Recorded only when used, so that states written before these options existed still resume.
+  if (token_dropout > 0) j["token_dropout"] = token_dropout;
+  if (!init.empty()) j["init"] = init.string();
   return j;
 }
 
@@ -81,6 +84,9 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
         throw UsageError("--ablate " + a +
                          " applies to the transformer only (the LSTM baseline has no cross-modality "
                          "attention module nor AU/R convolutions)");
+    if (opt.token_dropout > 0)
+      throw UsageError("--token-dropout applies to the transformer only (the LSTM baseline does not feed "
+                       "its previous tokens)");
     LstmConfig c;
     c.enc_units = opt.enc_units;
     c.dec_units = opt.dec_units;
@@ -105,6 +111,8 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
     c.dec_layers = opt.dec_layers;
     copy_corpus_keys(c, cc);
     c.dropout = opt.dropout;
+    if (opt.token_dropout < 0 || opt.token_dropout >= 1) throw UsageError("--token-dropout must be in [0, 1)");
+    if (opt.token_dropout > 0) c.extra["token_dropout"] = opt.token_dropout;
     for (const auto& a : opt.ablate) {
       c.ablate_speech |= a == "speech";
       c.ablate_text |= a == "text";
@@ -328,6 +336,8 @@ TrainOptions read_state_options(const fs::path& state) {
     o.warmup = s.at("warmup");
     o.clip = s.at("clip");
     o.dropout = s.at("dropout");
+    if (s.contains("token_dropout")) o.token_dropout = s.at("token_dropout");
+    if (s.contains("init")) o.init = s.at("init").get<std::string>();
     o.ablate = s.at("ablate").get<std::vector<std::string>>();
     o.enc_units = s.at("enc_units").get<std::vector<int>>();
     o.dec_units = s.at("dec_units").get<std::vector<int>>();
@@ -401,6 +411,7 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
                 " split has no validation IPUs (early stopping needs them; add recordings)");
 
   auto model = make_model(opt, corpus.config());
+  if (!opt.init.empty() && !opt.resume) model->load_params(opt.init);
   auto optim = make_optimizer(opt, *model);
   RunState rs;
   if (opt.resume) {

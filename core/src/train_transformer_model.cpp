@@ -189,6 +189,9 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
   k.targets.resize(size_t(C * BT));
   k.pos.resize(size_t(BT));
   k.weight.resize(size_t(BT));
+  // Token dropout (training only, config key "token_dropout"): a previous-frame input token becomes
+  // BOS, so the decoder cannot predict from its own last frame alone and must use the memory.
+  const double token_p = train && rng ? cfg_.extra.value("token_dropout", 0.0) : 0.0;
   for (int b = 0; b < B; ++b)
     for (int t = 0; t < T; ++t) {
       const long r = long(b) * T + t;
@@ -196,6 +199,7 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
       k.weight[size_t(r)] = loss_terms > 0 ? float(bt.frame_mask[size_t(r)] / loss_terms) : 0.f;
       for (int c = 0; c < C; ++c) {
         k.tokens[size_t(c * BT + r)] = bt.tokens_in[(size_t(b) * C + c) * T + t];
+        if (token_p > 0 && t > 0 && rng->uniform() < token_p) k.tokens[size_t(c * BT + r)] = V;
         k.targets[size_t(c * BT + r)] =
             bt.frame_mask[size_t(r)] > 0.5f ? bt.targets[(size_t(b) * C + c) * T + t] : 0;
       }

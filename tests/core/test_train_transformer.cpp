@@ -313,3 +313,27 @@ TEST_CASE("transformer training: batches that do not fit the model and non-trans
   CHECK_THROWS_WITH(train::TransformerModel::load(dir / "lstm.safetensors"),
                     doctest::Contains("unknown format \"upperface-lstm\""));
 }
+
+TEST_CASE("token dropout: previous-frame tokens become BOS in training only") {
+  REQUIRE_SHARED("fixtures/parity/small/expected.safetensors");
+  auto p = load_grad_parity();  // dropout 0: training and evaluation differ only by token dropout
+  const auto& s = p.batch;
+  const double eval = p.model->outputs(s).loss;
+  train::Rng rng(7);
+  p.model->zero_grads();
+  CHECK(p.model->forward_backward(s, true, rng) == doctest::Approx(eval).epsilon(1e-6));  // key absent: off
+
+  ModelConfig cfg = p.cfg;
+  cfg.extra["token_dropout"] = 0.999999;  // with this seed every token t >= 1 is dropped
+  train::TransformerModel m(cfg, 0);
+  m.params() = p.model->params();
+  train::Batch all_bos = s;
+  for (int b = 0; b < s.B; ++b)
+    for (int c = 0; c < kNumChannels; ++c)
+      for (int t = 1; t < s.T; ++t) all_bos.tokens_in[(size_t(b) * kNumChannels + c) * s.T + t] = cfg.bins;
+  const double want = m.outputs(all_bos).loss;
+  CHECK(want != doctest::Approx(eval).epsilon(1e-3));  // BOS inputs change the prediction
+  m.zero_grads();
+  CHECK(m.forward_backward(s, true, rng) == doctest::Approx(want).epsilon(1e-6));
+  CHECK(m.outputs(s).loss == doctest::Approx(eval).epsilon(1e-6));  // evaluation never drops tokens
+}

@@ -41,6 +41,12 @@ struct TrainOptions {
   long warmup = 4000;     // adam
   double clip = 0.0;      // global gradient-norm limit; 0: off
   double dropout = 0.1;
+  // Transformer: probability that a decoder input token (t >= 1) is replaced by BOS in training, so
+  // that the model cannot lean on the previous frame alone (word dropout, Bowman et al. 2016); 0: off.
+  double token_dropout = 0.0;
+  // Start from this checkpoint's parameters (same architecture and sizes) instead of a random
+  // initialisation; the optimiser starts fresh. Empty: random.
+  std::filesystem::path init;
   std::vector<std::string> ablate;  // "speech", "text"; "cmam", "aur" (transformer only)
   std::vector<int> enc_units{200, 100}, dec_units{200, 100};  // lstm sizes
   // Transformer sizes (MODEL.md's defaults).
