@@ -38,6 +38,14 @@ Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long
                         const UtteranceOptions& opt, const Progress& progress = {},
                         BinProbabilities* probs = nullptr);
 
+// The joining step of decode_utterance: each IPU's tokens [C,T] to curves (tokens_to_curves with
+// opt.centre) at its start frame, then the rest rule in the gaps. With `probs`, ipu_probs holds per
+// IPU its (C*T, V) distributions, placed on the utterance's frames as decode_utterance describes.
+// Throws Error when IPUs overlap.
+Curves join_ipus(const ModelConfig& cfg, const std::vector<PlacedIpu>& ipus,
+                 const std::vector<Tokens>& tokens, long total_frames, const UtteranceOptions& opt,
+                 const std::vector<nn::RowMat>* ipu_probs = nullptr, BinProbabilities* probs = nullptr);
+
 // The rest-return rule alone: fills the frames of `curves` outside every [start, start+frames) span
 // (flags 0 in `covered`) by easing from the previous span's last value to rest and from rest to the
 // next span's first value. Exposed for tests.
