@@ -96,3 +96,30 @@ TEST_CASE("a say session opens in the viewer, its ground truth shown as syntheti
   INFO(v.err);
   CHECK(v.code == 0);
 }
+
+TEST_CASE("say writes the prediction of the bundled model, or of --model, into the session") {
+  auto dir = test::scratch("say_cli_model");
+  const std::string cli = UPPERFACE_CLI;
+  auto r = test::run(cli + " say \"We really loved the little house.\" -o " + (dir / "b").string() +
+                     " --model baseline");
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  auto s = load_session(dir / "b" / "session.json");
+  REQUIRE(s.predictions.size() == 1);
+  CHECK(s.predictions[0].name == "baseline-lstm");
+  CHECK(s.predictions[0].decoding.at("arch") == "lstm");
+  auto pred = read_curves_csv(s.predictions[0].path);
+  auto gt = read_curves_csv(s.ground_truth->path);
+  CHECK_FALSE(pred.synthetic);
+  CHECK(pred.fps == 24.0);
+  CHECK(std::abs(pred.frames() - gt.frames()) <= 1);
+  // --model none: no prediction; a missing checkpoint: exit 1 naming it, nothing written.
+  auto n = test::run(cli + " say \"Hello there.\" -o " + (dir / "n").string() + " --model none");
+  REQUIRE(n.code == 0);
+  CHECK(load_session(dir / "n" / "session.json").predictions.empty());
+  auto m = test::run(cli + " say \"Hello there.\" -o " + (dir / "m").string() + " --model " +
+                     (dir / "nope.safetensors").string());
+  CHECK(m.code == 1);
+  CHECK(m.err.find("nope.safetensors") != std::string::npos);
+  CHECK_FALSE(std::filesystem::exists(dir / "m" / "session.json"));
+}
