@@ -114,13 +114,22 @@ Plan load_plan(const std::filesystem::path& file);
 struct PlanRequest {
   std::string name = "study";
   uint64_t seed = 42;
-  int participants = 24;
+  int participants = 0;             // 0: the smallest multiple of the Williams square's rows that is >= 24
   int n = 12;                       // IPUs to choose
   double min_s = 1.0, max_s = 8.0;  // candidate IPU durations
   std::vector<std::filesystem::path> sessions;
   nlohmann::json conditions = nlohmann::json::array();  // the plan's "conditions" array
   nlohmann::json render = nlohmann::json::object();     // the plan's "render" object
 };
+
+// Sessions for the recordings of a training corpus (corpus.hpp: DIR/manifest.json records each
+// recording's audio, words, OpenFace ground truth and speaker): one `<id>.session.json` per
+// recording written into `out_dir`, for the SI split's test speakers (`speakers` = "si-test") or
+// every recording ("all"). Returns their paths in manifest order. Throws FileError naming the
+// manifest when it is unreadable, has no SI test speakers, or a recording lacks an input.
+std::vector<std::filesystem::path> write_corpus_sessions(const std::filesystem::path& corpus_dir,
+                                                         const std::filesystem::path& out_dir,
+                                                         const std::string& speakers = "si-test");
 
 // A validated plan (JSON, explicit "ipus") for `plan_file`. Stratified by duration: the candidate
 // IPUs sorted by duration are cut into n strata of (nearly) equal count and one IPU is drawn from
