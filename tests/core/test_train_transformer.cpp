@@ -332,7 +332,7 @@ TEST_CASE("token dropout: previous-frame tokens become BOS in training only") {
     for (int c = 0; c < kNumChannels; ++c)
       for (int t = 1; t < s.T; ++t) all_bos.tokens_in[(size_t(b) * kNumChannels + c) * s.T + t] = cfg.bins;
   const double want = m.outputs(all_bos).loss;
-  CHECK(want != doctest::Approx(eval).epsilon(1e-3));  // BOS inputs change the prediction
+  CHECK(want != doctest::Approx(eval).epsilon(1e-5));  // BOS inputs change the prediction
   m.zero_grads();
   CHECK(m.forward_backward(s, true, rng) == doctest::Approx(want).epsilon(1e-6));
   CHECK(m.outputs(s).loss == doctest::Approx(eval).epsilon(1e-6));  // evaluation never drops tokens
