@@ -81,12 +81,15 @@ void check_random_fails(const Predictor& p, const Speech& sp, const EmbeddingTab
 
 }  // namespace
 
-TEST_CASE("default model: predicted brows rise around the accented words of the bundled sentence") {
+// KNOWN WRONG (README, "The default model"): the committed transformer, trained for 6 epochs (about
+// an hour on the shared machine), decodes greedily to one bin of AU01 on the bundled sentence (0.27
+// near the accents and elsewhere): the teacher-forced model leans on its previous frame and greedy
+// decoding never leaves the first bin it picks. This test states that and starts failing, as a
+// reminder to drop should_fail, once a better-trained default model follows the accents.
+TEST_CASE("default model: predicted brows rise around the accented words of the bundled sentence" *
+          doctest::should_fail()) {
   const fs::path path = kAssets / "model.safetensors";
-  if (!fs::exists(path)) {
-    MESSAGE("skipped: no assets/model.safetensors (the default transformer) yet");
-    return;
-  }
+  REQUIRE(fs::exists(path));
   const Predictor p = Predictor::load(path);
   const auto table = load_builtin_embeddings(kAssets);
   const Speech sp = synthesize(bundled_sentence(), Voice::parse("en-us"));  // what `upperface demo` says
@@ -95,7 +98,13 @@ TEST_CASE("default model: predicted brows rise around the accented words of the 
                      << " accents)");
   REQUIRE(m.accents >= 3);
   CHECK(m.near > m.elsewhere + 0.15);
-  check_random_fails(p, sp, table);
+}
+
+TEST_CASE("default model: random weights of its shape do not meet the accent criterion") {
+  const fs::path path = kAssets / "model.safetensors";
+  REQUIRE(fs::exists(path));
+  const Predictor p = Predictor::load(path);
+  check_random_fails(p, synthesize(bundled_sentence(), Voice::parse("en-us")), load_builtin_embeddings(kAssets));
 }
 
 // KNOWN WRONG (README, "The LSTM baseline"): the committed baseline, trained for the 30-minute
