@@ -122,17 +122,7 @@ Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, 
   if (total_frames < 0) throw Error("decode_utterance: negative length");
   const ModelConfig& cfg = p.config();
   const int n = int(ipus.size()), V = cfg.bins;
-  // Batches of similar lengths (little padding), as the transformer's lockstep batches.
-  std::vector<int> order(size_t(n), 0);
-  std::iota(order.begin(), order.end(), 0);
-  std::stable_sort(order.begin(), order.end(), [&](int a, int b) {
-    return ipus[size_t(a)].inputs.frames > ipus[size_t(b)].inputs.frames;
-  });
-  const int batch =
-      opt.batch > 0 ? opt.batch : std::clamp((n + opt.threads - 1) / opt.threads, 1, kMaxLockstepBatch);
-  std::vector<std::vector<int>> tasks;
-  for (int i = 0; i < n; i += batch)
-    tasks.emplace_back(order.begin() + i, order.begin() + std::min(n, i + batch));
+  const std::vector<std::vector<int>> tasks = lockstep_batches(ipus, opt);
 
   std::vector<Tokens> tokens(static_cast<size_t>(n));
   std::vector<nn::RowMat> ipu_probs(probs ? size_t(n) : 0);  // per IPU (C*T, V)

@@ -49,25 +49,29 @@ void fill_rest_gaps(Curves& curves, const std::vector<uint8_t>& covered, const R
   }
 }
 
+std::vector<std::vector<int>> lockstep_batches(const std::vector<PlacedIpu>& ipus, const UtteranceOptions& opt) {
+  const int n = int(ipus.size());
+  std::vector<int> order(static_cast<size_t>(n));
+  std::iota(order.begin(), order.end(), 0);
+  std::stable_sort(order.begin(), order.end(), [&](int a, int b) {
+    return ipus[size_t(a)].inputs.frames > ipus[size_t(b)].inputs.frames;
+  });
+  // Each IPU in a batch holds ~2.3 MB of KV cache at the default size, hence the cap.
+  const int batch =
+      opt.batch > 0 ? opt.batch : std::clamp((n + opt.threads - 1) / opt.threads, 1, kMaxLockstepBatch);
+  std::vector<std::vector<int>> tasks;
+  for (int i = 0; i < n; i += batch)
+    tasks.emplace_back(order.begin() + i, order.begin() + std::min(n, i + batch));
+  return tasks;
+}
+
 Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long total_frames,
                         const UtteranceOptions& opt, const Progress& progress, BinProbabilities* probs) {
   const auto& cfg = m.config();
   if (opt.threads < 1) throw Error("decode_utterance: threads must be >= 1");
   if (total_frames < 0) throw Error("decode_utterance: negative length");
   const int n = int(ipus.size());
-  // Order IPUs by length so a lockstep batch has similar lengths (little idle work), then cut batches.
-  std::vector<int> order(static_cast<size_t>(n));
-  std::iota(order.begin(), order.end(), 0);
-  std::stable_sort(order.begin(), order.end(), [&](int a, int b) {
-    return ipus[size_t(a)].inputs.frames > ipus[size_t(b)].inputs.frames;
-  });
-  // Default: IPUs split evenly over the threads, at most kMaxLockstep per batch so that memory stays
-  // bounded on long recordings (each IPU in a batch holds ~2.3 MB of KV cache at the default size).
-  const int batch =
-      opt.batch > 0 ? opt.batch : std::clamp((n + opt.threads - 1) / opt.threads, 1, kMaxLockstepBatch);
-  std::vector<std::vector<int>> tasks;
-  for (int i = 0; i < n; i += batch)
-    tasks.emplace_back(order.begin() + i, order.begin() + std::min(n, i + batch));
+  const std::vector<std::vector<int>> tasks = lockstep_batches(ipus, opt);
 
   std::vector<Tokens> tokens(static_cast<size_t>(n));
   std::vector<nn::RowMat> ipu_probs(probs ? size_t(n) : 0);  // per IPU (C*T, V)

@@ -34,6 +34,11 @@ struct UtteranceOptions {
 // Interrupted. IPUs must not overlap. probs (optional) receives the model's distribution over bins at
 // every frame an IPU covers (decode_batch's probs, placed on the utterance's frames; zeros elsewhere),
 // with each channel's value range (AU: 0..au_max; rotations: centre -+ rot_range_rad).
+// The batches decode_utterance runs: IPU indices ordered by length (longest first, so a lockstep
+// batch has similar lengths and little padding), cut into batches of opt.batch, or by default the
+// IPUs split evenly over opt.threads, at most kMaxLockstepBatch each (bounded KV-cache memory).
+std::vector<std::vector<int>> lockstep_batches(const std::vector<PlacedIpu>& ipus, const UtteranceOptions& opt);
+
 Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long total_frames,
                         const UtteranceOptions& opt, const Progress& progress = {},
                         BinProbabilities* probs = nullptr);
