@@ -27,38 +27,43 @@ void metric_plots(const eval::Report& r, const std::filesystem::path& dir) {
   };
   for (const auto& [sp, sj] : r.meta["splits"].items()) {
     if (sj.value("test_ipus", 0) == 0) continue;
-    for (const M m :
-         {M{"rmse_norm", "RMSE (normalised [0,1])", false}, M{"pcc", "Pearson correlation", false},
-          M{"ahr", "AHR (%)", true}, M{"nahr", "NAHR (%)", true}, M{"f1", "F1 of activation", true}}) {
-      plot::BarChart c;
-      c.title = std::string(m.title) + ", " + sp + " test set, free-running, raw" +
-                (r.synthetic ? "  [SYNTHETIC ground truth]" : "");
-      c.y_label = m.title;
-      const std::string key = m.key;
-      if (key == "rmse_norm" || key == "pcc") c.note = "error bars: 95 % bootstrap interval over IPUs";
-      const int nch = m.au_only ? kNumAUs : kNumChannels;
-      for (int ch = 0; ch < nch; ++ch) c.groups.emplace_back(name(channel_at(ch)));
-      for (const auto& row : r.rows) {
-        if (row.split != sp || row.mode != eval::kFreeRunning || row.filtered) continue;
-        plot::BarSeries s;
-        s.name = row.system;
-        for (int ch = 0; ch < nch; ++ch) {
-          const auto& cm = row.ch[size_t(ch)];
-          if (key == "rmse_norm") {
-            s.value.push_back(cm.rmse_norm);
-            s.lo.push_back(row.rmse_norm_ci[size_t(ch)].lo);
-            s.hi.push_back(row.rmse_norm_ci[size_t(ch)].hi);
-          } else if (key == "pcc") {
-            s.value.push_back(cm.pcc);
-            s.lo.push_back(row.pcc_ci[size_t(ch)].lo);
-            s.hi.push_back(row.pcc_ci[size_t(ch)].hi);
-          } else {
-            s.value.push_back(key == "ahr" ? cm.ahr : key == "nahr" ? cm.nahr : cm.f1);
+    for (const std::string mode : {eval::kFreeRunning, eval::kSampled}) {
+      if (std::none_of(r.rows.begin(), r.rows.end(), [&](const eval::Row& row) { return row.mode == mode; }))
+        continue;
+      for (const M m :
+           {M{"rmse_norm", "RMSE (normalised [0,1])", false}, M{"pcc", "Pearson correlation", false},
+            M{"ahr", "AHR (%)", true}, M{"nahr", "NAHR (%)", true}, M{"f1", "F1 of activation", true}}) {
+        plot::BarChart c;
+        c.title = std::string(m.title) + ", " + sp + " test set, " + mode + ", raw" +
+                  (r.synthetic ? "  [SYNTHETIC ground truth]" : "");
+        c.y_label = m.title;
+        const std::string key = m.key;
+        if (key == "rmse_norm" || key == "pcc") c.note = "error bars: 95 % bootstrap interval over IPUs";
+        const int nch = m.au_only ? kNumAUs : kNumChannels;
+        for (int ch = 0; ch < nch; ++ch) c.groups.emplace_back(name(channel_at(ch)));
+        for (const auto& row : r.rows) {
+          if (row.split != sp || row.mode != mode || row.filtered) continue;
+          plot::BarSeries s;
+          s.name = row.system;
+          for (int ch = 0; ch < nch; ++ch) {
+            const auto& cm = row.ch[size_t(ch)];
+            if (key == "rmse_norm") {
+              s.value.push_back(cm.rmse_norm);
+              s.lo.push_back(row.rmse_norm_ci[size_t(ch)].lo);
+              s.hi.push_back(row.rmse_norm_ci[size_t(ch)].hi);
+            } else if (key == "pcc") {
+              s.value.push_back(cm.pcc);
+              s.lo.push_back(row.pcc_ci[size_t(ch)].lo);
+              s.hi.push_back(row.pcc_ci[size_t(ch)].hi);
+            } else {
+              s.value.push_back(key == "ahr" ? cm.ahr : key == "nahr" ? cm.nahr : cm.f1);
+            }
           }
+          c.series.push_back(std::move(s));
         }
-        c.series.push_back(std::move(s));
+        plot::write_png(plot::render(c),
+                        dir / (sp + "_" + key + (mode == eval::kSampled ? "_sampled" : "") + ".png"));
       }
-      plot::write_png(plot::render(c), dir / (sp + "_" + key + ".png"));
     }
   }
 }
@@ -88,8 +93,9 @@ void curve_plots(const eval::Report& r, double fps, const std::filesystem::path&
       for (const auto& [key, pred] : ic.pred) {
         const auto slash = key.rfind('/');
         const std::string sys = key.substr(0, slash), mode = key.substr(slash + 1);
-        if (mode != eval::kFreeRunning || sys == eval::kTrainMean) continue;
-        series(sys, pred[size_t(ch)]);
+        if (sys == eval::kTrainMean) continue;
+        if (mode == eval::kFreeRunning) series(sys, pred[size_t(ch)]);
+        if (mode == eval::kSampled && sys != eval::kOtherIpu) series(sys + " sampled", pred[size_t(ch)]);
       }
       panels.push_back(plot::render(c));
     }
@@ -135,6 +141,11 @@ int run_eval(Args& args) {
   opt.metric.au_threshold = args.number({"--threshold"}, 0.5);
   opt.metric.median_kernel = int(args.integer({"--median-kernel"}, 7));
   opt.batch = int(args.integer({"--batch"}, 16));
+  opt.sample_temperature = float(args.number({"--sample"}, 0.0));
+  opt.sample_top_p = float(args.number({"--top-p"}, 1.0));
+  if (!(opt.sample_temperature >= 0 && opt.sample_temperature <= 10))
+    throw UsageError("--sample must be a temperature in (0, 10] (0: no sampled mode)");
+  if (!(opt.sample_top_p > 0 && opt.sample_top_p <= 1)) throw UsageError("--top-p must be in (0, 1]");
   if (auto p = args.value({"--plot-ipus"})) opt.plot_ipus = split_list(*p);
   const std::filesystem::path out = args.value_or({"-o", "--output"}, "eval");
   const bool no_plots = args.flag({"--no-plots"});
@@ -169,7 +180,8 @@ const Registration reg{
     {"eval", "objective evaluation of models on a corpus's SD/SI test sets (Table I style)",
      "usage: upperface eval --corpus DIR [--model NAME=M.safetensors ...] [--split sd|si|both]\n"
      "                      [--seed S] [--bootstrap N] [--threshold I] [--median-kernel K]\n"
-     "                      [--plot-ipus REC:IDX,...] [--batch N] [--no-plots] [-o DIR]\n"
+     "                      [--plot-ipus REC:IDX,...] [--batch N] [--sample T [--top-p P]]\n"
+     "                      [--no-plots] [-o DIR]\n"
      "  Evaluates each checkpoint (transformer or LSTM baseline, told apart by the checkpoint's format)\n"
      "  teacher-forced and free-running on the test IPUs of the corpus's SD and/or SI split, with two\n"
      "  references: 'train-mean' (each channel's training mean) and 'other-ipu' (the ground truth of\n"
@@ -177,6 +189,8 @@ const Registration reg{
      "  (kernel 7): RMSE (normalised and raw units), PCC, and for AUs AHR, NAHR, precision/recall/F1 of\n"
      "  activation (intensity > --threshold, default 0.5). 95 % bootstrap intervals over IPUs\n"
      "  (--bootstrap resamples, default 1000) and paired tests between every two systems.\n"
+     "  --sample T adds a third mode, 'sampled': free-running with tokens drawn at temperature T\n"
+     "  (nucleus mass --top-p, default 1); the draws depend on --seed and the IPU only.\n"
      "  Writes DIR/eval.md, eval.csv, eval.json and DIR/plots/*.png (default DIR: eval).\n"
      "  Same models, corpus and seed give identical numbers.\n",
      &run_eval}};

@@ -189,6 +189,9 @@ struct SystemPreds {
   std::vector<Curves9> pred;
 };
 
+// The sampler's stream of test IPU i of split number `split_no`: independent of batching.
+uint64_t sample_stream(size_t split_no, size_t i) { return (uint64_t(split_no) << 32) + uint64_t(i); }
+
 // Per IPU, per channel accumulators of one system/mode/filter.
 using IpuAcc = std::array<metrics::Accumulator, kNumChannels>;
 
@@ -334,11 +337,27 @@ Report run(const Options& opt, const Progress& progress) {
     meta["models"].push_back({{"name", m.spec.name}, {"path", m.spec.path.string()}, {"kind", m.kind}});
   meta["splits"] = nlohmann::json::object();
 
+  const bool sampled = opt.sample_temperature > 0;
+  if (opt.sample_temperature < 0 || !(opt.sample_top_p > 0 && opt.sample_top_p <= 1))
+    throw UsageError("eval: the sampling temperature must be >= 0 and top-p in (0, 1]");
+  std::vector<const char*> modes{kTeacherForced, kFreeRunning};
+  if (sampled) {
+    modes.push_back(kSampled);
+    meta["modes"][kSampled] = "the model's own tokens fed, drawn at temperature " +
+                              std::to_string(opt.sample_temperature) + ", top-p " +
+                              std::to_string(opt.sample_top_p) + " (seed " + std::to_string(opt.seed) +
+                              " and the IPU's index fix every draw)";
+    meta["sample"] = {{"temperature", opt.sample_temperature}, {"top_p", opt.sample_top_p}};
+  }
+  DecodeOptions sample_opt;
+  sample_opt.sample = true, sample_opt.temperature = opt.sample_temperature,
+  sample_opt.top_p = opt.sample_top_p;
+  sample_opt.seed = opt.seed;
   // Progress units: one per IPU per model pass.
   long total = 0, done = 0;
   for (const auto& s : opt.splits) {
     const long n = long(corpus.split(s).test.size());
-    for (const auto& m : models) total += n * (m.kind == "transformer" ? 2 : 1);
+    for (const auto& m : models) total += n * ((m.kind == "transformer" ? 2 : 1) + (sampled ? 1 : 0));
   }
   auto check_stop = [&] {
     if (progress.stop_requested()) throw Interrupted{};
@@ -364,6 +383,7 @@ Report run(const Options& opt, const Progress& progress) {
     std::vector<SystemPreds> systems;
     for (const auto& m : models) {
       SystemPreds tf{m.spec.name, m.kind, kTeacherForced, {}}, fr{m.spec.name, m.kind, kFreeRunning, {}};
+      SystemPreds sm{m.spec.name, m.kind, kSampled, {}};
       if (m.transformer) {
         const Model& model = *m.transformer;
         const auto& mc = model.config();
@@ -405,6 +425,15 @@ Report run(const Options& opt, const Progress& progress) {
           for (const auto& tok : toks) fr.pred.push_back(tokens_to_raw(tok, mc.bins, units));
           done += long(e - b);
           progress(done, total, m.spec.name + " free-running");
+          if (sampled) {
+            check_stop();
+            std::vector<uint64_t> streams;
+            for (size_t i = b; i < e; ++i) streams.push_back(sample_stream(split_no, i));
+            for (const auto& tok : decode_batch(model, ptrs, sample_opt, streams))
+              sm.pred.push_back(tokens_to_raw(tok, mc.bins, units));
+            done += long(e - b);
+            progress(done, total, m.spec.name + " sampled");
+          }
         }
       } else {
         auto& lstm = *m.lstm;
@@ -430,14 +459,24 @@ Report run(const Options& opt, const Progress& progress) {
                                size_t(V)],
                            V);
             tf.pred.push_back(tokens_to_raw(tok, V, units));
+            if (sampled) {  // this IPU's logits without the batch's padding: [C,T,V]
+              std::vector<float> own(size_t(kNumChannels) * size_t(T) * size_t(V));
+              for (int c = 0; c < kNumChannels; ++c)
+                std::copy_n(&lg[((size_t(bi) * size_t(batch.C) + size_t(c)) * size_t(batch.T)) * size_t(V)],
+                            size_t(T) * size_t(V), &own[size_t(c) * size_t(T) * size_t(V)]);
+              const Tokens st =
+                  choose_tokens(own.data(), T, V, sample_opt, sample_stream(split_no, b + size_t(bi)));
+              sm.pred.push_back(tokens_to_raw(st, V, units));
+            }
           }
-          done += long(e - b);
+          done += long(e - b) * (sampled ? 2 : 1);
           progress(done, total, m.spec.name);
         }
         fr.pred = tf.pred;
       }
       systems.push_back(std::move(tf));
       systems.push_back(std::move(fr));
+      if (sampled) systems.push_back(std::move(sm));
     }
 
     // References.
@@ -463,10 +502,12 @@ Report run(const Options& opt, const Progress& progress) {
       for (int c = 0; c < kNumChannels; ++c)
         mj[std::string(name(channel_at(c)))] = units.raw(c, mean[size_t(c)] / double(n));
       sj["train_mean_raw"] = mj;
-      SystemPreds mp_fr = mp;
-      mp_fr.mode = kFreeRunning;
+      for (size_t k = 1; k < modes.size(); ++k) {
+        SystemPreds copy = mp;
+        copy.mode = modes[k];
+        systems.push_back(std::move(copy));
+      }
       systems.push_back(std::move(mp));
-      systems.push_back(std::move(mp_fr));
 
       SystemPreds op{kOtherIpu, "reference", kTeacherForced, {}};
       nlohmann::json pairing = nlohmann::json::object();
@@ -477,10 +518,12 @@ Report run(const Options& opt, const Progress& progress) {
         pairing[ipu_id(corpus, test[i])] = chosen;
       }
       sj["other_ipu_pairing"] = pairing;
-      SystemPreds op_fr = op;
-      op_fr.mode = kFreeRunning;
+      for (size_t k = 1; k < modes.size(); ++k) {
+        SystemPreds copy = op;
+        copy.mode = modes[k];
+        systems.push_back(std::move(copy));
+      }
       systems.push_back(std::move(op));
-      systems.push_back(std::move(op_fr));
     }
     meta["splits"][sname] = sj;
 
@@ -515,7 +558,7 @@ Report run(const Options& opt, const Progress& progress) {
         }
         per_ipu[s.system + "/" + s.mode] = std::move(v);
       }
-      for (const char* mode : {kTeacherForced, kFreeRunning}) {
+      for (const char* mode : modes) {
         std::vector<std::string> names;
         for (const auto& s : systems)
           if (s.mode == mode) names.push_back(s.system);
@@ -648,7 +691,9 @@ std::string to_markdown(const Report& r) {
        "tokens "
        "are fed (what a user gets). The LSTM baseline and the references do not read previous tokens: their "
        "two "
-       "modes are the same numbers. References: `train-mean` predicts each channel's training mean; "
+       "modes are the same numbers. *Sampled* (when asked for): free-running with tokens drawn from the "
+       "model's distribution (the LSTM draws each frame). References: `train-mean` predicts each channel's "
+       "training mean; "
        "`other-ipu` "
        "is the ground truth of another IPU of the same (or the next longer) length. RMSE is on the "
        "normalised [0,1] "
@@ -663,8 +708,10 @@ std::string to_markdown(const Report& r) {
     s << "## " << (sp == "sd" ? "SD (speaker-dependent)" : "SI (speaker-independent)")
       << " test set: " << sj.value("test_ipus", 0) << " IPUs, " << sj.value("test_frames", 0)
       << " frames\n\n";
-    for (const char* mode : {kFreeRunning, kTeacherForced})
+    for (const char* mode : {kFreeRunning, kSampled, kTeacherForced})
       for (bool filtered : {false, true}) {
+        if (std::none_of(r.rows.begin(), r.rows.end(), [&](const Row& row) { return row.mode == mode; }))
+          continue;  // kSampled only when asked for
         s << "### " << mode << ", " << (filtered ? "median-filtered (kernel 7)" : "raw") << "\n\n";
         std::vector<const Row*> rows;
         for (const auto& row : r.rows)

@@ -71,7 +71,7 @@ void kill_and_resume(const std::string& name, const std::string& arch_args) {
       tiny(dir, "b.safetensors") + " --epochs 50 --patience 50 --max-steps 30 --checkpoint-every 1";
   REQUIRE(test::run("(" + bg + " >/dev/null 2>&1 & echo $! > " + (dir / "pid").string() + ")").code == 0);
   const std::string pid = test::slurp((dir / "pid").string());
-  for (int i = 0; i < 400 && !std::filesystem::exists(state); ++i)
+  for (int i = 0; i < 6000 && !std::filesystem::exists(state); ++i)  // up to 60 s on a loaded machine
     std::this_thread::sleep_for(std::chrono::milliseconds(10));
   REQUIRE(std::filesystem::exists(state));
   test::run("kill -9 " + pid);
@@ -106,7 +106,7 @@ TEST_CASE("train CLI: SIGTERM saves the state and exits 1 with a resume hint") {
   REQUIRE(test::run("(sh " + (dir / "job.sh").string() + " >/dev/null 2>&1 & echo $! > " +
                     (dir / "pid").string() + ")")
               .code == 0);
-  for (int i = 0; i < 400 && !std::filesystem::exists(state); ++i)
+  for (int i = 0; i < 6000 && !std::filesystem::exists(state); ++i)  // up to 60 s on a loaded machine
     std::this_thread::sleep_for(std::chrono::milliseconds(10));
   REQUIRE(std::filesystem::exists(state));
   std::string sh_pid = test::slurp((dir / "pid").string());

@@ -123,6 +123,43 @@ TEST_CASE("eval: transformer, LSTM and references on SD and SI, deterministic") 
   CHECK(md.find("teacher-forced, raw") != std::string::npos);
 }
 
+TEST_CASE("eval: the sampled mode draws tokens, repeats for a seed and leaves the other modes alone") {
+  const auto f = make_fixture("eval_sampled");
+  auto o = options(f);
+  o.splits = {"sd"};
+  const auto greedy = eval::run(o);
+  o.sample_temperature = 1.0f;
+  const auto rep = eval::run(o);
+  // A third mode for all 4 systems, raw and filtered; 6 more pairs per filter.
+  CHECK(rep.rows.size() == greedy.rows.size() * 3 / 2);
+  CHECK(rep.paired.size() == greedy.paired.size() * 3 / 2);
+  // Greedy and teacher-forced rows are unchanged by asking for samples.
+  for (const char* mode : {eval::kTeacherForced, eval::kFreeRunning})
+    for (const char* sys : {"tr", "lstm", eval::kOtherIpu})
+      for (int c = 0; c < kNumChannels; ++c)
+        CHECK(find_row(rep, "sd", sys, mode, false).ch[size_t(c)].rmse_raw ==
+              find_row(greedy, "sd", sys, mode, false).ch[size_t(c)].rmse_raw);
+  // Random weights at temperature 1: samples differ from the argmax for both architectures.
+  for (const char* sys : {"tr", "lstm"}) {
+    double diff = 0;
+    for (int c = 0; c < kNumChannels; ++c)
+      diff += std::abs(find_row(rep, "sd", sys, eval::kSampled, false).ch[size_t(c)].rmse_raw -
+                       find_row(rep, "sd", sys, eval::kFreeRunning, false).ch[size_t(c)].rmse_raw);
+    CHECK(diff > 1e-6);
+  }
+  // References are the same in every mode.
+  CHECK(find_row(rep, "sd", eval::kTrainMean, eval::kSampled, false).mean_rmse_norm ==
+        find_row(rep, "sd", eval::kTrainMean, eval::kFreeRunning, false).mean_rmse_norm);
+  // Deterministic for a seed and independent of the batch size; another seed draws other tokens.
+  o.batch = 3;
+  CHECK(eval::to_json(eval::run(o))["rows"].dump() == eval::to_json(rep)["rows"].dump());
+  o.seed = 10;
+  CHECK(eval::to_json(eval::run(o))["rows"].dump() != eval::to_json(rep)["rows"].dump());
+  CHECK(eval::to_markdown(rep).find("### sampled, raw") != std::string::npos);
+  o.sample_temperature = -1;
+  CHECK_THROWS_AS(eval::run(o), UsageError);
+}
+
 TEST_CASE("eval: bad checkpoints, splits and ids are refused with a clear error") {
   const auto f = make_fixture("eval_bad");
   auto o = options(f);

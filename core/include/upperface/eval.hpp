@@ -37,6 +37,11 @@ struct Options {
   int bootstrap = 1000;                // resamples of the 95 % intervals
   int batch = 16;                      // IPUs decoded together
   std::vector<std::string> plot_ipus;  // "RECORDING:INDEX"; their curves are kept in the report
+  // A third mode, kSampled, when temperature > 0: every model free-running with tokens drawn at this
+  // temperature and nucleus mass (the transformer's sampler; the LSTM samples each frame's logits);
+  // draws depend on `seed` and the IPU's index in the test set only, so runs repeat exactly.
+  float sample_temperature = 0.f;
+  float sample_top_p = 1.f;
 };
 
 // Names of the two references (systems that are not models).
@@ -44,6 +49,7 @@ inline constexpr const char* kTrainMean = "train-mean";
 inline constexpr const char* kOtherIpu = "other-ipu";
 inline constexpr const char* kTeacherForced = "teacher-forced";
 inline constexpr const char* kFreeRunning = "free-running";
+inline constexpr const char* kSampled = "sampled";  // free-running with sampled tokens (Options::sample)
 
 // One system's metrics on one split, one mode (teacher-forced / free-running), one filter.
 struct Row {
