@@ -189,6 +189,54 @@ struct SystemPreds {
   std::vector<Curves9> pred;
 };
 
+// Sum over the C*T rows of (C*T, V) logits of -log softmax at the target token (targets [C,T]).
+double cross_entropy_sum(const nn::RowMat& logits, const std::vector<int32_t>& targets) {
+  double sum = 0;
+  for (Eigen::Index r = 0; r < logits.rows(); ++r) {
+    const float mx = logits.row(r).maxCoeff();
+    double z = 0;
+    for (Eigen::Index v = 0; v < logits.cols(); ++v) z += std::exp(double(logits(r, v) - mx));
+    sum += std::log(z) + mx - logits(r, targets[size_t(r)]);
+  }
+  return sum;
+}
+
+// Cross-entropy on the test IPUs of each channel's token histogram over the training IPUs (add-one).
+double marginal_cross_entropy(const train::Corpus& corpus, const train::Split& split, int V) {
+  std::vector<double> count(size_t(kNumChannels) * size_t(V), 1.0), total(kNumChannels, double(V));
+  for (const auto& r : split.train) {
+    const auto& f = corpus.ipu(r);
+    const int T = f.num_frames();
+    for (int c = 0; c < kNumChannels; ++c)
+      for (int t = 0; t < T; ++t) {
+        count[size_t(c * V + f.targets[size_t(c * T + t)])] += 1;
+        total[size_t(c)] += 1;
+      }
+  }
+  double sum = 0, n = 0;
+  for (const auto& r : split.test) {
+    const auto& f = corpus.ipu(r);
+    const int T = f.num_frames();
+    for (int c = 0; c < kNumChannels; ++c)
+      for (int t = 0; t < T; ++t) {
+        sum -= std::log(count[size_t(c * V + f.targets[size_t(c * T + t)])] / total[size_t(c)]);
+        n += 1;
+      }
+  }
+  return n > 0 ? sum / n : kNaN;
+}
+
+// RMS deviation of M's rows from their mean over RMS of M ((W, d), W >= 2).
+double memory_spread(const nn::RowMat& m) {
+  const Eigen::RowVectorXf mean = m.colwise().mean();
+  double dev = 0, all = 0;
+  for (Eigen::Index w = 0; w < m.rows(); ++w) {
+    dev += double((m.row(w) - mean).squaredNorm());
+    all += double(m.row(w).squaredNorm());
+  }
+  return all > 0 ? std::sqrt(dev / all) : 0.0;
+}
+
 // The sampler's stream of test IPU i of split number `split_no`: independent of batching.
 uint64_t sample_stream(size_t split_no, size_t i) { return (uint64_t(split_no) << 32) + uint64_t(i); }
 
@@ -384,6 +432,10 @@ Report run(const Options& opt, const Progress& progress) {
     for (const auto& m : models) {
       SystemPreds tf{m.spec.name, m.kind, kTeacherForced, {}}, fr{m.spec.name, m.kind, kFreeRunning, {}};
       SystemPreds sm{m.spec.name, m.kind, kSampled, {}};
+      Reliance rel;
+      rel.split = sname, rel.system = m.spec.name, rel.ipus = long(test.size());
+      double rel_terms = 0, spread_sum = 0;
+      long spread_n = 0;
       if (m.transformer) {
         const Model& model = *m.transformer;
         const auto& mc = model.config();
@@ -412,6 +464,19 @@ Report run(const Options& opt, const Progress& progress) {
             }
             const nn::RowMat mem = forward_memory(model, in);
             const nn::RowMat logits = forward_logits(model, in, mem, tin);  // (C*T, V)
+            // What the model uses: the same loss without text, without F0, without previous tokens.
+            rel.nll += cross_entropy_sum(logits, f.targets);
+            IpuInputs no_text = in, no_f0 = in;
+            no_text.text.setZero();
+            no_f0.f0.setZero();
+            rel.nll_no_text += cross_entropy_sum(
+                forward_logits(model, no_text, forward_memory(model, no_text), tin), f.targets);
+            rel.nll_no_speech +=
+                cross_entropy_sum(forward_logits(model, no_f0, forward_memory(model, no_f0), tin), f.targets);
+            const Tokens bos = Tokens::Constant(kNumChannels, T, mc.bos());
+            rel.nll_bos_inputs += cross_entropy_sum(forward_logits(model, in, mem, bos), f.targets);
+            rel_terms += double(kNumChannels) * T;
+            if (in.words() >= 2) spread_sum += memory_spread(mem), ++spread_n;
             Tokens tok(kNumChannels, T);
             for (int c = 0; c < kNumChannels; ++c)
               for (int t = 0; t < T; ++t) tok(c, t) = argmax(logits.row(c * T + t).data(), mc.bins);
@@ -473,6 +538,13 @@ Report run(const Options& opt, const Progress& progress) {
           progress(done, total, m.spec.name);
         }
         fr.pred = tf.pred;
+      }
+      if (m.transformer && rel_terms > 0) {
+        for (double* x : {&rel.nll, &rel.nll_no_text, &rel.nll_no_speech, &rel.nll_bos_inputs})
+          *x /= rel_terms;
+        rel.memory_spread = spread_n > 0 ? spread_sum / double(spread_n) : kNaN;
+        rel.marginal = marginal_cross_entropy(corpus, split, cc.bins);
+        rep.reliance.push_back(rel);
       }
       systems.push_back(std::move(tf));
       systems.push_back(std::move(fr));
@@ -637,6 +709,18 @@ nlohmann::json to_json(const Report& r) {
     }
     j["rows"].push_back(rj);
   }
+  j["reliance"] = nlohmann::json::array();
+  for (const auto& x : r.reliance)
+    j["reliance"].push_back({{"split", x.split},
+                             {"system", x.system},
+                             {"ipus", x.ipus},
+                             {"statistic", "teacher-forced cross-entropy, nats per channel and real frame"},
+                             {"nll", num(x.nll)},
+                             {"nll_text_zeroed", num(x.nll_no_text)},
+                             {"nll_f0_zeroed", num(x.nll_no_speech)},
+                             {"nll_previous_tokens_bos", num(x.nll_bos_inputs)},
+                             {"nll_marginal", num(x.marginal)},
+                             {"memory_spread", num(x.memory_spread)}});
   j["paired"] = nlohmann::json::array();
   for (const auto& p : r.paired)
     j["paired"].push_back({{"split", p.split},
@@ -708,6 +792,24 @@ std::string to_markdown(const Report& r) {
     s << "## " << (sp == "sd" ? "SD (speaker-dependent)" : "SI (speaker-independent)")
       << " test set: " << sj.value("test_ipus", 0) << " IPUs, " << sj.value("test_frames", 0)
       << " frames\n\n";
+    bool any_rel = false;
+    for (const auto& x : r.reliance) any_rel |= x.split == sp;
+    if (any_rel) {
+      s << "### What each transformer uses\n\nTeacher-forced cross-entropy (nats per channel and frame; "
+           "lower is better) with the inputs as they are, with one input taken away, and the cross-entropy "
+           "of each channel's training histogram (what a model reaches that ignores every input). An input "
+           "the model uses raises the loss when it is taken away. *Memory spread*: how much the CMAM output "
+           "differs between the words of an IPU (0: the same for every word).\n\n"
+           "| model | as given | text zeroed | F0 zeroed | previous tokens = BOS | training histogram | "
+           "memory "
+           "spread |\n|---|---|---|---|---|---|---|\n";
+      for (const auto& x : r.reliance)
+        if (x.split == sp)
+          s << "| " << x.system << " | " << fmt(x.nll, 3) << " | " << fmt(x.nll_no_text, 3) << " | "
+            << fmt(x.nll_no_speech, 3) << " | " << fmt(x.nll_bos_inputs, 3) << " | " << fmt(x.marginal, 3)
+            << " | " << fmt(x.memory_spread, 3) << " |\n";
+      s << '\n';
+    }
     for (const char* mode : {kFreeRunning, kSampled, kTeacherForced})
       for (bool filtered : {false, true}) {
         if (std::none_of(r.rows.begin(), r.rows.end(), [&](const Row& row) { return row.mode == mode; }))

@@ -111,6 +111,20 @@ TEST_CASE("eval: transformer, LSTM and references on SD and SI, deterministic") 
   o.seed = 10;
   CHECK(eval::to_json(eval::run(o))["rows"].dump() != eval::to_json(rep)["rows"].dump());
 
+  // What the transformer uses: one entry per split; random weights read text, F0 and previous
+  // tokens, so taking any away changes the loss; the histogram reference is a real cross-entropy.
+  REQUIRE(rep.reliance.size() == size_t(splits));
+  const auto& rel = rep.reliance[0];
+  CHECK(rel.system == "tr");
+  CHECK(rel.nll > 0);
+  CHECK(rel.nll_no_text != rel.nll);
+  CHECK(rel.nll_no_speech != rel.nll);
+  CHECK(rel.nll_bos_inputs != rel.nll);
+  CHECK(rel.marginal > 0);
+  CHECK(rel.marginal < std::log(8.0));  // this corpus's tokens are far from uniform over the 8 bins
+  CHECK(rel.memory_spread > 0.01);            // random weights keep the words apart
+  CHECK(rel.memory_spread < 1.5);
+
   // Reports: the Markdown labels the synthetic ground truth and the modes; the JSON parses.
   eval::write_reports(rep, f.dir / "out");
   std::ifstream js(f.dir / "out" / "eval.json");
@@ -121,6 +135,8 @@ TEST_CASE("eval: transformer, LSTM and references on SD and SI, deterministic") 
   CHECK(md.find("SYNTHETIC") != std::string::npos);
   CHECK(md.find("free-running, median-filtered") != std::string::npos);
   CHECK(md.find("teacher-forced, raw") != std::string::npos);
+  CHECK(md.find("What each transformer uses") != std::string::npos);
+  CHECK(j["reliance"].size() == rep.reliance.size());
 }
 
 TEST_CASE("eval: the sampled mode draws tokens, repeats for a seed and leaves the other modes alone") {

@@ -80,11 +80,25 @@ struct IpuCurves {
   std::map<std::string, Curves9> pred;  // key "SYSTEM/MODE"
 };
 
+// What a transformer uses, measured teacher-forced on a split's test IPUs: the mean cross-entropy
+// (nats per channel and real frame) with the inputs as they are, with the word embeddings zeroed,
+// with the F0 zeroed, and with every previous-frame token replaced by BOS (speech and text alone);
+// `marginal` is the cross-entropy of each channel's training-token histogram (add-one), which a model
+// that ignores every input can reach. memory_spread: mean over IPUs of >= 2 words of the spread of
+// the CMAM output M across words (RMS deviation from the IPU's mean row / RMS of M); near 0 means M is
+// the same for every word, so no decoder can tell words apart.
+struct Reliance {
+  std::string split, system;
+  long ipus = 0;
+  double nll = 0, nll_no_text = 0, nll_no_speech = 0, nll_bos_inputs = 0, marginal = 0, memory_spread = 0;
+};
+
 struct Report {
   nlohmann::json meta;  // corpus, synthetic, seed, options, models, splits' sizes, pairing rule
   std::vector<Row> rows;
   std::vector<Paired> paired;
-  std::vector<IpuCurves> curves;  // for Options::plot_ipus found in a test set
+  std::vector<Reliance> reliance;  // per transformer and split
+  std::vector<IpuCurves> curves;   // for Options::plot_ipus found in a test set
   bool synthetic = false;
 };
 
