@@ -1,5 +1,6 @@
 // Head vertex shader: adds the active morph target deltas (fetched from a buffer texture), then
-// places the vertex in the world with the node's transform (head rotation about the neck pivot).
+// places the vertex in the world with the node's transform (head rotation about the neck pivot),
+// and passes its position in mouth coordinates for the mouth mask (see head.frag).
 #version 330 core
 layout(location = 0) in vec3 a_position;
 layout(location = 1) in vec3 a_normal;
@@ -13,10 +14,12 @@ uniform int u_vertex_count;
 uniform int u_active;            // number of non-zero weights below
 uniform int u_target[32];        // target index within this primitive
 uniform float u_weight[32];
+uniform mat4 u_world_to_mouth;   // world_to_mouth() in frame_state.hpp
 
 out vec3 v_world;
 out vec3 v_normal;
 out vec4 v_color;
+out vec2 v_mouth;
 
 void main() {
   vec3 p = a_position;
@@ -30,5 +33,6 @@ void main() {
   v_world = w.xyz;
   v_normal = u_normal_matrix * n;
   v_color = a_color;
+  v_mouth = (u_world_to_mouth * w).xy;
   gl_Position = u_view_proj * w;
 }

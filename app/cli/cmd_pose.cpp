@@ -34,7 +34,7 @@ int run_pose(Args& args) {
   const render::Head head = load_head_or_default(head_path);
   Compositor comp(head, load_mapping_or_default(mapping_path), opt);
   cv::Mat bgr;
-  cv::cvtColor(comp.compose({values}, 0.0), bgr, cv::COLOR_RGB2BGR);
+  cv::cvtColor(comp.compose({values}, 0.0), bgr, cv::COLOR_RGBA2BGR);
   if (!cv::imwrite(out, bgr))
     throw FileError(out, "cannot write the image (unknown extension or unwritable folder)");
   std::printf("%s\n", out.c_str());

@@ -46,7 +46,8 @@ Compositor::Compositor(const render::Head& head, const render::AuMapping& mappin
   panel_w_ = opt_.layout == Layout::single ? opt_.width : opt_.width / 2;
   camera_ = render::default_camera(head, float(panel_w_) / float(opt_.height));
   states_.resize(size_t(panels()));
-  frame_.create(opt_.height, opt_.width, CV_8UC3);
+  frame_.create(opt_.height, opt_.width, CV_8UC4);
+  renderer_.set_mouth_mask(opt_.mouth == MouthMode::blur);
 }
 
 void Compositor::draw(const std::vector<const float*>& values, double t) {
@@ -82,7 +83,7 @@ FrameMarks Compositor::draw_and_queue(const std::vector<const float*>& values, d
 
 const cv::Mat& Compositor::compose(const std::vector<const float*>& values, double t) {
   draw(values, t);
-  target_.read_rgb(frame_.data);
+  target_.read_rgba(frame_.data);
   post_.apply(frame_, marks());
   return frame_;
 }
@@ -94,13 +95,16 @@ FramePost::FramePost(ComposeOptions opt) : opt_(std::move(opt)) {
 // Heads without lip motion: blur the mouth so that viewers do not read a frozen mouth. Only
 // pixels inside the mouth ellipse change, and only colours from inside it are averaged
 // (normalised convolution: blur(image * support) / blur(support)), so the skin under the nose
-// keeps its sharpness and no nose shading or background is smeared into the lips. The blend weight is an
-// ellipse shrunk by the feather width and then blurred, so it fades to 0 at the ellipse's edge.
-void FramePost::blur_mouth(cv::Mat& rgb, int x0, const render::ScreenEllipse& e) {
+// keeps its sharpness and no nose shading or background is smeared into the lips. The support is
+// the ellipse times the renderer's mouth mask (alpha): the fragments visible there that belong to
+// the mouth region in the head's own frame, so neither the background behind a turned cheek nor a
+// nose tip that a lowered head projects over the mouth is blurred. The blend weight is an ellipse
+// shrunk by the feather width and then blurred, so it fades to 0 at the ellipse's edge.
+void FramePost::blur_mouth(cv::Mat& rgba, int x0, const render::ScreenEllipse& e) {
   // Semi-axes: a little wider than the mouth (its corners) and tall enough that the whole lips
   // are inside the fully blurred core, yet below the nose base (about 0.7 of the mouth's
   // half-width above the lips' centre on the bundled head).
-  const float ax = 1.25f * e.ax, ay = 1.4f * e.ay;
+  const float ax = render::kMouthBlurWidth * e.ax, ay = render::kMouthBlurHeight * e.ay;
   const float deg = e.angle_rad * 180.0f / float(M_PI);
   const cv::RotatedRect box(cv::Point2f(float(x0) + e.cx, e.cy), cv::Size2f(2 * ax, 2 * ay), deg);
   cv::Rect roi = box.boundingRect();
@@ -110,23 +114,23 @@ void FramePost::blur_mouth(cv::Mat& rgb, int x0, const render::ScreenEllipse& e)
   const cv::Point lc(int(std::lround(float(x0) + e.cx)) - roi.x, int(std::lround(e.cy)) - roi.y);
   const int k = (std::max(3, int(ay * 1.6f))) | 1;  // blur kernel: wider than the lips are tall
   const int feather = std::max(1, int(ay * 0.3f));
-  cv::Mat sub = rgb(roi), subf;
-  support_.create(roi.size(), CV_32F);
-  support_.setTo(0);
-  cv::ellipse(support_, lc, cv::Size(int(ax), int(ay)), deg, 0, 360, cv::Scalar(1), -1, cv::LINE_8);
-  // Leave out the background (grey-blue, where a turned head's cheek contour crosses the ellipse):
-  // skin and lips are red over blue in every head we draw (clay included).
+  cv::Mat sub = rgba(roi);
+  ellipse_.create(roi.size(), CV_8U);
+  ellipse_.setTo(0);
+  cv::ellipse(ellipse_, lc, cv::Size(int(ax), int(ay)), deg, 0, 360, cv::Scalar(1), -1, cv::LINE_8);
+  // [roi][4] premultiplied (r s, g s, b s, s), s = support: one blur gives both the numerator
+  // and the denominator of the normalised convolution.
+  premult_.create(roi.size(), CV_32FC4);
   for (int y = 0; y < roi.height; ++y) {
-    const auto* px = sub.ptr<cv::Vec3b>(y);
-    float* sp = support_.ptr<float>(y);
-    for (int x = 0; x < roi.width; ++x)
-      if (int(px[x][0]) <= int(px[x][2]) + 8) sp[x] = 0.0f;
+    const auto* px = sub.ptr<cv::Vec4b>(y);
+    const uchar* in = ellipse_.ptr<uchar>(y);
+    auto* pm = premult_.ptr<cv::Vec4f>(y);
+    for (int x = 0; x < roi.width; ++x) {
+      const float sup = in[x] ? float(px[x][3]) * (1.0f / 255.0f) : 0.0f;
+      pm[x] = cv::Vec4f(float(px[x][0]) * sup, float(px[x][1]) * sup, float(px[x][2]) * sup, sup);
+    }
   }
-  sub.convertTo(subf, CV_32FC3);
-  cv::Mat support3;
-  cv::merge(std::vector<cv::Mat>{support_, support_, support_}, support3);
-  cv::GaussianBlur(subf.mul(support3), blurred_, cv::Size(k, k), 0, 0, cv::BORDER_CONSTANT);
-  cv::GaussianBlur(support_, weight_, cv::Size(k, k), 0, 0, cv::BORDER_CONSTANT);
+  cv::GaussianBlur(premult_, blurred_, cv::Size(k, k), 0, 0, cv::BORDER_CONSTANT);
   mask_.create(roi.size(), CV_32F);
   mask_.setTo(0);
   const cv::Size inner(std::max(1, int(ax) - feather), std::max(1, int(ay) - feather));
@@ -134,42 +138,41 @@ void FramePost::blur_mouth(cv::Mat& rgb, int x0, const render::ScreenEllipse& e)
   const int fk = (2 * feather) | 1;
   cv::GaussianBlur(mask_, mask_, cv::Size(fk, fk), 0, 0, cv::BORDER_CONSTANT);
   for (int y = 0; y < roi.height; ++y) {
-    auto* d = sub.ptr<cv::Vec3b>(y);
-    const auto* b = blurred_.ptr<cv::Vec3f>(y);
-    const float* w = weight_.ptr<float>(y);
+    auto* d = sub.ptr<cv::Vec4b>(y);
+    const auto* b = blurred_.ptr<cv::Vec4f>(y);
+    const auto* s = premult_.ptr<cv::Vec4f>(y);
     const float* m = mask_.ptr<float>(y);
-    const float* s = support_.ptr<float>(y);
     for (int x = 0; x < roi.width; ++x) {
-      const float a = m[x] * s[x];  // never outside the ellipse
-      if (a <= 0.0f || w[x] <= 1e-4f) continue;
+      const float a = m[x] * s[x][3];  // never outside the ellipse or the mouth mask
+      if (a <= 0.0f || b[x][3] <= 1e-4f) continue;
       for (int ch = 0; ch < 3; ++ch) {
-        const float v = b[x][ch] / w[x];
+        const float v = b[x][ch] / b[x][3];
         d[x][ch] = cv::saturate_cast<uchar>(float(d[x][ch]) + a * (v - float(d[x][ch])));
       }
     }
   }
 }
 
-void FramePost::apply(cv::Mat& rgb, const FrameMarks& marks) {
+void FramePost::apply(cv::Mat& rgba, const FrameMarks& marks) {
   const int panels = opt_.layout == Layout::single ? 1 : 2;
   for (int p = 0; p < panels; ++p) {
     const int x0 = p * panel_w_;
     if (opt_.mouth == MouthMode::blur && size_t(p) < marks.mouths.size() && marks.mouths[size_t(p)])
-      blur_mouth(rgb, x0, *marks.mouths[size_t(p)]);
+      blur_mouth(rgba, x0, *marks.mouths[size_t(p)]);
     const double scale = std::max(0.45, opt_.height / 720.0);
     auto text = [&](const std::string& s, int y, double sc) {
       const int thick = std::max(1, int(std::lround(2 * sc)));
-      cv::putText(rgb, s, cv::Point(x0 + int(14 * scale), y), cv::FONT_HERSHEY_SIMPLEX, sc,
-                  cv::Scalar(0, 0, 0), thick + 2, cv::LINE_AA);
-      cv::putText(rgb, s, cv::Point(x0 + int(14 * scale), y), cv::FONT_HERSHEY_SIMPLEX, sc,
-                  cv::Scalar(240, 240, 240), thick, cv::LINE_AA);
+      cv::putText(rgba, s, cv::Point(x0 + int(14 * scale), y), cv::FONT_HERSHEY_SIMPLEX, sc,
+                  cv::Scalar(0, 0, 0, 255), thick + 2, cv::LINE_AA);
+      cv::putText(rgba, s, cv::Point(x0 + int(14 * scale), y), cv::FONT_HERSHEY_SIMPLEX, sc,
+                  cv::Scalar(240, 240, 240, 255), thick, cv::LINE_AA);
     };
     if (size_t(p) < opt_.labels.size() && !opt_.labels[size_t(p)].empty())
       text(opt_.labels[size_t(p)], int(34 * scale), 0.9 * scale);
     if (opt_.frame.idle_blinks)
       text("idle blinks: not predicted", opt_.height - int(14 * scale), 0.55 * scale);
   }
-  if (panels == 2) cv::line(rgb, {panel_w_, 0}, {panel_w_, opt_.height}, cv::Scalar(20, 20, 20), 2);
+  if (panels == 2) cv::line(rgba, {panel_w_, 0}, {panel_w_, opt_.height}, cv::Scalar(20, 20, 20, 255), 2);
 }
 
 }  // namespace upperface::cli

@@ -40,18 +40,19 @@ struct FrameMarks {
   std::vector<std::optional<render::ScreenEllipse>> mouths;  // [panel]
 };
 
-// The CPU half of a frame: mouth blur and labels on read-back RGB rows. Needs no GL context, so
-// the export pipeline runs it on its encoding thread; one instance per thread (scratch buffers).
+// The CPU half of a frame: mouth blur and labels on read-back RGBA rows whose alpha is the
+// renderer's mouth mask. Needs no GL context, so the export pipeline runs it on its encoding
+// thread; one instance per thread (scratch buffers).
 class FramePost {
  public:
   explicit FramePost(ComposeOptions opt);
-  void apply(cv::Mat& rgb, const FrameMarks& marks);  // rgb: [height][width] CV_8UC3
+  void apply(cv::Mat& rgba, const FrameMarks& marks);  // rgba: [height][width] CV_8UC4
 
  private:
-  void blur_mouth(cv::Mat& rgb, int x0, const render::ScreenEllipse& e);
+  void blur_mouth(cv::Mat& rgba, int x0, const render::ScreenEllipse& e);
   ComposeOptions opt_;
   int panel_w_;
-  cv::Mat blurred_, support_, weight_, mask_;
+  cv::Mat premult_, blurred_, ellipse_, mask_;
 };
 
 class Compositor {
@@ -59,12 +60,13 @@ class Compositor {
   Compositor(const render::Head& head, const render::AuMapping& mapping, ComposeOptions opt);
   int panels() const { return opt_.layout == Layout::single ? 1 : 2; }
   // values[p] = one row of channel values [kNumChannels] for panel p, at time t. Returns the frame
-  // as RGB rows (top first), valid until the next call.
+  // as RGBA rows (top first; alpha: the mouth mask, see Renderer::set_mouth_mask), valid until the
+  // next call.
   const cv::Mat& compose(const std::vector<const float*>& values, double t);
   // Only draws (no read-back): the render-only baseline of the benchmark.
   void draw_only(const std::vector<const float*>& values, double t);
   // Pipelined export: draws and queues an asynchronous read-back (at most two in flight); the
-  // rows come from target().map_oldest(), then FramePost::apply with the returned marks.
+  // RGBA rows come from target().copy_oldest(), then FramePost::apply with the returned marks.
   FrameMarks draw_and_queue(const std::vector<const float*>& values, double t);
   render::OffscreenTarget& target() { return target_; }
   const ComposeOptions& options() const { return opt_; }

@@ -1,10 +1,10 @@
 // The export pipeline: GL drawing with asynchronous read-back on the calling thread, mouth blur,
-// labels, PNG frames and the pipe to ffmpeg on an encoding thread, so the two overlap on two cores.
+// labels, the conversion to YUV 4:2:0, PNG frames and the pipe to ffmpeg on an encoding thread,
+// so the two overlap on two cores.
 #include "export_video.hpp"
 
 #include <cmath>
 #include <condition_variable>
-#include <cstring>
 #include <exception>
 #include <mutex>
 #include <opencv2/imgcodecs.hpp>
@@ -18,13 +18,29 @@ namespace upperface::cli {
 
 namespace {
 
-void write_png(const std::filesystem::path& dir, long k, const cv::Mat& rgb, cv::Mat& bgr) {
-  cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
-  char name[32];
-  std::snprintf(name, sizeof name, "frame_%06ld.png", k);
-  const auto p = dir / name;
-  if (!cv::imwrite(p.string(), bgr)) throw FileError(p, "cannot write the frame");
-}
+// Sends finished RGBA frames on: to ffmpeg as YUV 4:2:0 (converted here: half the bytes of RGB
+// through the pipe, and no conversion left in ffmpeg), and as PNG when a frames folder is given.
+class FrameSink {
+ public:
+  FrameSink(render::VideoWriter& writer, const std::filesystem::path& frames_dir)
+      : writer_(writer), dir_(frames_dir) {}
+  void put(const cv::Mat& rgba, long k) {
+    // OpenCV's I420 is BT.601 limited range, as ffmpeg's own rgb24 to yuv420p conversion.
+    cv::cvtColor(rgba, yuv_, cv::COLOR_RGBA2YUV_I420);  // [height * 3 / 2][width]
+    writer_.write(yuv_.data);
+    if (dir_.empty()) return;
+    cv::cvtColor(rgba, bgr_, cv::COLOR_RGBA2BGR);
+    char name[32];
+    std::snprintf(name, sizeof name, "frame_%06ld.png", k);
+    const auto p = dir_ / name;
+    if (!cv::imwrite(p.string(), bgr_)) throw FileError(p, "cannot write the frame");
+  }
+
+ private:
+  render::VideoWriter& writer_;
+  std::filesystem::path dir_;
+  cv::Mat yuv_, bgr_;
+};
 
 // Channel rows of every panel at time t: [panels][kNumChannels].
 struct Rows {
@@ -44,13 +60,13 @@ struct Rows {
 class FrameQueue {
  public:
   struct Slot {
-    cv::Mat rgb;
+    cv::Mat rgba;
     FrameMarks marks;
     long index = 0;
   };
   FrameQueue(int n, int w, int h) : slots_(size_t(n)) {
     for (size_t i = 0; i < slots_.size(); ++i) {
-      slots_[i].rgb.create(h, w, CV_8UC3);
+      slots_[i].rgba.create(h, w, CV_8UC4);
       free_.push_back(i);
     }
   }
@@ -138,20 +154,20 @@ void export_video(Compositor& comp, const ExportJob& job, const render::VideoOpt
                   const std::filesystem::path& out, const Progress& progress) {
   check_job(comp, job, video);
   if (!job.frames_dir.empty()) std::filesystem::create_directories(job.frames_dir);
-  render::VideoWriter writer(out, video);  // removes its temporary file unless finished
+  render::VideoOptions vo = video;
+  vo.input = render::FrameFormat::yuv420p;
+  render::VideoWriter writer(out, vo);  // removes its temporary file unless finished
   const double fps = video.fps;
   const std::string name = out.filename().string();
   Rows rows;
-  cv::Mat bgr;
 
   if (!job.pipelined) {
+    FrameSink sink(writer, job.frames_dir);
     for (long k = 0; k < job.frames; ++k) {
       if (progress.stop_requested()) throw Interrupted{};
       const double t = job.start_s + double(k) / fps;
       rows.at(job, t);
-      const cv::Mat& frame = comp.compose(rows.ptrs, t);
-      writer.write(frame.data);
-      if (!job.frames_dir.empty()) write_png(job.frames_dir, k, frame, bgr);
+      sink.put(comp.compose(rows.ptrs, t), k);
       progress(k + 1, job.frames, name);
     }
     writer.finish();
@@ -164,11 +180,10 @@ void export_video(Compositor& comp, const ExportJob& job, const render::VideoOpt
   std::thread encoder([&] {
     try {
       FramePost post(comp.options());
-      cv::Mat bgr_local;
+      FrameSink sink(writer, job.frames_dir);
       while (FrameQueue::Slot* s = queue.next()) {
-        post.apply(s->rgb, s->marks);
-        writer.write(s->rgb.data);
-        if (!job.frames_dir.empty()) write_png(job.frames_dir, s->index, s->rgb, bgr_local);
+        post.apply(s->rgba, s->marks);
+        sink.put(s->rgba, s->index);
         const long index = s->index;
         queue.release(s);
         progress(index + 1, job.frames, name);
@@ -188,9 +203,7 @@ void export_video(Compositor& comp, const ExportJob& job, const render::VideoOpt
     auto hand_off = [&](long j) {
       FrameQueue::Slot* s = queue.acquire();
       if (!s) return false;
-      const unsigned char* p = target.map_oldest();
-      std::memcpy(s->rgb.data, p, size_t(video.width) * size_t(video.height) * 3);
-      target.unmap();
+      target.copy_oldest(s->rgba.data);
       s->marks = std::move(marks[j % 2]);
       s->index = j;
       queue.push(s);
@@ -206,10 +219,7 @@ void export_video(Compositor& comp, const ExportJob& job, const render::VideoOpt
     }
     if (ok) hand_off(job.frames - 1);
   } catch (...) {
-    while (comp.target().pending() > 0) {  // drop queued read-backs so the target is reusable
-      comp.target().map_oldest();
-      comp.target().unmap();
-    }
+    while (comp.target().pending() > 0) comp.target().copy_oldest(nullptr);  // keep the target reusable
     queue.fail(std::current_exception());
     finish_thread();
     throw;

@@ -122,12 +122,38 @@ struct Mesh {
   std::vector<uint32_t> idx;
   std::vector<std::pair<std::string, std::vector<glm::vec3>>> targets;  // absolute positions per target
   float roughness = 0.6f;
+  bool double_sided = false;  // an open piece whose inside shows (the hair's rim, the lips' ends)
 };
 
+// Flips the triangles idx[first_index..] (all made from vertices p[first_vertex..]) if they face
+// inwards. Outside is where sum(face normal . (centroid - C)) over the piece is positive, C the
+// piece's own vertex centroid: for a closed surface that sum is 3 x its volume, positive for any C
+// when the normals point out; for a shell or a dome (hair, lids, cheek pads) C lies on the concave
+// side. A flat piece (the lips' seam) has no inside and faces the viewer (+z).
+void orient_outward(Mesh& m, size_t first_vertex, size_t first_index) {
+  glm::dvec3 centre(0);
+  for (size_t k = first_vertex; k < m.p.size(); ++k) centre += glm::dvec3(m.p[k]);
+  centre /= double(m.p.size() - first_vertex);
+  double out = 0, scale = 0, towards_viewer = 0;
+  for (size_t t = first_index; t + 2 < m.idx.size(); t += 3) {
+    const glm::dvec3 a(m.p[m.idx[t]]), b(m.p[m.idx[t + 1]]), c(m.p[m.idx[t + 2]]);
+    const glm::dvec3 n = glm::cross(b - a, c - a), r = (a + b + c) / 3.0 - centre;
+    out += glm::dot(n, r);
+    scale += glm::length(n) * glm::length(r);
+    towards_viewer += n.z;
+  }
+  const bool flat = std::abs(out) < 0.05 * scale;
+  if (flat ? towards_viewer >= 0 : out >= 0) return;
+  for (size_t t = first_index; t + 2 < m.idx.size(); t += 3) std::swap(m.idx[t + 1], m.idx[t + 2]);
+}
+
 // A (nu x nv) grid of quads from f(u, v) for u, v in [0, 1]; wrap_u joins the last column to the first.
+// The triangles are wound counter-clockwise seen from outside (see orient_outward), so that the
+// renderer may cull their back faces (the materials are single-sided).
 void grid(Mesh& m, int nu, int nv, bool wrap_u, const std::function<glm::vec3(float, float)>& f,
-          const std::function<glm::vec4(float, float)>& col, bool flip = false) {
+          const std::function<glm::vec4(float, float)>& col) {
   const uint32_t base = uint32_t(m.p.size());
+  const size_t first_index = m.idx.size();
   const int cols = wrap_u ? nu : nu + 1;
   for (int j = 0; j <= nv; ++j)
     for (int i = 0; i < cols; ++i) {
@@ -139,11 +165,9 @@ void grid(Mesh& m, int nu, int nv, bool wrap_u, const std::function<glm::vec3(fl
     for (int i = 0; i < nu; ++i) {
       const uint32_t a = base + uint32_t(j * cols + i), b = base + uint32_t(j * cols + (i + 1) % cols);
       const uint32_t c = a + uint32_t(cols), d = b + uint32_t(cols);
-      if (flip)
-        m.idx.insert(m.idx.end(), {a, b, c, b, d, c});
-      else
-        m.idx.insert(m.idx.end(), {a, c, b, b, c, d});
+      m.idx.insert(m.idx.end(), {a, c, b, b, c, d});
     }
+  orient_outward(m, base, first_index);
 }
 
 // Adds a target by re-evaluating the same grid generator with posed parameters.
@@ -227,7 +251,7 @@ Mesh make_skin() {
           q.x += float(side) * 0.004f * std::max(0.0f, std::sin(th) * std::cos(ph) * float(side));
           return c + q;
         },
-        [&](float, float) { return kSkin * glm::vec4(0.93f, 0.9f, 0.9f, 1); }, side < 0);
+        [&](float, float) { return kSkin * glm::vec4(0.93f, 0.9f, 0.9f, 1); });
   }
   return m;
 }
@@ -244,6 +268,7 @@ float hairline(float phi) {
 Mesh make_hair() {
   Mesh m;
   m.roughness = 0.45f;
+  m.double_sided = true;  // looking up, the inside of the rim shows below the hairline
   grid(
       m, 80, 18, true,
       [](float u, float v) {
@@ -256,7 +281,7 @@ Mesh make_hair() {
         const float t = smooth(0.0f, 0.35f, 1 - v);
         return p + n * (0.0012f + 0.0105f * t);
       },
-      [](float, float v) { return kHair * (1.0f - 0.15f * v); }, true);
+      [](float, float v) { return kHair * (1.0f - 0.15f * v); });
   return m;
 }
 
@@ -271,7 +296,7 @@ Mesh make_eye() {
           const float a = rad(from_deg + (to_deg - from_deg) * v), b = u * 2 * kPi;
           return glm::vec3(r * std::sin(a) * std::cos(b), r * std::sin(a) * std::sin(b), r * std::cos(a));
         },
-        [&](float, float) { return col; }, true);
+        [&](float, float) { return col; });
   };
   cap(kEyeR, 26, 180, kSclera);
   cap(kEyeR * 1.006f, 0, 27.5f, kIris);
@@ -310,13 +335,10 @@ Mesh make_lids(int side, const std::string& sfx) {
     auto f = [&](LidPose pose) {
       return [=](float u, float v) { return lid_point(upper, u, v, pose, side); };
     };
-    grid(
-        m, kLidNu, kLidNv, false, f({}),
-        [&](float, float v) {
-          const float lash = upper ? smooth(0.80f, 0.9f, v) : 0.5f * smooth(0.80f, 0.9f, v);
-          return glm::mix(kSkin * glm::vec4(0.95f, 0.88f, 0.86f, 1), kLash, lash);
-        },
-        (side > 0) == bool(upper));
+    grid(m, kLidNu, kLidNv, false, f({}), [&](float, float v) {
+      const float lash = upper ? smooth(0.80f, 0.9f, v) : 0.5f * smooth(0.80f, 0.9f, v);
+      return glm::mix(kSkin * glm::vec4(0.95f, 0.88f, 0.86f, 1), kLash, lash);
+    });
     auto posed = [&](LidPose p) { return positions_of(kLidNu, kLidNv, false, f(p)); };
     add_target(m, first, "eyeBlink" + sfx, posed(upper ? LidPose{-20, -22} : LidPose{12, -21}));
     add_target(m, first, "eyeWide" + sfx, posed(upper ? LidPose{34, -22} : LidPose{12, -27}));
@@ -351,8 +373,7 @@ Mesh make_brow(int side, const std::string& sfx) {
   m.roughness = 0.7f;
   const int nu = 32, nv = 10;
   auto f = [&](BrowPose pose) { return [=](float u, float v) { return brow_point(u, v, pose, side); }; };
-  grid(
-      m, nu, nv, false, f({}), [](float, float) { return kBrow; }, side < 0);
+  grid(m, nu, nv, false, f({}), [](float, float) { return kBrow; });
   auto posed = [&](BrowPose p) { return positions_of(nu, nv, false, f(p)); };
   add_target(m, 0, "browInnerUp", posed({1, 0, 0}));
   add_target(m, 0, "browDown" + sfx, posed({0, 1, 0}));
@@ -375,13 +396,10 @@ Mesh make_cheek(int side, const std::string& sfx) {
       return glm::vec3(x, y, skin_front_z(x, y) + height - 0.0016f * (1 - std::cos(th)));
     };
   };
-  grid(
-      m, nu, nv, true, f(0),
-      [&](float, float v) {
-        glm::vec4 c = skin_colour(glm::vec3(float(side) * 0.045f, -0.03f, 0));
-        return glm::mix(c * glm::vec4(1.02f, 0.97f, 0.97f, 1), c, v);
-      },
-      side > 0);
+  grid(m, nu, nv, true, f(0), [&](float, float v) {
+    glm::vec4 c = skin_colour(glm::vec3(float(side) * 0.045f, -0.03f, 0));
+    return glm::mix(c * glm::vec4(1.02f, 0.97f, 0.97f, 1), c, v);
+  });
   add_target(m, 0, "cheekSquint" + sfx, positions_of(nu, nv, true, f(1)));
   return m;
 }
@@ -390,6 +408,7 @@ Mesh make_cheek(int side, const std::string& sfx) {
 Mesh make_mouth() {
   Mesh m;
   m.roughness = 0.4f;
+  m.double_sided = true;  // the lips' tubes are open at the corners
   for (int upper = 1; upper >= 0; --upper) {
     grid(
         m, 48, 10, true,
@@ -405,7 +424,7 @@ Mesh make_mouth() {
           const float zoff = r * std::max(0.0f, std::sin(a) * (std::sin(s * 2 * kPi) > 0 ? 1.0f : 1.0f));
           return glm::vec3(x, y, skin_front_z(x, yc) + zoff * 0.9f + 0.0002f);
         },
-        [&](float, float) { return kLip; }, true);
+        [&](float, float) { return kLip; });
   }
   // The seam between the lips.
   grid(
@@ -480,7 +499,8 @@ struct Writer {
     mat.pbrMetallicRoughness.baseColorFactor = {1, 1, 1, 1};
     mat.pbrMetallicRoughness.metallicFactor = 0;
     mat.pbrMetallicRoughness.roughnessFactor = m.roughness;
-    mat.doubleSided = true;
+    // Every piece is wound outwards (grid), so back faces can be culled unless its inside shows.
+    mat.doubleSided = m.double_sided;
     model.materials.push_back(mat);
     tinygltf::Primitive pr;
     pr.mode = TINYGLTF_MODE_TRIANGLES;

@@ -7,6 +7,10 @@
 
 namespace upperface::render {
 
+namespace {
+constexpr float kMouthHeight = 0.36f;  // ScreenEllipse::ay / ax: the lips and a margin
+}  // namespace
+
 glm::mat4 Camera::view() const { return glm::lookAt(eye, target, up); }
 glm::mat4 Camera::projection(float near_plane, float far_plane) const {
   return glm::perspective(glm::radians(fov_y_deg), aspect, near_plane, far_plane);
@@ -101,6 +105,19 @@ FrameState FrameBuilder::at(const Curves& curves, double t, const Camera& camera
   return from_values(v.data(), t, camera);
 }
 
+glm::mat4 world_to_mouth(const Head& head, const FrameState& s) {
+  // Undo the head's rotation about the pivot, move the mouth to the origin, scale the blurred
+  // ellipse's semi-axes to 1.
+  const glm::mat3 R = openface_rotation_to_gltf(s.rotation.x, s.rotation.y, s.rotation.z);
+  const float r = std::max(head.mouth_radius, 1e-6f);
+  const glm::mat4 unrotate = glm::translate(glm::mat4(1.0f), head.pivot) * glm::mat4(glm::transpose(R)) *
+                             glm::translate(glm::mat4(1.0f), -head.pivot);
+  const glm::mat4 scale = glm::scale(
+      glm::mat4(1.0f),
+      glm::vec3(1.0f / (kMouthBlurWidth * r), 1.0f / (kMouthBlurHeight * kMouthHeight * r), 1.0f / r));
+  return scale * glm::translate(glm::mat4(1.0f), -head.mouth_centre) * unrotate;
+}
+
 std::optional<ScreenEllipse> mouth_on_screen(const Head& head, const FrameState& s, int width, int height) {
   if (head.mouth_radius <= 0 || width <= 0 || height <= 0) return std::nullopt;
   const glm::mat3 R = openface_rotation_to_gltf(s.rotation.x, s.rotation.y, s.rotation.z);
@@ -113,7 +130,7 @@ std::optional<ScreenEllipse> mouth_on_screen(const Head& head, const FrameState&
   };
   // The head's own axes (glTF: x to the subject's left, y up), turned with the head.
   const glm::vec3 side = R * glm::vec3(1, 0, 0) * head.mouth_radius;
-  const glm::vec3 up = R * glm::vec3(0, 1, 0) * (0.36f * head.mouth_radius);
+  const glm::vec3 up = R * glm::vec3(0, 1, 0) * (kMouthHeight * head.mouth_radius);
   auto pc = px(c), pl = px(c - side), pr = px(c + side), pu = px(c + up), pd = px(c - up);
   if (!pc || !pl || !pr || !pu || !pd) return std::nullopt;
   ScreenEllipse e;

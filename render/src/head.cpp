@@ -322,6 +322,7 @@ Head load_head(const std::filesystem::path& path) {
         const auto& f = mat.pbrMetallicRoughness.baseColorFactor;
         if (f.size() == 4 && !(f[0] == 1 && f[1] == 1 && f[2] == 1)) base = glm::vec4(f[0], f[1], f[2], f[3]);
         p.roughness = float(mat.pbrMetallicRoughness.roughnessFactor);
+        p.double_sided = mat.doubleSided;
       }
       p.color.assign(nv, base);
       if (cit != pr.attributes.end()) {

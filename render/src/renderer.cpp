@@ -72,6 +72,7 @@ struct GpuPrimitive {
   int vertex_count = 0;
   std::vector<int> target_blendshape;  // per target: Head::blendshapes index
   float roughness = 0.6f;
+  bool cull = false;  // single-sided material: back faces are culled
 };
 
 }  // namespace
@@ -81,7 +82,8 @@ struct Renderer::Impl {
   GLuint program = 0, bg_program = 0, bg_vao = 0;
   std::vector<std::vector<GpuPrimitive>> prims;  // [node][primitive]
   GLint u_model = -1, u_normal = -1, u_vp = -1, u_deltas = -1, u_vcount = -1, u_active = -1, u_target = -1,
-        u_weight = -1, u_eye = -1, u_rough = -1;
+        u_weight = -1, u_eye = -1, u_rough = -1, u_to_mouth = -1, u_mouth_mask = -1, u_bg_alpha = -1;
+  bool mouth_mask = false;
   explicit Impl(const Head& h) : head(h) {}
 };
 
@@ -100,6 +102,9 @@ Renderer::Renderer(const Head& head) : impl_(std::make_unique<Impl>(head)) {
   I.u_weight = glGetUniformLocation(I.program, "u_weight");
   I.u_eye = glGetUniformLocation(I.program, "u_eye");
   I.u_rough = glGetUniformLocation(I.program, "u_roughness");
+  I.u_to_mouth = glGetUniformLocation(I.program, "u_world_to_mouth");
+  I.u_mouth_mask = glGetUniformLocation(I.program, "u_mouth_mask");
+  I.u_bg_alpha = glGetUniformLocation(I.bg_program, "u_alpha");
   for (const auto& node : head.nodes) {
     auto& out = I.prims.emplace_back();
     for (const auto& p : node.primitives) {
@@ -107,6 +112,7 @@ Renderer::Renderer(const Head& head) : impl_(std::make_unique<Impl>(head)) {
       g.vertex_count = int(p.position.size());
       g.index_count = GLsizei(p.indices.size());
       g.roughness = p.roughness;
+      g.cull = !p.double_sided;
       // Interleaved [vertices][position 3, normal 3, colour 4] floats.
       std::vector<float> v(p.position.size() * 10);
       for (size_t i = 0; i < p.position.size(); ++i) {
@@ -168,20 +174,16 @@ Renderer::~Renderer() {
 
 const Head& Renderer::head() const { return impl_->head; }
 
+void Renderer::set_mouth_mask(bool on) { impl_->mouth_mask = on; }
+
 void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
   auto& I = *impl_;
   glViewport(x, y, width, height);
+  // Only depth is cleared: the background, drawn last, covers every pixel the head leaves.
   glEnable(GL_SCISSOR_TEST);
   glScissor(x, y, width, height);
-  glClearColor(0.2f, 0.2f, 0.22f, 1.0f);
-  glClear(GL_COLOR_BUFFER_BIT | GL_DEPTH_BUFFER_BIT);
+  glClear(GL_DEPTH_BUFFER_BIT);
   glDisable(GL_SCISSOR_TEST);
-  glDisable(GL_CULL_FACE);
-
-  glDisable(GL_DEPTH_TEST);
-  glUseProgram(I.bg_program);
-  glBindVertexArray(I.bg_vao);
-  glDrawArrays(GL_TRIANGLES, 0, 3);
 
   glEnable(GL_DEPTH_TEST);
   glDepthFunc(GL_LESS);
@@ -191,6 +193,11 @@ void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
   glUniformMatrix4fv(I.u_vp, 1, GL_FALSE, glm::value_ptr(vp));
   glUniform3fv(I.u_eye, 1, glm::value_ptr(s.camera.eye));
   glUniform1i(I.u_deltas, 0);
+  glUniform1i(I.u_mouth_mask, I.mouth_mask ? 1 : 0);
+  if (I.mouth_mask) {
+    const glm::mat4 to_mouth = world_to_mouth(I.head, s);
+    glUniformMatrix4fv(I.u_to_mouth, 1, GL_FALSE, glm::value_ptr(to_mouth));
+  }
   glActiveTexture(GL_TEXTURE0);
   int targets[kMaxActive];
   float weights[kMaxActive];
@@ -199,6 +206,8 @@ void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
     const glm::mat3 normal_m = glm::transpose(glm::inverse(glm::mat3(model)));
     glUniformMatrix4fv(I.u_model, 1, GL_FALSE, glm::value_ptr(model));
     glUniformMatrix3fv(I.u_normal, 1, GL_FALSE, glm::value_ptr(normal_m));
+    // glTF: a node transform with a negative determinant (a mirror) turns the winding around.
+    glFrontFace(glm::determinant(glm::mat3(model)) < 0 ? GL_CW : GL_CCW);
     for (const auto& g : I.prims[n]) {
       // The largest non-zero weights of this primitive's targets, at most kMaxActive.
       std::vector<std::pair<float, int>> act;
@@ -221,11 +230,28 @@ void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
       }
       glUniform1i(I.u_vcount, g.vertex_count);
       glUniform1f(I.u_rough, g.roughness);
+      // Back faces of single-sided (closed, outward-wound) meshes are hidden by their front faces:
+      // culling them halves llvmpipe's triangle setup and depth tests (README "Speed").
+      if (g.cull)
+        glEnable(GL_CULL_FACE);
+      else
+        glDisable(GL_CULL_FACE);
       glBindTexture(GL_TEXTURE_BUFFER, g.tex);
       glBindVertexArray(g.vao);
       glDrawElements(GL_TRIANGLES, g.index_count, GL_UNSIGNED_INT, nullptr);
     }
   }
+  glDisable(GL_CULL_FACE);
+  glFrontFace(GL_CCW);
+
+  // The background last, behind everything (depth 0.999 in NDC) and depth-tested, so that only the
+  // pixels the head leaves are shaded; it writes no depth.
+  glDepthMask(GL_FALSE);
+  glUseProgram(I.bg_program);
+  glUniform1f(I.u_bg_alpha, I.mouth_mask ? 0.0f : 1.0f);
+  glBindVertexArray(I.bg_vao);
+  glDrawArrays(GL_TRIANGLES, 0, 3);
+  glDepthMask(GL_TRUE);
   glBindVertexArray(0);
   glBindTexture(GL_TEXTURE_BUFFER, 0);
   check_gl("drawing a frame");
@@ -237,31 +263,33 @@ OffscreenTarget::OffscreenTarget(int width, int height, int samples) : w_(width)
                 " is outside 1..8192");
   GLint max_samples = 0;
   glGetIntegerv(GL_MAX_SAMPLES, &max_samples);
-  samples = std::clamp(samples, 0, int(max_samples));
+  samples_ = std::clamp(samples, 0, int(max_samples));
   glGenFramebuffers(1, &ms_fbo_);
   glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_);
   glGenRenderbuffers(1, &ms_color_);
   glBindRenderbuffer(GL_RENDERBUFFER, ms_color_);
-  glRenderbufferStorageMultisample(GL_RENDERBUFFER, samples, GL_RGBA8, width, height);
+  glRenderbufferStorageMultisample(GL_RENDERBUFFER, samples_, GL_RGBA8, width, height);
   glFramebufferRenderbuffer(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_RENDERBUFFER, ms_color_);
   glGenRenderbuffers(1, &ms_depth_);
   glBindRenderbuffer(GL_RENDERBUFFER, ms_depth_);
-  glRenderbufferStorageMultisample(GL_RENDERBUFFER, samples, GL_DEPTH_COMPONENT24, width, height);
+  glRenderbufferStorageMultisample(GL_RENDERBUFFER, samples_, GL_DEPTH_COMPONENT24, width, height);
   glFramebufferRenderbuffer(GL_FRAMEBUFFER, GL_DEPTH_ATTACHMENT, GL_RENDERBUFFER, ms_depth_);
   if (glCheckFramebufferStatus(GL_FRAMEBUFFER) != GL_FRAMEBUFFER_COMPLETE)
     throw Error("the multisampled framebuffer is incomplete");
-  glGenFramebuffers(1, &fbo_);
-  glBindFramebuffer(GL_FRAMEBUFFER, fbo_);
-  glGenRenderbuffers(1, &color_);
-  glBindRenderbuffer(GL_RENDERBUFFER, color_);
-  glRenderbufferStorage(GL_RENDERBUFFER, GL_RGBA8, width, height);
-  glFramebufferRenderbuffer(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_RENDERBUFFER, color_);
-  if (glCheckFramebufferStatus(GL_FRAMEBUFFER) != GL_FRAMEBUFFER_COMPLETE)
-    throw Error("the resolve framebuffer is incomplete");
+  if (samples_ > 0) {  // without samples the drawn buffer is read directly: no resolve blit
+    glGenFramebuffers(1, &fbo_);
+    glBindFramebuffer(GL_FRAMEBUFFER, fbo_);
+    glGenRenderbuffers(1, &color_);
+    glBindRenderbuffer(GL_RENDERBUFFER, color_);
+    glRenderbufferStorage(GL_RENDERBUFFER, GL_RGBA8, width, height);
+    glFramebufferRenderbuffer(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_RENDERBUFFER, color_);
+    if (glCheckFramebufferStatus(GL_FRAMEBUFFER) != GL_FRAMEBUFFER_COMPLETE)
+      throw Error("the resolve framebuffer is incomplete");
+  }
   glGenBuffers(2, pbo_);
   for (unsigned b : pbo_) {
     glBindBuffer(GL_PIXEL_PACK_BUFFER, b);
-    glBufferData(GL_PIXEL_PACK_BUFFER, GLsizeiptr(size_t(width) * size_t(height) * 3), nullptr,
+    glBufferData(GL_PIXEL_PACK_BUFFER, GLsizeiptr(size_t(width) * size_t(height) * 4), nullptr,
                  GL_STREAM_READ);
   }
   glBindBuffer(GL_PIXEL_PACK_BUFFER, 0);
@@ -270,42 +298,67 @@ OffscreenTarget::OffscreenTarget(int width, int height, int samples) : w_(width)
 }
 
 OffscreenTarget::~OffscreenTarget() {
-  if (mapped_) unmap();
   glDeleteBuffers(2, pbo_);
   glDeleteFramebuffers(1, &ms_fbo_);
-  glDeleteFramebuffers(1, &fbo_);
+  if (fbo_) glDeleteFramebuffers(1, &fbo_);
   glDeleteRenderbuffers(1, &ms_color_);
   glDeleteRenderbuffers(1, &ms_depth_);
-  glDeleteRenderbuffers(1, &color_);
+  if (color_) glDeleteRenderbuffers(1, &color_);
 }
 
 void OffscreenTarget::finish() { glFinish(); }
 
 void OffscreenTarget::bind() { glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_); }
 
-// Resolves the samples into the single-sample buffer with the rows flipped (GL's bottom-up rows
-// become the video's top-down rows) and leaves that buffer bound for reading.
-void OffscreenTarget::resolve_flipped() {
-  glBindFramebuffer(GL_READ_FRAMEBUFFER, ms_fbo_);
-  glBindFramebuffer(GL_DRAW_FRAMEBUFFER, fbo_);
-  glBlitFramebuffer(0, 0, w_, h_, 0, h_, w_, 0, GL_COLOR_BUFFER_BIT, GL_NEAREST);
-  glBindFramebuffer(GL_READ_FRAMEBUFFER, fbo_);
+// Binds the single-sample image of the frame for reading. With samples, they are resolved by a
+// blit that also flips the rows (GL's bottom-up rows become top-down); without, the drawn buffer
+// itself is read (bottom-up) and the rows are flipped by the copy out of it.
+bool OffscreenTarget::bind_for_reading() {
+  if (samples_ > 0) {
+    glBindFramebuffer(GL_READ_FRAMEBUFFER, ms_fbo_);
+    glBindFramebuffer(GL_DRAW_FRAMEBUFFER, fbo_);
+    glBlitFramebuffer(0, 0, w_, h_, 0, h_, w_, 0, GL_COLOR_BUFFER_BIT, GL_NEAREST);
+    glBindFramebuffer(GL_READ_FRAMEBUFFER, fbo_);
+  } else {
+    glBindFramebuffer(GL_READ_FRAMEBUFFER, ms_fbo_);
+  }
   glPixelStorei(GL_PACK_ALIGNMENT, 1);
+  return samples_ == 0;
 }
 
-void OffscreenTarget::read_rgb(unsigned char* out) {
-  resolve_flipped();
-  glReadPixels(0, 0, w_, h_, GL_RGB, GL_UNSIGNED_BYTE, out);
+namespace {
+// Rows [h][row_bytes] from src to dst, reversing their order when `flip`.
+void copy_rows(const unsigned char* src, unsigned char* dst, int h, size_t row_bytes, bool flip) {
+  if (!flip) {
+    std::memcpy(dst, src, size_t(h) * row_bytes);
+    return;
+  }
+  for (int y = 0; y < h; ++y)
+    std::memcpy(dst + size_t(h - 1 - y) * row_bytes, src + size_t(y) * row_bytes, row_bytes);
+}
+}  // namespace
+
+void OffscreenTarget::read(unsigned char* out, unsigned format, int channels) {
+  const bool flip = bind_for_reading();
+  if (!flip) {
+    glReadPixels(0, 0, w_, h_, format, GL_UNSIGNED_BYTE, out);
+  } else {
+    std::vector<unsigned char> rows(size_t(w_) * size_t(h_) * size_t(channels));
+    glReadPixels(0, 0, w_, h_, format, GL_UNSIGNED_BYTE, rows.data());
+    copy_rows(rows.data(), out, h_, size_t(w_) * size_t(channels), true);
+  }
   glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_);
   check_gl("reading back the frame");
 }
 
+void OffscreenTarget::read_rgb(unsigned char* out) { read(out, GL_RGB, 3); }
+void OffscreenTarget::read_rgba(unsigned char* out) { read(out, GL_RGBA, 4); }
+
 void OffscreenTarget::start_read() {
   if (pending_ >= 2) throw Error("OffscreenTarget: two read-backs are already queued");
-  if (mapped_) throw Error("OffscreenTarget: start_read while a frame is mapped");
-  resolve_flipped();
+  flipped_[next_] = bind_for_reading();
   glBindBuffer(GL_PIXEL_PACK_BUFFER, pbo_[next_]);
-  glReadPixels(0, 0, w_, h_, GL_RGB, GL_UNSIGNED_BYTE, nullptr);  // into the PBO: returns at once
+  glReadPixels(0, 0, w_, h_, GL_RGBA, GL_UNSIGNED_BYTE, nullptr);  // into the PBO: returns at once
   glBindBuffer(GL_PIXEL_PACK_BUFFER, 0);
   glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_);
   next_ ^= 1;
@@ -313,27 +366,20 @@ void OffscreenTarget::start_read() {
   check_gl("queueing the read-back");
 }
 
-const unsigned char* OffscreenTarget::map_oldest() {
+void OffscreenTarget::copy_oldest(unsigned char* rgba) {
   if (pending_ == 0) throw Error("OffscreenTarget: no read-back is queued");
-  if (mapped_) throw Error("OffscreenTarget: a frame is already mapped");
   const int oldest = pending_ == 2 ? next_ : next_ ^ 1;
   glBindBuffer(GL_PIXEL_PACK_BUFFER, pbo_[oldest]);
   auto* p = static_cast<const unsigned char*>(glMapBuffer(GL_PIXEL_PACK_BUFFER, GL_READ_ONLY));
-  glBindBuffer(GL_PIXEL_PACK_BUFFER, 0);
-  if (!p) throw Error("OpenGL: cannot map the read-back buffer");
-  mapped_ = true;
   --pending_;
-  mapped_index_ = oldest;
-  return p;
-}
-
-void OffscreenTarget::unmap() {
-  if (!mapped_) return;
-  glBindBuffer(GL_PIXEL_PACK_BUFFER, pbo_[mapped_index_]);
+  if (!p) {
+    glBindBuffer(GL_PIXEL_PACK_BUFFER, 0);
+    throw Error("OpenGL: cannot map the read-back buffer");
+  }
+  if (rgba) copy_rows(p, rgba, h_, size_t(w_) * 4, flipped_[oldest]);
   glUnmapBuffer(GL_PIXEL_PACK_BUFFER);
   glBindBuffer(GL_PIXEL_PACK_BUFFER, 0);
-  mapped_ = false;
-  check_gl("unmapping the read-back");
+  check_gl("copying the read-back");
 }
 
 }  // namespace upperface::render

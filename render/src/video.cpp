@@ -46,13 +46,14 @@ VideoWriter::VideoWriter(std::filesystem::path out, VideoOptions opt)
   tmp_ = dir / (stem + ".partial.mp4");
   log_ = dir / (stem + ".ffmpeg.log");
 
-  std::vector<std::string> a = {
-      opt_.ffmpeg,  "-hide_banner", "-loglevel",
-      "error",      "-nostdin",     "-y",
-      "-f",         "rawvideo",     "-pix_fmt",
-      "rgb24",      "-s",           std::to_string(opt_.width) + "x" + std::to_string(opt_.height),
-      "-framerate", fmt(opt_.fps),  "-i",
-      "pipe:0"};
+  std::vector<std::string> a = {opt_.ffmpeg,  "-hide_banner",
+                                "-loglevel",  "error",
+                                "-nostdin",   "-y",
+                                "-f",         "rawvideo",
+                                "-pix_fmt",   opt_.input == FrameFormat::yuv420p ? "yuv420p" : "rgb24",
+                                "-s",         std::to_string(opt_.width) + "x" + std::to_string(opt_.height),
+                                "-framerate", fmt(opt_.fps),
+                                "-i",         "pipe:0"};
   if (!(opt_.audio_offset_s >= 0) || !(opt_.audio_duration_s >= 0))
     throw Error("audio offset " + fmt(opt_.audio_offset_s) + " s and duration " + fmt(opt_.audio_duration_s) +
                 " s must not be negative");
@@ -104,10 +105,15 @@ std::string VideoWriter::failure(const std::string& what) const {
   return what + (log.empty() ? "" : ": ffmpeg says: " + log);
 }
 
-void VideoWriter::write(const unsigned char* rgb) {
+size_t VideoWriter::frame_bytes() const {
+  const size_t pixels = size_t(opt_.width) * size_t(opt_.height);
+  return opt_.input == FrameFormat::yuv420p ? pixels * 3 / 2 : pixels * 3;
+}
+
+void VideoWriter::write(const unsigned char* frame) {
   if (fd_ < 0) throw Error("VideoWriter::write after finish()");
-  size_t left = size_t(opt_.width) * size_t(opt_.height) * 3;
-  const unsigned char* p = rgb;
+  size_t left = frame_bytes();
+  const unsigned char* p = frame;
   while (left > 0) {
     ssize_t n = ::write(fd_, p, left);
     if (n < 0 && errno == EINTR) continue;

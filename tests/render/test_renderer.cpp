@@ -39,13 +39,13 @@ struct Rig {
   FrameBuilder builder;
   Camera camera;
   int w, h;
-  Rig(const std::filesystem::path& p, int width, int height)
+  Rig(const std::filesystem::path& p, int width, int height, int samples = 4)
       : head((gl(), load_head(p))),
         builder(head, resolve_mapping(head, default_mapping())),
         w(width),
         h(height) {
     renderer = std::make_unique<Renderer>(head);
-    target = std::make_unique<OffscreenTarget>(w, h);
+    target = std::make_unique<OffscreenTarget>(w, h, samples);
     camera = default_camera(head, float(w) / float(h));
   }
   Shot shoot(std::array<float, kNumChannels> v) {
@@ -177,29 +177,38 @@ TEST_CASE("the Face Cap head loads as it is and its brows move with AU01") {
 }
 
 TEST_CASE("asynchronous read-back through two PBOs gives the synchronous pixels, oldest first") {
-  Rig r(kDefaultHead, 128, 96);
-  const auto va = pose({{Channel::AU01, 4.0f}}), vb = pose({{Channel::RY, 0.4f}});
-  const Shot a = r.shoot(va), b = r.shoot(vb);
-  REQUIRE(a.rgb != b.rgb);
-  // Rows come out top first: the top row is background (grey-blue), the face is in the middle.
-  CHECK(a.at(64, 0, 2) >= a.at(64, 0, 0));
-  CHECK(a.at(64, 48, 0) > a.at(64, 48, 2) + 30);
-  auto draw = [&](const std::array<float, kNumChannels>& v) {
-    r.target->bind();
-    r.renderer->draw(r.builder.from_values(v.data(), 0.0, r.camera), 0, 0, r.w, r.h);
-    r.target->start_read();
-  };
-  const size_t bytes = a.rgb.size();
-  draw(va);
-  draw(vb);  // two reads in flight
-  CHECK(r.target->pending() == 2);
-  CHECK_THROWS_AS(r.target->start_read(), Error);  // a third would overwrite the oldest
-  const unsigned char* p = r.target->map_oldest();
-  CHECK(std::equal(p, p + bytes, a.rgb.begin()));
-  r.target->unmap();
-  p = r.target->map_oldest();
-  CHECK(std::equal(p, p + bytes, b.rgb.begin()));
-  r.target->unmap();
-  CHECK(r.target->pending() == 0);
-  CHECK_THROWS_AS(r.target->map_oldest(), Error);
+  // With MSAA the rows are flipped by the resolve blit; without, by the copy out of the PBO.
+  for (int samples : {4, 0}) {
+    CAPTURE(samples);
+    Rig r(kDefaultHead, 128, 96, samples);
+    const auto va = pose({{Channel::AU01, 4.0f}}), vb = pose({{Channel::RY, 0.4f}});
+    const Shot a = r.shoot(va), b = r.shoot(vb);
+    REQUIRE(a.rgb != b.rgb);
+    // Rows come out top first: the top row is background (grey-blue), the face is in the middle.
+    CHECK(a.at(64, 0, 2) >= a.at(64, 0, 0));
+    CHECK(a.at(64, 48, 0) > a.at(64, 48, 2) + 30);
+    auto draw = [&](const std::array<float, kNumChannels>& v) {
+      r.target->bind();
+      r.renderer->draw(r.builder.from_values(v.data(), 0.0, r.camera), 0, 0, r.w, r.h);
+      r.target->start_read();
+    };
+    auto same_rgb = [](const std::vector<unsigned char>& rgba, const Shot& s) {
+      for (size_t i = 0; i < s.rgb.size() / 3; ++i)
+        for (size_t c = 0; c < 3; ++c)
+          if (rgba[i * 4 + c] != s.rgb[i * 3 + c]) return false;
+      return true;
+    };
+    std::vector<unsigned char> rgba(size_t(r.w) * size_t(r.h) * 4);
+    draw(va);
+    draw(vb);  // two reads in flight
+    CHECK(r.target->pending() == 2);
+    CHECK_THROWS_AS(r.target->start_read(), Error);  // a third would overwrite the oldest
+    r.target->copy_oldest(rgba.data());
+    CHECK(same_rgb(rgba, a));
+    CHECK(rgba[3] == 255);  // no mouth mask: alpha 1
+    r.target->copy_oldest(rgba.data());
+    CHECK(same_rgb(rgba, b));
+    CHECK(r.target->pending() == 0);
+    CHECK_THROWS_AS(r.target->copy_oldest(rgba.data()), Error);
+  }
 }

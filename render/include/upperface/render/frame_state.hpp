@@ -67,4 +67,13 @@ struct ScreenEllipse {
 };
 std::optional<ScreenEllipse> mouth_on_screen(const Head& head, const FrameState& s, int width, int height);
 
+// The blurred region around the mouth, in the head's frame: an ellipse of kMouthBlurWidth x
+// kMouthBlurHeight (semi-axes, in ScreenEllipse's ax, ay) centred on the mouth, extruded along the
+// head's z axis. The screen-space blur scales the ellipse by these; the renderer's mouth mask marks
+// the fragments inside the extruded ellipse, so a nose tip projected over the mouth is not blurred.
+constexpr float kMouthBlurWidth = 1.25f, kMouthBlurHeight = 1.4f;
+// World position to mouth coordinates: the blurred region is x^2 + y^2 <= 1 (z: along the head's
+// depth, in mouth radii). [4x4], applied to column vectors.
+glm::mat4 world_to_mouth(const Head& head, const FrameState& s);
+
 }  // namespace upperface::render

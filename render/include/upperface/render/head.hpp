@@ -24,6 +24,7 @@ struct Primitive {
   std::vector<uint32_t> indices;    // [triangles * 3]
   std::vector<MorphTarget> targets;
   float roughness = 0.6f;
+  bool double_sided = false;  // glTF material.doubleSided (default false): else back faces are culled
 };
 
 struct MeshNode {

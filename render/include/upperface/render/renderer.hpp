@@ -19,6 +19,11 @@ class Renderer {
   // Draws one frame into the bound framebuffer's viewport (x, y from the bottom left, GL style),
   // clearing it with the background first.
   void draw(const FrameState& s, int x, int y, int width, int height);
+  // Off (the default): alpha 1 everywhere. On: alpha is the mouth mask, 1 on the head's fragments
+  // inside the blurred region around the mouth (world_to_mouth in frame_state.hpp: an ellipse in
+  // the head's frame extruded along its depth), 0 elsewhere and on the background. The export's
+  // mouth blur reads it so that it blurs only the mouth region actually visible there.
+  void set_mouth_mask(bool on);
   const Head& head() const;
 
  private:
@@ -26,37 +31,40 @@ class Renderer {
   std::unique_ptr<Impl> impl_;
 };
 
-// A multisampled framebuffer to draw into and read back as RGB rows, top row first. The samples
-// are resolved by a blit that also flips the rows (free on the GPU side), so no CPU row flip.
+// A framebuffer (multisampled when samples > 0) to draw into and read back as rows, top row first.
+// With samples, they are resolved by a blit that also flips the rows; without, the drawn buffer is
+// read as it is (no blit) and its rows are flipped while they are copied out.
 class OffscreenTarget {
  public:
   OffscreenTarget(int width, int height, int samples = 4);
   ~OffscreenTarget();
   OffscreenTarget(const OffscreenTarget&) = delete;
   OffscreenTarget& operator=(const OffscreenTarget&) = delete;
-  void bind();                        // draw into it
-  void read_rgb(unsigned char* out);  // [height][width][3] now (synchronous)
-  static void finish();               // waits until drawing is done (glFinish)
+  void bind();                         // draw into it
+  void read_rgb(unsigned char* out);   // [height][width][3] now (synchronous)
+  void read_rgba(unsigned char* out);  // [height][width][4] now (synchronous)
+  static void finish();                // waits until drawing is done (glFinish)
 
   // Asynchronous read-back through two pixel-buffer objects, for pipelines: start_read() queues
-  // the copy of the frame just drawn and returns; map_oldest() waits for the oldest queued copy
-  // and returns its [height][width][3] rows, valid until unmap(). At most two reads may be queued.
+  // the copy of the frame just drawn and returns; copy_oldest() waits for the oldest queued copy
+  // and writes its [height][width][4] RGBA rows, top first (nullptr: drops it). At most two reads
+  // may be queued.
   void start_read();
-  const unsigned char* map_oldest();
-  void unmap();
+  void copy_oldest(unsigned char* rgba);
   int pending() const { return pending_; }
 
   int width() const { return w_; }
   int height() const { return h_; }
+  int samples() const { return samples_; }
 
  private:
-  void resolve_flipped();
-  int w_, h_;
+  bool bind_for_reading();  // true: the bound rows are bottom-up
+  void read(unsigned char* out, unsigned format, int channels);
+  int w_, h_, samples_ = 0;
   unsigned ms_fbo_ = 0, ms_color_ = 0, ms_depth_ = 0, fbo_ = 0, color_ = 0;
   unsigned pbo_[2] = {0, 0};
-  int next_ = 0, pending_ = 0;  // next PBO to fill; reads queued and not yet mapped
-  int mapped_index_ = 0;
-  bool mapped_ = false;
+  bool flipped_[2] = {false, false};  // per PBO: its rows are bottom-up
+  int next_ = 0, pending_ = 0;        // next PBO to fill; reads queued and not yet copied
 };
 
 // Throws Error with the GL error name if glGetError reports one; `where` names the step.

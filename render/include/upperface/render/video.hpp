@@ -1,5 +1,6 @@
-// H.264 + AAC video writing by piping raw RGB frames to the `ffmpeg` program, which also reads
-// and muxes the audio file. Written to a temporary file, renamed on finish().
+// H.264 + AAC video writing by piping raw frames (RGB, or YUV 4:2:0 already converted) to the
+// `ffmpeg` program, which also reads and muxes the audio file. Written to a temporary file,
+// renamed on finish().
 #pragma once
 #include <sys/types.h>
 
@@ -7,6 +8,11 @@
 #include <string>
 
 namespace upperface::render {
+
+// What VideoWriter::write receives: [height][width][3] RGB rows, or planar YUV 4:2:0 (BT.601,
+// limited range, as ffmpeg's own rgb24 conversion: [height][width] Y, then [height/2][width/2] U
+// and V), which halves the bytes piped and leaves ffmpeg only the encoding.
+enum class FrameFormat { rgb24, yuv420p };
 
 struct VideoOptions {
   int width = 640, height = 480;
@@ -18,6 +24,7 @@ struct VideoOptions {
   int crf = 20;
   int threads = 2;
   std::string ffmpeg = "ffmpeg";
+  FrameFormat input = FrameFormat::rgb24;
 };
 
 class VideoWriter {
@@ -26,8 +33,9 @@ class VideoWriter {
   ~VideoWriter();  // without finish(): kills ffmpeg, removes the temp file
   VideoWriter(const VideoWriter&) = delete;
   VideoWriter& operator=(const VideoWriter&) = delete;
-  void write(const unsigned char* rgb);  // [height][width][3], top row first
-  void finish();                         // waits for ffmpeg, renames; throws on failure
+  void write(const unsigned char* frame);  // one frame in opt.input's layout, top row first
+  size_t frame_bytes() const;
+  void finish();  // waits for ffmpeg, renames; throws on failure
   long frames() const { return frames_; }
 
  private:
