@@ -262,3 +262,124 @@ TEST_CASE("mouth blur changes the lips and leaves the nose's shadow just above t
   CHECK(min_y > shadow_end);     // nothing of the nose's shadow is blurred
   CHECK(max_y - min_y < h / 6);  // a band around the lips, not the lower face
 }
+
+namespace {
+
+// A hand-written glTF (independent of our head writer): a flat skin-coloured face, a red mouth at
+// the neck pivot, and a yellowish skin "nose" (red over blue, as skin: the former colour test let
+// it be blurred) 3 cm above and 5 cm in front of it, all under `neck_pivot`.
+// Pitched down by atan(0.6) (RX), the nose projects over the mouth, as a real nose tip does. The
+// face has the default mapping's shapes as empty morph targets.
+fs::path nose_over_mouth_gltf(const fs::path& dir) {
+  struct Quad {
+    const char* name;
+    float x0, x1, y0, y1, z;
+    std::array<float, 3> colour;
+  };
+  const Quad quads[] = {{"face", -0.08f, 0.08f, -0.08f, 0.08f, -0.01f, {0.60f, 0.40f, 0.30f}},
+                        {"mouth", -0.025f, 0.025f, -0.006f, 0.006f, 0.0f, {0.60f, 0.08f, 0.08f}},
+                        {"nose", -0.012f, 0.012f, 0.02f, 0.04f, 0.05f, {0.70f, 0.62f, 0.16f}}};
+  std::vector<float> pos;
+  for (const Quad& q : quads)
+    pos.insert(pos.end(), {q.x0, q.y0, q.z, q.x1, q.y0, q.z, q.x1, q.y1, q.z, q.x0, q.y1, q.z});
+  const std::vector<uint32_t> idx = {0, 1, 2, 0, 2, 3};  // counter-clockwise seen from +z
+  const size_t zeros_at = pos.size() * 4;
+  pos.resize(pos.size() + 12, 0.0f);  // the morph targets' deltas: [4][3] zeros
+  std::string bin(reinterpret_cast<const char*>(pos.data()), pos.size() * 4);
+  bin.append(reinterpret_cast<const char*>(idx.data()), idx.size() * 4);
+  { std::ofstream(dir / "nose.bin", std::ios::binary) << bin; }
+  nlohmann::json j;
+  j["asset"] = {{"version", "2.0"}};
+  j["buffers"] = {{{"uri", "nose.bin"}, {"byteLength", bin.size()}}};
+  j["bufferViews"] = nlohmann::json::array();
+  j["accessors"] = nlohmann::json::array();
+  j["meshes"] = nlohmann::json::array();
+  j["materials"] = nlohmann::json::array();
+  nlohmann::json children = nlohmann::json::array();
+  j["nodes"] = nlohmann::json::array();
+  j["nodes"].push_back({{"name", "neck_pivot"}});
+  j["bufferViews"].push_back({{"buffer", 0}, {"byteOffset", pos.size() * 4}, {"byteLength", 24}});
+  j["accessors"].push_back({{"bufferView", 0}, {"componentType", 5125}, {"count", 6}, {"type", "SCALAR"}});
+  j["bufferViews"].push_back({{"buffer", 0}, {"byteOffset", zeros_at}, {"byteLength", 48}});
+  j["accessors"].push_back({{"bufferView", 1}, {"componentType", 5126}, {"count", 4}, {"type", "VEC3"}});
+  const std::vector<std::string> shapes = {"browInnerUp",   "browOuterUp_L", "browOuterUp_R", "browDown_L",
+                                           "browDown_R",    "eyeWide_L",     "eyeWide_R",     "cheekSquint_L",
+                                           "cheekSquint_R", "eyeSquint_L",   "eyeSquint_R"};
+  nlohmann::json targets = nlohmann::json::array();
+  for (size_t t = 0; t < shapes.size(); ++t) targets.push_back({{"POSITION", 1}});
+  for (size_t i = 0; i < 3; ++i) {
+    const Quad& q = quads[i];
+    j["bufferViews"].push_back({{"buffer", 0}, {"byteOffset", i * 48}, {"byteLength", 48}});
+    j["accessors"].push_back({{"bufferView", i + 2},
+                              {"componentType", 5126},
+                              {"count", 4},
+                              {"type", "VEC3"},
+                              {"min", {q.x0, q.y0, q.z}},
+                              {"max", {q.x1, q.y1, q.z}}});
+    j["materials"].push_back(
+        {{"pbrMetallicRoughness", {{"baseColorFactor", {q.colour[0], q.colour[1], q.colour[2], 1.0}}}},
+         {"doubleSided", true}});
+    nlohmann::json prim = {{"attributes", {{"POSITION", i + 2}}}, {"indices", 0}, {"material", i}};
+    nlohmann::json mesh = {{"name", q.name}};
+    if (i == 0) {
+      prim["targets"] = targets;
+      mesh["extras"] = {{"targetNames", shapes}};
+    }
+    mesh["primitives"] = nlohmann::json::array({prim});
+    j["meshes"].push_back(mesh);
+    j["nodes"].push_back({{"name", q.name}, {"mesh", i}});
+    children.push_back(i + 1);
+  }
+  j["nodes"][0]["children"] = children;
+  j["scenes"] = {{{"nodes", {0}}}};
+  j["scene"] = 0;
+  std::ofstream(dir / "nose.gltf") << j.dump();
+  return dir / "nose.gltf";
+}
+
+}  // namespace
+
+TEST_CASE("mouth blur leaves a nose tip that a lowered head projects over the mouth untouched") {
+  auto dir = test::scratch("cli_mouth_nose");
+  const fs::path head = nose_over_mouth_gltf(dir);
+  const int w = 320, h = 240;
+  auto rgb = [&](const std::string& mouth) {
+    const fs::path png = dir / (mouth + ".png"), raw = dir / (mouth + ".rgb");
+    auto r = test::run(kCli + " pose -o " + q(png) + " --head " + q(head) +
+                       " --width 320 --height 240 --RX 0.5404 --mouth " + mouth);
+    REQUIRE(r.code == 0);
+    REQUIRE(test::run("ffmpeg -v error -y -i " + q(png) + " -f rawvideo -pix_fmt rgb24 " + q(raw)).code == 0);
+    const std::string b = test::slurp(raw.string());
+    REQUIRE(b.size() == size_t(w * h * 3));
+    return b;
+  };
+  const std::string still = rgb("still"), blur = rgb("blur");
+  auto at = [&](const std::string& b, int x, int y, int c) {
+    return int((unsigned char)b[size_t((y * w + x) * 3 + c)]);
+  };
+  auto nose = [&](int x, int y) {  // yellowish: green and red well above blue (face: ~20 above)
+    return at(still, x, y, 1) > at(still, x, y, 2) + 60 && at(still, x, y, 0) > at(still, x, y, 2) + 60;
+  };
+  // The blurred region (pixels that differ), and the nose inside its bounds.
+  int x0 = w, x1 = -1, y0 = h, y1 = -1;
+  long changed = 0, changed_red = 0, nose_changed = 0;
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      int m = 0;
+      for (int c = 0; c < 3; ++c) m = std::max(m, std::abs(at(still, x, y, c) - at(blur, x, y, c)));
+      if (m <= 2) continue;
+      ++changed;
+      x0 = std::min(x0, x), x1 = std::max(x1, x), y0 = std::min(y0, y), y1 = std::max(y1, y);
+      if (at(still, x, y, 0) > at(still, x, y, 1) + 60) ++changed_red;
+      if (nose(x, y)) ++nose_changed;
+    }
+  long nose_in_region = 0;
+  for (int y = std::max(0, y0); y <= y1; ++y)
+    for (int x = std::max(0, x0); x <= x1; ++x) nose_in_region += nose(x, y);
+  MESSAGE("blurred " << changed << " px (" << changed_red << " of the mouth) in x " << x0 << ".." << x1
+                     << ", y " << y0 << ".." << y1 << "; nose pixels there " << nose_in_region << ", changed "
+                     << nose_changed);
+  REQUIRE(changed_red > 20);      // the visible mouth is blurred
+  REQUIRE(nose_in_region > 100);  // the nose is in front of the mouth on screen
+  CHECK(nose_changed == 0);       // and not one of its pixels is blurred
+}
