@@ -10,16 +10,26 @@ in vec4 v_color;
 in vec2 v_mouth;
 
 uniform vec3 u_eye;
-uniform float u_roughness;
+uniform float u_shininess;  // per primitive, from its roughness (Renderer::draw)
+uniform float u_spec;
 uniform bool u_mouth_mask;
 
 out vec4 frag_color;
 
-vec3 light(vec3 n, vec3 v, vec3 l, vec3 colour, float wrap, float shininess, float spec) {
-  float d = max((dot(n, l) + wrap) / (1.0 + wrap), 0.0);
-  vec3 h = normalize(l + v);
-  float s = (dot(n, l) > 0.0) ? pow(max(dot(n, h), 0.0), shininess) * spec : 0.0;
-  return colour * d + colour * s;
+// c^(1/2.2) (linear to display) for c in [0, 1] as a polynomial in t = c^(1/4): two square roots
+// and five multiply-adds instead of pow's log2 and exp2 per channel, the largest single cost of
+// this shader on llvmpipe. Least-squares fit on [0, 1]: at most 0.16 of an 8-bit step from pow,
+// 0.26 % of the 8-bit output values differ by one step (README "Speed").
+vec3 to_display(vec3 c) {
+  vec3 t = sqrt(sqrt(c));
+  return t * (0.037873 + t * (1.240892 + t * (-0.488317 + t * (0.285388 + t * -0.075859))));
+}
+
+// Wrapped diffuse term of one light.
+float diffuse(vec3 n, vec3 l, float wrap) { return max((dot(n, l) + wrap) / (1.0 + wrap), 0.0); }
+// Blinn-Phong highlight of a light, only on the side it faces.
+float highlight(vec3 n, vec3 v, vec3 l) {
+  return (dot(n, l) > 0.0) ? pow(max(dot(n, normalize(l + v)), 0.0), u_shininess) * u_spec : 0.0;
 }
 
 void main() {
@@ -27,16 +37,15 @@ void main() {
   if (!gl_FrontFacing) n = -n;
   vec3 v = normalize(u_eye - v_world);
   vec3 albedo = v_color.rgb;
-  float r = clamp(u_roughness, 0.05, 1.0);
-  float shininess = clamp(2.0 / (r * r * r * r) - 2.0, 4.0, 256.0);
-  float spec = 0.35 * (1.0 - r);
-  vec3 key = light(n, v, normalize(vec3(-0.55, 0.65, 0.75)), vec3(1.00, 0.95, 0.88) * 1.55, 0.25, shininess, spec);
-  vec3 fill = light(n, v, normalize(vec3(0.80, 0.05, 0.55)), vec3(0.55, 0.62, 0.75) * 0.45, 0.4, shininess, 0.0);
-  vec3 rim = light(n, v, normalize(vec3(0.3, 0.5, -0.9)), vec3(0.9, 0.9, 1.0) * 0.55, 0.0, shininess, spec);
+  const vec3 l_key = normalize(vec3(-0.55, 0.65, 0.75)), l_fill = normalize(vec3(0.80, 0.05, 0.55));
+  const vec3 l_rim = normalize(vec3(0.3, 0.5, -0.9));
+  vec3 key = vec3(1.00, 0.95, 0.88) * 1.55 * (diffuse(n, l_key, 0.25) + highlight(n, v, l_key));
+  vec3 fill = vec3(0.55, 0.62, 0.75) * 0.45 * diffuse(n, l_fill, 0.4);  // no highlight
+  vec3 rim = vec3(0.9, 0.9, 1.0) * 0.55 * (diffuse(n, l_rim, 0.0) + highlight(n, v, l_rim));
   vec3 ambient = mix(vec3(0.20, 0.17, 0.16), vec3(0.30, 0.33, 0.38), n.y * 0.5 + 0.5) * 0.55;
-  vec3 c = albedo * (key + fill + ambient) + rim * 0.35 * albedo + key * 0.0;
-  c = c / (1.0 + 0.15 * c);                  // gentle highlight roll-off
+  vec3 c = albedo * (key + fill + ambient) + rim * 0.35 * albedo;
+  c = c / (1.0 + 0.15 * c);  // gentle highlight roll-off
   // A soft rim (the outer tenth of the radius) so that the mask's edge on the skin does not show.
   float mask = u_mouth_mask ? 1.0 - smoothstep(0.9, 1.0, length(v_mouth)) : 1.0;
-  frag_color = vec4(pow(clamp(c, 0.0, 1.0), vec3(1.0 / 2.2)), mask);  // linear to display
+  frag_color = vec4(to_display(clamp(c, 0.0, 1.0)), mask);
 }

@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cstring>
+#include <cstdlib>
 #include <glm/gtc/type_ptr.hpp>
 #include <numeric>
 
@@ -82,14 +83,14 @@ struct Renderer::Impl {
   GLuint program = 0, bg_program = 0, bg_vao = 0;
   std::vector<std::vector<GpuPrimitive>> prims;  // [node][primitive]
   GLint u_model = -1, u_normal = -1, u_vp = -1, u_deltas = -1, u_vcount = -1, u_active = -1, u_target = -1,
-        u_weight = -1, u_eye = -1, u_rough = -1, u_to_mouth = -1, u_mouth_mask = -1, u_bg_alpha = -1;
+        u_weight = -1, u_eye = -1, u_shininess = -1, u_spec = -1, u_to_mouth = -1, u_mouth_mask = -1, u_bg_alpha = -1;
   bool mouth_mask = false;
   explicit Impl(const Head& h) : head(h) {}
 };
 
 Renderer::Renderer(const Head& head) : impl_(std::make_unique<Impl>(head)) {
   auto& I = *impl_;
-  I.program = link("head.vert", "head.frag");
+  I.program = (getenv("UPF_EXP") && (atoi(getenv("UPF_EXP")) & 1)) ? link("head.vert", "trivial.frag") : link("head.vert", "head.frag");
   I.bg_program = link("background.vert", "background.frag");
   glGenVertexArrays(1, &I.bg_vao);
   I.u_model = glGetUniformLocation(I.program, "u_model");
@@ -101,7 +102,8 @@ Renderer::Renderer(const Head& head) : impl_(std::make_unique<Impl>(head)) {
   I.u_target = glGetUniformLocation(I.program, "u_target");
   I.u_weight = glGetUniformLocation(I.program, "u_weight");
   I.u_eye = glGetUniformLocation(I.program, "u_eye");
-  I.u_rough = glGetUniformLocation(I.program, "u_roughness");
+  I.u_shininess = glGetUniformLocation(I.program, "u_shininess");
+  I.u_spec = glGetUniformLocation(I.program, "u_spec");
   I.u_to_mouth = glGetUniformLocation(I.program, "u_world_to_mouth");
   I.u_mouth_mask = glGetUniformLocation(I.program, "u_mouth_mask");
   I.u_bg_alpha = glGetUniformLocation(I.bg_program, "u_alpha");
@@ -176,8 +178,11 @@ const Head& Renderer::head() const { return impl_->head; }
 
 void Renderer::set_mouth_mask(bool on) { impl_->mouth_mask = on; }
 
+static int exp_flags() { static int f = getenv("UPF_EXP") ? atoi(getenv("UPF_EXP")) : 0; return f; }
 void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
   auto& I = *impl_;
+  const int X = exp_flags();
+
   glViewport(x, y, width, height);
   // Only depth is cleared: the background, drawn last, covers every pixel the head leaves.
   glEnable(GL_SCISSOR_TEST);
@@ -229,7 +234,10 @@ void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
         glUniform1fv(I.u_weight, na, weights);
       }
       glUniform1i(I.u_vcount, g.vertex_count);
-      glUniform1f(I.u_rough, g.roughness);
+      // Blinn-Phong exponent and strength from the roughness (constant per primitive, so not per fragment).
+      const float r = std::clamp(g.roughness, 0.05f, 1.0f);
+      glUniform1f(I.u_shininess, std::clamp(2.0f / (r * r * r * r) - 2.0f, 4.0f, 256.0f));
+      glUniform1f(I.u_spec, 0.35f * (1.0f - r));
       // Back faces of single-sided (closed, outward-wound) meshes are hidden by their front faces:
       // culling them halves llvmpipe's triangle setup and depth tests (README "Speed").
       if (g.cull)
@@ -250,7 +258,7 @@ void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
   glUseProgram(I.bg_program);
   glUniform1f(I.u_bg_alpha, I.mouth_mask ? 0.0f : 1.0f);
   glBindVertexArray(I.bg_vao);
-  glDrawArrays(GL_TRIANGLES, 0, 3);
+  if (!(X & 2)) glDrawArrays(GL_TRIANGLES, 0, 3);
   glDepthMask(GL_TRUE);
   glBindVertexArray(0);
   glBindTexture(GL_TEXTURE_BUFFER, 0);
