@@ -212,3 +212,55 @@ TEST_CASE("asynchronous read-back through two PBOs gives the synchronous pixels,
     CHECK_THROWS_AS(r.target->copy_oldest(rgba.data()), Error);
   }
 }
+
+TEST_CASE("culling the bundled head's single-sided pieces changes no visible pixel, even at extreme poses") {
+  // The same head with every primitive double-sided (no culling) is the reference.
+  Rig culled(kDefaultHead, 320, 240, 0), both(kDefaultHead, 320, 240, 0);
+  long single = 0;
+  for (auto& n : both.head.nodes)
+    for (auto& p : n.primitives) single += !p.double_sided, p.double_sided = true;
+  REQUIRE(single >= 8);  // skin, eyes, lids, brows, cheeks, torso are single-sided
+  both.renderer = std::make_unique<Renderer>(both.head);
+  for (const auto& v :
+       {pose({}), pose({{Channel::RX, 0.6f}}), pose({{Channel::RX, -0.5f}}), pose({{Channel::RY, 0.9f}}),
+        pose({{Channel::RY, -1.4f}}), pose({{Channel::RZ, 0.4f}, {Channel::RY, 0.5f}}),
+        pose({{Channel::AU04, 5.0f}, {Channel::AU06, 5.0f}, {Channel::AU07, 5.0f}, {Channel::RX, 0.3f}})}) {
+    const Diff d = diff(culled.shoot(v), both.shoot(v), 8);
+    CAPTURE(v[size_t(index(Channel::RX))]);
+    CAPTURE(v[size_t(index(Channel::RY))]);
+    CHECK(d.count <= 5);  // of 76,800: a pixel or two where the neck tube's open top shows at grazing angles
+  }
+}
+
+TEST_CASE("the mouth mask in alpha: 1 on the mouth, 0 on the nose above it and on the background") {
+  Rig r(kDefaultHead, 256, 192, 0);
+  r.renderer->set_mouth_mask(true);
+  auto alpha_at = [&](const std::array<float, kNumChannels>& v) {
+    const FrameState s = r.builder.from_values(v.data(), 0.0, r.camera);
+    r.target->bind();
+    r.renderer->draw(s, 0, 0, r.w, r.h);
+    std::vector<unsigned char> rgba(size_t(r.w) * size_t(r.h) * 4);
+    r.target->read_rgba(rgba.data());
+    const auto e = mouth_on_screen(r.head, s, r.w, r.h);
+    REQUIRE(e);
+    return std::make_pair(rgba, *e);
+  };
+  const auto [front, e] = alpha_at(pose({}));
+  auto a = [&](const std::vector<unsigned char>& px, float x, float y) {
+    return int(px[(size_t(std::lround(y)) * size_t(r.w) + size_t(std::lround(x))) * 4 + 3]);
+  };
+  CHECK(a(front, e.cx, e.cy) == 255);              // the lips
+  CHECK(a(front, 2, 2) == 0);                      // background
+  CHECK(a(front, e.cx, e.cy - 3.0f * e.ay) == 0);  // the nose base above the mouth region
+  // Looking down (+RX) the nose tip covers the mouth's centre on screen: it is not mouth.
+  const auto [down, ed] = alpha_at(pose({{Channel::RX, 0.7f}}));
+  CHECK(a(down, ed.cx, ed.cy) == 0);
+  // And without the mask, alpha is 1 everywhere (the viewer shows the texture as drawn).
+  r.renderer->set_mouth_mask(false);
+  r.shoot(pose({}));
+  std::vector<unsigned char> rgba(size_t(r.w) * size_t(r.h) * 4);
+  r.target->read_rgba(rgba.data());
+  long opaque = 0;
+  for (size_t i = 3; i < rgba.size(); i += 4) opaque += rgba[i] == 255;
+  CHECK(opaque == long(r.w) * r.h);
+}
