@@ -67,6 +67,18 @@ std::string probe(const fs::path& f, const std::string& what) {
   return r.out;
 }
 
+// `pose` rendered to a w x h PNG and decoded by ffmpeg: [h][w][3] RGB bytes.
+std::string pose_rgb(const fs::path& dir, const std::string& name, const std::string& args, int w, int h) {
+  const fs::path png = dir / (name + ".png"), raw = dir / (name + ".rgb");
+  auto r = test::run(kCli + " pose -o " + q(png) + " --width " + std::to_string(w) + " --height " +
+                     std::to_string(h) + " " + args);
+  REQUIRE(r.code == 0);
+  REQUIRE(test::run("ffmpeg -v error -y -i " + q(png) + " -f rawvideo -pix_fmt rgb24 " + q(raw)).code == 0);
+  std::string b = test::slurp(raw.string());
+  REQUIRE(b.size() == size_t(w * h * 3));
+  return b;
+}
+
 }  // namespace
 
 TEST_CASE("render writes H.264 + AAC with one frame per 1/fps for the audio's duration") {
@@ -225,16 +237,8 @@ TEST_CASE("render --audio plays another recording from --audio-offset (a mismatc
 TEST_CASE("mouth blur changes the lips and leaves the nose's shadow just above them untouched") {
   auto dir = test::scratch("cli_mouth_blur");
   const int w = 320, h = 240;
-  auto rgb = [&](const std::string& mouth) {
-    const fs::path png = dir / (mouth + ".png"), raw = dir / (mouth + ".rgb");
-    auto r = test::run(kCli + " pose -o " + q(png) + " --width 320 --height 240 --mouth " + mouth);
-    REQUIRE(r.code == 0);
-    REQUIRE(test::run("ffmpeg -v error -y -i " + q(png) + " -f rawvideo -pix_fmt rgb24 " + q(raw)).code == 0);
-    const std::string b = test::slurp(raw.string());
-    REQUIRE(b.size() == size_t(w * h * 3));
-    return b;
-  };
-  const std::string still = rgb("still"), blur = rgb("blur");
+  const std::string still = pose_rgb(dir, "still", "--mouth still", w, h),
+                    blur = pose_rgb(dir, "blur", "--mouth blur", w, h);
   auto at = [&](const std::string& b, int x, int y, int c) {
     return int((unsigned char)b[size_t((y * w + x) * 3 + c)]);
   };
@@ -343,17 +347,9 @@ TEST_CASE("mouth blur leaves a nose tip that a lowered head projects over the mo
   auto dir = test::scratch("cli_mouth_nose");
   const fs::path head = nose_over_mouth_gltf(dir);
   const int w = 320, h = 240;
-  auto rgb = [&](const std::string& mouth) {
-    const fs::path png = dir / (mouth + ".png"), raw = dir / (mouth + ".rgb");
-    auto r = test::run(kCli + " pose -o " + q(png) + " --head " + q(head) +
-                       " --width 320 --height 240 --RX 0.5404 --mouth " + mouth);
-    REQUIRE(r.code == 0);
-    REQUIRE(test::run("ffmpeg -v error -y -i " + q(png) + " -f rawvideo -pix_fmt rgb24 " + q(raw)).code == 0);
-    const std::string b = test::slurp(raw.string());
-    REQUIRE(b.size() == size_t(w * h * 3));
-    return b;
-  };
-  const std::string still = rgb("still"), blur = rgb("blur");
+  const std::string args = "--head " + q(head) + " --RX 0.5404 --mouth ";
+  const std::string still = pose_rgb(dir, "still", args + "still", w, h),
+                    blur = pose_rgb(dir, "blur", args + "blur", w, h);
   auto at = [&](const std::string& b, int x, int y, int c) {
     return int((unsigned char)b[size_t((y * w + x) * 3 + c)]);
   };
