@@ -6,7 +6,6 @@
 
 #include <algorithm>
 #include <cstring>
-#include <cstdlib>
 #include <glm/gtc/type_ptr.hpp>
 #include <numeric>
 
@@ -83,14 +82,15 @@ struct Renderer::Impl {
   GLuint program = 0, bg_program = 0, bg_vao = 0;
   std::vector<std::vector<GpuPrimitive>> prims;  // [node][primitive]
   GLint u_model = -1, u_normal = -1, u_vp = -1, u_deltas = -1, u_vcount = -1, u_active = -1, u_target = -1,
-        u_weight = -1, u_eye = -1, u_shininess = -1, u_spec = -1, u_to_mouth = -1, u_mouth_mask = -1, u_bg_alpha = -1;
+        u_weight = -1, u_eye = -1, u_shininess = -1, u_spec = -1, u_to_mouth = -1, u_mouth_mask = -1,
+        u_bg_alpha = -1;
   bool mouth_mask = false;
   explicit Impl(const Head& h) : head(h) {}
 };
 
 Renderer::Renderer(const Head& head) : impl_(std::make_unique<Impl>(head)) {
   auto& I = *impl_;
-  I.program = (getenv("UPF_EXP") && (atoi(getenv("UPF_EXP")) & 1)) ? link("head.vert", "trivial.frag") : link("head.vert", "head.frag");
+  I.program = link("head.vert", "head.frag");
   I.bg_program = link("background.vert", "background.frag");
   glGenVertexArrays(1, &I.bg_vao);
   I.u_model = glGetUniformLocation(I.program, "u_model");
@@ -178,11 +178,8 @@ const Head& Renderer::head() const { return impl_->head; }
 
 void Renderer::set_mouth_mask(bool on) { impl_->mouth_mask = on; }
 
-static int exp_flags() { static int f = getenv("UPF_EXP") ? atoi(getenv("UPF_EXP")) : 0; return f; }
 void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
   auto& I = *impl_;
-  const int X = exp_flags();
-
   glViewport(x, y, width, height);
   // Only depth is cleared: the background, drawn last, covers every pixel the head leaves.
   glEnable(GL_SCISSOR_TEST);
@@ -258,7 +255,7 @@ void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
   glUseProgram(I.bg_program);
   glUniform1f(I.u_bg_alpha, I.mouth_mask ? 0.0f : 1.0f);
   glBindVertexArray(I.bg_vao);
-  if (!(X & 2)) glDrawArrays(GL_TRIANGLES, 0, 3);
+  glDrawArrays(GL_TRIANGLES, 0, 3);
   glDepthMask(GL_TRUE);
   glBindVertexArray(0);
   glBindTexture(GL_TEXTURE_BUFFER, 0);
