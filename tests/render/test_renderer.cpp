@@ -39,13 +39,13 @@ struct Rig {
   FrameBuilder builder;
   Camera camera;
   int w, h;
-  Rig(const std::filesystem::path& p, int width, int height)
+  Rig(const std::filesystem::path& p, int width, int height, int samples = 4)
       : head((gl(), load_head(p))),
         builder(head, resolve_mapping(head, default_mapping())),
         w(width),
         h(height) {
     renderer = std::make_unique<Renderer>(head);
-    target = std::make_unique<OffscreenTarget>(w, h);
+    target = std::make_unique<OffscreenTarget>(w, h, samples);
     camera = default_camera(head, float(w) / float(h));
   }
   Shot shoot(std::array<float, kNumChannels> v) {
@@ -177,29 +177,90 @@ TEST_CASE("the Face Cap head loads as it is and its brows move with AU01") {
 }
 
 TEST_CASE("asynchronous read-back through two PBOs gives the synchronous pixels, oldest first") {
-  Rig r(kDefaultHead, 128, 96);
-  const auto va = pose({{Channel::AU01, 4.0f}}), vb = pose({{Channel::RY, 0.4f}});
-  const Shot a = r.shoot(va), b = r.shoot(vb);
-  REQUIRE(a.rgb != b.rgb);
-  // Rows come out top first: the top row is background (grey-blue), the face is in the middle.
-  CHECK(a.at(64, 0, 2) >= a.at(64, 0, 0));
-  CHECK(a.at(64, 48, 0) > a.at(64, 48, 2) + 30);
-  auto draw = [&](const std::array<float, kNumChannels>& v) {
+  // With MSAA the rows are flipped by the resolve blit; without, by the copy out of the PBO.
+  for (int samples : {4, 0}) {
+    CAPTURE(samples);
+    Rig r(kDefaultHead, 128, 96, samples);
+    const auto va = pose({{Channel::AU01, 4.0f}}), vb = pose({{Channel::RY, 0.4f}});
+    const Shot a = r.shoot(va), b = r.shoot(vb);
+    REQUIRE(a.rgb != b.rgb);
+    // Rows come out top first: the top row is background (grey-blue), the face is in the middle.
+    CHECK(a.at(64, 0, 2) >= a.at(64, 0, 0));
+    CHECK(a.at(64, 48, 0) > a.at(64, 48, 2) + 30);
+    auto draw = [&](const std::array<float, kNumChannels>& v) {
+      r.target->bind();
+      r.renderer->draw(r.builder.from_values(v.data(), 0.0, r.camera), 0, 0, r.w, r.h);
+      r.target->start_read();
+    };
+    auto same_rgb = [](const std::vector<unsigned char>& rgba, const Shot& s) {
+      for (size_t i = 0; i < s.rgb.size() / 3; ++i)
+        for (size_t c = 0; c < 3; ++c)
+          if (rgba[i * 4 + c] != s.rgb[i * 3 + c]) return false;
+      return true;
+    };
+    std::vector<unsigned char> rgba(size_t(r.w) * size_t(r.h) * 4);
+    draw(va);
+    draw(vb);  // two reads in flight
+    CHECK(r.target->pending() == 2);
+    CHECK_THROWS_AS(r.target->start_read(), Error);  // a third would overwrite the oldest
+    r.target->copy_oldest(rgba.data());
+    CHECK(same_rgb(rgba, a));
+    CHECK(rgba[3] == 255);  // no mouth mask: alpha 1
+    r.target->copy_oldest(rgba.data());
+    CHECK(same_rgb(rgba, b));
+    CHECK(r.target->pending() == 0);
+    CHECK_THROWS_AS(r.target->copy_oldest(rgba.data()), Error);
+  }
+}
+
+TEST_CASE("culling the bundled head's single-sided pieces changes no visible pixel, even at extreme poses") {
+  // The same head with every primitive double-sided (no culling) is the reference.
+  Rig culled(kDefaultHead, 320, 240, 0), both(kDefaultHead, 320, 240, 0);
+  long single = 0;
+  for (auto& n : both.head.nodes)
+    for (auto& p : n.primitives) single += !p.double_sided, p.double_sided = true;
+  REQUIRE(single >= 8);  // skin, eyes, lids, brows, cheeks, torso are single-sided
+  both.renderer = std::make_unique<Renderer>(both.head);
+  for (const auto& v :
+       {pose({}), pose({{Channel::RX, 0.6f}}), pose({{Channel::RX, -0.5f}}), pose({{Channel::RY, 0.9f}}),
+        pose({{Channel::RY, -1.4f}}), pose({{Channel::RZ, 0.4f}, {Channel::RY, 0.5f}}),
+        pose({{Channel::AU04, 5.0f}, {Channel::AU06, 5.0f}, {Channel::AU07, 5.0f}, {Channel::RX, 0.3f}})}) {
+    const Diff d = diff(culled.shoot(v), both.shoot(v), 8);
+    CAPTURE(v[size_t(index(Channel::RX))]);
+    CAPTURE(v[size_t(index(Channel::RY))]);
+    CHECK(d.count <= 5);  // of 76,800: a pixel or two where the neck tube's open top shows at grazing angles
+  }
+}
+
+TEST_CASE("the mouth mask in alpha: 1 on the mouth, 0 on the nose above it and on the background") {
+  Rig r(kDefaultHead, 256, 192, 0);
+  r.renderer->set_mouth_mask(true);
+  auto alpha_at = [&](const std::array<float, kNumChannels>& v) {
+    const FrameState s = r.builder.from_values(v.data(), 0.0, r.camera);
     r.target->bind();
-    r.renderer->draw(r.builder.from_values(v.data(), 0.0, r.camera), 0, 0, r.w, r.h);
-    r.target->start_read();
+    r.renderer->draw(s, 0, 0, r.w, r.h);
+    std::vector<unsigned char> rgba(size_t(r.w) * size_t(r.h) * 4);
+    r.target->read_rgba(rgba.data());
+    const auto e = mouth_on_screen(r.head, s, r.w, r.h);
+    REQUIRE(e);
+    return std::make_pair(rgba, *e);
   };
-  const size_t bytes = a.rgb.size();
-  draw(va);
-  draw(vb);  // two reads in flight
-  CHECK(r.target->pending() == 2);
-  CHECK_THROWS_AS(r.target->start_read(), Error);  // a third would overwrite the oldest
-  const unsigned char* p = r.target->map_oldest();
-  CHECK(std::equal(p, p + bytes, a.rgb.begin()));
-  r.target->unmap();
-  p = r.target->map_oldest();
-  CHECK(std::equal(p, p + bytes, b.rgb.begin()));
-  r.target->unmap();
-  CHECK(r.target->pending() == 0);
-  CHECK_THROWS_AS(r.target->map_oldest(), Error);
+  const auto [front, e] = alpha_at(pose({}));
+  auto a = [&](const std::vector<unsigned char>& px, float x, float y) {
+    return int(px[(size_t(std::lround(y)) * size_t(r.w) + size_t(std::lround(x))) * 4 + 3]);
+  };
+  CHECK(a(front, e.cx, e.cy) == 255);              // the lips
+  CHECK(a(front, 2, 2) == 0);                      // background
+  CHECK(a(front, e.cx, e.cy - 3.0f * e.ay) == 0);  // the nose base above the mouth region
+  // Looking down (+RX) the nose tip covers the mouth's centre on screen: it is not mouth.
+  const auto [down, ed] = alpha_at(pose({{Channel::RX, 0.7f}}));
+  CHECK(a(down, ed.cx, ed.cy) == 0);
+  // And without the mask, alpha is 1 everywhere (the viewer shows the texture as drawn).
+  r.renderer->set_mouth_mask(false);
+  r.shoot(pose({}));
+  std::vector<unsigned char> rgba(size_t(r.w) * size_t(r.h) * 4);
+  r.target->read_rgba(rgba.data());
+  long opaque = 0;
+  for (size_t i = 3; i < rgba.size(); i += 4) opaque += rgba[i] == 255;
+  CHECK(opaque == long(r.w) * r.h);
 }
