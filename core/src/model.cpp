@@ -365,11 +365,7 @@ Model Model::random(const ModelConfig& cfg, uint64_t seed) {
     if (nm.find(".norm") != std::string::npos) {
       std::fill(x, x + n, ends(".weight") ? 1.0f : 0.0f);
     } else if (ends("embed.weight")) {
-      // N(0, 1/d): the decoder multiplies the token embedding by sqrt(d), so its input has unit
-      // variance per dimension like PE(t) (Vaswani et al.; fairseq's init). PyTorch's N(0, 1) made
-      // it 8x the positional signal at d = 64, and the decoders learned to copy their previous token
-      // long before they learned where in the IPU a frame is (README, "Why greedy decoding was flat").
-      std::normal_distribution<float> nd(0.0f, 1.0f / std::sqrt(float(cfg.d_model)));
+      std::normal_distribution<float> nd(0.0f, 1.0f);
       for (size_t i = 0; i < n; ++i) x[i] = nd(rng);
     } else if (ends("in_proj_bias") || ends("out_proj.bias")) {
       std::fill(x, x + n, 0.0f);
