@@ -141,6 +141,8 @@ int run_eval(Args& args) {
   opt.metric.au_threshold = args.number({"--threshold"}, 0.5);
   opt.metric.median_kernel = int(args.integer({"--median-kernel"}, 7));
   opt.batch = int(args.integer({"--batch"}, 16));
+  opt.threads = int(args.integer({"--threads"}, 2));
+  if (opt.threads < 1 || opt.threads > 256) throw UsageError("--threads must be 1..256");
   opt.sample_temperature = float(args.number({"--sample"}, 0.0));
   opt.sample_top_p = float(args.number({"--top-p"}, 1.0));
   if (!(opt.sample_temperature >= 0 && opt.sample_temperature <= 10))
@@ -180,7 +182,7 @@ const Registration reg{
     {"eval", "objective evaluation of models on a corpus's SD/SI test sets (Table I style)",
      "usage: upperface eval --corpus DIR [--model NAME=M.safetensors ...] [--split sd|si|both]\n"
      "                      [--seed S] [--bootstrap N] [--threshold I] [--median-kernel K]\n"
-     "                      [--plot-ipus REC:IDX,...] [--batch N] [--sample T [--top-p P]]\n"
+     "                      [--plot-ipus REC:IDX,...] [--batch N] [--threads N] [--sample T [--top-p P]]\n"
      "                      [--no-plots] [-o DIR]\n"
      "  Evaluates each checkpoint (transformer or LSTM baseline, told apart by the checkpoint's format)\n"
      "  teacher-forced and free-running on the test IPUs of the corpus's SD and/or SI split, with two\n"

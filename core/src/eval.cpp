@@ -3,13 +3,16 @@
 #include "upperface/eval.hpp"
 
 #include <algorithm>
+#include <atomic>
 #include <cctype>
 #include <cmath>
 #include <cstdio>
 #include <limits>
 #include <memory>
+#include <mutex>
 #include <numeric>
 #include <sstream>
+#include <thread>
 
 #include "upperface/atomic_write.hpp"
 #include "upperface/error.hpp"
@@ -439,9 +442,18 @@ Report run(const Options& opt, const Progress& progress) {
       if (m.transformer) {
         const Model& model = *m.transformer;
         const auto& mc = model.config();
-        for (size_t b = 0; b < test.size(); b += size_t(opt.batch)) {
-          check_stop();
-          const size_t e = std::min(test.size(), b + size_t(opt.batch));
+        // Batches run on opt.threads workers; every result goes to its IPU's slot and the sums are
+        // taken in IPU order afterwards, so the numbers do not depend on the threads.
+        const size_t n = test.size(), nb = (n + size_t(opt.batch) - 1) / size_t(opt.batch);
+        tf.pred.resize(n), fr.pred.resize(n);
+        if (sampled) sm.pred.resize(n);
+        std::vector<std::array<double, 4>> ce(n);  // as given, text zeroed, F0 zeroed, BOS inputs
+        std::vector<double> spread(n, kNaN);
+        std::atomic<size_t> next{0};
+        std::atomic<bool> failed{false};
+        std::mutex mu;  // progress and the first error
+        std::exception_ptr error;
+        auto run_batch = [&](size_t b, size_t e) {
           std::vector<IpuInputs> ins;
           for (size_t i = b; i < e; ++i) {
             const auto& f = corpus.ipu(test[i]);
@@ -465,40 +477,60 @@ Report run(const Options& opt, const Progress& progress) {
             const nn::RowMat mem = forward_memory(model, in);
             const nn::RowMat logits = forward_logits(model, in, mem, tin);  // (C*T, V)
             // What the model uses: the same loss without text, without F0, without previous tokens.
-            rel.nll += cross_entropy_sum(logits, f.targets);
             IpuInputs no_text = in, no_f0 = in;
             no_text.text.setZero();
             no_f0.f0.setZero();
-            rel.nll_no_text += cross_entropy_sum(
-                forward_logits(model, no_text, forward_memory(model, no_text), tin), f.targets);
-            rel.nll_no_speech +=
-                cross_entropy_sum(forward_logits(model, no_f0, forward_memory(model, no_f0), tin), f.targets);
             const Tokens bos = Tokens::Constant(kNumChannels, T, mc.bos());
-            rel.nll_bos_inputs += cross_entropy_sum(forward_logits(model, in, mem, bos), f.targets);
-            rel_terms += double(kNumChannels) * T;
-            if (in.words() >= 2) spread_sum += memory_spread(mem), ++spread_n;
+            ce[i] = {
+                cross_entropy_sum(logits, f.targets),
+                cross_entropy_sum(forward_logits(model, no_text, forward_memory(model, no_text), tin),
+                                  f.targets),
+                cross_entropy_sum(forward_logits(model, no_f0, forward_memory(model, no_f0), tin), f.targets),
+                cross_entropy_sum(forward_logits(model, in, mem, bos), f.targets)};
+            if (in.words() >= 2) spread[i] = memory_spread(mem);
             Tokens tok(kNumChannels, T);
             for (int c = 0; c < kNumChannels; ++c)
               for (int t = 0; t < T; ++t) tok(c, t) = argmax(logits.row(c * T + t).data(), mc.bins);
-            tf.pred.push_back(tokens_to_raw(tok, mc.bins, units));
-            progress(++done, total, m.spec.name + " teacher-forced");
+            tf.pred[i] = tokens_to_raw(tok, mc.bins, units);
           }
-          check_stop();
           std::vector<const IpuInputs*> ptrs;
           for (const auto& in : ins) ptrs.push_back(&in);
           const auto toks = decode_batch(model, ptrs, DecodeOptions{});
-          for (const auto& tok : toks) fr.pred.push_back(tokens_to_raw(tok, mc.bins, units));
-          done += long(e - b);
-          progress(done, total, m.spec.name + " free-running");
+          for (size_t i = b; i < e; ++i) fr.pred[i] = tokens_to_raw(toks[i - b], mc.bins, units);
           if (sampled) {
-            check_stop();
             std::vector<uint64_t> streams;
             for (size_t i = b; i < e; ++i) streams.push_back(sample_stream(split_no, i));
-            for (const auto& tok : decode_batch(model, ptrs, sample_opt, streams))
-              sm.pred.push_back(tokens_to_raw(tok, mc.bins, units));
-            done += long(e - b);
-            progress(done, total, m.spec.name + " sampled");
+            const auto st = decode_batch(model, ptrs, sample_opt, streams);
+            for (size_t i = b; i < e; ++i) sm.pred[i] = tokens_to_raw(st[i - b], mc.bins, units);
           }
+        };
+        auto worker = [&] {
+          for (size_t k; !failed && (k = next++) < nb;) {
+            try {
+              const size_t b = k * size_t(opt.batch), e = std::min(n, b + size_t(opt.batch));
+              run_batch(b, e);
+              const std::lock_guard<std::mutex> lock(mu);
+              done += long(e - b) * (sampled ? 3 : 2);
+              progress(done, total, m.spec.name);
+              if (progress.stop_requested()) throw Interrupted{};
+            } catch (...) {
+              const std::lock_guard<std::mutex> lock(mu);
+              if (!error) error = std::current_exception();
+              failed = true;
+            }
+          }
+        };
+        check_stop();
+        std::vector<std::thread> pool;
+        for (int t = 1; t < std::min<int>(opt.threads, int(nb)); ++t) pool.emplace_back(worker);
+        worker();
+        for (auto& th : pool) th.join();
+        if (error) std::rethrow_exception(error);
+        for (size_t i = 0; i < n; ++i) {
+          rel.nll += ce[i][0], rel.nll_no_text += ce[i][1], rel.nll_no_speech += ce[i][2];
+          rel.nll_bos_inputs += ce[i][3];
+          rel_terms += double(kNumChannels) * double(tf.pred[i][0].size());
+          if (!std::isnan(spread[i])) spread_sum += spread[i], ++spread_n;
         }
       } else {
         auto& lstm = *m.lstm;

@@ -122,7 +122,7 @@ TEST_CASE("eval: transformer, LSTM and references on SD and SI, deterministic") 
   CHECK(rel.nll_bos_inputs != rel.nll);
   CHECK(rel.marginal > 0);
   CHECK(rel.marginal < std::log(8.0));  // this corpus's tokens are far from uniform over the 8 bins
-  CHECK(rel.memory_spread > 0.01);            // random weights keep the words apart
+  CHECK(rel.memory_spread > 0.01);      // random weights keep the words apart
   CHECK(rel.memory_spread < 1.5);
 
   // Reports: the Markdown labels the synthetic ground truth and the modes; the JSON parses.
@@ -166,8 +166,13 @@ TEST_CASE("eval: the sampled mode draws tokens, repeats for a seed and leaves th
   // References are the same in every mode.
   CHECK(find_row(rep, "sd", eval::kTrainMean, eval::kSampled, false).mean_rmse_norm ==
         find_row(rep, "sd", eval::kTrainMean, eval::kFreeRunning, false).mean_rmse_norm);
-  // Deterministic for a seed and independent of the batch size; another seed draws other tokens.
+  // Deterministic for a seed and independent of the batch size and the threads; another seed draws
+  // other tokens.
   o.batch = 3;
+  o.threads = 1;
+  CHECK(eval::to_json(eval::run(o))["rows"].dump() == eval::to_json(rep)["rows"].dump());
+  o.threads = 3;
+  CHECK(eval::to_json(eval::run(o))["reliance"].dump() == eval::to_json(rep)["reliance"].dump());
   CHECK(eval::to_json(eval::run(o))["rows"].dump() == eval::to_json(rep)["rows"].dump());
   o.seed = 10;
   CHECK(eval::to_json(eval::run(o))["rows"].dump() != eval::to_json(rep)["rows"].dump());

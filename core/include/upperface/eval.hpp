@@ -36,6 +36,7 @@ struct Options {
   metrics::Options metric;
   int bootstrap = 1000;                // resamples of the 95 % intervals
   int batch = 16;                      // IPUs decoded together
+  int threads = 2;                     // transformer batches run in parallel (results do not depend on it)
   std::vector<std::string> plot_ipus;  // "RECORDING:INDEX"; their curves are kept in the report
   // A third mode, kSampled, when temperature > 0: every model free-running with tokens drawn at this
   // temperature and nucleus mass (the transformer's sampler; the LSTM samples each frame's logits);
