@@ -37,6 +37,7 @@ train full-1ep
 for part in speech text cmam aur; do train "no-$part-1ep" --ablate "$part"; done
 
 "$bin" eval --corpus "$corpus" --split si --seed 1 --sample 0.8 -o "$out" \
+  --plot-ipus s07-nyc-m7_arctic_a0001:0,s08-gb-f5_arctic_a0067:0 \
   --model transformer="$here/assets/model.safetensors" \
   --model lstm="$here/assets/baseline-lstm.safetensors" \
   --model full-1ep="$runs/full-1ep.safetensors" \
