@@ -76,8 +76,8 @@ void curve_plots(const eval::Report& r, double fps, const std::filesystem::path&
       plot::LineChart c;
       c.title = std::string(name(channel_at(ch)));
       if (ch == 0)
-        c.title +=
-            "  IPU " + ic.id + " (" + ic.split + "), free-running, raw" + (r.synthetic ? ", SYNTHETIC" : "");
+        c.title += "  IPU " + ic.id + " (" + ic.split + "), free-running (greedy; sampled when asked), raw" +
+                   (r.synthetic ? ", SYNTHETIC" : "");
       c.x_label = "time (s)";
       c.y_label = is_au(channel_at(ch)) ? "intensity" : "rad";
       c.width = 1200;

@@ -31,6 +31,8 @@ constexpr const char* kUsage =
     "  --warmup N          Adam warm-up steps (default 4000)\n"
     "  --clip X            clip the gradient's global norm to X (default 0: off)\n"
     "  --dropout X         dropout rate (default 0.1)\n"
+    "  --memory-variance X transformer: add X times a hinge on the spread of the CMAM memory across\n"
+    "                      words (VICReg's variance term), so that M cannot collapse (default 0)\n"
     "  --token-dropout P   transformer: replace each previous-frame input token by BOS with\n"
     "                      probability P in training, so the model must use speech and text (default 0)\n"
     "  --init M.safetensors  start from this checkpoint's parameters (same architecture and sizes)\n"
@@ -105,6 +107,7 @@ int run_train(Args& args) {
   if (o.clip < 0) throw UsageError("--clip must be >= 0");
   o.dropout = args.number({"--dropout"}, o.dropout);
   o.token_dropout = args.number({"--token-dropout"}, o.token_dropout);
+  o.memory_variance = args.number({"--memory-variance"}, o.memory_variance);
   if (auto i = args.value({"--init"})) o.init = *i;
   auto ablate = args.values({"--ablate"});
   if (!ablate.empty()) o.ablate = ablate;

@@ -41,6 +41,7 @@ nlohmann::json TrainOptions::trajectory_json() const {
   if (arch == "transformer") j["transformer"] = transformer_json();
   // Recorded only when used, so that states written before these options existed still resume.
   if (token_dropout > 0) j["token_dropout"] = token_dropout;
+  if (memory_variance > 0) j["memory_variance"] = memory_variance;
   if (!init.empty()) j["init"] = init.string();
   return j;
 }
@@ -84,9 +85,13 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
         throw UsageError("--ablate " + a +
                          " applies to the transformer only (the LSTM baseline has no cross-modality "
                          "attention module nor AU/R convolutions)");
+    if (opt.memory_variance > 0)
+      throw UsageError(
+          "--memory-variance applies to the transformer only (the LSTM baseline has no CMAM memory)");
     if (opt.token_dropout > 0)
-      throw UsageError("--token-dropout applies to the transformer only (the LSTM baseline does not feed "
-                       "its previous tokens)");
+      throw UsageError(
+          "--token-dropout applies to the transformer only (the LSTM baseline does not feed "
+          "its previous tokens)");
     LstmConfig c;
     c.enc_units = opt.enc_units;
     c.dec_units = opt.dec_units;
@@ -111,8 +116,11 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
     c.dec_layers = opt.dec_layers;
     copy_corpus_keys(c, cc);
     c.dropout = opt.dropout;
-    if (opt.token_dropout < 0 || opt.token_dropout >= 1) throw UsageError("--token-dropout must be in [0, 1)");
+    if (opt.token_dropout < 0 || opt.token_dropout >= 1)
+      throw UsageError("--token-dropout must be in [0, 1)");
     if (opt.token_dropout > 0) c.extra["token_dropout"] = opt.token_dropout;
+    if (opt.memory_variance < 0) throw UsageError("--memory-variance must be >= 0");
+    if (opt.memory_variance > 0) c.extra["memory_variance"] = opt.memory_variance;
     for (const auto& a : opt.ablate) {
       c.ablate_speech |= a == "speech";
       c.ablate_text |= a == "text";
@@ -337,6 +345,7 @@ TrainOptions read_state_options(const fs::path& state) {
     o.clip = s.at("clip");
     o.dropout = s.at("dropout");
     if (s.contains("token_dropout")) o.token_dropout = s.at("token_dropout");
+    if (s.contains("memory_variance")) o.memory_variance = s.at("memory_variance");
     if (s.contains("init")) o.init = s.at("init").get<std::string>();
     o.ablate = s.at("ablate").get<std::vector<std::string>>();
     o.enc_units = s.at("enc_units").get<std::vector<int>>();

@@ -257,6 +257,42 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
     loss += softmax_cross_entropy_forward(k.probs[size_t(c)].data(), logits.data(), k.targets.data() + c * BT,
                                           k.weight.data(), int(BT), V);
   }
+  // Memory variance term (training only, config key "memory_variance" = lambda; VICReg's variance
+  // hinge, Bardes et al. 2022): per IPU of >= 2 words and per dimension j of M, lambda/d *
+  // max(0, 1 - sd_w M[w, j]), weighted by the IPU's share of the batch's frames. It keeps M from
+  // collapsing to one row for every word (README, "Results on the demo corpus"). dmem_var: its gradient.
+  const double mem_lambda = train ? cfg_.extra.value("memory_variance", 0.0) : 0.0;
+  Buf dmem_var;
+  if (mem_lambda > 0) {
+    dmem_var.assign(size_t(BW * d), 0.f);
+    for (int b = 0; b < B; ++b) {
+      int nw = 0;
+      double frames = 0;
+      for (int i = 0; i < W; ++i) nw += wmask[long(b) * W + i] > 0.5f;
+      for (int t = 0; t < T; ++t) frames += bt.frame_mask[size_t(long(b) * T + t)];
+      if (nw < 2 || loss_terms <= 0) continue;
+      const double scale = mem_lambda / d * (frames / loss_terms);
+      for (int j = 0; j < d; ++j) {
+        double mean = 0, var = 0;
+        for (int i = 0; i < W; ++i)
+          if (wmask[long(b) * W + i] > 0.5f) mean += k.mem[size_t((long(b) * W + i) * d + j)];
+        mean /= nw;
+        for (int i = 0; i < W; ++i)
+          if (wmask[long(b) * W + i] > 0.5f) {
+            const double x = k.mem[size_t((long(b) * W + i) * d + j)] - mean;
+            var += x * x;
+          }
+        const double sd = std::sqrt(var / nw + 1e-4);
+        if (sd >= 1.0) continue;
+        loss += scale * (1.0 - sd);
+        for (int i = 0; i < W; ++i)
+          if (wmask[long(b) * W + i] > 0.5f) {
+            const size_t at = size_t((long(b) * W + i) * d + j);
+            dmem_var[at] = float(-scale * (k.mem[at] - mean) / (nw * sd));
+          }
+      }
+    }
+  }
   if (!backward) return loss;
 
   // ================= backward =================
@@ -291,7 +327,10 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
       for (int c = 0; c < C; ++c) std::copy_n(dcur.data() + (r * C + c) * d, d, dx[size_t(c)].data() + r * d);
   }
   Buf& dmem = k.dmem;
-  dmem.assign(size_t(BW * d), 0.f);
+  if (dmem_var.empty())
+    dmem.assign(size_t(BW * d), 0.f);
+  else
+    dmem = dmem_var;
   for (int c = 0; c < C; ++c) {
     auto& dxc = dx[size_t(c)];
     for (int i = cfg_.dec_layers - 1; i >= 0; --i)

@@ -129,6 +129,11 @@ TEST_CASE("train and corpus CLI: bad inputs give one clear error and the right e
   r = test::run(tiny(dir, "m.safetensors") + " --ablate cmam");
   CHECK(r.code == 2);
   CHECK(r.err.find("transformer only") != std::string::npos);
+  r = test::run(tiny(dir, "m.safetensors") + " --memory-variance 1");  // the LSTM has no CMAM memory
+  CHECK(r.code == 2);
+  CHECK(r.err.find("--memory-variance applies to the transformer only") != std::string::npos);
+  r = test::run(tiny(dir, "m.safetensors") + " --arch transformer --memory-variance -1");
+  CHECK(r.code == 2);
   r = test::run(tiny(dir, "m.safetensors") + " --arch transformer --heads 3");
   CHECK(r.code == 2);
   CHECK(r.err.find("not a multiple of n_heads") != std::string::npos);

@@ -44,6 +44,8 @@ struct TrainOptions {
   // Transformer: probability that a decoder input token (t >= 1) is replaced by BOS in training, so
   // that the model cannot lean on the previous frame alone (word dropout, Bowman et al. 2016); 0: off.
   double token_dropout = 0.0;
+  // Transformer: weight of the memory variance term (train_transformer_model.cpp; 0: off).
+  double memory_variance = 0.0;
   // Start from this checkpoint's parameters (same architecture and sizes) instead of a random
   // initialisation; the optimiser starts fresh. Empty: random.
   std::filesystem::path init;
