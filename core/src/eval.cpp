@@ -432,13 +432,10 @@ Report run(const Options& opt, const Progress& progress) {
     for (const auto& r : test) gt.push_back(gt_raw(corpus.ipu(r), units));
 
     std::vector<SystemPreds> systems;
+    double marginal = kNaN;  // the training-histogram loss: the same for every transformer of the split
     for (const auto& m : models) {
       SystemPreds tf{m.spec.name, m.kind, kTeacherForced, {}}, fr{m.spec.name, m.kind, kFreeRunning, {}};
       SystemPreds sm{m.spec.name, m.kind, kSampled, {}};
-      Reliance rel;
-      rel.split = sname, rel.system = m.spec.name, rel.ipus = long(test.size());
-      double rel_terms = 0, spread_sum = 0;
-      long spread_n = 0;
       if (m.transformer) {
         const Model& model = *m.transformer;
         const auto& mc = model.config();
@@ -526,12 +523,21 @@ Report run(const Options& opt, const Progress& progress) {
         worker();
         for (auto& th : pool) th.join();
         if (error) std::rethrow_exception(error);
+        Reliance rel;
+        rel.split = sname, rel.system = m.spec.name, rel.ipus = long(n);
+        double terms = 0, spread_sum = 0;
+        long spread_n = 0;
         for (size_t i = 0; i < n; ++i) {
           rel.nll += ce[i][0], rel.nll_no_text += ce[i][1], rel.nll_no_speech += ce[i][2];
           rel.nll_bos_inputs += ce[i][3];
-          rel_terms += double(kNumChannels) * double(tf.pred[i][0].size());
+          terms += double(kNumChannels) * double(tf.pred[i][0].size());
           if (!std::isnan(spread[i])) spread_sum += spread[i], ++spread_n;
         }
+        for (double* x : {&rel.nll, &rel.nll_no_text, &rel.nll_no_speech, &rel.nll_bos_inputs}) *x /= terms;
+        rel.memory_spread = spread_n > 0 ? spread_sum / double(spread_n) : kNaN;
+        if (std::isnan(marginal)) marginal = marginal_cross_entropy(corpus, split, cc.bins);
+        rel.marginal = marginal;
+        rep.reliance.push_back(rel);
       } else {
         auto& lstm = *m.lstm;
         const int V = lstm.cfg().bins;
@@ -570,13 +576,6 @@ Report run(const Options& opt, const Progress& progress) {
           progress(done, total, m.spec.name);
         }
         fr.pred = tf.pred;
-      }
-      if (m.transformer && rel_terms > 0) {
-        for (double* x : {&rel.nll, &rel.nll_no_text, &rel.nll_no_speech, &rel.nll_bos_inputs})
-          *x /= rel_terms;
-        rel.memory_spread = spread_n > 0 ? spread_sum / double(spread_n) : kNaN;
-        rel.marginal = marginal_cross_entropy(corpus, split, cc.bins);
-        rep.reliance.push_back(rel);
       }
       systems.push_back(std::move(tf));
       systems.push_back(std::move(fr));
