@@ -81,14 +81,10 @@ void check_random_fails(const Predictor& p, const Speech& sp, const EmbeddingTab
 
 }  // namespace
 
-// KNOWN WRONG (README, "The default model"): the committed transformer, trained for 6 epochs (about
-// an hour on the shared machine), decodes greedily to one bin of AU01 on the bundled sentence (0.27
-// near the accents and elsewhere): the teacher-forced model leans on its previous frame and greedy
-// decoding never leaves the first bin it picks. This test states that and starts failing, as a
-// reminder to drop should_fail, once a better-trained default model follows the accents.
-TEST_CASE("default model: predicted brows rise around the accented words of the bundled sentence" *
-          doctest::should_fail()) {
-  const fs::path path = kAssets / "model.safetensors";
+namespace {
+// A committed model predicts AU01 at least 0.15 higher within 0.25 s of the bundled sentence's accent
+// F0 peaks than elsewhere.
+void check_follows_accents(const fs::path& path) {
   REQUIRE(fs::exists(path));
   const Predictor p = Predictor::load(path);
   const auto table = load_builtin_embeddings(kAssets);
@@ -99,29 +95,31 @@ TEST_CASE("default model: predicted brows rise around the accented words of the 
   REQUIRE(m.accents >= 3);
   CHECK(m.near > m.elsewhere + 0.15);
 }
+}  // namespace
+
+// KNOWN WRONG (README, "Results on the demo corpus"): the committed transformer reads neither text
+// nor F0 (its CMAM memory collapsed in training), so greedy decoding is one bin of AU01 throughout.
+// This test states that and starts failing, as a reminder to drop should_fail, once a better-trained
+// default model follows the accents.
+TEST_CASE("default model: predicted brows rise around the accented words of the bundled sentence" *
+          doctest::should_fail()) {
+  check_follows_accents(kAssets / "model.safetensors");
+}
 
 TEST_CASE("default model: random weights of its shape do not meet the accent criterion") {
   const fs::path path = kAssets / "model.safetensors";
   REQUIRE(fs::exists(path));
   const Predictor p = Predictor::load(path);
-  check_random_fails(p, synthesize(bundled_sentence(), Voice::parse("en-us")), load_builtin_embeddings(kAssets));
+  check_random_fails(p, synthesize(bundled_sentence(), Voice::parse("en-us")),
+                     load_builtin_embeddings(kAssets));
 }
 
-// KNOWN WRONG (README, "The LSTM baseline"): the committed baseline, trained for the 30-minute
-// budget, predicts AU01 at its rest level everywhere (greedy decoding picks the most frequent bin).
-// This test states that; it starts failing, as a reminder to drop should_fail, once a better-trained
-// baseline follows the accents.
+// KNOWN WRONG (README, "Results on the demo corpus"): the committed baseline (8 epochs on the SI split)
+// predicts AU01 near its rest level almost everywhere: its argmax is the most frequent bin of most
+// frames. This test states that; it starts failing, as a reminder to drop should_fail, once a
+// better-trained baseline follows the accents.
 TEST_CASE("baseline: brows rise around the accented words of the bundled sentence" * doctest::should_fail()) {
-  const fs::path path = kAssets / "baseline-lstm.safetensors";
-  REQUIRE(fs::exists(path));
-  const Predictor p = Predictor::load(path);
-  const auto table = load_builtin_embeddings(kAssets);
-  const Speech sp = synthesize(bundled_sentence(), Voice::parse("en-us"));
-  const Contrast m = au01_contrast(p, sp, table);
-  INFO(path.string() << ": AU01 near accents " << m.near << ", elsewhere " << m.elsewhere << " (" << m.accents
-                     << " accents)");
-  REQUIRE(m.accents >= 3);
-  CHECK(m.near > m.elsewhere + 0.15);
+  check_follows_accents(kAssets / "baseline-lstm.safetensors");
 }
 
 TEST_CASE("baseline: random weights of its shape do not meet the accent criterion") {
