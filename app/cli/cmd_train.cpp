@@ -33,6 +33,9 @@ constexpr const char* kUsage =
     "  --dropout X         dropout rate (default 0.1)\n"
     "  --memory-variance X transformer: add X times a hinge on the spread of the CMAM memory across\n"
     "                      words (VICReg's variance term), so that M cannot collapse (default 0)\n"
+    "  --guided-attention X transformer: add X times a loss on half the heads' cross-attention weights\n"
+    "                      that keeps frames on their own words and words on their own speech\n"
+    "                      (guided attention, Tachibana et al. 2018; default 0)\n"
     "  --token-dropout P   transformer: replace each previous-frame input token by BOS with\n"
     "                      probability P in training, so the model must use speech and text (default 0)\n"
     "  --init M.safetensors  start from this checkpoint's parameters (same architecture and sizes)\n"
@@ -108,6 +111,7 @@ int run_train(Args& args) {
   o.dropout = args.number({"--dropout"}, o.dropout);
   o.token_dropout = args.number({"--token-dropout"}, o.token_dropout);
   o.memory_variance = args.number({"--memory-variance"}, o.memory_variance);
+  o.guided_attention = args.number({"--guided-attention"}, o.guided_attention);
   if (auto i = args.value({"--init"})) o.init = *i;
   auto ablate = args.values({"--ablate"});
   if (!ablate.empty()) o.ablate = ablate;

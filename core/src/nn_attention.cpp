@@ -38,7 +38,7 @@ void attention_forward(float* out, const float* q, int ldq, const float* k, int 
 
 void attention_backward(float* dq, float* dk, float* dv, const float* dout, const float* q, int ldq,
                         const float* k, int ldk, const float* v, int ldv, const float* probs, int N, int M,
-                        int d, int H) {
+                        int d, int H, const float* dprobs) {
   using SMap = Eigen::Map<RowMat, 0, Eigen::OuterStride<>>;
   using CSMap = Eigen::Map<const RowMat, 0, Eigen::OuterStride<>>;
   const int dh = d / H;
@@ -55,6 +55,7 @@ void attention_backward(float* dq, float* dk, float* dv, const float* dout, cons
       for (int j = 0; j < M; ++j)
         for (int i = 0; i < dh; ++i) vt(i, j) = v[static_cast<long>(j) * ldv + h * dh + i];
       gemm_nn(dP.data(), M, dO, d, vt.data(), M, N, M, dh, false);  // dP = dO V^T
+      if (dprobs) dP += CMatMap(dprobs + static_cast<long>(h) * N * M, N, M);
       const Eigen::VectorXf rs = (P.array() * dP.array()).rowwise().sum();
       dP = (P.array() * (dP.colwise() - rs).array()) * scale;                    // dS, scaled
       gemm_nn(dq + h * dh, ldq, dP.data(), M, k + h * dh, ldk, N, dh, M, true);  // dQ += dS K
@@ -73,6 +74,7 @@ void attention_backward(float* dq, float* dk, float* dv, const float* dout, cons
         dV(dv + h * dh, M, dh, Eigen::OuterStride<>(ldv));
     dV.noalias() += P.transpose() * dO;
     dP.noalias() = dO * Vv.transpose();
+    if (dprobs) dP += CMatMap(dprobs + static_cast<long>(h) * N * M, N, M);
     // Softmax backward per row: dS = P * (dP - sum_j P dP); masked keys have P = 0 and get nothing.
     const Eigen::VectorXf rs = (P.array() * dP.array()).rowwise().sum();
     dP = (P.array() * (dP.colwise() - rs).array()) * scale;

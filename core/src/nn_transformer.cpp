@@ -198,7 +198,8 @@ void cross_block_backward(float* dx, float* dmem, const float* mem, int M, const
     const long okv = long(b) * M * 2 * d;
     attention_backward(dq + long(b) * N * d, dkv + okv, dkv + okv + d, da + long(b) * N * d,
                        c.proj.data() + long(b) * N * d, d, c.kv.data() + okv, 2 * d, c.kv.data() + okv + d,
-                       2 * d, c.probs.data() + long(b) * H * N * M, N, M, d, H);
+                       2 * d, c.probs.data() + long(b) * H * N * M, N, M, d, H,
+                       c.dprobs.empty() ? nullptr : c.dprobs.data() + long(b) * H * N * M);
   }
   linear_backward(dx, g.in_w, g.in_b, dq, c.in.data(), w.in_w, int(R), d, d);
   const long dd = long(d) * d;

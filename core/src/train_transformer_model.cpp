@@ -293,6 +293,7 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
       }
     }
   }
+  loss += guided_attention(bt, loss_terms, train);
   if (!backward) return loss;
 
   // ================= backward =================
@@ -382,6 +383,92 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
       dh.assign(size_t(R0 * F), 0.f);
       for (long r = 0; r < R0; ++r)
         for (int f = 0; f < F; ++f) dh[size_t(r * F + f)] = din[size_t(r * F + f)] * fmask[r];
+    }
+  }
+  return loss;
+}
+
+// Guided attention (training only, config key "guided_attention" = lambda; Tachibana, Uenoyama and
+// Aihara 2018, "Efficiently trainable text-to-speech system based on deep convolutional networks with
+// guided attention"): a loss on the cross-attention weights of the first half of the heads of every
+// layer that is small when a query looks at the words near it in time, so that the decoders learn
+// where to read M before they have learned to continue their own previous frame. Channel decoders:
+// frame t attending to word w costs 1 - exp(-dist^2 / (2 g^2)), dist the distance in frames from t to
+// the word's span [start, next word's start), g = "guided_attention_width" frames (4 by default,
+// 167 ms at 24 fps: a brow raise starts 100-200 ms before its accent). CMAM: text word i attending to
+// the speech of word j costs 1 - exp(-(i - j)^2 / 2). Each term is the mean over its heads, layers,
+// channels and frames (or words), weighted like the cross-entropy. Fills each cross-attention
+// cache's dprobs with its gradient, and clears them when off.
+double TransformerModel::guided_attention(const Batch& bt, double loss_terms, bool train) {
+  Work& k = *work_;
+  for (auto& c : k.cmam) c.cross.dprobs.clear();
+  for (auto& dc : k.dec)
+    for (auto& l : dc) l.cross.dprobs.clear();
+  const double lambda = train ? cfg_.extra.value("guided_attention", 0.0) : 0.0;
+  if (lambda <= 0 || loss_terms <= 0) return 0.0;
+  const double g = cfg_.extra.value("guided_attention_width", 4.0);
+  const int B = bt.B, W = bt.W, T = bt.T, H = cfg_.n_heads, Hg = std::max(1, H / 2);
+  const float* wmask = bt.word_mask.data();
+  // Word spans in frames; the last word runs to the IPU's last real frame.
+  std::vector<int> nw(size_t(B), 0);
+  std::vector<double> frames(size_t(B), 0.0), start(size_t(B) * W, 0.0), end(size_t(B) * W, 0.0);
+  for (int b = 0; b < B; ++b) {
+    for (int t = 0; t < T; ++t) frames[size_t(b)] += bt.frame_mask[size_t(long(b) * T + t)];
+    for (int i = 0; i < W; ++i) nw[size_t(b)] += wmask[long(b) * W + i] > 0.5f;
+    for (int i = 0; i < nw[size_t(b)]; ++i) {
+      const size_t at = size_t(long(b) * W + i);
+      start[at] = bt.word_pos[at];
+      end[at] = i + 1 < nw[size_t(b)] ? double(bt.word_pos[at + 1]) : frames[size_t(b)];
+      end[at] = std::max(end[at], start[at] + 1.0);
+    }
+  }
+  double loss = 0;
+  // Channel decoders: queries T frames, keys W words.
+  std::vector<float> cost(size_t(B) * T * W, 0.f);
+  for (int b = 0; b < B; ++b)
+    for (int t = 0; t < T; ++t) {
+      const double wt = bt.frame_mask[size_t(long(b) * T + t)] / loss_terms * C;  // sums to 1 over the batch
+      for (int i = 0; i < nw[size_t(b)]; ++i) {
+        const size_t at = size_t(long(b) * W + i);
+        const double dist = std::max({0.0, start[at] - t, t - (end[at] - 1.0)});
+        cost[(size_t(b) * T + t) * W + i] = float(wt * (1.0 - std::exp(-dist * dist / (2 * g * g))));
+      }
+    }
+  const double dec_scale = lambda / (double(C) * cfg_.dec_layers * Hg);
+  for (auto& dc : k.dec)
+    for (auto& layer : dc) {
+      auto& cr = layer.cross;
+      cr.dprobs.assign(cr.probs.size(), 0.f);
+      for (int b = 0; b < B; ++b)
+        for (int h = 0; h < Hg; ++h)
+          for (int t = 0; t < T; ++t) {
+            const size_t row = ((size_t(b) * H + h) * T + t) * W;
+            const float* cst = cost.data() + (size_t(b) * T + t) * W;
+            for (int i = 0; i < W; ++i) {
+              cr.dprobs[row + i] = float(dec_scale * cst[i]);
+              loss += dec_scale * cst[i] * cr.probs[row + i];
+            }
+          }
+    }
+  // CMAM: queries and keys are the same W words.
+  if (!cfg_.ablate_cmam && !k.cmam.empty()) {
+    const double cm_scale = lambda / (double(k.cmam.size()) * Hg);
+    for (auto& layer : k.cmam) {
+      auto& cr = layer.cross;
+      cr.dprobs.assign(cr.probs.size(), 0.f);
+      for (int b = 0; b < B; ++b) {
+        if (nw[size_t(b)] == 0) continue;
+        const double share = frames[size_t(b)] * C / loss_terms / nw[size_t(b)];
+        for (int h = 0; h < Hg; ++h)
+          for (int i = 0; i < nw[size_t(b)]; ++i) {
+            const size_t row = ((size_t(b) * H + h) * W + i) * W;
+            for (int j = 0; j < nw[size_t(b)]; ++j) {
+              const double c = cm_scale * share * (1.0 - std::exp(-0.5 * double(i - j) * (i - j)));
+              cr.dprobs[row + j] = float(c);
+              loss += c * cr.probs[row + j];
+            }
+          }
+      }
     }
   }
   return loss;

@@ -74,6 +74,7 @@ struct BlockCache {
   std::vector<float> proj;        // self: qkv (R, 3d); cross: q (R, d); FFN: hidden after ReLU (R, d_ff)
   std::vector<float> kv;          // cross: the memory's keys and values (B*M, 2d)
   std::vector<float> probs;       // attention: softmax weights (B, H, N, M)
+  std::vector<float> dprobs;      // cross-attention: a loss's gradient on probs (empty: none)
   std::vector<float> a;           // attention: concatenated heads (R, d); FFN: hidden after dropout
   std::vector<float> keep_h;      // FFN: the hidden units' dropout mask (empty: none)
   std::vector<float> keep;        // dropout mask of the sublayer output (empty: none)

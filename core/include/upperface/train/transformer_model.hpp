@@ -59,6 +59,8 @@ class TransformerModel : public TrainableModel {
   double run_chunk(const Batch& bt, double loss_terms, bool train, bool backward, Rng* rng, Outputs* out,
                    int out_b0, int out_W, int out_T);
   double run(const Batch& batch, bool train, bool backward, Rng* rng, Outputs* out);
+  // The guided-attention term of a chunk just run forward (training only; see the .cpp).
+  double guided_attention(const Batch& bt, double loss_terms, bool train);
   void check_batch(const Batch& b) const;
 
   ModelConfig cfg_;
