@@ -36,6 +36,9 @@ constexpr const char* kUsage =
     "  --guided-attention X transformer: add X times a loss on half the heads' cross-attention weights\n"
     "                      that keeps frames on their own words and words on their own speech\n"
     "                      (guided attention, Tachibana et al. 2018; default 0)\n"
+    "  --memory-supervision X transformer: add X times a squared error between M's first nine\n"
+    "                      dimensions (read out as 0.5 + M/4) and each channel's mean target over\n"
+    "                      the word (deep supervision of the memory; default 0)\n"
     "  --token-dropout P   transformer: replace each previous-frame input token by BOS with\n"
     "                      probability P in training, so the model must use speech and text (default 0)\n"
     "  --init M.safetensors  start from this checkpoint's parameters (same architecture and sizes)\n"
@@ -112,6 +115,7 @@ int run_train(Args& args) {
   o.token_dropout = args.number({"--token-dropout"}, o.token_dropout);
   o.memory_variance = args.number({"--memory-variance"}, o.memory_variance);
   o.guided_attention = args.number({"--guided-attention"}, o.guided_attention);
+  o.memory_supervision = args.number({"--memory-supervision"}, o.memory_supervision);
   if (auto i = args.value({"--init"})) o.init = *i;
   auto ablate = args.values({"--ablate"});
   if (!ablate.empty()) o.ablate = ablate;

@@ -43,6 +43,7 @@ nlohmann::json TrainOptions::trajectory_json() const {
   if (token_dropout > 0) j["token_dropout"] = token_dropout;
   if (memory_variance > 0) j["memory_variance"] = memory_variance;
   if (guided_attention > 0) j["guided_attention"] = guided_attention;
+  if (memory_supervision > 0) j["memory_supervision"] = memory_supervision;
   if (!init.empty()) j["init"] = init.string();
   return j;
 }
@@ -89,6 +90,9 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
     if (opt.memory_variance > 0)
       throw UsageError(
           "--memory-variance applies to the transformer only (the LSTM baseline has no CMAM memory)");
+    if (opt.memory_supervision > 0)
+      throw UsageError(
+          "--memory-supervision applies to the transformer only (the LSTM baseline has no CMAM memory)");
     if (opt.guided_attention > 0)
       throw UsageError(
           "--guided-attention applies to the transformer only (the LSTM baseline aligns frames to words "
@@ -128,6 +132,8 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
     if (opt.memory_variance > 0) c.extra["memory_variance"] = opt.memory_variance;
     if (opt.guided_attention < 0) throw UsageError("--guided-attention must be >= 0");
     if (opt.guided_attention > 0) c.extra["guided_attention"] = opt.guided_attention;
+    if (opt.memory_supervision < 0) throw UsageError("--memory-supervision must be >= 0");
+    if (opt.memory_supervision > 0) c.extra["memory_supervision"] = opt.memory_supervision;
     for (const auto& a : opt.ablate) {
       c.ablate_speech |= a == "speech";
       c.ablate_text |= a == "text";
@@ -354,6 +360,7 @@ TrainOptions read_state_options(const fs::path& state) {
     if (s.contains("token_dropout")) o.token_dropout = s.at("token_dropout");
     if (s.contains("memory_variance")) o.memory_variance = s.at("memory_variance");
     if (s.contains("guided_attention")) o.guided_attention = s.at("guided_attention");
+    if (s.contains("memory_supervision")) o.memory_supervision = s.at("memory_supervision");
     if (s.contains("init")) o.init = s.at("init").get<std::string>();
     o.ablate = s.at("ablate").get<std::vector<std::string>>();
     o.enc_units = s.at("enc_units").get<std::vector<int>>();

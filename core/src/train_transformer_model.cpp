@@ -293,6 +293,40 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
       }
     }
   }
+  // Memory supervision (training only, config key "memory_supervision" = lambda; deep supervision,
+  // Lee et al. 2015): M's first nine dimensions are asked to carry each channel's mean target over the
+  // word's span [start, next word's start), through a fixed readout 0.5 + M[w, c] / 4 (M is a
+  // LayerNorm output, so about -2..2), with a squared error averaged over channels and words and
+  // weighted by the IPU's share of the batch's frames. No parameter is added to the checkpoint: it
+  // gives the F0 encoder, the text projection and the CMAM a direct, per-word gradient, which the
+  // decoders do not give them before they read M.
+  const double sup_lambda = train ? cfg_.extra.value("memory_supervision", 0.0) : 0.0;
+  if (sup_lambda > 0 && loss_terms > 0 && d >= C) {
+    if (dmem_var.empty()) dmem_var.assign(size_t(BW * d), 0.f);
+    for (int b = 0; b < B; ++b) {
+      int nw = 0;
+      double frames = 0;
+      for (int i = 0; i < W; ++i) nw += wmask[long(b) * W + i] > 0.5f;
+      for (int t = 0; t < T; ++t) frames += bt.frame_mask[size_t(long(b) * T + t)];
+      if (nw == 0) continue;
+      const double scale = sup_lambda * (frames * C / loss_terms) / (double(nw) * C);
+      for (int i = 0; i < nw; ++i) {
+        const long s0 =
+            std::clamp(long(std::floor(bt.word_pos[size_t(long(b) * W + i)])), 0L, long(frames) - 1);
+        long s1 = i + 1 < nw ? long(std::floor(bt.word_pos[size_t(long(b) * W + i + 1)])) : long(frames);
+        s1 = std::clamp(s1, s0 + 1, long(frames));
+        for (int c = 0; c < C; ++c) {
+          double y = 0;
+          for (long t = s0; t < s1; ++t) y += (bt.targets[(size_t(b) * C + c) * T + size_t(t)] + 0.5) / V;
+          y /= double(s1 - s0);
+          const size_t at = size_t((long(b) * W + i) * d + c);
+          const double r = 0.5 + 0.25 * k.mem[at] - y;
+          loss += scale * r * r;
+          dmem_var[at] += float(scale * 2.0 * r * 0.25);
+        }
+      }
+    }
+  }
   loss += guided_attention(bt, loss_terms, train);
   if (!backward) return loss;
 

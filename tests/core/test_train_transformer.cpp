@@ -379,6 +379,47 @@ TEST_CASE("memory variance term: training only, and its gradient matches finite 
   }
 }
 
+TEST_CASE("memory supervision term: training only, and its gradient matches finite differences") {
+  REQUIRE_SHARED("fixtures/parity/small/expected.safetensors");
+  auto p = load_grad_parity();  // dropout 0
+  const auto& s = p.batch;
+  const double eval = p.model->outputs(s).loss;
+  ModelConfig cfg = p.cfg;
+  cfg.extra["memory_supervision"] = 5.0;
+  train::TransformerModel m(cfg, 0);
+  m.params() = p.model->params();
+  train::Rng rng(1);
+  m.zero_grads();
+  const double with_term = m.forward_backward(s, true, rng);
+  CHECK(with_term > eval + 1e-4);                                   // M is not its targets at random init
+  CHECK(m.outputs(s).loss == doctest::Approx(eval).epsilon(1e-7));  // evaluation leaves it out
+  const auto g = m.grads();
+  // Central differences on the largest gradients of the text projection and the last CMAM norm,
+  // which reach the loss through M only.
+  const auto table = param_table(cfg);
+  const std::string last_norm = "cmam.layers." + std::to_string(cfg.cmam_layers - 1) + ".norm3.weight";
+  for (const std::string& want : {std::string("text_proj.weight"), last_norm}) {
+    const ParamSpec* spec = nullptr;
+    for (const auto& q : table)
+      if (q.name == want) spec = &q;
+    REQUIRE(spec != nullptr);
+    size_t n = 1;
+    for (auto d : spec->shape) n *= size_t(d);
+    size_t at = spec->offset;
+    for (size_t i = 0; i < n; ++i)
+      if (std::abs(g[spec->offset + i]) > std::abs(g[at])) at = spec->offset + i;
+    float& x = m.params()[at];
+    const float x0 = x, h = 1e-3f * std::max(1.0f, std::abs(x0));
+    x = x0 + h;
+    const double lp = m.forward_backward(s, true, rng);
+    x = x0 - h;
+    const double lm = m.forward_backward(s, true, rng);
+    x = x0;
+    INFO(want);
+    CHECK(g[at] == doctest::Approx((lp - lm) / (2.0 * h)).epsilon(2e-2));
+  }
+}
+
 TEST_CASE("guided attention term: training only, and its gradient matches finite differences") {
   REQUIRE_SHARED("fixtures/parity/small/expected.safetensors");
   auto p = load_grad_parity();  // dropout 0
