@@ -39,6 +39,8 @@ constexpr const char* kUsage =
     "  --memory-supervision X transformer: add X times a squared error between M's first nine\n"
     "                      dimensions (read out as 0.5 + M/4) and each channel's mean target over\n"
     "                      the word (deep supervision of the memory; default 0)\n"
+    "  --embed-init-sd X  transformer: draw the decoders' token embeddings N(0, X^2) instead of\n"
+    "                      N(0, 1), so that Embedding * sqrt(d) starts at PE's scale (default: 1)\n"
     "  --token-dropout P   transformer: replace each previous-frame input token by BOS with\n"
     "                      probability P in training, so the model must use speech and text (default 0)\n"
     "  --init M.safetensors  start from this checkpoint's parameters (same architecture and sizes)\n"
@@ -116,6 +118,7 @@ int run_train(Args& args) {
   o.memory_variance = args.number({"--memory-variance"}, o.memory_variance);
   o.guided_attention = args.number({"--guided-attention"}, o.guided_attention);
   o.memory_supervision = args.number({"--memory-supervision"}, o.memory_supervision);
+  o.decoder_embed_init_sd = args.number({"--embed-init-sd"}, o.decoder_embed_init_sd);
   if (auto i = args.value({"--init"})) o.init = *i;
   auto ablate = args.values({"--ablate"});
   if (!ablate.empty()) o.ablate = ablate;

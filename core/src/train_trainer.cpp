@@ -44,6 +44,7 @@ nlohmann::json TrainOptions::trajectory_json() const {
   if (memory_variance > 0) j["memory_variance"] = memory_variance;
   if (guided_attention > 0) j["guided_attention"] = guided_attention;
   if (memory_supervision > 0) j["memory_supervision"] = memory_supervision;
+  if (decoder_embed_init_sd > 0) j["decoder_embed_init_sd"] = decoder_embed_init_sd;
   if (!init.empty()) j["init"] = init.string();
   return j;
 }
@@ -134,6 +135,8 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
     if (opt.guided_attention > 0) c.extra["guided_attention"] = opt.guided_attention;
     if (opt.memory_supervision < 0) throw UsageError("--memory-supervision must be >= 0");
     if (opt.memory_supervision > 0) c.extra["memory_supervision"] = opt.memory_supervision;
+    if (opt.decoder_embed_init_sd < 0) throw UsageError("--embed-init-sd must be > 0");
+    if (opt.decoder_embed_init_sd > 0) c.extra["decoder_embed_init_sd"] = opt.decoder_embed_init_sd;
     for (const auto& a : opt.ablate) {
       c.ablate_speech |= a == "speech";
       c.ablate_text |= a == "text";
@@ -361,6 +364,7 @@ TrainOptions read_state_options(const fs::path& state) {
     if (s.contains("memory_variance")) o.memory_variance = s.at("memory_variance");
     if (s.contains("guided_attention")) o.guided_attention = s.at("guided_attention");
     if (s.contains("memory_supervision")) o.memory_supervision = s.at("memory_supervision");
+    if (s.contains("decoder_embed_init_sd")) o.decoder_embed_init_sd = s.at("decoder_embed_init_sd");
     if (s.contains("init")) o.init = s.at("init").get<std::string>();
     o.ablate = s.at("ablate").get<std::vector<std::string>>();
     o.enc_units = s.at("enc_units").get<std::vector<int>>();

@@ -66,6 +66,19 @@ TransformerModel::TransformerModel(const ModelConfig& cfg, uint64_t seed)
   for (const auto& p : param_table(cfg_)) add_param(p.name, p.shape);
   finish_params();
   params_ = Model::random(cfg_, seed).params();
+  // Config key "decoder_embed_init_sd" (training only): the channel decoders' token embeddings drawn
+  // with this standard deviation instead of PyTorch's 1, so that Embedding * sqrt(d) starts at the
+  // scale of PE and of the cross-attention's output rather than sqrt(d) times above them.
+  if (cfg_.extra.contains("decoder_embed_init_sd")) {
+    const float sd = cfg_.extra.value("decoder_embed_init_sd", 1.0f);
+    for (const auto& p : param_table(cfg_))
+      if (p.name.rfind("decoders.", 0) == 0 && p.name.size() > 13 &&
+          p.name.compare(p.name.size() - 13, 13, ".embed.weight") == 0) {
+        size_t n = 1;
+        for (auto dim : p.shape) n *= size_t(dim);
+        for (size_t i = 0; i < n; ++i) params_[p.offset + i] *= sd;
+      }
+  }
 }
 
 std::unique_ptr<TransformerModel> TransformerModel::load(const std::filesystem::path& path) {
