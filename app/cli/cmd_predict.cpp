@@ -73,6 +73,10 @@ int run_predict(Args& args) {
   d.temperature = float(args.number({"--temperature"}, 1.0));
   d.top_p = float(args.number({"--top-p"}, 1.0));
   d.seed = uint64_t(args.integer({"--seed"}, 0));
+  const long draws = args.integer({"--draws"}, 1);
+  if (draws < 1 || draws > 1000) throw UsageError("--draws must be 1..1000");
+  if (draws > 1 && !d.sample) throw UsageError("--draws needs --sample");
+  opt.draws = int(draws);
   opt.utterance.threads = int(args.integer({"--threads"}, 2));
   opt.utterance.rest_ramp_s = args.number({"--rest-ramp"}, 0.5);
   const auto pos = args.positionals(0, 1);
@@ -173,6 +177,7 @@ const Registration reg{
      "wink-glove-100d-50k.ufemb)\n"
      "  --sample             top-p sampling instead of greedy; --temperature T (1), --top-p P (1), --seed N "
      "(0)\n"
+     "  --draws N            with --sample: the mean curve of N draws (seeds S..S+N-1; default 1)\n"
      "  --centre RX,RY,RZ    rotation centre added back, radians (default 0,0,0)\n"
      "  --drop speech|text   zero the F0 values (speech) or the word embeddings (text), as training's\n"
      "                       --ablate does; repeatable\n"

@@ -17,7 +17,7 @@ namespace {
 const char* kUsage =
     "usage: upperface say \"TEXT\" -o DIR [--voice V] [--pitch P] [--rate R] [--range G]\n"
     "                     [--style S] [--speaker N] [--seed N] [--model M|default|baseline|none]\n"
-    "                     [--list-voices]\n"
+    "                     [--greedy | --draws N [--temperature T]] [--list-voices]\n"
     "  Speaks TEXT with espeak-ng and writes into DIR:\n"
     "    speech.wav                  22050 Hz mono, 16-bit\n"
     "    words.TextGrid              tier \"words\": espeak-ng's word timings, pauses as empty intervals\n"
@@ -35,6 +35,11 @@ const char* kUsage =
     "  --model M      the checkpoint that predicts (transformer or LSTM baseline): a file, 'default'\n"
     "                 (assets/model.safetensors), 'baseline' (assets/baseline-lstm.safetensors) or\n"
     "                 'none'. Without --model: the default model, else the baseline, else none.\n"
+    "  --draws N      the prediction is the mean of N sampled decodes (default 8; seeds 0..N-1) at\n"
+    "                 --temperature T (default 1): what the model expects, which greedy decoding of\n"
+    "                 an autoregressive model over bins does not show (README, \"The default\n"
+    "                 transformer's record\")\n"
+    "  --greedy       greedy decoding (argmax per frame) instead\n"
     "  --list-voices  print the English voices and the variants, then exit\n";
 
 namespace fs = std::filesystem;
@@ -75,6 +80,17 @@ int run(Args& args) {
   opt.speaker_seed = seed_arg(args, {"--speaker"}, 1);
   opt.seed = seed_arg(args, {"--seed"}, 1);
   const auto model_arg = args.value({"--model", "-m"});
+  PredictOptions popt = demo_predict_options();
+  if (args.flag({"--greedy"})) {
+    popt = PredictOptions{};
+  } else {
+    const long draws = args.integer({"--draws"}, popt.draws);
+    if (draws < 1 || draws > 1000) throw UsageError("--draws must be 1..1000");
+    popt.draws = int(draws);
+    popt.utterance.decode.temperature = float(args.number({"--temperature"}, 1.0));
+    if (!(popt.utterance.decode.temperature > 0) || popt.utterance.decode.temperature > 100)
+      throw UsageError("--temperature must be in (0, 100]");
+  }
   auto text = args.positionals(1, 1);
   if (pitch < 0 || pitch > 100) throw UsageError("--pitch must be 0..100");
   if (range < 0 || range > 100) throw UsageError("--range must be 0..100");
@@ -104,11 +120,18 @@ int run(Args& args) {
   if (model) {
     Eigen::setNbThreads(1);  // parallel over IPUs, never inside one
     const Tier words{"words", false, r.utterance.speech.words};
-    Curves c = predict_curves(*model, r.utterance.speech.audio, words, *table, {});
+    Curves c = predict_curves(*model, r.utterance.speech.audio, words, *table, popt);
     c.source = "model:" + model_path.filename().string();
     c.synthetic = false;
-    attach_prediction(r, model_path.stem().string(), c, model_path.string(),
-                      {{"mode", "greedy"}, {"arch", model->arch()}, {"embeddings", table->name()}});
+    nlohmann::json meta = {{"mode", popt.utterance.decode.sample ? "sampled-mean" : "greedy"},
+                           {"arch", model->arch()},
+                           {"embeddings", table->name()}};
+    if (popt.utterance.decode.sample) {
+      meta["draws"] = popt.draws;
+      meta["temperature"] = popt.utterance.decode.temperature;
+      meta["seed"] = popt.utterance.decode.seed;
+    }
+    attach_prediction(r, model_path.stem().string(), c, model_path.string(), meta);
     std::printf("%s: prediction of %s (%s)\n", r.session.predictions.back().path.string().c_str(),
                 model_path.string().c_str(), model->arch().c_str());
   } else {

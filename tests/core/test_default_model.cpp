@@ -29,7 +29,7 @@ struct Contrast {
 // "elsewhere" = the other frames inside the spoken words.
 Contrast au01_contrast(const Predictor& p, const Speech& sp, const EmbeddingTable& table) {
   const Tier words{"words", false, sp.words};
-  const Curves c = predict_curves(p, sp.audio, words, table, {});
+  const Curves c = predict_curves(p, sp.audio, words, table, demo_predict_options());  // what `say` shows
   ProsodyGenOptions g;
   g.noise = false;
   const auto gen = generate_visual_prosody(sp.words, track_f0(sp.audio), make_speaker("neutral", 1), 1, g);

@@ -134,6 +134,35 @@ TEST_CASE("predictor: LSTM output does not depend on threads or batching; sampli
   CHECK(x1.values != cb.values);
 }
 
+TEST_CASE("predictor: draws = N is the mean of N seeded draws; the demo decoding is 8 draws at T 1") {
+  const Predictor p = Predictor::load(tiny_lstm_file("predictor_draws", 5));
+  const auto& s = speech();
+  PredictOptions one;
+  one.utterance.decode.sample = true;
+  one.utterance.decode.seed = 3;
+  PredictOptions three = one;
+  three.draws = 3;
+  const Curves mean = predict_curves(p, s.audio, s.words, table(), three);
+  Curves want = predict_curves(p, s.audio, s.words, table(), one);
+  for (uint64_t seed : {4, 5}) {
+    one.utterance.decode.seed = seed;
+    want.values += predict_curves(p, s.audio, s.words, table(), one).values;
+  }
+  want.values /= 3.f;
+  REQUIRE(mean.frames() == want.frames());
+  CHECK((mean.values - want.values).cwiseAbs().maxCoeff() < 1e-6f);
+  one.utterance.decode.seed = 3;
+  CHECK(mean.values != predict_curves(p, s.audio, s.words, table(), one).values);  // not one draw
+
+  PredictOptions greedy;
+  greedy.draws = 2;
+  CHECK_THROWS_AS(predict_curves(p, s.audio, s.words, table(), greedy), Error);  // draws need sampling
+  const PredictOptions demo = demo_predict_options();
+  CHECK(demo.utterance.decode.sample);
+  CHECK(demo.draws == 8);
+  CHECK(demo.utterance.decode.temperature == 1.0f);
+}
+
 TEST_CASE("predictor: a transformer checkpoint gives what predict_curves(Model) gives") {
   ModelConfig cfg;
   cfg.d_model = 16;

@@ -19,7 +19,18 @@ struct PredictOptions {
   // Inputs dropped as `--ablate` defines them: speech = the F0 values zeroed (masks kept), text = the
   // word embeddings zeroed. What the model does without one modality, on the same checkpoint.
   bool drop_speech = false, drop_text = false;
+  // Sampling only: the curves are the mean of `draws` decodes with seeds seed, seed+1, ... (a
+  // Monte-Carlo estimate of the model's expected curve given the speech; deterministic).
+  int draws = 1;
 };
+
+// What `say` and `demo` predict with: the mean of 8 draws at temperature 1 (seed 0). Why not greedy:
+// an autoregressive model over 64 bins at 24 fps puts most of its mass on "stay on the previous bin"
+// and spreads the rest (a brow raise starting now, of any height) over many bins, so the argmax never
+// leaves the first bin it picks even where the model expects a raise; one draw moves, but where and how
+// high is a coin flip; the mean of several draws follows what the model expects (README, "The default
+// transformer's record").
+PredictOptions demo_predict_options();
 
 // The model's inputs for every IPU of an utterance, placed on its frame axis at the model's fps:
 // F0 tracked at f0_hop_s, interpolated and normalised with the config's bounds; per word the F0
