@@ -45,18 +45,8 @@ struct Chooser {
   std::vector<double> p;
   std::vector<int> idx;
   int operator()(const float* logits, int V, const DecodeOptions& o, uint64_t stream, long t, int c) {
-    if (!o.sample && !o.mean) return int(std::max_element(logits, logits + V) - logits);  // first maximum
+    if (!o.sample) return int(std::max_element(logits, logits + V) - logits);  // first maximum, as argmax
     p.resize(size_t(V));
-    if (!o.sample) {  // mean
-      const double mx = *std::max_element(logits, logits + V);
-      double sum = 0, m = 0;
-      for (int v = 0; v < V; ++v) {
-        const double e = std::exp(double(logits[v]) - mx);
-        sum += e;
-        m += e * v;
-      }
-      return std::clamp(int(std::lround(m / sum)), 0, V - 1);
-    }
     idx.resize(size_t(V));
     const double mx = *std::max_element(logits, logits + V);
     double sum = 0;

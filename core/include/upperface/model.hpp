@@ -136,14 +136,10 @@ nn::RowMat forward_logits(const Model& m, const IpuInputs& in, const nn::RowMat&
 
 // ---- decoding ----
 struct DecodeOptions {
-  bool sample = false;       // false: greedy (argmax per channel), or the mean (below)
+  bool sample = false;       // false: greedy (argmax per channel)
   float temperature = 1.0f;  // sampling only; > 0
   float top_p = 1.0f;        // sampling only; nucleus mass in (0, 1]
   uint64_t seed = 0;         // sampling only; with the IPU's stream id, fixes every draw
-  // Not sampling: feed the bin nearest the distribution's mean (sum_k k p_k, rounded) instead of its
-  // argmax. Deterministic like greedy; where the model splits its mass between staying and moving
-  // (the onset of a raise, spread over many bins), the argmax stays and the mean moves.
-  bool mean = false;
 };
 
 // Free-running decoding of several IPUs in lockstep, one step for all at a time (a batch turns the
