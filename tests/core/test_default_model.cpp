@@ -1,7 +1,10 @@
-// The bundled checkpoint follows the speech: on the bundled sentence its predicted AU01 is higher
-// around the accented content words than elsewhere, and a random model of the same shape is not.
+// The bundled checkpoints follow the speech, judged on what `say` shows (the mean of 8 draws): on the
+// bundled sentence the predicted AU01 is higher around the accented content words than elsewhere,
+// over four sentences it correlates with the rule-based AU01, and it does so because of the speech
+// and the words (dropping both loses the correlation); random models of the same shapes do not pass.
 #include <doctest/doctest.h>
 
+#include <cmath>
 #include <fstream>
 
 #include "shared_data.hpp"
@@ -21,15 +24,21 @@ const fs::path kAssets = fs::path(UPPERFACE_SOURCE_DIR) / "assets";
 
 struct Contrast {
   double near = 0, elsewhere = 0;  // mean predicted AU01 (raw units) in / outside the accent windows
+  double pcc = 0;                  // Pearson r over the spoken frames with the generator's noise-free AU01
+  double pcc_dropped = 0;          // the same with F0 and text dropped (predict --drop speech --drop text)
   int accents = 0;
 };
 
 // Accents are defined without the model: the generator's accent rule (a content word holding an F0
 // peak) on the same speech, with no random gating. "Near" = within 0.25 s of an accent's F0 peak;
-// "elsewhere" = the other frames inside the spoken words.
+// "elsewhere" = the other frames inside the spoken words. The correlation is taken over the spoken
+// frames only: over the whole file the rest ramps between IPUs would correlate with anything.
 Contrast au01_contrast(const Predictor& p, const Speech& sp, const EmbeddingTable& table) {
   const Tier words{"words", false, sp.words};
-  const Curves c = predict_curves(p, sp.audio, words, table, demo_predict_options());  // what `say` shows
+  PredictOptions opt = demo_predict_options();  // what `say` shows
+  const Curves c = predict_curves(p, sp.audio, words, table, opt);
+  opt.drop_speech = opt.drop_text = true;
+  const Curves d = predict_curves(p, sp.audio, words, table, opt);
   ProsodyGenOptions g;
   g.noise = false;
   const auto gen = generate_visual_prosody(sp.words, track_f0(sp.audio), make_speaker("neutral", 1), 1, g);
@@ -40,16 +49,31 @@ Contrast au01_contrast(const Predictor& p, const Speech& sp, const EmbeddingTabl
   out.accents = int(peaks.size());
   double sn = 0, se = 0;
   long nn = 0, ne = 0;
-  for (long k = 0; k < c.frames(); ++k) {
+  std::vector<long> spoken_frames;
+  for (long k = 0; k < std::min(c.frames(), gen.curves.frames()); ++k) {
     const double t = double(k) / c.fps;
     bool spoken = false;
     for (const auto& w : sp.words) spoken = spoken || (t >= w.start_s && t < w.end_s);
     if (!spoken) continue;
+    spoken_frames.push_back(k);
     bool near = false;
     for (double pk : peaks) near = near || std::abs(t - pk) <= 0.25;
     (near ? sn : se) += c.values(k, index(Channel::AU01));
     (near ? nn : ne) += 1;
   }
+  REQUIRE(spoken_frames.size() > 10);
+  auto pearson = [&](const Curves& x) {
+    double ma = 0, mb = 0, sab = 0, saa = 0, sbb = 0;
+    for (long k : spoken_frames) ma += x.values(k, 0), mb += gen.curves.values(k, 0);
+    ma /= double(spoken_frames.size()), mb /= double(spoken_frames.size());
+    for (long k : spoken_frames) {
+      const double a = x.values(k, 0) - ma, b = gen.curves.values(k, 0) - mb;
+      sab += a * b, saa += a * a, sbb += b * b;
+    }
+    return saa > 0 && sbb > 0 ? sab / std::sqrt(saa * sbb) : 0.0;
+  };
+  out.pcc = pearson(c);
+  out.pcc_dropped = pearson(d);
   out.near = nn ? sn / double(nn) : 0;
   out.elsewhere = ne ? se / double(ne) : 0;
   return out;
@@ -62,68 +86,81 @@ std::string bundled_sentence() {
   return s;
 }
 
+// Four sentences: the bundled one and three more, with negations, valence and comma pauses.
+std::vector<std::string> test_sentences() {
+  return {bundled_sentence(), "I did not think that we would ever see the ocean again.",
+          "Please bring the red book to the kitchen before dinner, and then call your mother.",
+          "She was happy, but the weather was terrible all week."};
+}
+
+struct Verdict {
+  double contrast = 0;          // bundled sentence: near - elsewhere
+  double r = 0, r_dropped = 0;  // means over the sentences
+  bool follows() const { return contrast > 0.15 && r >= 0.3 && r - r_dropped >= 0.2; }
+};
+
+// The criterion: on the bundled sentence AU01 at least 0.15 higher within 0.25 s of the accents' F0
+// peaks than elsewhere; over the four sentences a mean Pearson r of at least 0.3 with the rule-based
+// AU01, and at least 0.2 more than the same model gets with F0 and text dropped (what it does from
+// positions alone: on the bundled sentence a brow that rises after the IPU's start and falls at its
+// end already correlates, so the contrast alone could be met without reading the speech).
+Verdict judge(const Predictor& p, const EmbeddingTable& table, const std::string& who) {
+  Verdict v;
+  const auto sentences = test_sentences();
+  for (size_t i = 0; i < sentences.size(); ++i) {
+    const Speech sp = synthesize(sentences[i], Voice::parse("en-us"));  // the voice `upperface demo` uses
+    const Contrast m = au01_contrast(p, sp, table);
+    MESSAGE(who << " sentence " << i << ": AU01 near accents " << m.near << ", elsewhere " << m.elsewhere
+                << " (" << m.accents << " accents); r " << m.pcc << ", inputs dropped " << m.pcc_dropped);
+    if (i == 0) {
+      REQUIRE(m.accents >= 3);
+      v.contrast = m.near - m.elsewhere;
+    }
+    v.r += m.pcc / double(sentences.size());
+    v.r_dropped += m.pcc_dropped / double(sentences.size());
+  }
+  return v;
+}
+
 // The random-weight check: the criterion is not met by chance.
-void check_random_fails(const Predictor& p, const Speech& sp, const EmbeddingTable& table) {
+void check_random_fails(const Predictor& p, const EmbeddingTable& table) {
   if (p.lstm()) {
     for (uint64_t seed : {1, 2}) {
       const Predictor r(std::make_unique<train::LstmModel>(p.lstm()->cfg(), seed));
-      const Contrast x = au01_contrast(r, sp, table);
-      INFO("random LSTM seed " << seed << ": near " << x.near << ", elsewhere " << x.elsewhere);
-      CHECK_FALSE(x.near > x.elsewhere + 0.15);
+      CHECK_FALSE(judge(r, table, "random LSTM seed " + std::to_string(seed)).follows());
     }
   } else {
     const Predictor r(Model::random(p.config(), 1));
-    const Contrast x = au01_contrast(r, sp, table);
-    INFO("random transformer: near " << x.near << ", elsewhere " << x.elsewhere);
-    CHECK_FALSE(x.near > x.elsewhere + 0.15);
+    CHECK_FALSE(judge(r, table, "random transformer").follows());
   }
 }
 
-}  // namespace
-
-namespace {
-// A committed model predicts AU01 at least 0.15 higher within 0.25 s of the bundled sentence's accent
-// F0 peaks than elsewhere.
 void check_follows_accents(const fs::path& path) {
   REQUIRE(fs::exists(path));
   const Predictor p = Predictor::load(path);
-  const auto table = load_builtin_embeddings(kAssets);
-  const Speech sp = synthesize(bundled_sentence(), Voice::parse("en-us"));  // what `upperface demo` says
-  const Contrast m = au01_contrast(p, sp, table);
-  INFO(path.string() << ": AU01 near accents " << m.near << ", elsewhere " << m.elsewhere << " (" << m.accents
-                     << " accents)");
-  REQUIRE(m.accents >= 3);
-  CHECK(m.near > m.elsewhere + 0.15);
+  const Verdict v = judge(p, load_builtin_embeddings(kAssets), path.filename().string());
+  INFO(path.string() << ": contrast " << v.contrast << ", mean r " << v.r << ", inputs dropped "
+                     << v.r_dropped);
+  CHECK(v.follows());
 }
+
 }  // namespace
 
-// KNOWN WRONG (README, "Results on the demo corpus"): the committed transformer reads neither text
-// nor F0 (its CMAM memory collapsed in training), so greedy decoding is one bin of AU01 throughout.
-// This test states that and starts failing, as a reminder to drop should_fail, once a better-trained
-// default model follows the accents.
-TEST_CASE("default model: predicted brows rise around the accented words of the bundled sentence" *
-          doctest::should_fail()) {
+TEST_CASE("default model: what say shows follows the accents and the speech") {
   check_follows_accents(kAssets / "model.safetensors");
 }
 
-TEST_CASE("default model: random weights of its shape do not meet the accent criterion") {
+TEST_CASE("default model: random weights of its shape do not meet the criterion") {
   const fs::path path = kAssets / "model.safetensors";
   REQUIRE(fs::exists(path));
-  const Predictor p = Predictor::load(path);
-  check_random_fails(p, synthesize(bundled_sentence(), Voice::parse("en-us")),
-                     load_builtin_embeddings(kAssets));
+  check_random_fails(Predictor::load(path), load_builtin_embeddings(kAssets));
 }
 
-// KNOWN WRONG (README, "Results on the demo corpus"): the committed baseline (8 epochs on the SI split)
-// predicts AU01 near its rest level almost everywhere: its argmax is the most frequent bin of most
-// frames. This test states that; it starts failing, as a reminder to drop should_fail, once a
-// better-trained baseline follows the accents.
-TEST_CASE("baseline: brows rise around the accented words of the bundled sentence" * doctest::should_fail()) {
+TEST_CASE("baseline: what say shows follows the accents and the speech") {
   check_follows_accents(kAssets / "baseline-lstm.safetensors");
 }
 
-TEST_CASE("baseline: random weights of its shape do not meet the accent criterion") {
-  const Predictor p = Predictor::load(kAssets / "baseline-lstm.safetensors");
-  const auto table = load_builtin_embeddings(kAssets);
-  check_random_fails(p, synthesize(bundled_sentence(), Voice::parse("en-us")), table);
+TEST_CASE("baseline: random weights of its shape do not meet the criterion") {
+  check_random_fails(Predictor::load(kAssets / "baseline-lstm.safetensors"),
+                     load_builtin_embeddings(kAssets));
 }
