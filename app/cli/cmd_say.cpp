@@ -82,6 +82,8 @@ int run(Args& args) {
   const auto model_arg = args.value({"--model", "-m"});
   PredictOptions popt = demo_predict_options();
   if (args.flag({"--greedy"})) {
+    if (args.value({"--draws"}) || args.value({"--temperature"}))
+      throw UsageError("--greedy takes neither --draws nor --temperature");
     popt = PredictOptions{};
   } else {
     const long draws = args.integer({"--draws"}, popt.draws);

@@ -108,6 +108,9 @@ TEST_CASE("say writes the prediction of the bundled model, or of --model, into t
   REQUIRE(s.predictions.size() == 1);
   CHECK(s.predictions[0].name == "baseline-lstm");
   CHECK(s.predictions[0].decoding.at("arch") == "lstm");
+  CHECK(s.predictions[0].decoding.at("mode") == "sampled-mean");  // what say shows by default
+  CHECK(s.predictions[0].decoding.at("draws") == 8);
+  CHECK(s.predictions[0].decoding.at("temperature") == 1.0);
   auto pred = read_curves_csv(s.predictions[0].path);
   auto gt = read_curves_csv(s.ground_truth->path);
   CHECK_FALSE(pred.synthetic);
@@ -122,4 +125,15 @@ TEST_CASE("say writes the prediction of the bundled model, or of --model, into t
   CHECK(m.code == 1);
   CHECK(m.err.find("nope.safetensors") != std::string::npos);
   CHECK_FALSE(std::filesystem::exists(dir / "m" / "session.json"));
+  // --greedy: argmax decoding, recorded as such, and different curves; --draws out of range or with
+  // --greedy: usage errors.
+  auto g = test::run(cli + " say \"We really loved the little house.\" -o " + (dir / "g").string() +
+                     " --model baseline --greedy");
+  REQUIRE(g.code == 0);
+  auto sg = load_session(dir / "g" / "session.json");
+  REQUIRE(sg.predictions.size() == 1);
+  CHECK(sg.predictions[0].decoding.at("mode") == "greedy");
+  CHECK(read_curves_csv(sg.predictions[0].path).values != pred.values);
+  CHECK(test::run(cli + " say \"Hello.\" -o " + (dir / "x").string() + " --draws 0").code == 2);
+  CHECK(test::run(cli + " say \"Hello.\" -o " + (dir / "x").string() + " --greedy --draws 2").code == 2);
 }
