@@ -138,6 +138,7 @@ int run_predict(Args& args) {
                                            {"top_p", d.top_p},
                                            {"seed", d.seed}}
                           : nlohmann::json{{"mode", "greedy"}};
+    if (opt.draws > 1) p.decoding["mode"] = "sampled-mean", p.decoding["draws"] = opt.draws;
     p.decoding["embeddings"] = emb->name();
     if (opt.drop_speech || opt.drop_text) {
       p.decoding["dropped"] = nlohmann::json::array();
