@@ -82,8 +82,32 @@ Curves predict_curves(const Model& m, const Audio& audio, const Tier& words, con
   const auto ipus = prepare_ipus(m, audio, words, emb, opt, {nullptr, progress.stop});
   long total = long(std::ceil(audio.duration_s() * m.config().fps - 1e-9));
   for (const auto& p : ipus) total = std::max(total, p.start_frame + p.inputs.frames);
-  Curves c = decode_utterance(m, ipus, total, opt.utterance, progress, probs);
-  return c;
+  return mean_of_draws(opt, probs, [&](const UtteranceOptions& u, BinProbabilities* pr) {
+    return decode_utterance(m, ipus, total, u, progress, pr);
+  });
+}
+
+Curves mean_of_draws(const PredictOptions& opt, BinProbabilities* probs,
+                     const std::function<Curves(const UtteranceOptions&, BinProbabilities*)>& decode) {
+  if (opt.draws < 1 || opt.draws > 1000) throw Error("predict: draws must be 1..1000");
+  if (opt.draws > 1 && !opt.utterance.decode.sample) throw Error("predict: several draws need sampling");
+  Curves out = decode(opt.utterance, probs);
+  UtteranceOptions u = opt.utterance;
+  for (int i = 1; i < opt.draws; ++i) {
+    u.decode.seed = opt.utterance.decode.seed + uint64_t(i);
+    out.values += decode(u, nullptr).values;
+  }
+  if (opt.draws > 1) out.values /= float(opt.draws);
+  return out;
+}
+
+PredictOptions demo_predict_options() {
+  PredictOptions o;
+  o.utterance.decode.sample = true;
+  o.utterance.decode.temperature = 1.0f;
+  o.utterance.decode.seed = 0;
+  o.draws = 8;
+  return o;
 }
 
 }  // namespace upperface

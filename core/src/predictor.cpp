@@ -186,25 +186,9 @@ Curves predict_curves(const Predictor& p, const Audio& audio, const Tier& words,
   const auto ipus = prepare_ipus(p.config(), audio, words, emb, opt, {nullptr, progress.stop});
   long total = long(std::ceil(audio.duration_s() * p.config().fps - 1e-9));
   for (const auto& q : ipus) total = std::max(total, q.start_frame + q.inputs.frames);
-  if (opt.draws < 1 || opt.draws > 1000) throw Error("predict: draws must be 1..1000");
-  if (opt.draws > 1 && !opt.utterance.decode.sample) throw Error("predict: several draws need sampling");
-  Curves out = decode_utterance(p, ipus, total, opt.utterance, progress, probs);
-  UtteranceOptions u = opt.utterance;
-  for (int i = 1; i < opt.draws; ++i) {
-    u.decode.seed = opt.utterance.decode.seed + uint64_t(i);
-    out.values += decode_utterance(p, ipus, total, u, progress, nullptr).values;
-  }
-  if (opt.draws > 1) out.values /= float(opt.draws);
-  return out;
-}
-
-PredictOptions demo_predict_options() {
-  PredictOptions o;
-  o.utterance.decode.sample = true;
-  o.utterance.decode.temperature = 1.0f;
-  o.utterance.decode.seed = 0;
-  o.draws = 8;
-  return o;
+  return mean_of_draws(opt, probs, [&](const UtteranceOptions& u, BinProbabilities* pr) {
+    return decode_utterance(p, ipus, total, u, progress, pr);
+  });
 }
 
 }  // namespace upperface

@@ -5,6 +5,8 @@
 //   upperface::Curves c = upperface::predict_curves(model, upperface::read_audio("a.wav"),
 //                                                   upperface::read_words("a.TextGrid"), emb, {});
 #pragma once
+#include <functional>
+
 #include "upperface/embeddings.hpp"
 #include "upperface/model.hpp"
 #include "upperface/progress.hpp"
@@ -31,6 +33,11 @@ struct PredictOptions {
 // high is a coin flip; the mean of several draws follows what the model expects (README, "The default
 // transformer's record").
 PredictOptions demo_predict_options();
+
+// opt.draws decodes of one utterance, averaged (one when draws is 1): `decode` runs one with the given
+// options (seed, seed+1, ...); only the first gets `probs`. Both predict_curves go through it.
+Curves mean_of_draws(const PredictOptions& opt, BinProbabilities* probs,
+                     const std::function<Curves(const UtteranceOptions&, BinProbabilities*)>& decode);
 
 // The model's inputs for every IPU of an utterance, placed on its frame axis at the model's fps:
 // F0 tracked at f0_hop_s, interpolated and normalised with the config's bounds; per word the F0
