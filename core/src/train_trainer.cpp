@@ -135,7 +135,8 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
     if (opt.guided_attention > 0) c.extra["guided_attention"] = opt.guided_attention;
     if (opt.memory_supervision < 0) throw UsageError("--memory-supervision must be >= 0");
     if (opt.memory_supervision > 0) c.extra["memory_supervision"] = opt.memory_supervision;
-    if (opt.decoder_embed_init_sd < 0) throw UsageError("--embed-init-sd must be > 0");
+    if (opt.decoder_embed_init_sd < 0)
+      throw UsageError("--embed-init-sd must be >= 0 (0: PyTorch's N(0, 1))");
     if (opt.decoder_embed_init_sd > 0) c.extra["decoder_embed_init_sd"] = opt.decoder_embed_init_sd;
     for (const auto& a : opt.ablate) {
       c.ablate_speech |= a == "speech";

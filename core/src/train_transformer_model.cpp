@@ -35,6 +35,17 @@ void add_into(Buf& a, const Buf& b) {
 }
 }  // namespace
 
+TransformerModel::IpuCounts TransformerModel::count_ipus(const Batch& bt) {
+  IpuCounts c;
+  c.words.assign(size_t(bt.B), 0);
+  c.frames.assign(size_t(bt.B), 0.0);
+  for (int b = 0; b < bt.B; ++b) {
+    for (int i = 0; i < bt.W; ++i) c.words[size_t(b)] += bt.word_mask[size_t(long(b) * bt.W + i)] > 0.5f;
+    for (int t = 0; t < bt.T; ++t) c.frames[size_t(b)] += bt.frame_mask[size_t(long(b) * bt.T + t)];
+  }
+  return c;
+}
+
 // Activations of one chunk, kept for the backward.
 struct TransformerModel::Work {
   // F0 encoder over R0 = B*W*L rows.
@@ -71,13 +82,10 @@ TransformerModel::TransformerModel(const ModelConfig& cfg, uint64_t seed)
   // scale of PE and of the cross-attention's output rather than sqrt(d) times above them.
   if (cfg_.extra.contains("decoder_embed_init_sd")) {
     const float sd = cfg_.extra.value("decoder_embed_init_sd", 1.0f);
-    for (const auto& p : param_table(cfg_))
-      if (p.name.rfind("decoders.", 0) == 0 && p.name.size() > 13 &&
-          p.name.compare(p.name.size() - 13, 13, ".embed.weight") == 0) {
-        size_t n = 1;
-        for (auto dim : p.shape) n *= size_t(dim);
-        for (size_t i = 0; i < n; ++i) params_[p.offset + i] *= sd;
-      }
+    const ModelWeights w = bind_weights(cfg_, params_.data());
+    const size_t n = size_t(cfg_.bins + 1) * size_t(cfg_.d_model);
+    for (const auto& dec : w.decoders)
+      for (size_t i = 0; i < n; ++i) dec.embed[i] *= sd;
   }
 }
 
@@ -275,14 +283,13 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
   // max(0, 1 - sd_w M[w, j]), weighted by the IPU's share of the batch's frames. It keeps M from
   // collapsing to one row for every word (README, "Results on the demo corpus"). dmem_var: its gradient.
   const double mem_lambda = train ? cfg_.extra.value("memory_variance", 0.0) : 0.0;
+  const IpuCounts counts = count_ipus(bt);
   Buf dmem_var;
   if (mem_lambda > 0) {
     dmem_var.assign(size_t(BW * d), 0.f);
     for (int b = 0; b < B; ++b) {
-      int nw = 0;
-      double frames = 0;
-      for (int i = 0; i < W; ++i) nw += wmask[long(b) * W + i] > 0.5f;
-      for (int t = 0; t < T; ++t) frames += bt.frame_mask[size_t(long(b) * T + t)];
+      const int nw = counts.words[size_t(b)];
+      const double frames = counts.frames[size_t(b)];
       if (nw < 2 || loss_terms <= 0) continue;
       const double scale = mem_lambda / d * (frames / loss_terms);
       for (int j = 0; j < d; ++j) {
@@ -317,10 +324,8 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
   if (sup_lambda > 0 && loss_terms > 0 && d >= C) {
     if (dmem_var.empty()) dmem_var.assign(size_t(BW * d), 0.f);
     for (int b = 0; b < B; ++b) {
-      int nw = 0;
-      double frames = 0;
-      for (int i = 0; i < W; ++i) nw += wmask[long(b) * W + i] > 0.5f;
-      for (int t = 0; t < T; ++t) frames += bt.frame_mask[size_t(long(b) * T + t)];
+      const int nw = counts.words[size_t(b)];
+      const double frames = counts.frames[size_t(b)];
       if (nw == 0) continue;
       const double scale = sup_lambda * (frames * C / loss_terms) / (double(nw) * C);
       for (int i = 0; i < nw; ++i) {
@@ -340,7 +345,7 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
       }
     }
   }
-  loss += guided_attention(bt, loss_terms, train);
+  loss += guided_attention(bt, counts, loss_terms, train);
   if (!backward) return loss;
 
   // ================= backward =================
@@ -441,27 +446,26 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
 // layer that is small when a query looks at the words near it in time, so that the decoders learn
 // where to read M before they have learned to continue their own previous frame. Channel decoders:
 // frame t attending to word w costs 1 - exp(-dist^2 / (2 g^2)), dist the distance in frames from t to
-// the word's span [start, next word's start), g = "guided_attention_width" frames (4 by default,
-// 167 ms at 24 fps: a brow raise starts 100-200 ms before its accent). CMAM: text word i attending to
+// the word's span [start, next word's start), g = 4 frames (167 ms at 24 fps: a brow raise starts
+// 100-200 ms before its accent). CMAM: text word i attending to
 // the speech of word j costs 1 - exp(-(i - j)^2 / 2). Each term is the mean over its heads, layers,
 // channels and frames (or words), weighted like the cross-entropy. Fills each cross-attention
 // cache's dprobs with its gradient, and clears them when off.
-double TransformerModel::guided_attention(const Batch& bt, double loss_terms, bool train) {
+double TransformerModel::guided_attention(const Batch& bt, const IpuCounts& counts, double loss_terms,
+                                          bool train) {
   Work& k = *work_;
   for (auto& c : k.cmam) c.cross.dprobs.clear();
   for (auto& dc : k.dec)
     for (auto& l : dc) l.cross.dprobs.clear();
   const double lambda = train ? cfg_.extra.value("guided_attention", 0.0) : 0.0;
   if (lambda <= 0 || loss_terms <= 0) return 0.0;
-  const double g = cfg_.extra.value("guided_attention_width", 4.0);
+  constexpr double g = 4.0;  // frames
   const int B = bt.B, W = bt.W, T = bt.T, H = cfg_.n_heads, Hg = std::max(1, H / 2);
-  const float* wmask = bt.word_mask.data();
+  const std::vector<int>& nw = counts.words;
+  const std::vector<double>& frames = counts.frames;
   // Word spans in frames; the last word runs to the IPU's last real frame.
-  std::vector<int> nw(size_t(B), 0);
-  std::vector<double> frames(size_t(B), 0.0), start(size_t(B) * W, 0.0), end(size_t(B) * W, 0.0);
+  std::vector<double> start(size_t(B) * W, 0.0), end(size_t(B) * W, 0.0);
   for (int b = 0; b < B; ++b) {
-    for (int t = 0; t < T; ++t) frames[size_t(b)] += bt.frame_mask[size_t(long(b) * T + t)];
-    for (int i = 0; i < W; ++i) nw[size_t(b)] += wmask[long(b) * W + i] > 0.5f;
     for (int i = 0; i < nw[size_t(b)]; ++i) {
       const size_t at = size_t(long(b) * W + i);
       start[at] = bt.word_pos[at];

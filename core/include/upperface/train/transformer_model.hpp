@@ -59,8 +59,14 @@ class TransformerModel : public TrainableModel {
   double run_chunk(const Batch& bt, double loss_terms, bool train, bool backward, Rng* rng, Outputs* out,
                    int out_b0, int out_W, int out_T);
   double run(const Batch& batch, bool train, bool backward, Rng* rng, Outputs* out);
+  // Real words and real frames of each IPU of a chunk, for the training-only terms.
+  struct IpuCounts {
+    std::vector<int> words;
+    std::vector<double> frames;
+  };
+  static IpuCounts count_ipus(const Batch& bt);
   // The guided-attention term of a chunk just run forward (training only; see the .cpp).
-  double guided_attention(const Batch& bt, double loss_terms, bool train);
+  double guided_attention(const Batch& bt, const IpuCounts& counts, double loss_terms, bool train);
   void check_batch(const Batch& b) const;
 
   ModelConfig cfg_;
