@@ -3,6 +3,7 @@
 #include <doctest/doctest.h>
 
 #include <cmath>
+#include <functional>
 
 #include "shared_data.hpp"
 #include "upperface/model.hpp"
@@ -338,26 +339,27 @@ TEST_CASE("token dropout: previous-frame tokens become BOS in training only") {
   CHECK(m.outputs(s).loss == doctest::Approx(eval).epsilon(1e-6));  // evaluation never drops tokens
 }
 
-TEST_CASE("memory variance term: training only, and its gradient matches finite differences") {
+// A training-only term (config key `key` = value) changes the training loss, not the evaluation
+// loss, and the analytic gradient of each named parameter tensor matches central differences at
+// its largest entry.
+void check_training_term(const std::string& key, double value,
+                         const std::function<std::vector<std::string>(const ModelConfig&)>& params_of) {
   REQUIRE_SHARED("fixtures/parity/small/expected.safetensors");
   auto p = load_grad_parity();  // dropout 0
   const auto& s = p.batch;
   const double eval = p.model->outputs(s).loss;
   ModelConfig cfg = p.cfg;
-  cfg.extra["memory_variance"] = 3.0;
+  cfg.extra[key] = value;
   train::TransformerModel m(cfg, 0);
   m.params() = p.model->params();
   train::Rng rng(1);
   m.zero_grads();
   const double with_term = m.forward_backward(s, true, rng);
-  CHECK(with_term > eval + 1e-4);                                   // the hinge is active on this batch
+  CHECK(with_term > eval + 1e-4);                                   // the term is active on this batch
   CHECK(m.outputs(s).loss == doctest::Approx(eval).epsilon(1e-7));  // evaluation leaves it out
   const auto g = m.grads();
-  // Central differences on the largest gradients of the text projection and the last CMAM norm,
-  // which reach the loss through M only.
   const auto table = param_table(cfg);
-  const std::string last_norm = "cmam.layers." + std::to_string(cfg.cmam_layers - 1) + ".norm3.weight";
-  for (const std::string& want : {std::string("text_proj.weight"), last_norm}) {
+  for (const std::string& want : params_of(cfg)) {
     const ParamSpec* spec = nullptr;
     for (const auto& q : table)
       if (q.name == want) spec = &q;
@@ -374,92 +376,30 @@ TEST_CASE("memory variance term: training only, and its gradient matches finite 
     x = x0 - h;
     const double lm = m.forward_backward(s, true, rng);
     x = x0;
-    INFO(want);
+    INFO(key << ": " << want);
     CHECK(g[at] == doctest::Approx((lp - lm) / (2.0 * h)).epsilon(2e-2));
   }
+}
+
+std::vector<std::string> text_proj_and_last_cmam_norm(const ModelConfig& cfg) {
+  return {"text_proj.weight", "cmam.layers." + std::to_string(cfg.cmam_layers - 1) + ".norm3.weight"};
+}
+
+TEST_CASE("memory variance term: training only, and its gradient matches finite differences") {
+  // The text projection and the last CMAM norm reach the loss through M only.
+  check_training_term("memory_variance", 3.0, text_proj_and_last_cmam_norm);
 }
 
 TEST_CASE("memory supervision term: training only, and its gradient matches finite differences") {
-  REQUIRE_SHARED("fixtures/parity/small/expected.safetensors");
-  auto p = load_grad_parity();  // dropout 0
-  const auto& s = p.batch;
-  const double eval = p.model->outputs(s).loss;
-  ModelConfig cfg = p.cfg;
-  cfg.extra["memory_supervision"] = 5.0;
-  train::TransformerModel m(cfg, 0);
-  m.params() = p.model->params();
-  train::Rng rng(1);
-  m.zero_grads();
-  const double with_term = m.forward_backward(s, true, rng);
-  CHECK(with_term > eval + 1e-4);                                   // M is not its targets at random init
-  CHECK(m.outputs(s).loss == doctest::Approx(eval).epsilon(1e-7));  // evaluation leaves it out
-  const auto g = m.grads();
-  // Central differences on the largest gradients of the text projection and the last CMAM norm,
-  // which reach the loss through M only.
-  const auto table = param_table(cfg);
-  const std::string last_norm = "cmam.layers." + std::to_string(cfg.cmam_layers - 1) + ".norm3.weight";
-  for (const std::string& want : {std::string("text_proj.weight"), last_norm}) {
-    const ParamSpec* spec = nullptr;
-    for (const auto& q : table)
-      if (q.name == want) spec = &q;
-    REQUIRE(spec != nullptr);
-    size_t n = 1;
-    for (auto d : spec->shape) n *= size_t(d);
-    size_t at = spec->offset;
-    for (size_t i = 0; i < n; ++i)
-      if (std::abs(g[spec->offset + i]) > std::abs(g[at])) at = spec->offset + i;
-    float& x = m.params()[at];
-    const float x0 = x, h = 1e-3f * std::max(1.0f, std::abs(x0));
-    x = x0 + h;
-    const double lp = m.forward_backward(s, true, rng);
-    x = x0 - h;
-    const double lm = m.forward_backward(s, true, rng);
-    x = x0;
-    INFO(want);
-    CHECK(g[at] == doctest::Approx((lp - lm) / (2.0 * h)).epsilon(2e-2));
-  }
+  check_training_term("memory_supervision", 5.0, text_proj_and_last_cmam_norm);
 }
 
 TEST_CASE("guided attention term: training only, and its gradient matches finite differences") {
-  REQUIRE_SHARED("fixtures/parity/small/expected.safetensors");
-  auto p = load_grad_parity();  // dropout 0
-  const auto& s = p.batch;
-  const double eval = p.model->outputs(s).loss;
-  ModelConfig cfg = p.cfg;
-  cfg.extra["guided_attention"] = 5.0;
-  train::TransformerModel m(cfg, 0);
-  m.params() = p.model->params();
-  train::Rng rng(1);
-  m.zero_grads();
-  const double with_term = m.forward_backward(s, true, rng);
-  CHECK(with_term > eval + 1e-4);                                   // attention off the diagonal costs
-  CHECK(m.outputs(s).loss == doctest::Approx(eval).epsilon(1e-7));  // evaluation leaves it out
-  const auto g = m.grads();
-  // Central differences on the largest gradients of the first CMAM layer's cross-attention input
-  // projection (CMAM term), the text projection (both terms, through the keys) and the last decoder
-  // layer's cross-attention of channel 0 (decoder term).
-  const auto table = param_table(cfg);
-  const std::string last_dec =
-      "decoders.0.layers." + std::to_string(cfg.dec_layers - 1) + ".multihead_attn.in_proj_weight";
-  for (const std::string& want : {std::string("text_proj.weight"),
-                                  std::string("cmam.layers.0.multihead_attn.in_proj_weight"), last_dec}) {
-    const ParamSpec* spec = nullptr;
-    for (const auto& q : table)
-      if (q.name == want) spec = &q;
-    REQUIRE(spec != nullptr);
-    size_t n = 1;
-    for (auto d : spec->shape) n *= size_t(d);
-    size_t at = spec->offset;
-    for (size_t i = 0; i < n; ++i)
-      if (std::abs(g[spec->offset + i]) > std::abs(g[at])) at = spec->offset + i;
-    float& x = m.params()[at];
-    const float x0 = x, h = 1e-3f * std::max(1.0f, std::abs(x0));
-    x = x0 + h;
-    const double lp = m.forward_backward(s, true, rng);
-    x = x0 - h;
-    const double lm = m.forward_backward(s, true, rng);
-    x = x0;
-    INFO(want);
-    CHECK(g[at] == doctest::Approx((lp - lm) / (2.0 * h)).epsilon(2e-2));
-  }
+  // The first CMAM layer's cross-attention input projection (CMAM term), the text projection (both
+  // terms, through the keys) and the last decoder layer's cross-attention of channel 0 (decoder term).
+  check_training_term("guided_attention", 5.0, [](const ModelConfig& cfg) {
+    return std::vector<std::string>{
+        "text_proj.weight", "cmam.layers.0.multihead_attn.in_proj_weight",
+        "decoders.0.layers." + std::to_string(cfg.dec_layers - 1) + ".multihead_attn.in_proj_weight"};
+  });
 }
