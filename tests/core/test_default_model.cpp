@@ -29,28 +29,45 @@ struct Contrast {
   int accents = 0;
 };
 
+// A sentence as the tests judge it: espeak-ng speech and the generator's noise-free AU01 curve and
+// accent peaks, made once per process.
+struct Reference {
+  Speech sp;
+  Curves gen;
+  std::vector<double> peaks;  // F0 peak times of the accented words
+};
+Reference make_reference(const std::string& text) {
+  Reference r;
+  r.sp = synthesize(text, Voice::parse("en-us"));  // the voice `upperface demo` uses
+  ProsodyGenOptions g;
+  g.noise = false;
+  const auto gen =
+      generate_visual_prosody(r.sp.words, track_f0(r.sp.audio), make_speaker("neutral", 1), 1, g);
+  for (const auto& e : gen.events)
+    if (e.rule == "accent-brow" && e.channel == Channel::AU01) r.peaks.push_back(e.f0_peak_s);
+  r.gen = gen.curves;
+  return r;
+}
+
 // Accents are defined without the model: the generator's accent rule (a content word holding an F0
 // peak) on the same speech, with no random gating. "Near" = within 0.25 s of an accent's F0 peak;
 // "elsewhere" = the other frames inside the spoken words. The correlation is taken over the spoken
 // frames only: over the whole file the rest ramps between IPUs would correlate with anything.
-Contrast au01_contrast(const Predictor& p, const Speech& sp, const EmbeddingTable& table) {
+Contrast au01_contrast(const Predictor& p, const Reference& ref, const EmbeddingTable& table) {
+  const Speech& sp = ref.sp;
+  const Curves& gen_curves = ref.gen;
+  const std::vector<double>& peaks = ref.peaks;
   const Tier words{"words", false, sp.words};
   PredictOptions opt = demo_predict_options();  // what `say` shows
   const Curves c = predict_curves(p, sp.audio, words, table, opt);
   opt.drop_speech = opt.drop_text = true;
   const Curves d = predict_curves(p, sp.audio, words, table, opt);
-  ProsodyGenOptions g;
-  g.noise = false;
-  const auto gen = generate_visual_prosody(sp.words, track_f0(sp.audio), make_speaker("neutral", 1), 1, g);
-  std::vector<double> peaks;
-  for (const auto& e : gen.events)
-    if (e.rule == "accent-brow" && e.channel == Channel::AU01) peaks.push_back(e.f0_peak_s);
   Contrast out;
   out.accents = int(peaks.size());
   double sn = 0, se = 0;
   long nn = 0, ne = 0;
   std::vector<long> spoken_frames;
-  for (long k = 0; k < std::min(c.frames(), gen.curves.frames()); ++k) {
+  for (long k = 0; k < std::min(c.frames(), gen_curves.frames()); ++k) {
     const double t = double(k) / c.fps;
     bool spoken = false;
     for (const auto& w : sp.words) spoken = spoken || (t >= w.start_s && t < w.end_s);
@@ -64,10 +81,10 @@ Contrast au01_contrast(const Predictor& p, const Speech& sp, const EmbeddingTabl
   REQUIRE(spoken_frames.size() > 10);
   auto pearson = [&](const Curves& x) {
     double ma = 0, mb = 0, sab = 0, saa = 0, sbb = 0;
-    for (long k : spoken_frames) ma += x.values(k, 0), mb += gen.curves.values(k, 0);
+    for (long k : spoken_frames) ma += x.values(k, 0), mb += gen_curves.values(k, 0);
     ma /= double(spoken_frames.size()), mb /= double(spoken_frames.size());
     for (long k : spoken_frames) {
-      const double a = x.values(k, 0) - ma, b = gen.curves.values(k, 0) - mb;
+      const double a = x.values(k, 0) - ma, b = gen_curves.values(k, 0) - mb;
       sab += a * b, saa += a * a, sbb += b * b;
     }
     return saa > 0 && sbb > 0 ? sab / std::sqrt(saa * sbb) : 0.0;
@@ -106,18 +123,21 @@ struct Verdict {
 // end already correlates, so the contrast alone could be met without reading the speech).
 Verdict judge(const Predictor& p, const EmbeddingTable& table, const std::string& who) {
   Verdict v;
-  const auto sentences = test_sentences();
-  for (size_t i = 0; i < sentences.size(); ++i) {
-    const Speech sp = synthesize(sentences[i], Voice::parse("en-us"));  // the voice `upperface demo` uses
-    const Contrast m = au01_contrast(p, sp, table);
+  static const std::vector<Reference> refs = [] {
+    std::vector<Reference> r;
+    for (const auto& text : test_sentences()) r.push_back(make_reference(text));
+    return r;
+  }();
+  for (size_t i = 0; i < refs.size(); ++i) {
+    const Contrast m = au01_contrast(p, refs[i], table);
     MESSAGE(who << " sentence " << i << ": AU01 near accents " << m.near << ", elsewhere " << m.elsewhere
                 << " (" << m.accents << " accents); r " << m.pcc << ", inputs dropped " << m.pcc_dropped);
     if (i == 0) {
       REQUIRE(m.accents >= 3);
       v.contrast = m.near - m.elsewhere;
     }
-    v.r += m.pcc / double(sentences.size());
-    v.r_dropped += m.pcc_dropped / double(sentences.size());
+    v.r += m.pcc / double(refs.size());
+    v.r_dropped += m.pcc_dropped / double(refs.size());
   }
   return v;
 }
