@@ -19,7 +19,7 @@ out vec4 frag_color;
 // c^(1/2.2) (linear to display) for c in [0, 1] as a polynomial in t = c^(1/4): two square roots
 // and five multiply-adds instead of pow's log2 and exp2 per channel, the largest single cost of
 // this shader on llvmpipe. Least-squares fit on [0, 1]: at most 0.16 of an 8-bit step from pow,
-// 0.26 % of the 8-bit output values differ by one step (README "Speed").
+// 0.26 % of the 8-bit output values differ by one step (docs/rendering.md, "Speed").
 vec3 to_display(vec3 c) {
   vec3 t = sqrt(sqrt(c));
   return t * (0.037873 + t * (1.240892 + t * (-0.488317 + t * (0.285388 + t * -0.075859))));

@@ -20,7 +20,7 @@ out="${3:-eval-demo}"
 mkdir -p "$runs"
 
 # The default model's recipe (assets/model.train.json) at a budget of one epoch for every variant
-# (one thread each: the README's numbers were made so, two trainings at a time on two cores).
+# (one thread each: docs/results/eval-demo.md's numbers were made so, two trainings at a time on two cores).
 recipe=(--arch transformer --corpus "$corpus" --split si --batch 32 --warmup 300 --lr-scale 0.5 --clip 1
         --threads 1 --epochs 1 --patience 3 --seed 1)
 train() {  # NAME [extra options]

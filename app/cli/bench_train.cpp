@@ -1,5 +1,5 @@
 // Bench `train`: training throughput (IPUs per second, forward + backward + optimiser step) on
-// synthetic batches of the shapes: the LSTM baseline (one thread as the same-run baseline
+// synthetic batches of a typical IPU's shapes: the LSTM baseline (one thread as the same-run baseline
 // for the threading ratio) and the transformer, with PyTorch running the same shapes in the same
 // run (tools/torch_reference.py bench) as the transformer's baseline.
 #include <sys/wait.h>

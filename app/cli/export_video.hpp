@@ -31,7 +31,7 @@ void export_video(Compositor& comp, const ExportJob& job, const render::VideoOpt
                   const std::filesystem::path& out, const Progress& progress = {});
 
 // The x264 preset used when none is given: superfast up to 640x480, ultrafast above, where
-// superfast cannot keep 2x real time on two cores (the README gives the size/quality cost).
+// superfast cannot keep 2x real time on two cores (docs/benchmarks.md gives the size/quality cost).
 std::string default_preset(int width, int height);
 
 }  // namespace upperface::cli

@@ -1045,7 +1045,7 @@ void Viewer::draw_metrics() {
   ImGui::EndChild();
 }
 
-// [SECTION] keyboard shortcuts (ELAN / Praat style; README has the table)
+// [SECTION] keyboard shortcuts (ELAN / Praat style; docs/viewer.md has the table)
 
 void Viewer::handle_shortcuts() {
   ImGuiIO& io = ImGui::GetIO();

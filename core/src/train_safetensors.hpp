@@ -1,5 +1,4 @@
-// The trainer's and corpus's view of the safetensors reader/writer: the core's upperface/safetensors.hpp
-// (this header once held a private stand-in written before that one landed).
+// The trainer's and corpus's view of the safetensors reader/writer: the core's upperface/safetensors.hpp.
 #pragma once
 #include <string>
 

@@ -281,7 +281,7 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
   // Memory variance term (training only, config key "memory_variance" = lambda; VICReg's variance
   // hinge, Bardes et al. 2022): per IPU of >= 2 words and per dimension j of M, lambda/d *
   // max(0, 1 - sd_w M[w, j]), weighted by the IPU's share of the batch's frames. It keeps M from
-  // collapsing to one row for every word (README, "Results on the demo corpus"). dmem_var: its gradient.
+  // collapsing to one row for every word (docs/results/eval-demo.md). dmem_var: its gradient.
   const double mem_lambda = train ? cfg_.extra.value("memory_variance", 0.0) : 0.0;
   const IpuCounts counts = count_ipus(bt);
   Buf dmem_var;

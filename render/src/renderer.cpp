@@ -236,7 +236,7 @@ void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
       glUniform1f(I.u_shininess, std::clamp(2.0f / (r * r * r * r) - 2.0f, 4.0f, 256.0f));
       glUniform1f(I.u_spec, 0.35f * (1.0f - r));
       // Back faces of single-sided (closed, outward-wound) meshes are hidden by their front faces:
-      // culling them halves llvmpipe's triangle setup and depth tests (README "Speed").
+      // culling them halves llvmpipe's triangle setup and depth tests (docs/rendering.md, "Speed").
       if (g.cull)
         glEnable(GL_CULL_FACE);
       else

@@ -50,7 +50,7 @@ TEST_CASE("word timings agree with the audio: loud inside words, silent in the g
   CHECK(sp.words[6].end_s < sp.words[7].start_s);   // Steels, | etc
   CHECK(sp.words[7].end_s < sp.words[8].start_s);   // etc. | I
   CHECK(sp.words[1].end_s == sp.words[2].start_s);  // of the
-  // The lead and tail silences are silent and outside every word.
+  // The leading and trailing silences are silent and outside every word.
   CHECK(sp.words.front().start_s >= 0.29);
   CHECK(rms(sp.audio, 0, 0.29) < 1e-6);
   CHECK(rms(sp.audio, sp.words.back().end_s, sp.audio.duration_s()) < 2e-3);

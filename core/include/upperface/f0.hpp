@@ -28,10 +28,10 @@ struct F0Options {
   double max_hz = kF0MaxHz;
   // Analysis: audio above this rate is resampled down first. 8 kHz keeps the F0 band with room
   // to spare and halves the FFT size (a 512-point FFT per frame); on FDA-UE it was as accurate
-  // as 16 kHz (README, "F0 tracker").
+  // as 16 kHz (docs/audio-f0.md).
   int analysis_rate = 8000;
   double window_s = 0.012;  // YIN window at the longest lag (the frame spans window + 1 / min_hz)
-  // Voicing and path costs, tuned on half of FDA-UE and checked on the other half (README).
+  // Voicing and path costs, tuned on half of FDA-UE and checked on the other half (docs/audio-f0.md).
   double beta_a = 2.0, beta_b = 8.0;  // beta prior over YIN thresholds (mean 0.2; pYIN offers 0.1-0.2)
   double voiced_bias = 2.0;           // log-score added to every voiced candidate
   double switch_cost = 4.6;           // cost of a voiced <-> unvoiced change (-log 0.01, as pYIN)

@@ -35,7 +35,7 @@ struct ModelConfig {
   double fps = 24.0, f0_hop_s = 0.005, f0_min_hz = 50.0, f0_max_hz = 550.0;
   double au_max = 5.0, rot_range_rad = 0.5, dropout = 0.1;
   std::string text_embedding;  // optional: the word-embedding source's name, empty when absent
-  // Optional key "ablate" (README, "Ablations"): parts the model was trained without.
+  // Optional key "ablate" (docs/model.md, "Ablations"): parts the model was trained without.
   //   speech: the F0 input is zeroed;  text: the word embeddings are zeroed;
   //   cmam: no cmam.layers.* tensors, M = encoder output + (text_proj(text) + PE(word_pos));
   //   aur: no aur.conv.* tensors, aur.heads.{c} is [bins, d_model] applied to H_c directly.

@@ -6,7 +6,7 @@
 //   // gen.curves: 24 fps, synthetic = true, source "synthetic:upperface-rules-v1 ..."
 //   // gen.events: every gesture the rules placed (channel, times, amplitude, rule, word)
 //
-// The rules (README "Synthetic visual prosody" gives the citations):
+// The rules (docs/synthesis-and-prosody.md gives the citations):
 //   needs words AND F0:  brow raise AU01+AU02 on accented content words (an F0 peak inside the word),
 //                        onset 100-200 ms before the F0 peak
 //   needs words only:    AU04 on negations and hesitations, AU06 on positive words, AU07 on negative or

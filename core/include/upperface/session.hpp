@@ -7,7 +7,7 @@
 //                            upperface::now_utc_iso8601()});
 //   upperface::save_session(s, "demo.session.json");             // atomic; paths made relative
 //
-// JSON layout (README "Session file"):
+// JSON layout (docs/formats/session.md):
 //   {"format": "upperface-session", "version": 1, "name": "...",
 //    "audio": "a.wav",
 //    "words": {"path": "a.TextGrid", "tier": "words"},

@@ -1,7 +1,7 @@
 // The on-disk training corpus: cached per-IPU features (per-word F0, embeddings, target tokens),
 // a JSON manifest with speaker and recording ids, and the SD / SI splits.
 //
-//   DIR/manifest.json                 format "upperface-corpus", version 1 (see README, "Corpus")
+//   DIR/manifest.json                 format "upperface-corpus", version 1 (docs/formats/corpus.md)
 //   DIR/recordings/<id>.safetensors   one file per recording, every IPU of it concatenated
 //
 //   auto corpus = upperface::train::Corpus::open("corpus/");

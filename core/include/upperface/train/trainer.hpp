@@ -72,7 +72,7 @@ struct EpochLog {
   long step = 0;  // optimiser steps so far
   double train_loss = 0, val_loss = 0;
   double lr = 0;
-  double seconds = 0;  // wall time of the epoch's training part (this session)
+  double seconds = 0;  // wall time of the epoch's training part in this process (after a resume: since it)
   double ipus_per_s = 0;
   bool best = false;
   nlohmann::json to_json() const;

@@ -58,7 +58,7 @@ struct Head {
 // Loads .glb or .gltf. Throws FileError for missing/truncated/invalid files and for heads with no
 // triangles. The neck pivot is the origin of a node named `neck_pivot` (or containing "neck");
 // otherwise every mesh turns about the bottom centre of the head's bounds. The mouth is a node
-// named like "mouth"/"lips"/"teeth", else estimated from the bounds (see README).
+// named like "mouth"/"lips"/"teeth", else estimated from the bounds (docs/rendering.md).
 Head load_head(const std::filesystem::path& path);
 
 // Per AU: (blendshape index, gain * weight) pairs for this head. Throws Error naming the head and

@@ -32,7 +32,7 @@ struct AuMapping {
 // AU06 cheekSquint_L/R; AU07 eyeSquint_L/R; all gains 1.
 AuMapping default_mapping();
 
-// Reads a mapping JSON (format in README): AUs it lists replace the defaults, others keep them.
+// Reads a mapping JSON (docs/formats/mapping.md): AUs it lists replace the defaults, others keep them.
 // Throws FileError on a missing file, bad JSON, unknown keys or bad values.
 AuMapping load_mapping(const std::filesystem::path& path);
 std::string mapping_to_json(const AuMapping& m);  // pretty JSON that load_mapping reads back
