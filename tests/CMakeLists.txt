@@ -42,3 +42,16 @@ doctest_discover_tests(upperface_app_tests TEST_PREFIX "app: " PROPERTIES TIMEOU
 add_test(NAME "layering: core has no graphics dependency"
   COMMAND ${CMAKE_COMMAND} -DCORE_DIR=${UPPERFACE_SOURCE_DIR}/core
           -DCORE_LIB=$<TARGET_FILE:upperface_core> -P ${CMAKE_CURRENT_SOURCE_DIR}/core_deps.cmake)
+
+# Documentation: docs/cli.md is what the programs' --help print now (regenerated into the build
+# dir and compared; fails with the diff, or when a binary is missing; skipped only when the viewer
+# is not built by configuration).
+if(TARGET upperface-view)
+  set(UPPERFACE_CLI_DOC_VIEWER $<TARGET_FILE:upperface-view>)
+else()
+  set(UPPERFACE_CLI_DOC_VIEWER -)
+endif()
+add_test(NAME "docs: cli.md is current"
+  COMMAND bash ${UPPERFACE_SOURCE_DIR}/tools/cli-doc.sh --check ${UPPERFACE_SOURCE_DIR}/docs/cli.md
+          ${CMAKE_CURRENT_BINARY_DIR}/cli.md $<TARGET_FILE:upperface> ${UPPERFACE_CLI_DOC_VIEWER})
+set_tests_properties("docs: cli.md is current" PROPERTIES SKIP_RETURN_CODE 77)

@@ -37,8 +37,8 @@ const char* kUsage =
     "                 'none'. Without --model: the default model, else the baseline, else none.\n"
     "  --draws N      the prediction is the mean of N sampled decodes (default 8; seeds 0..N-1) at\n"
     "                 --temperature T (default 1): what the model expects, which greedy decoding of\n"
-    "                 an autoregressive model over bins does not show (README, \"The default\n"
-    "                 transformer's record\")\n"
+    "                 an autoregressive model over bins does not show\n"
+    "                 (docs/results/default-transformer.md)\n"
     "  --greedy       greedy decoding (argmax per frame) instead\n"
     "  --list-voices  print the English voices and the variants, then exit\n";
 
