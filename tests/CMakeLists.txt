@@ -45,7 +45,8 @@ add_test(NAME "layering: core has no graphics dependency"
 
 # Documentation: docs/cli.md is what the programs' --help print now (regenerated into the build
 # dir and compared; fails with the diff, or when a binary is missing; skipped only when the viewer
-# is not built by configuration).
+# is not built by configuration), README.md stays a front door, and no product text tells
+# development history (that goes to CHANGELOG.md).
 if(TARGET upperface-view)
   set(UPPERFACE_CLI_DOC_VIEWER $<TARGET_FILE:upperface-view>)
 else()
@@ -55,3 +56,8 @@ add_test(NAME "docs: cli.md is current"
   COMMAND bash ${UPPERFACE_SOURCE_DIR}/tools/cli-doc.sh --check ${UPPERFACE_SOURCE_DIR}/docs/cli.md
           ${CMAKE_CURRENT_BINARY_DIR}/cli.md $<TARGET_FILE:upperface> ${UPPERFACE_CLI_DOC_VIEWER})
 set_tests_properties("docs: cli.md is current" PROPERTIES SKIP_RETURN_CODE 77)
+add_test(NAME "docs: README.md is at most 25 KB"
+  COMMAND ${CMAKE_COMMAND} -DREADME=${UPPERFACE_SOURCE_DIR}/README.md -DMAX_BYTES=25600
+          -P ${CMAKE_CURRENT_SOURCE_DIR}/docs_size.cmake)
+add_test(NAME "docs: no development history outside CHANGELOG.md"
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/docs_history.sh ${UPPERFACE_SOURCE_DIR})
