@@ -8,11 +8,11 @@
 #include <sstream>
 
 #include "bench.hpp"
-#include "upperface/atomic_write.hpp"
-#include "upperface/curves.hpp"
-#include "upperface/ipu.hpp"
-#include "upperface/openface.hpp"
-#include "upperface/textgrid.hpp"
+#include "upperface/base/atomic_write.hpp"
+#include "upperface/formats/curves.hpp"
+#include "upperface/text/ipu.hpp"
+#include "upperface/formats/openface.hpp"
+#include "upperface/formats/textgrid.hpp"
 
 namespace upperface::cli {
 namespace {

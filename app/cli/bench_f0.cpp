@@ -15,9 +15,9 @@
 #include <vector>
 
 #include "bench.hpp"
-#include "upperface/audio.hpp"
-#include "upperface/error.hpp"
-#include "upperface/f0.hpp"
+#include "upperface/speech/audio.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/speech/f0.hpp"
 
 namespace upperface::cli {
 

@@ -13,9 +13,9 @@
 #include <string>
 
 #include "bench.hpp"
-#include "upperface/model.hpp"
+#include "upperface/model/model.hpp"
 #include "upperface/nn/kernels.hpp"
-#include "upperface/utterance.hpp"
+#include "upperface/model/utterance.hpp"
 
 namespace upperface::cli {
 

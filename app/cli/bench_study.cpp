@@ -12,10 +12,10 @@
 #include <string>
 
 #include "bench.hpp"
-#include "upperface/error.hpp"
-#include "upperface/sha256.hpp"
-#include "upperface/stats.hpp"
-#include "upperface/study_analysis.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/base/sha256.hpp"
+#include "upperface/base/stats.hpp"
+#include "upperface/study/study_analysis.hpp"
 
 namespace upperface::cli {
 

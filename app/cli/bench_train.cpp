@@ -14,7 +14,7 @@
 #include <variant>
 
 #include "bench.hpp"
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 #include "upperface/train/lstm_model.hpp"
 #include "upperface/train/optim.hpp"
 #include "upperface/train/trainer.hpp"

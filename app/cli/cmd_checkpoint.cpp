@@ -5,8 +5,8 @@
 #include <map>
 
 #include "command.hpp"
-#include "upperface/predictor.hpp"
-#include "upperface/safetensors.hpp"
+#include "upperface/model/predictor.hpp"
+#include "upperface/formats/safetensors.hpp"
 
 namespace upperface::cli {
 namespace {

@@ -7,8 +7,8 @@
 
 #include "command.hpp"
 #include "progress_line.hpp"
-#include "upperface/arctic.hpp"
-#include "upperface/embedding_table.hpp"
+#include "upperface/text/arctic.hpp"
+#include "upperface/text/embedding_table.hpp"
 #include "upperface/train/corpus_build.hpp"
 #include "upperface/train/demo_corpus.hpp"
 

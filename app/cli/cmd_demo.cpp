@@ -11,7 +11,7 @@
 #include <vector>
 
 #include "command.hpp"
-#include "upperface/session.hpp"
+#include "upperface/formats/session.hpp"
 
 namespace upperface::cli {
 namespace {

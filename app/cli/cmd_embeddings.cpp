@@ -4,7 +4,7 @@
 
 #include "command.hpp"
 #include "progress_line.hpp"
-#include "upperface/embedding_table.hpp"
+#include "upperface/text/embedding_table.hpp"
 
 namespace upperface::cli {
 namespace {

@@ -6,7 +6,7 @@
 #include "command.hpp"
 #include "plot.hpp"
 #include "progress_line.hpp"
-#include "upperface/eval.hpp"
+#include "upperface/eval/eval.hpp"
 
 namespace upperface::cli {
 

@@ -7,8 +7,8 @@
 
 #include "command.hpp"
 #include "progress_line.hpp"
-#include "upperface/audio.hpp"
-#include "upperface/f0.hpp"
+#include "upperface/speech/audio.hpp"
+#include "upperface/speech/f0.hpp"
 
 namespace upperface::cli {
 

@@ -4,8 +4,8 @@
 #include <cstdio>
 
 #include "command.hpp"
-#include "upperface/model.hpp"
-#include "upperface/tensor_io.hpp"
+#include "upperface/model/model.hpp"
+#include "upperface/model/tensor_io.hpp"
 #include "upperface/train/transformer_model.hpp"
 
 namespace upperface::cli {

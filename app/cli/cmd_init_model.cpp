@@ -3,7 +3,7 @@
 #include <fstream>
 
 #include "command.hpp"
-#include "upperface/model.hpp"
+#include "upperface/model/model.hpp"
 
 namespace upperface::cli {
 

@@ -2,8 +2,8 @@
 #include <cstdio>
 
 #include "command.hpp"
-#include "upperface/curves.hpp"
-#include "upperface/openface.hpp"
+#include "upperface/formats/curves.hpp"
+#include "upperface/formats/openface.hpp"
 
 namespace upperface::cli {
 namespace {

@@ -5,10 +5,10 @@
 #include <nlohmann/json.hpp>
 
 #include "command.hpp"
-#include "upperface/curves.hpp"
-#include "upperface/ipu.hpp"
-#include "upperface/session.hpp"
-#include "upperface/textgrid.hpp"
+#include "upperface/formats/curves.hpp"
+#include "upperface/text/ipu.hpp"
+#include "upperface/formats/session.hpp"
+#include "upperface/formats/textgrid.hpp"
 
 namespace upperface::cli {
 namespace {

@@ -16,13 +16,13 @@
 #include "compose.hpp"
 #include "export_video.hpp"
 #include "progress_line.hpp"
-#include "upperface/audio.hpp"
-#include "upperface/curves.hpp"
-#include "upperface/embedding_table.hpp"
-#include "upperface/predictor.hpp"
-#include "upperface/session.hpp"
-#include "upperface/study.hpp"
-#include "upperface/textgrid.hpp"
+#include "upperface/speech/audio.hpp"
+#include "upperface/formats/curves.hpp"
+#include "upperface/text/embedding_table.hpp"
+#include "upperface/model/predictor.hpp"
+#include "upperface/formats/session.hpp"
+#include "upperface/study/study.hpp"
+#include "upperface/formats/textgrid.hpp"
 
 namespace upperface::cli {
 

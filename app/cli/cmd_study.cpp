@@ -9,9 +9,9 @@
 
 #include "command.hpp"
 #include "plot.hpp"
-#include "upperface/atomic_write.hpp"
-#include "upperface/study.hpp"
-#include "upperface/study_analysis.hpp"
+#include "upperface/base/atomic_write.hpp"
+#include "upperface/study/study.hpp"
+#include "upperface/study/study_analysis.hpp"
 
 namespace upperface::cli {
 

@@ -6,8 +6,8 @@
 #include <nlohmann/json.hpp>
 
 #include "command.hpp"
-#include "upperface/ipu.hpp"
-#include "upperface/textgrid.hpp"
+#include "upperface/text/ipu.hpp"
+#include "upperface/formats/textgrid.hpp"
 
 namespace upperface::cli {
 namespace {

@@ -5,7 +5,7 @@
 #include <string_view>
 #include <vector>
 
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 
 namespace upperface::cli {
 

@@ -5,7 +5,7 @@
 #include <filesystem>
 #include <opencv2/imgproc.hpp>
 
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 
 namespace upperface::cli {
 

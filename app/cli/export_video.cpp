@@ -11,7 +11,7 @@
 #include <opencv2/imgproc.hpp>
 #include <thread>
 
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 #include "upperface/render/frame_state.hpp"
 
 namespace upperface::cli {

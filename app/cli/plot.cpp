@@ -6,7 +6,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 
 namespace upperface::cli::plot {
 

@@ -10,7 +10,7 @@
 #include <string>
 #include <string_view>
 
-#include "upperface/progress.hpp"
+#include "upperface/base/progress.hpp"
 
 namespace upperface::cli {
 

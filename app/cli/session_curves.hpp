@@ -4,9 +4,9 @@
 #include <optional>
 #include <string>
 
-#include "upperface/curves.hpp"
-#include "upperface/error.hpp"
-#include "upperface/session.hpp"
+#include "upperface/formats/curves.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/formats/session.hpp"
 
 namespace upperface::cli {
 

@@ -6,13 +6,13 @@
 #include <cstdlib>
 #include <fstream>
 
-#include "upperface/atomic_write.hpp"
-#include "upperface/audio.hpp"
-#include "upperface/curves.hpp"
-#include "upperface/error.hpp"
-#include "upperface/f0.hpp"
-#include "upperface/ipu.hpp"
-#include "upperface/textgrid.hpp"
+#include "upperface/base/atomic_write.hpp"
+#include "upperface/speech/audio.hpp"
+#include "upperface/formats/curves.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/speech/f0.hpp"
+#include "upperface/text/ipu.hpp"
+#include "upperface/formats/textgrid.hpp"
 
 namespace upperface::viewer {
 

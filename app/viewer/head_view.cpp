@@ -7,7 +7,7 @@
 #include <cmath>
 #include <glm/gtc/matrix_transform.hpp>
 
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 
 namespace upperface::viewer {
 

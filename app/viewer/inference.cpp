@@ -4,9 +4,9 @@
 #include <cstdio>
 
 #include "playback.hpp"
-#include "upperface/embedding_table.hpp"
-#include "upperface/error.hpp"
-#include "upperface/predictor.hpp"
+#include "upperface/text/embedding_table.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/model/predictor.hpp"
 
 namespace upperface::viewer {
 

@@ -7,8 +7,8 @@
 #include <string>
 #include <thread>
 
-#include "upperface/bin_probabilities.hpp"
-#include "upperface/types.hpp"
+#include "upperface/model/bin_probabilities.hpp"
+#include "upperface/base/types.hpp"
 
 namespace upperface::viewer {
 

@@ -15,7 +15,7 @@
 #include <string>
 
 #include "script.hpp"
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 #include "viewer.hpp"
 
 namespace {

@@ -7,7 +7,7 @@
 #include <string>
 #include <vector>
 
-#include "upperface/types.hpp"
+#include "upperface/base/types.hpp"
 
 namespace upperface::viewer {
 

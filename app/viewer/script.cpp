@@ -12,7 +12,7 @@
 #include <sstream>
 #include <thread>
 
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 
 namespace upperface::viewer {
 

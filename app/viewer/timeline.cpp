@@ -7,7 +7,7 @@
 #include <algorithm>
 #include <cmath>
 
-#include "upperface/curves.hpp"
+#include "upperface/formats/curves.hpp"
 #include "viewer.hpp"
 
 namespace upperface::viewer {

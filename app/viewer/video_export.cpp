@@ -12,7 +12,7 @@
 #include <cstring>
 
 #include "playback.hpp"
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 
 extern char** environ;
 

@@ -8,9 +8,9 @@
 #include <algorithm>
 #include <cmath>
 
-#include "upperface/curves.hpp"
-#include "upperface/error.hpp"
-#include "upperface/session.hpp"
+#include "upperface/formats/curves.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/formats/session.hpp"
 
 namespace upperface::viewer {
 

@@ -14,8 +14,8 @@
 #include "head_view.hpp"
 #include "inference.hpp"
 #include "playback.hpp"
-#include "upperface/edit.hpp"
-#include "upperface/metrics.hpp"
+#include "upperface/edit/edit.hpp"
+#include "upperface/eval/metrics.hpp"
 #include "video_export.hpp"
 
 namespace upperface::viewer {

@@ -12,7 +12,7 @@
 #include <string>
 #include <vector>
 
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 
 namespace upperface::render {
 

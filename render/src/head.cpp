@@ -14,7 +14,7 @@
 #include <map>
 
 #include "gltf_node.hpp"
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 #include "upperface/render/blendshapes.hpp"
 
 namespace upperface::render {

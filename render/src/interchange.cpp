@@ -10,7 +10,7 @@
 #include <glm/gtc/quaternion.hpp>
 #include <glm/gtc/type_ptr.hpp>
 
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 #include "gltf_node.hpp"
 #include "upperface/render/blendshapes.hpp"
 

@@ -6,7 +6,7 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 #include "upperface/render/blendshapes.hpp"
 
 namespace upperface::render {

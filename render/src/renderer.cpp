@@ -10,7 +10,7 @@
 #include <numeric>
 
 #include "embedded_shaders.hpp"
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 
 namespace upperface::render {
 

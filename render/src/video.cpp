@@ -13,7 +13,7 @@
 #include <sstream>
 #include <vector>
 
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 
 extern char** environ;
 

@@ -7,8 +7,8 @@
 
 #include "app/run.hpp"
 #include "shared_data.hpp"
-#include "upperface/curves.hpp"
-#include "upperface/textgrid.hpp"
+#include "upperface/formats/curves.hpp"
+#include "upperface/formats/textgrid.hpp"
 #include "upperface/train/corpus.hpp"
 
 using namespace upperface;

@@ -8,7 +8,7 @@
 #include <functional>
 #include <vector>
 
-#include "upperface/train/batch.hpp"
+#include "upperface/model/batch.hpp"
 
 namespace test {
 

@@ -4,8 +4,8 @@
 #include <algorithm>
 
 #include "shared_data.hpp"
-#include "upperface/arctic.hpp"
-#include "upperface/error.hpp"
+#include "upperface/text/arctic.hpp"
+#include "upperface/base/error.hpp"
 
 using namespace upperface;
 

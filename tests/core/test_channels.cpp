@@ -1,7 +1,7 @@
 // The channel name table: order, names and OpenFace columns as MODEL.md fixes them.
 #include <doctest/doctest.h>
 
-#include "upperface/channels.hpp"
+#include "upperface/base/channels.hpp"
 
 using namespace upperface;
 

@@ -3,9 +3,9 @@
 #include <doctest/doctest.h>
 
 #include "shared_data.hpp"
-#include "upperface/embeddings.hpp"
-#include "upperface/error.hpp"
-#include "upperface/model.hpp"
+#include "upperface/text/embeddings.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/model/model.hpp"
 
 using namespace upperface;
 

@@ -8,11 +8,11 @@
 
 #include "app/run.hpp"
 #include "shared_data.hpp"
-#include "upperface/curves.hpp"
-#include "upperface/error.hpp"
-#include "upperface/openface.hpp"
-#include "upperface/session.hpp"
-#include "upperface/textgrid.hpp"
+#include "upperface/formats/curves.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/formats/openface.hpp"
+#include "upperface/formats/session.hpp"
+#include "upperface/formats/textgrid.hpp"
 
 using namespace upperface;
 namespace fs = std::filesystem;

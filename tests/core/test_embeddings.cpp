@@ -4,9 +4,9 @@
 #include <fstream>
 
 #include "shared_data.hpp"
-#include "upperface/embedding_table.hpp"
-#include "upperface/error.hpp"
-#include "upperface/precomputed_embeddings.hpp"
+#include "upperface/text/embedding_table.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/text/precomputed_embeddings.hpp"
 
 using namespace upperface;
 

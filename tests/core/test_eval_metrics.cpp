@@ -5,8 +5,8 @@
 #include <cmath>
 #include <vector>
 
-#include "upperface/error.hpp"
-#include "upperface/metrics.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/eval/metrics.hpp"
 
 using namespace upperface;
 using namespace upperface::metrics;

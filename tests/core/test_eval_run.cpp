@@ -7,9 +7,9 @@
 #include <fstream>
 
 #include "shared_data.hpp"
-#include "upperface/error.hpp"
-#include "upperface/eval.hpp"
-#include "upperface/model.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/eval/eval.hpp"
+#include "upperface/model/model.hpp"
 #include "upperface/train/corpus.hpp"
 #include "upperface/train/lstm_model.hpp"
 

@@ -10,9 +10,9 @@
 #include <random>
 
 #include "shared_data.hpp"
-#include "upperface/audio.hpp"
-#include "upperface/error.hpp"
-#include "upperface/f0.hpp"
+#include "upperface/speech/audio.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/speech/f0.hpp"
 
 using namespace upperface;
 

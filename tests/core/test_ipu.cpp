@@ -3,9 +3,9 @@
 #include <doctest/doctest.h>
 
 #include "shared_data.hpp"
-#include "upperface/error.hpp"
-#include "upperface/ipu.hpp"
-#include "upperface/textgrid.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/text/ipu.hpp"
+#include "upperface/formats/textgrid.hpp"
 
 using namespace upperface;
 

@@ -2,10 +2,10 @@
 #include <doctest/doctest.h>
 
 #include "shared_data.hpp"
-#include "upperface/error.hpp"
-#include "upperface/model.hpp"
-#include "upperface/tensor_io.hpp"
-#include "upperface/utterance.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/model/model.hpp"
+#include "upperface/model/tensor_io.hpp"
+#include "upperface/model/utterance.hpp"
 
 using namespace upperface;
 

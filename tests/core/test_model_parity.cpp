@@ -5,9 +5,9 @@
 #include <cmath>
 
 #include "shared_data.hpp"
-#include "upperface/model.hpp"
+#include "upperface/model/model.hpp"
 #include "upperface/nn/kernels.hpp"
-#include "upperface/tensor_io.hpp"
+#include "upperface/model/tensor_io.hpp"
 
 using namespace upperface;
 

@@ -4,7 +4,7 @@
 #include <cmath>
 #include <limits>
 
-#include "upperface/normalise.hpp"
+#include "upperface/base/normalise.hpp"
 
 using namespace upperface;
 

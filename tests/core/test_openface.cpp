@@ -6,10 +6,10 @@
 #include <fstream>
 
 #include "shared_data.hpp"
-#include "upperface/curves.hpp"
-#include "upperface/error.hpp"
-#include "upperface/normalise.hpp"
-#include "upperface/openface.hpp"
+#include "upperface/formats/curves.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/base/normalise.hpp"
+#include "upperface/formats/openface.hpp"
 
 using namespace upperface;
 namespace fs = std::filesystem;

@@ -10,9 +10,9 @@
 #include <string>
 
 #include "shared_data.hpp"
-#include "upperface/model.hpp"
-#include "upperface/safetensors.hpp"
-#include "upperface/tensor_io.hpp"
+#include "upperface/model/model.hpp"
+#include "upperface/formats/safetensors.hpp"
+#include "upperface/model/tensor_io.hpp"
 
 using namespace upperface;
 

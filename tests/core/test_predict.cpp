@@ -5,13 +5,13 @@
 #include <cmath>
 
 #include "shared_data.hpp"
-#include "upperface/audio.hpp"
-#include "upperface/embedding_table.hpp"
-#include "upperface/error.hpp"
-#include "upperface/f0.hpp"
-#include "upperface/ipu.hpp"
-#include "upperface/predict.hpp"
-#include "upperface/textgrid.hpp"
+#include "upperface/speech/audio.hpp"
+#include "upperface/text/embedding_table.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/speech/f0.hpp"
+#include "upperface/text/ipu.hpp"
+#include "upperface/model/predict.hpp"
+#include "upperface/formats/textgrid.hpp"
 
 using namespace upperface;
 

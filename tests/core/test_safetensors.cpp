@@ -6,8 +6,8 @@
 #include <fstream>
 
 #include "shared_data.hpp"
-#include "upperface/error.hpp"
-#include "upperface/safetensors.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/formats/safetensors.hpp"
 
 using namespace upperface;
 

@@ -5,8 +5,8 @@
 #include <nlohmann/json.hpp>
 
 #include "shared_data.hpp"
-#include "upperface/error.hpp"
-#include "upperface/session.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/formats/session.hpp"
 
 using namespace upperface;
 namespace fs = std::filesystem;

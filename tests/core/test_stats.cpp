@@ -4,9 +4,9 @@
 #include <cmath>
 #include <vector>
 
-#include "upperface/error.hpp"
-#include "upperface/sha256.hpp"
-#include "upperface/stats.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/base/sha256.hpp"
+#include "upperface/base/stats.hpp"
 
 using namespace upperface;
 using namespace upperface::stats;

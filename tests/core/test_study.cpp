@@ -9,11 +9,11 @@
 #include <set>
 
 #include "shared_data.hpp"
-#include "upperface/error.hpp"
-#include "upperface/session.hpp"
-#include "upperface/sha256.hpp"
-#include "upperface/study.hpp"
-#include "upperface/study_analysis.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/formats/session.hpp"
+#include "upperface/base/sha256.hpp"
+#include "upperface/study/study.hpp"
+#include "upperface/study/study_analysis.hpp"
 
 using namespace upperface;
 using namespace upperface::study;

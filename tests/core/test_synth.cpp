@@ -3,8 +3,8 @@
 
 #include <cmath>
 
-#include "upperface/error.hpp"
-#include "upperface/synth.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/speech/synth.hpp"
 
 using namespace upperface;
 

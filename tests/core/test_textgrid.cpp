@@ -6,8 +6,8 @@
 
 #include "app/run.hpp"
 #include "shared_data.hpp"
-#include "upperface/error.hpp"
-#include "upperface/textgrid.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/formats/textgrid.hpp"
 
 using namespace upperface;
 namespace fs = std::filesystem;

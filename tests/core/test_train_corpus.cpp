@@ -5,7 +5,7 @@
 #include <set>
 
 #include "shared_data.hpp"
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 #include "upperface/train/corpus.hpp"
 
 using namespace upperface;

@@ -7,9 +7,9 @@
 #include <thread>
 
 #include "shared_data.hpp"
-#include "upperface/error.hpp"
-#include "upperface/ipu.hpp"
-#include "upperface/textgrid.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/text/ipu.hpp"
+#include "upperface/formats/textgrid.hpp"
 #include "upperface/train/corpus_build.hpp"
 
 using namespace upperface;

@@ -6,7 +6,7 @@
 #include <fstream>
 
 #include "shared_data.hpp"
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 #include "upperface/train/lstm_model.hpp"
 
 using namespace upperface;

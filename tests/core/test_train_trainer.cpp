@@ -5,8 +5,8 @@
 #include <atomic>
 
 #include "shared_data.hpp"
-#include "upperface/error.hpp"
-#include "upperface/model.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/model/model.hpp"
 #include "upperface/train/lstm_model.hpp"
 #include "upperface/train/trainer.hpp"
 #include "upperface/train/transformer_model.hpp"

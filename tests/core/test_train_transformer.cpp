@@ -6,9 +6,9 @@
 #include <functional>
 
 #include "shared_data.hpp"
-#include "upperface/model.hpp"
+#include "upperface/model/model.hpp"
 #include "upperface/nn/kernels.hpp"
-#include "upperface/tensor_io.hpp"
+#include "upperface/model/tensor_io.hpp"
 #include "upperface/train/transformer_model.hpp"
 
 using namespace upperface;

@@ -10,7 +10,7 @@
 #include <sstream>
 
 #include "shared_data.hpp"
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 #include "upperface/render/blendshapes.hpp"
 #include "upperface/render/frame_state.hpp"
 #include "upperface/render/head.hpp"

@@ -7,7 +7,7 @@
 #include <vector>
 
 #include "upperface/render/head.hpp"
-#include "upperface/types.hpp"
+#include "upperface/base/types.hpp"
 
 namespace upperface::render {
 

@@ -5,7 +5,7 @@
 
 #include "upperface/render/frame_state.hpp"
 #include "upperface/render/head.hpp"
-#include "upperface/types.hpp"
+#include "upperface/base/types.hpp"
 
 namespace upperface::render {
 

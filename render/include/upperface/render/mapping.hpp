@@ -6,7 +6,7 @@
 #include <string>
 #include <vector>
 
-#include "upperface/channels.hpp"
+#include "upperface/base/channels.hpp"
 
 namespace upperface::render {
 

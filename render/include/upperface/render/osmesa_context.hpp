@@ -5,7 +5,7 @@
 
 #include <vector>
 
-#include "upperface/error.hpp"
+#include "upperface/base/error.hpp"
 
 namespace upperface::render {
 

@@ -1,0 +1,117 @@
+// Evaluation of checkpoints on a corpus's SD / SI test sets (MODEL.md, "Evaluation"): every
+// model teacher-forced and free-running, two references, raw and median-filtered metrics with
+// bootstrap intervals over IPUs, paired tests between systems; reports as JSON, CSV and Markdown.
+//
+//   upperface::eval::Options opt;
+//   opt.corpus = "corpus/";
+//   opt.models = {{"transformer", "m.safetensors"}, {"lstm", "lstm.safetensors"}};
+//   auto report = upperface::eval::run(opt, progress);
+//   upperface::eval::write_reports(report, "eval/");   // eval.json, eval.csv, eval.md
+#pragma once
+#include <array>
+#include <cstdint>
+#include <filesystem>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "upperface/base/channels.hpp"
+#include "upperface/eval/metrics.hpp"
+#include "upperface/base/progress.hpp"
+#include "upperface/base/stats.hpp"
+
+namespace upperface::eval {
+
+struct ModelSpec {
+  std::string name;
+  std::filesystem::path path;  // a checkpoint: format "upperface-transformer" or "upperface-lstm"
+};
+
+struct Options {
+  std::filesystem::path corpus;
+  std::vector<ModelSpec> models;
+  std::vector<std::string> splits{"sd", "si"};
+  uint64_t seed = 1;  // bootstrap resamples and the "other IPU" pairing
+  metrics::Options metric;
+  int bootstrap = 1000;                // resamples of the 95 % intervals
+  int batch = 16;                      // IPUs decoded together
+  int threads = 2;                     // transformer batches run in parallel (results do not depend on it)
+  std::vector<std::string> plot_ipus;  // "RECORDING:INDEX"; their curves are kept in the report
+  // A third mode, kSampled, when temperature > 0: every model free-running with tokens drawn at this
+  // temperature and nucleus mass (the transformer's sampler; the LSTM samples each frame's logits);
+  // draws depend on `seed` and the IPU's index in the test set only, so runs repeat exactly.
+  float sample_temperature = 0.f;
+  float sample_top_p = 1.f;
+};
+
+// Names of the two references (systems that are not models).
+inline constexpr const char* kTrainMean = "train-mean";
+inline constexpr const char* kOtherIpu = "other-ipu";
+inline constexpr const char* kTeacherForced = "teacher-forced";
+inline constexpr const char* kFreeRunning = "free-running";
+inline constexpr const char* kSampled = "sampled";  // free-running with sampled tokens (Options::sample)
+
+// One system's metrics on one split, one mode (teacher-forced / free-running), one filter.
+struct Row {
+  std::string split, system, kind;  // kind: "transformer", "lstm", "reference"
+  std::string mode;                 // kTeacherForced or kFreeRunning
+  bool filtered = false;            // median filter (kernel Options::metric.median_kernel) applied
+  long ipus = 0;
+  std::array<metrics::ChannelMetrics, kNumChannels> ch;
+  std::array<stats::BootstrapCI, kNumChannels> rmse_norm_ci, pcc_ci;  // NaN bounds when undefined
+  double mean_rmse_norm = 0;                                          // mean over the 9 channels of rmse_norm
+};
+
+// Paired comparison of two systems over the same IPUs: per-IPU normalised RMSE averaged over the
+// nine channels, a - b.
+struct Paired {
+  std::string split, mode, a, b;
+  bool filtered = false;
+  long n = 0;
+  stats::TTest t;
+  stats::SignedRank wilcoxon;
+};
+
+// Raw-unit curves of one IPU kept for plotting: [channel][frame].
+using Curves9 = std::array<std::vector<double>, kNumChannels>;
+struct IpuCurves {
+  std::string id, split;
+  Curves9 gt;
+  std::map<std::string, Curves9> pred;  // key "SYSTEM/MODE"
+};
+
+// What a transformer uses, measured teacher-forced on a split's test IPUs: the mean cross-entropy
+// (nats per channel and real frame) with the inputs as they are, with the word embeddings zeroed,
+// with the F0 zeroed, and with every previous-frame token replaced by BOS (speech and text alone);
+// `marginal` is the cross-entropy of each channel's training-token histogram (add-one), which a model
+// that ignores every input can reach. memory_spread: mean over IPUs of >= 2 words of the spread of
+// the CMAM output M across words (RMS deviation from the IPU's mean row / RMS of M); near 0 means M is
+// the same for every word, so no decoder can tell words apart.
+struct Reliance {
+  std::string split, system;
+  long ipus = 0;
+  double nll = 0, nll_no_text = 0, nll_no_speech = 0, nll_bos_inputs = 0, marginal = 0, memory_spread = 0;
+};
+
+struct Report {
+  nlohmann::json meta;  // corpus, synthetic, seed, options, models, splits' sizes, pairing rule
+  std::vector<Row> rows;
+  std::vector<Paired> paired;
+  std::vector<Reliance> reliance;  // per transformer and split
+  std::vector<IpuCurves> curves;   // for Options::plot_ipus found in a test set
+  bool synthetic = false;
+};
+
+// Runs everything. Throws FileError for an unreadable corpus or checkpoint, Error when a
+// checkpoint's config disagrees with the corpus (bins, fps, F0 frames per word, text_dim),
+// UsageError for an unknown split or a --plot-ipus id not in the corpus, Interrupted on stop.
+Report run(const Options& opt, const Progress& progress = {});
+
+nlohmann::json to_json(const Report& r);
+std::string to_csv(const Report& r);
+std::string to_markdown(const Report& r);
+// eval.json, eval.csv, eval.md in `dir` (created), each written atomically.
+void write_reports(const Report& r, const std::filesystem::path& dir);
+
+}  // namespace upperface::eval

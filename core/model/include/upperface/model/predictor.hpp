@@ -1,0 +1,72 @@
+// Every checkpoint that predicts curves behind one entry point: the transformer
+// ("upperface-transformer") or the LSTM baseline ("upperface-lstm"), told apart by
+// `__metadata__.config.format`.
+//
+//   auto p = upperface::Predictor::load("assets/baseline-lstm.safetensors");  // either format
+//   auto emb = upperface::load_builtin_embeddings("assets");
+//   upperface::Curves c = upperface::predict_curves(p, audio, words, emb, {});
+//
+// Both give the same kind of output: tokens per channel and frame (the transformer decodes them
+// autoregressively; the LSTM takes the argmax, or a sample, of its per-frame logits), turned into
+// curves in OpenFace units with the same rest rule between IPUs (utterance.hpp).
+#pragma once
+#include <filesystem>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "upperface/model/model.hpp"
+#include "upperface/model/predict.hpp"
+
+namespace upperface {
+
+namespace train {
+class LstmModel;
+}
+
+inline constexpr const char* kLstmFormat = "upperface-lstm";
+
+class Predictor {
+ public:
+  // Reads the config's format and loads that architecture; every check of Model::load or
+  // LstmModel::load applies. Throws FileError naming the file (also for an unknown format).
+  static Predictor load(const std::filesystem::path& path);
+  explicit Predictor(Model transformer);
+  explicit Predictor(std::unique_ptr<train::LstmModel> lstm);
+  Predictor(Predictor&&) noexcept;
+  Predictor& operator=(Predictor&&) noexcept;
+  ~Predictor();
+
+  const std::string& format() const { return format_; }  // kModelFormat or kLstmFormat
+  std::string arch() const;                              // "transformer" or "lstm"
+  // The data keys every reader needs (bins, fps, F0 bounds and frames per word, text_dim,
+  // text_embedding, max_words, max_frames, au_max, rot_range_rad). For the LSTM the transformer's
+  // layer sizes in it are meaningless.
+  const ModelConfig& config() const { return cfg_; }
+  // Throws Error when `emb` is not the source the checkpoint was trained with (name, dim).
+  void check_embeddings(const WordEmbeddings& emb, const std::string& model_name = "model") const;
+
+  const Model* transformer() const { return transformer_.get(); }
+  const train::LstmModel* lstm() const { return lstm_.get(); }
+
+ private:
+  std::string format_;
+  ModelConfig cfg_;
+  std::unique_ptr<Model> transformer_;
+  std::unique_ptr<train::LstmModel> lstm_;
+};
+
+// decode_utterance (utterance.hpp) for either architecture. LSTM: all frames of an IPU at once,
+// greedy = argmax per frame, sampling = the transformer's sampler (temperature, top-p, the IPU's
+// random stream); IPUs run in batches of up to kMaxLockstepBatch on opt.threads threads. probs: as
+// for the transformer, softmax of the logits at temperature 1 at every frame an IPU covers.
+Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, long total_frames,
+                        const UtteranceOptions& opt, const Progress& progress = {},
+                        BinProbabilities* probs = nullptr);
+
+// predict_curves (predict.hpp) for either architecture.
+Curves predict_curves(const Predictor& p, const Audio& audio, const Tier& words, const WordEmbeddings& emb,
+                      const PredictOptions& opt, const Progress& progress = {},
+                      BinProbabilities* probs = nullptr);
+
+}  // namespace upperface

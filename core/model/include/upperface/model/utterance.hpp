@@ -1,0 +1,60 @@
+// Whole utterances: IPUs decoded in parallel (lockstep batches on a thread pool) and joined into one
+// set of curves, the face easing back to rest between IPUs.
+#pragma once
+#include <vector>
+
+#include "upperface/model/bin_probabilities.hpp"
+#include "upperface/model/model.hpp"
+#include "upperface/base/progress.hpp"
+
+namespace upperface {
+
+inline constexpr int kMaxLockstepBatch = 8;
+
+// One IPU placed on the utterance's frame axis (frame k at k / fps of the model).
+struct PlacedIpu {
+  IpuInputs inputs;      // inputs.frames = the IPU's length in frames
+  long start_frame = 0;  // where its first frame goes
+};
+
+struct UtteranceOptions {
+  DecodeOptions decode;
+  int threads = 2;
+  // IPUs per lockstep batch; 0 = the IPUs split evenly over the threads, at most kMaxLockstepBatch
+  // per batch; 1 = one IPU per task.
+  int batch = 0;
+  RotationCentre centre;  // added back to RX RY RZ; rest pose of the rotations
+  // Between IPUs the face eases to rest (AU 0, rotations = centre) and out of it again with raised-
+  // cosine ramps of at most rest_ramp_s each, never longer than half the gap.
+  double rest_ramp_s = 0.5;
+};
+
+// Decodes every IPU (IPU i uses random stream i, so results do not depend on threads or batching)
+// and writes `total_frames` frames of curves. Progress counts decoded IPUs; a stop request throws
+// Interrupted. IPUs must not overlap. probs (optional) receives the model's distribution over bins at
+// every frame an IPU covers (decode_batch's probs, placed on the utterance's frames; zeros elsewhere),
+// with each channel's value range (AU: 0..au_max; rotations: centre -+ rot_range_rad).
+// The batches decode_utterance runs: IPU indices ordered by length (longest first, so a lockstep
+// batch has similar lengths and little padding), cut into batches of opt.batch, or by default the
+// IPUs split evenly over opt.threads, at most kMaxLockstepBatch each (bounded KV-cache memory).
+std::vector<std::vector<int>> lockstep_batches(const std::vector<PlacedIpu>& ipus, const UtteranceOptions& opt);
+
+Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long total_frames,
+                        const UtteranceOptions& opt, const Progress& progress = {},
+                        BinProbabilities* probs = nullptr);
+
+// The joining step of decode_utterance: each IPU's tokens [C,T] to curves (tokens_to_curves with
+// opt.centre) at its start frame, then the rest rule in the gaps. With `probs`, ipu_probs holds per
+// IPU its (C*T, V) distributions, placed on the utterance's frames as decode_utterance describes.
+// Throws Error when IPUs overlap.
+Curves join_ipus(const ModelConfig& cfg, const std::vector<PlacedIpu>& ipus,
+                 const std::vector<Tokens>& tokens, long total_frames, const UtteranceOptions& opt,
+                 const std::vector<nn::RowMat>* ipu_probs = nullptr, BinProbabilities* probs = nullptr);
+
+// The rest-return rule alone: fills the frames of `curves` outside every [start, start+frames) span
+// (flags 0 in `covered`) by easing from the previous span's last value to rest and from rest to the
+// next span's first value. Exposed for tests.
+void fill_rest_gaps(Curves& curves, const std::vector<uint8_t>& covered, const RotationCentre& centre,
+                    double rest_ramp_s);
+
+}  // namespace upperface

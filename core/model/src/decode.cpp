@@ -1,0 +1,281 @@
+// Free-running decoding: IPUs stepped in lockstep with self-attention KV caches, cross-attention K/V of
+// M computed once, and a two-step history for the causal AU/R convolutions; greedy or top-p sampling.
+#include <algorithm>
+#include <cmath>
+#include <memory>
+#include <numeric>
+
+#include "upperface/base/error.hpp"
+#include "upperface/model/model.hpp"
+#include "upperface/nn/activation.hpp"
+#include "upperface/nn/attention.hpp"
+#include "upperface/nn/embedding.hpp"
+#include "upperface/nn/kernels.hpp"
+#include "upperface/nn/layernorm.hpp"
+#include "upperface/nn/linear.hpp"
+
+namespace upperface {
+
+using nn::RowMat;
+
+namespace {
+uint64_t splitmix(uint64_t x) {
+  x += 0x9E3779B97F4A7C15ull;
+  x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ull;
+  x = (x ^ (x >> 27)) * 0x94D049BB133111EBull;
+  return x ^ (x >> 31);
+}
+// A uniform draw in [0, 1) that depends only on (seed, stream, step, channel): reproducible whatever
+// the batching or the number of threads.
+double uniform01(uint64_t seed, uint64_t stream, long t, int c) {
+  const uint64_t h = splitmix(splitmix(splitmix(seed) ^ stream) ^ (uint64_t(t) << 8 | uint64_t(c)));
+  return double(h >> 11) * 0x1.0p-53;
+}
+
+void check_options(const DecodeOptions& o) {
+  if (o.sample) {
+    if (!(o.temperature > 0.0f) || !std::isfinite(o.temperature))
+      throw Error("decoding: temperature must be > 0 (got " + std::to_string(o.temperature) + ")");
+    if (!(o.top_p > 0.0f && o.top_p <= 1.0f))
+      throw Error("decoding: top_p must be in (0, 1] (got " + std::to_string(o.top_p) + ")");
+  }
+}
+
+struct Chooser {
+  std::vector<double> p;
+  std::vector<int> idx;
+  int operator()(const float* logits, int V, const DecodeOptions& o, uint64_t stream, long t, int c) {
+    if (!o.sample) return int(std::max_element(logits, logits + V) - logits);  // first maximum, as argmax
+    p.resize(size_t(V));
+    idx.resize(size_t(V));
+    const double mx = *std::max_element(logits, logits + V);
+    double sum = 0;
+    for (int v = 0; v < V; ++v) sum += p[size_t(v)] = std::exp((double(logits[v]) - mx) / o.temperature);
+    std::iota(idx.begin(), idx.end(), 0);
+    std::stable_sort(idx.begin(), idx.end(), [&](int a, int b) { return p[size_t(a)] > p[size_t(b)]; });
+    // Nucleus: the most probable tokens whose mass first reaches top_p.
+    double kept = 0;
+    size_t n = 0;
+    while (n < idx.size()) {
+      kept += p[size_t(idx[n])] / sum;
+      ++n;
+      if (kept >= o.top_p) break;
+    }
+    const double u = uniform01(o.seed, stream, t, c) * kept * sum;
+    double acc = 0;
+    for (size_t i = 0; i < n; ++i) {
+      acc += p[size_t(idx[i])];
+      if (u < acc) return idx[i];
+    }
+    return idx[n - 1];
+  }
+};
+// dst (V) = softmax(logits (V)) at temperature 1.
+void softmax_row(float* dst, const float* logits, int V) {
+  const float mx = *std::max_element(logits, logits + V);
+  double sum = 0;
+  for (int v = 0; v < V; ++v) sum += dst[v] = std::exp(logits[v] - mx);
+  for (int v = 0; v < V; ++v) dst[v] = float(dst[v] / sum);
+}
+}  // namespace
+
+Tokens choose_tokens(const float* logits, int T, int V, const DecodeOptions& opt, uint64_t stream) {
+  check_options(opt);
+  if (T < 0 || V < 1) throw Error("choose_tokens: bad shape");
+  Tokens out(kNumChannels, T);
+  Chooser choose;
+  for (int c = 0; c < kNumChannels; ++c)
+    for (int t = 0; t < T; ++t)
+      out(c, t) = choose(logits + (size_t(c) * size_t(T) + size_t(t)) * size_t(V), V, opt, stream, t, c);
+  return out;
+}
+
+std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInputs*>& ipus,
+                                 const DecodeOptions& opt, const std::vector<uint64_t>& streams,
+                                 std::vector<RowMat>* probs) {
+  check_options(opt);
+  const auto& cfg = m.config();
+  const auto& w = m.weights();
+  const auto dims = m.dims();
+  const int B = int(ipus.size()), C = kNumChannels, d = cfg.d_model, L = cfg.dec_layers, V = cfg.bins;
+  const int H = cfg.n_heads, A = kAurFilters, Cd = C * d, dh = d / H;
+  const float scale = 1.0f / std::sqrt(float(dh));
+  if (!streams.empty() && int(streams.size()) != B) throw Error("decode_batch: one stream id per IPU");
+  std::vector<Tokens> out(static_cast<size_t>(B));
+  if (B == 0) return out;
+
+  int Tmax = 0, Wmax = 0;
+  for (const auto* in : ipus) {
+    in->check(cfg);
+    Tmax = std::max(Tmax, in->frames);
+    Wmax = std::max(Wmax, in->words());
+  }
+  // Cross-attention keys/values of M, once per IPU, decoder and layer: (W, 2d) blocks.
+  const long kv_block = long(Wmax) * 2 * d, cache_block = long(Tmax) * 2 * d;
+  std::vector<float> cross(size_t(long(B) * C * L * kv_block));
+  // Self-attention caches, per IPU, decoder and layer: K then V, each (H, Tmax, dh), so that one head's
+  // keys are contiguous rows that the prefetcher streams. Left uninitialised: row t is written at step t
+  // before anything reads it.
+  std::unique_ptr<float[]> cache(new float[size_t(long(B) * C * L * cache_block)]);
+  auto cross_at = [&](int b, int c, int l) { return cross.data() + ((long(b) * C + c) * L + l) * kv_block; };
+  auto cache_at = [&](int b, int c, int l) {
+    return cache.get() + ((long(b) * C + c) * L + l) * cache_block;
+  };
+  for (int b = 0; b < B; ++b) {
+    const RowMat M = forward_memory(m, *ipus[size_t(b)]);
+    for (int c = 0; c < C; ++c)
+      for (int l = 0; l < L; ++l)
+        nn::cross_kv_forward(cross_at(b, c, l), M.data(), int(M.rows()),
+                             w.decoders[size_t(c)].layers[size_t(l)].cross_attn, d);
+    out[size_t(b)] = Tokens::Zero(C, ipus[size_t(b)]->frames);
+  }
+  if (probs) {
+    probs->resize(size_t(B));
+    for (int b = 0; b < B; ++b) (*probs)[size_t(b)] = RowMat::Zero(long(C) * ipus[size_t(b)]->frames, V);
+  }
+
+  // Step buffers for the Ba active IPUs (rows).
+  RowMat x(B, d), qkv(B, 3 * d), a(B, d), o(B, d), hidden(B, cfg.d_ff), Hc(B, Cd), cols(B, 3 * Cd);
+  RowMat y(B, A), logits(B, V);
+  // Conv histories per IPU: the inputs at t-2 and t-1 of each causal conv (zeros before t = 0).
+  RowMat hist0 = RowMat::Zero(B, 2 * Cd), hist1 = RowMat::Zero(B, 2 * A), hist2 = RowMat::Zero(B, 2 * A);
+  std::vector<int32_t> prev(size_t(B) * C, int32_t(cfg.bos()));
+  std::vector<float> scratch(size_t(std::max(Tmax, Wmax)));
+  std::vector<int> act;
+  Chooser choose;
+  const float emb_scale = std::sqrt(float(d));
+
+  // conv step: rows r of `in_now` (Ba, IC) with history (B, 2*IC) -> out (Ba, OC), then the history shifts.
+  auto conv_step = [&](const float* in_now, int IC, RowMat& hist, const nn::LinearW& cw, int Ba) {
+    for (int r = 0; r < Ba; ++r) {
+      const int b = act[size_t(r)];
+      float* col = cols.data() + long(r) * 3 * IC;
+      const float* h2 = hist.data() + long(b) * 2 * IC;  // t-2
+      const float* h1 = h2 + IC;                         // t-1
+      const float* h0 = in_now + long(r) * IC;           // t
+      for (int i = 0; i < IC; ++i) {
+        col[3 * i] = h2[i];
+        col[3 * i + 1] = h1[i];
+        col[3 * i + 2] = h0[i];
+      }
+      std::copy(h1, h1 + IC, hist.data() + long(b) * 2 * IC);
+      std::copy(h0, h0 + IC, hist.data() + long(b) * 2 * IC + IC);
+    }
+    nn::linear_forward(y.data(), cols.data(), cw.w, cw.b, Ba, 3 * IC, A);
+    nn::relu_forward(y.data(), long(Ba) * A);
+  };
+
+  int t = 0;
+  // Tokens of channel c at step t from logits (Ba, V).
+  auto choose_channel = [&](int c, int Ba) {
+    for (int r = 0; r < Ba; ++r) {
+      const int b = act[size_t(r)];
+      const uint64_t stream = streams.empty() ? uint64_t(b) : streams[size_t(b)];
+      const int k = choose(logits.data() + long(r) * V, V, opt, stream, t, c);
+      out[size_t(b)](c, t) = k;
+      prev[size_t(b) * C + size_t(c)] = k;
+      if (probs)
+        softmax_row((*probs)[size_t(b)].row(long(c) * ipus[size_t(b)]->frames + t).data(),
+                    logits.data() + long(r) * V, V);
+    }
+  };
+
+  for (; t < Tmax; ++t) {
+    act.clear();
+    for (int b = 0; b < B; ++b)
+      if (t < ipus[size_t(b)]->frames) act.push_back(b);
+    const int Ba = int(act.size());
+    const float pos = float(t);
+    for (int c = 0; c < C; ++c) {
+      const auto& D = w.decoders[size_t(c)];
+      for (int r = 0; r < Ba; ++r) {
+        nn::embedding_forward(x.data() + long(r) * d, &prev[size_t(act[size_t(r)]) * C + size_t(c)], D.embed,
+                              1, V + 1, d, emb_scale);
+        nn::add_positional_encoding(x.data() + long(r) * d, &pos, 1, d);
+      }
+      for (int l = 0; l < L; ++l) {
+        const auto& lw = D.layers[size_t(l)];
+        // Causal self-attention over the cache rows 0..t.
+        nn::linear_forward(qkv.data(), x.data(), lw.self_attn.in_w, lw.self_attn.in_b, Ba, d, 3 * d);
+        for (int r = 0; r < Ba; ++r) {
+          const int b = act[size_t(r)];
+          float* K = cache_at(b, c, l);
+          float* Vc = K + long(Tmax) * d;
+          const float* q = qkv.data() + long(r) * 3 * d;
+          for (int h = 0; h < H; ++h) {
+            const long row = (long(h) * Tmax + t) * dh;
+            std::copy(q + d + h * dh, q + d + (h + 1) * dh, K + row);
+            std::copy(q + 2 * d + h * dh, q + 2 * d + (h + 1) * dh, Vc + row);
+          }
+          for (int h = 0; h < H; ++h)
+            nn::attend_head(a.data() + long(r) * d + h * dh, scratch.data(), q + h * dh,
+                            K + long(h) * Tmax * dh, dh, Vc + long(h) * Tmax * dh, dh, t + 1, dh, scale,
+                            nullptr);
+        }
+        nn::linear_forward(o.data(), a.data(), lw.self_attn.out_w, lw.self_attn.out_b, Ba, d, d);
+        nn::residual_forward(x.data(), x.data(), o.data(), long(Ba) * d);
+        nn::layernorm_forward(x.data(), x.data(), lw.norm1.g, lw.norm1.b, Ba, d);
+        // Cross-attention to M with the word padding mask.
+        nn::linear_forward(qkv.data(), x.data(), lw.cross_attn.in_w, lw.cross_attn.in_b, Ba, d, d);
+        for (int r = 0; r < Ba; ++r) {
+          const int b = act[size_t(r)];
+          const float* kv = cross_at(b, c, l);
+          nn::attention_step(a.data() + long(r) * d, qkv.data() + long(r) * d, kv, 2 * d, kv + d, 2 * d,
+                             ipus[size_t(b)]->words(), d, H, ipus[size_t(b)]->word_mask.data(),
+                             scratch.data());
+        }
+        nn::linear_forward(o.data(), a.data(), lw.cross_attn.out_w, lw.cross_attn.out_b, Ba, d, d);
+        nn::residual_forward(x.data(), x.data(), o.data(), long(Ba) * d);
+        nn::layernorm_forward(x.data(), x.data(), lw.norm2.g, lw.norm2.b, Ba, d);
+        nn::ffn_block_forward(x.data(), Ba, lw.linear1, lw.linear2, lw.norm3, dims, hidden.data(), o.data());
+      }
+      for (int r = 0; r < Ba; ++r) Hc.block(r, c * d, 1, d) = x.row(r);
+      if (cfg.ablate_aur) {  // the channel's own head on H_c; its token feeds only its own next step
+        nn::linear_forward(logits.data(), x.data(), w.aur_heads[size_t(c)].w, w.aur_heads[size_t(c)].b, Ba, d,
+                           V);
+        choose_channel(c, Ba);
+      }
+    }
+    if (cfg.ablate_aur) continue;
+    // AU/R decoder, one step.
+    conv_step(Hc.data(), Cd, hist0, w.aur_conv[0], Ba);
+    RowMat y1 = y.topRows(Ba);
+    conv_step(y1.data(), A, hist1, w.aur_conv[1], Ba);
+    y1 = y.topRows(Ba);
+    conv_step(y1.data(), A, hist2, w.aur_conv[2], Ba);
+    for (int c = 0; c < C; ++c) {
+      nn::linear_forward(logits.data(), y.data(), w.aur_heads[size_t(c)].w, w.aur_heads[size_t(c)].b, Ba, A,
+                         V);
+      choose_channel(c, Ba);
+    }
+  }
+  return out;
+}
+
+Tokens decode(const Model& m, const IpuInputs& in, const DecodeOptions& opt, uint64_t stream) {
+  return decode_batch(m, {&in}, opt, {stream})[0];
+}
+
+Tokens decode_naive(const Model& m, const IpuInputs& in, const DecodeOptions& opt, uint64_t stream) {
+  check_options(opt);
+  const auto& cfg = m.config();
+  const int C = kNumChannels, T = in.frames, V = cfg.bins;
+  const RowMat M = forward_memory(m, in);
+  Tokens out = Tokens::Zero(C, T);
+  Tokens prefix = Tokens::Constant(C, 1, cfg.bos());
+  Chooser choose;
+  for (int t = 0; t < T; ++t) {
+    const RowMat lg = forward_logits(m, in, M, prefix);  // (C*(t+1), V): the whole prefix again
+    Tokens next(C, t + 2);
+    next.leftCols(t + 1) = prefix;
+    for (int c = 0; c < C; ++c) {
+      const int k = choose(lg.data() + (long(c) * (t + 1) + t) * V, V, opt, stream, t, c);
+      out(c, t) = k;
+      next(c, t + 1) = k;
+    }
+    prefix = std::move(next);
+  }
+  return out;
+}
+
+}  // namespace upperface

@@ -1,0 +1,143 @@
+// The teacher-forced forward pass: F0 encoder, encoder, CMAM, nine channel decoders, AU/R decoder.
+#include <cmath>
+
+#include "upperface/base/error.hpp"
+#include "upperface/model/model.hpp"
+#include "upperface/nn/activation.hpp"
+#include "upperface/nn/conv1d.hpp"
+#include "upperface/nn/embedding.hpp"
+#include "upperface/nn/linear.hpp"
+#include "upperface/nn/transformer.hpp"
+#include "upperface/base/normalise.hpp"
+
+namespace upperface {
+
+using nn::RowMat;
+
+namespace {
+// Per word: three masked "same" convolutions with ReLU, the mean over real frames. Out (W, 64).
+RowMat f0_encoder_forward(const ModelWeights& w, const IpuInputs& in, bool zero_f0) {
+  const int W = in.words(), L = int(in.f0.cols()), F = kF0Filters;
+  const long rows = long(W) * L;
+  RowMat x(rows, 1), h(rows, F), cols(rows, 3 * F);
+  // Layer 0 input: (W*L, 1) masked F0.
+  for (int wd = 0; wd < W; ++wd)
+    for (int i = 0; i < L; ++i) x(long(wd) * L + i, 0) = zero_f0 ? 0.f : in.f0(wd, i) * in.f0_mask(wd, i);
+  int ic = 1;
+  for (int layer = 0; layer < 3; ++layer) {
+    for (int wd = 0; wd < W; ++wd)  // im2col per word: padding never crosses into the next word
+      nn::conv1d_im2col(cols.data() + long(wd) * L * ic * 3, x.data() + long(wd) * L * ic, L, ic, 3, 1);
+    nn::linear_forward(h.data(), cols.data(), w.f0_conv[size_t(layer)].w, w.f0_conv[size_t(layer)].b,
+                       int(rows), ic * 3, F);
+    nn::relu_forward(h.data(), rows * F);
+    if (layer < 2)  // the next conv's input is multiplied by the mask
+      for (int wd = 0; wd < W; ++wd)
+        for (int i = 0; i < L; ++i) h.row(long(wd) * L + i) *= in.f0_mask(wd, i);
+    x = h;
+    ic = F;
+  }
+  RowMat out = RowMat::Zero(W, F);
+  for (int wd = 0; wd < W; ++wd) {
+    float n = 0.f;
+    for (int i = 0; i < L; ++i) {
+      const float mk = in.f0_mask(wd, i);
+      if (mk != 0.f) out.row(wd) += mk * x.row(long(wd) * L + i);
+      n += mk;
+    }
+    out.row(wd) /= std::max(n, 1.0f);  // padding words have no frame: keep them finite
+  }
+  return out;
+}
+}  // namespace
+
+RowMat forward_memory(const Model& m, const IpuInputs& in) {
+  const auto& cfg = m.config();
+  const auto& w = m.weights();
+  const auto dims = m.dims();
+  in.check(cfg);
+  const int W = in.words(), d = cfg.d_model;
+  const float* mask = in.word_mask.data();
+  // Speech stream z (W, d).
+  RowMat f0e = f0_encoder_forward(w, in, cfg.ablate_speech);
+  RowMat z(W, d);
+  nn::linear_forward(z.data(), f0e.data(), w.f0_proj.w, w.f0_proj.b, W, kF0Filters, d);
+  nn::add_positional_encoding(z.data(), in.word_pos.data(), W, d);
+  for (const auto& layer : w.encoder) nn::encoder_layer_forward(z.data(), W, mask, layer, dims);
+  // Text stream t (W, d), the master of the CMAM.
+  RowMat t(W, d);
+  if (cfg.ablate_text)  // zeroed embeddings: the projection gives its bias
+    t.rowwise() = Eigen::Map<const Eigen::RowVectorXf>(w.text_proj.b, d);
+  else
+    nn::linear_forward(t.data(), in.text.data(), w.text_proj.w, w.text_proj.b, W, cfg.text_dim, d);
+  nn::add_positional_encoding(t.data(), in.word_pos.data(), W, d);
+  if (cfg.ablate_cmam) return t + z;  // no cross-modality attention: the two streams summed
+  for (const auto& layer : w.cmam)
+    nn::decoder_layer_forward(t.data(), W, mask, false, z.data(), W, mask, layer, dims);
+  return t;
+}
+
+RowMat forward_logits(const Model& m, const IpuInputs& in, const RowMat& memory, const Tokens& tokens_in) {
+  const auto& cfg = m.config();
+  const auto& w = m.weights();
+  const auto dims = m.dims();
+  const int C = kNumChannels, T = int(tokens_in.cols()), d = cfg.d_model, W = in.words(), V = cfg.bins;
+  if (tokens_in.rows() != C)
+    throw Error("tokens_in has " + std::to_string(tokens_in.rows()) + " rows, expected 9");
+  if (memory.rows() != W || memory.cols() != d) throw Error("memory shape does not match the IPU");
+  // Channel decoders: H (T, 9d), channel c in columns [c*d, (c+1)*d).
+  RowMat H(T, C * d), x(T, d);
+  std::vector<float> pos(static_cast<size_t>(T));
+  for (int t = 0; t < T; ++t) pos[size_t(t)] = float(t);
+  for (int c = 0; c < C; ++c) {
+    const auto& D = w.decoders[size_t(c)];
+    nn::embedding_forward(x.data(), tokens_in.row(c).data(), D.embed, T, V + 1, d, std::sqrt(float(d)));
+    nn::add_positional_encoding(x.data(), pos.data(), T, d);
+    for (const auto& layer : D.layers)
+      nn::decoder_layer_forward(x.data(), T, nullptr, true, memory.data(), W, in.word_mask.data(), layer,
+                                dims);
+    H.middleCols(c * d, d) = x;
+  }
+  RowMat logits(long(C) * T, V);
+  if (cfg.ablate_aur) {  // a dense head on each channel decoder, no coupling convolutions
+    for (int c = 0; c < C; ++c) {
+      const RowMat Hc = H.middleCols(c * d, d);
+      nn::linear_forward(logits.data() + long(c) * T * V, Hc.data(), w.aur_heads[size_t(c)].w,
+                         w.aur_heads[size_t(c)].b, T, d, V);
+    }
+    return logits;
+  }
+  // AU/R decoder: three causal convolutions (T, 9d) -> (T, 64), ReLU, then a head per channel.
+  RowMat a = H, b(T, kAurFilters), cols(T, 3 * C * d);
+  int ic = C * d;
+  for (int layer = 0; layer < 3; ++layer) {
+    nn::conv1d_forward(b.data(), a.data(), w.aur_conv[size_t(layer)].w, w.aur_conv[size_t(layer)].b, T, ic,
+                       kAurFilters, 3, 2, cols.data());
+    nn::relu_forward(b.data(), long(T) * kAurFilters);
+    a = b;
+    ic = kAurFilters;
+  }
+  for (int c = 0; c < C; ++c)
+    nn::linear_forward(logits.data() + long(c) * T * V, a.data(), w.aur_heads[size_t(c)].w,
+                       w.aur_heads[size_t(c)].b, T, kAurFilters, V);
+  return logits;
+}
+
+Curves tokens_to_curves(const ModelConfig& cfg, const Tokens& tokens, const RotationCentre& centre) {
+  Curves out;
+  out.fps = cfg.fps;
+  out.values.resize(tokens.cols(), kNumChannels);
+  NormParams np;  // MODEL.md's formulas (normalise.hpp) with this checkpoint's constants
+  np.f0_min_hz = cfg.f0_min_hz;
+  np.f0_max_hz = cfg.f0_max_hz;
+  np.au_max = cfg.au_max;
+  np.rot_range_rad = cfg.rot_range_rad;
+  for (int c = 0; c < kNumChannels; ++c) {
+    const Channel ch = channel_at(c);
+    const double ctr = is_au(ch) ? 0.0 : centre.rad[size_t(c - kNumAUs)];
+    for (long t = 0; t < tokens.cols(); ++t)
+      out.values(t, c) = float(denormalise(ch, dequantise(tokens(c, t), cfg.bins), ctr, np));
+  }
+  return out;
+}
+
+}  // namespace upperface

@@ -1,0 +1,194 @@
+// One loader and one prediction path for both checkpoint formats (transformer, LSTM baseline).
+#include "upperface/model/predictor.hpp"
+
+#include <algorithm>
+#include <atomic>
+#include <exception>
+#include <mutex>
+#include <numeric>
+#include <thread>
+
+#include "upperface/text/embeddings.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/model/batch.hpp"
+#include "upperface/train/lstm_model.hpp"
+
+namespace upperface {
+
+namespace {
+
+// The data keys of an LSTM checkpoint in the config type every reader takes.
+ModelConfig data_keys(const train::LstmConfig& l) {
+  ModelConfig c;
+  c.bins = l.bins;
+  c.f0_frames_per_word = l.f0_frames_per_word;
+  c.max_words = l.max_words;
+  c.max_frames = l.max_frames;
+  c.text_dim = l.text_dim;
+  c.fps = l.fps;
+  c.f0_hop_s = l.f0_hop_s;
+  c.f0_min_hz = l.f0_min_hz;
+  c.f0_max_hz = l.f0_max_hz;
+  c.au_max = l.au_max;
+  c.rot_range_rad = l.rot_range_rad;
+  c.dropout = l.dropout;
+  c.text_embedding = l.text_embedding;
+  return c;
+}
+
+// IPUs [W_i words, T_i frames] padded into one batch [B, W, L, E, T] (what LstmModel::logits takes).
+train::Batch lstm_batch(const ModelConfig& cfg, const std::vector<const IpuInputs*>& in) {
+  int W = 1, T = 1;
+  for (const auto* p : in) W = std::max(W, p->words()), T = std::max(T, p->frames);
+  const int B = int(in.size()), L = cfg.f0_frames_per_word, E = cfg.text_dim;
+  train::Batch b;
+  b.resize(B, W, L, E, T);
+  for (int i = 0; i < B; ++i) {
+    const IpuInputs& x = *in[size_t(i)];
+    x.check(cfg);
+    for (int w = 0; w < x.words(); ++w) {
+      const size_t bw = size_t(i) * W + size_t(w);
+      for (int l = 0; l < L; ++l) {
+        b.f0[bw * L + size_t(l)] = x.f0(w, l);
+        b.f0_mask[bw * L + size_t(l)] = x.f0_mask(w, l);
+      }
+      for (int e = 0; e < E; ++e) b.text[bw * E + size_t(e)] = x.text(w, e);
+      b.word_pos[bw] = x.word_pos(w);
+      b.word_mask[bw] = 1.f;
+    }
+    for (int t = 0; t < x.frames; ++t) b.frame_mask[size_t(i) * T + size_t(t)] = 1.f;
+    for (int c = 0; c < b.C; ++c) b.tokens_in[(size_t(i) * b.C + size_t(c)) * T] = cfg.bins;  // BOS (unused)
+  }
+  return b;
+}
+
+}  // namespace
+
+Predictor::Predictor(Model transformer)
+    : format_(kModelFormat),
+      cfg_(transformer.config()),
+      transformer_(std::make_unique<Model>(std::move(transformer))) {}
+
+Predictor::Predictor(std::unique_ptr<train::LstmModel> lstm)
+    : format_(kLstmFormat), cfg_(data_keys(lstm->cfg())), lstm_(std::move(lstm)) {}
+
+Predictor::Predictor(Predictor&&) noexcept = default;
+Predictor& Predictor::operator=(Predictor&&) noexcept = default;
+Predictor::~Predictor() = default;
+
+Predictor Predictor::load(const std::filesystem::path& path) {
+  const SafeTensors st = SafeTensors::read(path);
+  const auto it = st.metadata().find("config");
+  if (it == st.metadata().end()) throw FileError(path, "no __metadata__.config: not an upperface checkpoint");
+  nlohmann::json cfg;
+  try {
+    cfg = nlohmann::json::parse(it->second);
+  } catch (const nlohmann::json::exception& e) {
+    throw FileError(path, std::string("__metadata__.config is not JSON: ") + e.what());
+  }
+  const std::string format = cfg.is_object() && cfg.contains("format") && cfg["format"].is_string()
+                                 ? cfg["format"].get<std::string>()
+                                 : std::string();
+  if (format == kModelFormat) {
+    try {
+      return Predictor(Model::from_safetensors(st));
+    } catch (const FileError&) {
+      throw;
+    } catch (const Error& e) {
+      throw FileError(path, e.what());
+    }
+  }
+  if (format == kLstmFormat) return Predictor(train::LstmModel::load(path));
+  throw FileError(path, "config format '" + format + "' is neither '" + kModelFormat + "' nor '" +
+                            kLstmFormat + "': not a checkpoint this program predicts with");
+}
+
+std::string Predictor::arch() const { return lstm_ ? "lstm" : "transformer"; }
+
+void Predictor::check_embeddings(const WordEmbeddings& emb, const std::string& model_name) const {
+  if (transformer_) return transformer_->check_embeddings(emb, model_name);
+  if (!cfg_.text_embedding.empty() && emb.name() != cfg_.text_embedding)
+    throw Error(model_name + " was trained with word embeddings \"" + cfg_.text_embedding + "\", not \"" +
+                emb.name() + "\": pass the matching embedding source");
+  if (emb.dim() != cfg_.text_dim)
+    throw Error(model_name + " expects text_dim " + std::to_string(cfg_.text_dim) +
+                " word embeddings, but \"" + emb.name() + "\" gives " + std::to_string(emb.dim()));
+}
+
+Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, long total_frames,
+                        const UtteranceOptions& opt, const Progress& progress, BinProbabilities* probs) {
+  if (p.transformer()) return decode_utterance(*p.transformer(), ipus, total_frames, opt, progress, probs);
+  if (opt.threads < 1) throw Error("decode_utterance: threads must be >= 1");
+  if (total_frames < 0) throw Error("decode_utterance: negative length");
+  const ModelConfig& cfg = p.config();
+  const int n = int(ipus.size()), V = cfg.bins;
+  const std::vector<std::vector<int>> tasks = lockstep_batches(ipus, opt);
+
+  std::vector<Tokens> tokens(static_cast<size_t>(n));
+  std::vector<nn::RowMat> ipu_probs(probs ? size_t(n) : 0);  // per IPU (C*T, V)
+  std::atomic<size_t> next{0};
+  std::atomic<long> done{0};
+  std::exception_ptr failure;
+  std::mutex mu;
+  auto worker = [&] {
+    std::unique_ptr<train::TrainableModel> model;  // its own activation buffers
+    for (;;) {
+      const size_t ti = next.fetch_add(1);
+      if (ti >= tasks.size()) return;
+      try {
+        if (progress.stop_requested()) throw Interrupted{};
+        if (!model) model = p.lstm()->clone();
+        std::vector<const IpuInputs*> in;
+        for (int i : tasks[ti]) in.push_back(&ipus[size_t(i)].inputs);
+        const train::Batch b = lstm_batch(cfg, in);
+        const std::vector<float> logits = model->logits(b);  // [B,C,T,V]
+        for (size_t j = 0; j < in.size(); ++j) {
+          // IPU j's [C,T,V] block re-strided to its own T (the batch is padded to b.T).
+          const int T = in[j]->frames;
+          std::vector<float> own(size_t(kNumChannels) * size_t(T) * size_t(V));
+          for (int c = 0; c < kNumChannels; ++c)
+            std::copy_n(logits.data() + ((j * kNumChannels + size_t(c)) * size_t(b.T)) * size_t(V),
+                        size_t(T) * V, own.data() + size_t(c) * size_t(T) * size_t(V));
+          const int i = tasks[ti][j];
+          tokens[size_t(i)] = choose_tokens(own.data(), T, V, opt.decode, uint64_t(i));
+          if (probs) {
+            nn::RowMat& pr = ipu_probs[size_t(i)];
+            pr = Eigen::Map<const nn::RowMat>(own.data(), long(kNumChannels) * T, V);
+            for (long r = 0; r < pr.rows(); ++r) {  // softmax at temperature 1
+              pr.row(r).array() -= pr.row(r).maxCoeff();
+              pr.row(r) = pr.row(r).array().exp().matrix();
+              pr.row(r) /= pr.row(r).sum();
+            }
+          }
+        }
+        const long d = done.fetch_add(long(in.size())) + long(in.size());
+        std::lock_guard<std::mutex> lk(mu);
+        progress(d, n, "IPUs");
+      } catch (...) {
+        std::lock_guard<std::mutex> lk(mu);
+        if (!failure) failure = std::current_exception();
+        return;
+      }
+    }
+  };
+  const int nthreads = std::min<int>(opt.threads, std::max<int>(1, int(tasks.size())));
+  std::vector<std::thread> pool;
+  for (int t = 1; t < nthreads; ++t) pool.emplace_back(worker);
+  worker();
+  for (auto& t : pool) t.join();
+  if (failure) std::rethrow_exception(failure);
+  return join_ipus(cfg, ipus, tokens, total_frames, opt, probs ? &ipu_probs : nullptr, probs);
+}
+
+Curves predict_curves(const Predictor& p, const Audio& audio, const Tier& words, const WordEmbeddings& emb,
+                      const PredictOptions& opt, const Progress& progress, BinProbabilities* probs) {
+  p.check_embeddings(emb);
+  const auto ipus = prepare_ipus(p.config(), audio, words, emb, opt, {nullptr, progress.stop});
+  long total = long(std::ceil(audio.duration_s() * p.config().fps - 1e-9));
+  for (const auto& q : ipus) total = std::max(total, q.start_frame + q.inputs.frames);
+  return mean_of_draws(opt, probs, [&](const UtteranceOptions& u, BinProbabilities* pr) {
+    return decode_utterance(p, ipus, total, u, progress, pr);
+  });
+}
+
+}  // namespace upperface

@@ -1,0 +1,175 @@
+// Whole-utterance decoding: lockstep batches of IPUs on a small thread pool, joined with rest gaps.
+#include "upperface/model/utterance.hpp"
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <exception>
+#include <mutex>
+#include <numeric>
+#include <thread>
+
+#include "upperface/base/error.hpp"
+
+namespace upperface {
+
+void fill_rest_gaps(Curves& curves, const std::vector<uint8_t>& covered, const RotationCentre& centre,
+                    double rest_ramp_s) {
+  const long N = curves.frames();
+  auto rest = [&](int c) { return c < kNumAUs ? 0.0f : float(centre.rad[size_t(c - kNumAUs)]); };
+  const long ramp_max = std::max<long>(1, std::lround(rest_ramp_s * curves.fps));
+  long k = 0;
+  while (k < N) {
+    if (covered[size_t(k)]) {
+      ++k;
+      continue;
+    }
+    const long g0 = k;  // gap [g0, g1)
+    while (k < N && !covered[size_t(k)]) ++k;
+    const long g1 = k, len = g1 - g0;
+    const bool has_prev = g0 > 0, has_next = g1 < N;
+    // Each ramp gets at most half of a gap between two IPUs; a leading/trailing gap gives one ramp all.
+    const long ramp = std::min(ramp_max, (has_prev && has_next) ? len / 2 : len);
+    for (long f = g0; f < g1; ++f)
+      for (int c = 0; c < kNumChannels; ++c) {
+        const float r = rest(c);
+        float v = r;
+        const long from_prev = f - g0 + 1;  // 1.. frames after the previous IPU's last frame
+        const long to_next = g1 - f;        // 1.. frames before the next IPU's first frame
+        if (has_prev && from_prev <= ramp) {
+          const double w = 0.5 * (1.0 + std::cos(M_PI * double(from_prev) / double(ramp + 1)));
+          v += float(w) * (curves.values(g0 - 1, c) - r);
+        }
+        if (has_next && to_next <= ramp) {
+          const double w = 0.5 * (1.0 + std::cos(M_PI * double(to_next) / double(ramp + 1)));
+          v += float(w) * (curves.values(g1, c) - r);
+        }
+        curves.values(f, c) = v;
+      }
+  }
+}
+
+std::vector<std::vector<int>> lockstep_batches(const std::vector<PlacedIpu>& ipus, const UtteranceOptions& opt) {
+  const int n = int(ipus.size());
+  std::vector<int> order(static_cast<size_t>(n));
+  std::iota(order.begin(), order.end(), 0);
+  std::stable_sort(order.begin(), order.end(), [&](int a, int b) {
+    return ipus[size_t(a)].inputs.frames > ipus[size_t(b)].inputs.frames;
+  });
+  // Each IPU in a batch holds ~2.3 MB of KV cache at the default size, hence the cap.
+  const int batch =
+      opt.batch > 0 ? opt.batch : std::clamp((n + opt.threads - 1) / opt.threads, 1, kMaxLockstepBatch);
+  std::vector<std::vector<int>> tasks;
+  for (int i = 0; i < n; i += batch)
+    tasks.emplace_back(order.begin() + i, order.begin() + std::min(n, i + batch));
+  return tasks;
+}
+
+Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long total_frames,
+                        const UtteranceOptions& opt, const Progress& progress, BinProbabilities* probs) {
+  const auto& cfg = m.config();
+  if (opt.threads < 1) throw Error("decode_utterance: threads must be >= 1");
+  if (total_frames < 0) throw Error("decode_utterance: negative length");
+  const int n = int(ipus.size());
+  const std::vector<std::vector<int>> tasks = lockstep_batches(ipus, opt);
+
+  std::vector<Tokens> tokens(static_cast<size_t>(n));
+  std::vector<nn::RowMat> ipu_probs(probs ? size_t(n) : 0);  // per IPU (C*T, V)
+  std::atomic<size_t> next{0};
+  std::atomic<long> done{0};
+  std::exception_ptr failure;
+  std::mutex mu;
+  auto worker = [&] {
+    for (;;) {
+      const size_t ti = next.fetch_add(1);
+      if (ti >= tasks.size()) return;
+      {
+        std::lock_guard<std::mutex> lk(mu);
+        if (failure) return;
+      }
+      try {
+        if (progress.stop_requested()) throw Interrupted{};
+        std::vector<const IpuInputs*> in;
+        std::vector<uint64_t> streams;
+        for (int i : tasks[ti]) {
+          in.push_back(&ipus[size_t(i)].inputs);
+          streams.push_back(uint64_t(i));
+        }
+        std::vector<nn::RowMat> pr;
+        auto out = decode_batch(m, in, opt.decode, streams, probs ? &pr : nullptr);
+        for (size_t j = 0; j < out.size(); ++j) tokens[size_t(tasks[ti][j])] = std::move(out[j]);
+        for (size_t j = 0; j < pr.size(); ++j) ipu_probs[size_t(tasks[ti][j])] = std::move(pr[j]);
+        const long d = done.fetch_add(long(out.size())) + long(out.size());
+        std::lock_guard<std::mutex> lk(mu);
+        progress(d, n, "IPUs");
+      } catch (...) {
+        std::lock_guard<std::mutex> lk(mu);
+        if (!failure) failure = std::current_exception();
+        return;
+      }
+    }
+  };
+  const int nthreads = std::min<int>(opt.threads, std::max<int>(1, int(tasks.size())));
+  std::vector<std::thread> pool;
+  for (int t = 1; t < nthreads; ++t) pool.emplace_back(worker);
+  worker();
+  for (auto& t : pool) t.join();
+  if (failure) std::rethrow_exception(failure);
+
+  return join_ipus(cfg, ipus, tokens, total_frames, opt, probs ? &ipu_probs : nullptr, probs);
+}
+
+Curves join_ipus(const ModelConfig& cfg, const std::vector<PlacedIpu>& ipus,
+                 const std::vector<Tokens>& tokens, long total_frames, const UtteranceOptions& opt,
+                 const std::vector<nn::RowMat>* ipu_probs, BinProbabilities* probs) {
+  if (tokens.size() != ipus.size()) throw Error("join_ipus: one token matrix per IPU is needed");
+  if (probs && (!ipu_probs || ipu_probs->size() != ipus.size()))
+    throw Error("join_ipus: one probability matrix per IPU is needed");
+  const int n = int(ipus.size());
+  Curves out;
+  out.fps = cfg.fps;
+  out.values = decltype(out.values)::Zero(total_frames, kNumChannels);
+  std::vector<uint8_t> covered(static_cast<size_t>(total_frames), 0);
+  for (int i = 0; i < n; ++i) {
+    const auto& p = ipus[size_t(i)];
+    const Curves c = tokens_to_curves(cfg, tokens[size_t(i)], opt.centre);
+    for (long f = 0; f < c.frames(); ++f) {
+      const long g = p.start_frame + f;
+      if (g < 0 || g >= total_frames) continue;
+      if (covered[size_t(g)])
+        throw Error("decode_utterance: IPU " + std::to_string(i) + " overlaps another at frame " +
+                    std::to_string(g));
+      covered[size_t(g)] = 1;
+      out.values.row(g) = c.values.row(f);
+    }
+  }
+  fill_rest_gaps(out, covered, opt.centre, opt.rest_ramp_s);
+  if (probs) {
+    const int V = cfg.bins;
+    probs->fps = cfg.fps;
+    probs->frames = total_frames;
+    probs->bins = V;
+    probs->p.assign(size_t(kNumChannels) * size_t(total_frames) * size_t(V), 0.0f);
+    for (int c = 0; c < kNumChannels; ++c) {
+      const bool au = c < kNumAUs;
+      const double centre = au ? 0.0 : opt.centre.rad[size_t(c - kNumAUs)];
+      probs->lo[size_t(c)] = float(au ? 0.0 : centre - cfg.rot_range_rad);
+      probs->hi[size_t(c)] = float(au ? cfg.au_max : centre + cfg.rot_range_rad);
+    }
+    for (int i = 0; i < n; ++i) {
+      const auto& p = ipus[size_t(i)];
+      const long T = p.inputs.frames;
+      for (int c = 0; c < kNumChannels; ++c)
+        for (long f = 0; f < T; ++f) {
+          const long g = p.start_frame + f;
+          if (g < 0 || g >= total_frames) continue;
+          const float* src = (*ipu_probs)[size_t(i)].row(long(c) * T + f).data();
+          std::copy(src, src + V, probs->row(channel_at(c), g));
+        }
+    }
+  }
+  out.source = "model";
+  return out;
+}
+
+}  // namespace upperface

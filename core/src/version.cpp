@@ -1,6 +1,0 @@
-// The library's version string.
-#include "upperface/version.hpp"
-
-namespace upperface {
-const char* version() { return "0.1.0"; }
-}  // namespace upperface

@@ -1,0 +1,68 @@
+// `corpus build`: turns recordings (audio, words, OpenFace CSV, optional per-word embeddings)
+// into the on-disk training corpus (corpus.hpp), incrementally and in parallel.
+//
+//   auto list = upperface::train::read_recordings_list("recordings.json");
+//   upperface::train::BuildOptions opt;  opt.cfg.text_dim = npy_columns(list[0].embeddings);
+//   auto report = upperface::train::build_corpus(list, "corpus/", opt, progress);
+//
+// Recordings list (JSON): {"recordings": [{"speaker": "s1", "id": "s1_a", "audio": "a.wav",
+// "words": "a.TextGrid", "openface": "a.csv", "embeddings": "a.npy"}, ...]} (or the bare array);
+// paths relative to the list's folder; "embeddings" optional; "synthetic": true marks ground
+// truth made by a generator (the corpus and every model trained on it are then labelled synthetic).
+#pragma once
+#include <filesystem>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "upperface/text/embeddings.hpp"
+#include "upperface/base/progress.hpp"
+#include "upperface/train/corpus.hpp"
+
+namespace upperface::train {
+
+struct RecordingSource {
+  std::string speaker, id;
+  std::filesystem::path audio, words, openface, embeddings;  // embeddings may be empty
+  bool synthetic = false;  // "synthetic": true in the list: the OpenFace ground truth was generated
+};
+
+// Throws FileError naming the list and the entry on a missing key, a duplicate id, an id that is
+// not a plain file name, or a listed file that does not exist.
+std::vector<RecordingSource> read_recordings_list(const std::filesystem::path& list);
+
+// A per-word embedding file (read by upperface/text/precomputed_embeddings.hpp): NumPy .npy, float32 or
+// float64, C order, [N, E] with one row per non-silence word of the word tier, optionally one more
+// row: the embedding of ",". Returns E.
+long npy_columns(const std::filesystem::path& path);
+
+struct BuildOptions {
+  CorpusConfig cfg;  // text_dim must match the embedding files (0: no text input)
+  SplitOptions split;
+  std::string words_tier = "words";
+  int threads = 2;
+  bool force = false;  // rebuild every recording even if its inputs are unchanged
+  // Used for recordings without an embeddings file (when cfg.text_dim > 0); may be null.
+  const WordEmbeddings* embeddings = nullptr;
+};
+
+struct BuildReport {
+  int built = 0, reused = 0;
+  long ipus = 0;
+  long skipped_ipus = 0;  // IPUs beyond the end of the OpenFace ground truth
+  std::vector<std::pair<std::string, std::string>> failed;  // recording id, error
+};
+
+// The features of one recording (what `build_corpus` caches). Throws on any bad input.
+RecordingFeatures extract_recording(const RecordingSource& src, const BuildOptions& opt,
+                                    long* skipped_ipus = nullptr);
+
+// Builds or updates the corpus in `out`: recordings whose input files (size and mtime) and build
+// config are unchanged since the last build are reused; a recording that fails is reported in the
+// result and in the manifest's "failed" list and skipped. Throws Error when none succeeds.
+// Progress: one unit per recording; Interrupted when progress.stop is set (finished recordings
+// are kept and reused by the next build).
+BuildReport build_corpus(const std::vector<RecordingSource>& list, const std::filesystem::path& out,
+                         const BuildOptions& opt, const Progress& progress = {});
+
+}  // namespace upperface::train

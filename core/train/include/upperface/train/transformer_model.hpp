@@ -1,0 +1,80 @@
+// The upper-face transformer of MODEL.md as a TrainableModel: its parameters are exactly the checkpoint's
+// tensor table (param_table in model.hpp), so save() writes a file that Model::load reads.
+//
+//   upperface::ModelConfig cfg;  cfg.text_dim = 100;
+//   upperface::train::TransformerModel m(cfg, /*seed=*/1);
+//   m.zero_grads();
+//   double loss = m.forward_backward(batch, /*train=*/true, rng);  // mean CE, gradients added to grads()
+//   m.save("model.safetensors");                                    // upperface::Model::load reads it
+//
+// Teacher-forced over a padded Batch (B IPUs, W words, L F0 frames, T frames, E text_dim, V bins):
+//   F0 encoder  [B*W*L,1] -> 3 masked "same" convs + ReLU -> masked mean [B*W,64] -> Linear [B*W,d]
+//   z           + PE(word_pos), dropout, enc_layers encoder layers (word padding mask)       [B*W,d]
+//   t           Linear(text) + PE(word_pos), dropout, cmam_layers CMAM layers over z  -> M  [B*W,d]
+//   decoder c   Embedding(tokens_in[:,c]) * sqrt(d) + PE(frame), dropout, dec_layers causal
+//               decoder layers with cross-attention to M                              -> H_c [B*T,d]
+//   AU/R        3 causal convs + ReLU over [H_1..H_9] [B*T,9d] -> [B*T,64], a head per channel [B*T,V]
+//   loss        mean cross-entropy over the 9 channels and the real frames
+// Dropout (cfg.dropout, training only): after each PE sum (z, t, every decoder input) and inside every
+// transformer layer as PyTorch's (attention output, FFN hidden, FFN output); none in the F0-encoder and
+// AU/R convolutions. Ablations as in ModelConfig. A batch is run in chunks of a few IPUs so that the
+// activations kept for the backward stay small whatever the batch size.
+#pragma once
+#include <memory>
+#include <vector>
+
+#include "upperface/model/model.hpp"
+#include "upperface/model/tensor_io.hpp"
+#include "upperface/train/trainable.hpp"
+
+namespace upperface::train {
+
+class TransformerModel : public TrainableModel {
+ public:
+  // Parameters from Model::random(cfg, seed) (PyTorch-like fan-in init).
+  TransformerModel(const ModelConfig& cfg, uint64_t seed);
+  // Reads a checkpoint (Model::load's checks) as a trainable model.
+  static std::unique_ptr<TransformerModel> load(const std::filesystem::path& path);
+
+  std::string arch() const override { return "transformer"; }
+  nlohmann::json config() const override { return cfg_.to_json(); }
+  const ModelConfig& cfg() const { return cfg_; }
+  double forward_backward(const Batch& batch, bool train, Rng& rng) override;
+  std::vector<float> logits(const Batch& batch) override;
+  std::unique_ptr<TrainableModel> clone() const override;
+
+  // Eval-mode memory M [B,W,d] and logits [B,C,T,V] of a batch, and its mean loss.
+  struct Outputs {
+    std::vector<float> memory, logits;
+    double loss = 0;
+  };
+  Outputs outputs(const Batch& batch);
+
+  // IPUs per chunk (see above); 4 keeps a chunk's activations near 200 MB at T = 124.
+  static constexpr int kChunkIpus = 4;
+
+ private:
+  struct Work;
+  // One chunk: mean-loss contribution with weights 1/loss_terms (the whole batch's). Backward when grads.
+  double run_chunk(const Batch& bt, double loss_terms, bool train, bool backward, Rng* rng, Outputs* out,
+                   int out_b0, int out_W, int out_T);
+  double run(const Batch& batch, bool train, bool backward, Rng* rng, Outputs* out);
+  // Real words and real frames of each IPU of a chunk, for the training-only terms.
+  struct IpuCounts {
+    std::vector<int> words;
+    std::vector<double> frames;
+  };
+  static IpuCounts count_ipus(const Batch& bt);
+  // The guided-attention term of a chunk just run forward (training only; see the .cpp).
+  double guided_attention(const Batch& bt, const IpuCounts& counts, double loss_terms, bool train);
+  void check_batch(const Batch& b) const;
+
+  ModelConfig cfg_;
+  std::shared_ptr<Work> work_;
+};
+
+// A fixture-style tensor batch (tensor_io.hpp) as a training Batch. Throws Error when tokens_in,
+// targets or frame_mask is missing, or a mask is not a prefix.
+Batch batch_from_tensors(const TensorBatch& tb, const ModelConfig& cfg);
+
+}  // namespace upperface::train

@@ -1,0 +1,59 @@
+// TrainableModel's parameter layout and its safetensors save/load.
+#include <algorithm>
+
+#include "train_safetensors.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/train/trainable.hpp"
+
+namespace upperface::train {
+
+size_t ParamView::numel() const {
+  size_t n = 1;
+  for (auto d : shape) n *= size_t(d);
+  return n;
+}
+
+const ParamView& TrainableModel::view(const std::string& name) const {
+  for (const auto& v : views_)
+    if (v.name == name) return v;
+  throw Error("model has no parameter '" + name + "'");
+}
+
+void TrainableModel::zero_grads() { std::fill(grads_.begin(), grads_.end(), 0.f); }
+
+void TrainableModel::add_param(const std::string& name, std::vector<int64_t> shape) {
+  ParamView v{name, std::move(shape), 0};
+  v.offset = views_.empty() ? 0 : views_.back().offset + views_.back().numel();
+  views_.push_back(std::move(v));
+}
+
+void TrainableModel::finish_params() {
+  const size_t n = views_.empty() ? 0 : views_.back().offset + views_.back().numel();
+  params_.assign(n, 0.f);
+  grads_.assign(n, 0.f);
+}
+
+void TrainableModel::save(const std::filesystem::path& path,
+                          const std::vector<std::pair<std::string, std::string>>& extra_metadata) const {
+  detail::SafeTensorsWriter w;
+  w.set_metadata("config", config().dump());
+  for (const auto& [k, v] : extra_metadata) w.set_metadata(k, v);
+  for (const auto& v : views_) w.add(v.name, v.shape, params_.data() + v.offset);
+  w.write(path);
+}
+
+void TrainableModel::load_params(const std::filesystem::path& path) {
+  auto st = detail::SafeTensors::read(path);
+  for (const auto& v : views_) {
+    const auto* t = st.find(v.name);
+    if (!t)
+      throw FileError(path, "missing tensor '" + v.name + "' (expected " + detail::shape_str(v.shape) +
+                                "); is this a " + arch() + " checkpoint with the same config?");
+    if (t->shape != v.shape)
+      throw FileError(path, "tensor '" + v.name + "': got " + detail::shape_str(t->shape) + ", expected " +
+                                detail::shape_str(v.shape) + " (config and tensors disagree)");
+    st.read_floats(*t, params_.data() + v.offset);
+  }
+}
+
+}  // namespace upperface::train

@@ -1,0 +1,551 @@
+// The trainer loop, its resumable state file and the epoch log (see upperface/train/trainer.hpp).
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <fstream>
+#include <thread>
+
+#include "train_safetensors.hpp"
+#include "upperface/base/error.hpp"
+#include "upperface/train/lstm_model.hpp"
+#include "upperface/train/optim.hpp"
+#include "upperface/train/trainer.hpp"
+#include "upperface/train/transformer_model.hpp"
+
+namespace upperface::train {
+
+namespace fs = std::filesystem;
+
+fs::path TrainOptions::state_path() const {
+  if (!state.empty()) return state;
+  auto p = out;
+  p += ".state";
+  return p;
+}
+
+fs::path TrainOptions::log_path() const {
+  if (!log.empty()) return log;
+  auto p = out;
+  p += ".log.json";
+  return p;
+}
+
+nlohmann::json TrainOptions::trajectory_json() const {
+  nlohmann::json j = {
+      {"arch", arch},           {"split", split},         {"batch", batch},     {"threads", threads},
+      {"seed", seed},           {"optimizer", optimizer}, {"lr", lr},           {"lr_scale", lr_scale},
+      {"warmup", warmup},       {"clip", clip},           {"dropout", dropout}, {"ablate", ablate},
+      {"enc_units", enc_units}, {"dec_units", dec_units}};
+  // Only the transformer's runs record its sizes, so that LSTM states written before they existed resume.
+  if (arch == "transformer") j["transformer"] = transformer_json();
+  // Recorded only when used, so that states written before these options existed still resume.
+  if (token_dropout > 0) j["token_dropout"] = token_dropout;
+  if (memory_variance > 0) j["memory_variance"] = memory_variance;
+  if (guided_attention > 0) j["guided_attention"] = guided_attention;
+  if (memory_supervision > 0) j["memory_supervision"] = memory_supervision;
+  if (decoder_embed_init_sd > 0) j["decoder_embed_init_sd"] = decoder_embed_init_sd;
+  if (!init.empty()) j["init"] = init.string();
+  return j;
+}
+
+nlohmann::json TrainOptions::transformer_json() const {
+  return {{"d_model", d_model},       {"n_heads", n_heads},         {"d_ff", d_ff},
+          {"enc_layers", enc_layers}, {"cmam_layers", cmam_layers}, {"dec_layers", dec_layers}};
+}
+
+nlohmann::json EpochLog::to_json() const {
+  return {{"epoch", epoch}, {"step", step},       {"train_loss", train_loss}, {"val_loss", val_loss},
+          {"lr", lr},       {"seconds", seconds}, {"ipus_per_s", ipus_per_s}, {"best", best}};
+}
+
+namespace {
+// The data keys a model copies from its corpus (LstmConfig and ModelConfig name them alike).
+template <class ModelCfg>
+void copy_corpus_keys(ModelCfg& c, const CorpusConfig& cc) {
+  c.bins = cc.bins;
+  c.f0_frames_per_word = cc.f0_frames_per_word;
+  c.max_words = cc.max_words;
+  c.max_frames = cc.max_frames;
+  c.text_dim = cc.text_dim;
+  c.fps = cc.fps;
+  c.f0_hop_s = cc.f0_hop_s;
+  c.f0_min_hz = cc.f0_min_hz;
+  c.f0_max_hz = cc.f0_max_hz;
+  c.au_max = cc.au_max;
+  c.rot_range_rad = cc.rot_range_rad;
+  c.text_embedding = cc.text_embedding;
+}
+}  // namespace
+
+std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const CorpusConfig& cc) {
+  for (const auto& a : opt.ablate)
+    if (a != "speech" && a != "text" && a != "cmam" && a != "aur")
+      throw UsageError("--ablate " + a + " is not one of speech, text, cmam, aur");
+  if (opt.arch == "lstm") {
+    for (const auto& a : opt.ablate)
+      if (a == "cmam" || a == "aur")
+        throw UsageError("--ablate " + a +
+                         " applies to the transformer only (the LSTM baseline has no cross-modality "
+                         "attention module nor AU/R convolutions)");
+    if (opt.memory_variance > 0)
+      throw UsageError(
+          "--memory-variance applies to the transformer only (the LSTM baseline has no CMAM memory)");
+    if (opt.memory_supervision > 0)
+      throw UsageError(
+          "--memory-supervision applies to the transformer only (the LSTM baseline has no CMAM memory)");
+    if (opt.guided_attention > 0)
+      throw UsageError(
+          "--guided-attention applies to the transformer only (the LSTM baseline aligns frames to words "
+          "by construction)");
+    if (opt.token_dropout > 0)
+      throw UsageError(
+          "--token-dropout applies to the transformer only (the LSTM baseline does not feed "
+          "its previous tokens)");
+    LstmConfig c;
+    c.enc_units = opt.enc_units;
+    c.dec_units = opt.dec_units;
+    copy_corpus_keys(c, cc);
+    c.dropout = opt.dropout;
+    for (const auto& a : opt.ablate) (a == "speech" ? c.ablate_speech : c.ablate_text) = true;
+    if (c.enc_units.empty() || c.dec_units.empty())
+      throw UsageError("LSTM layer sizes need at least one layer");
+    for (int u : c.enc_units)
+      if (u < 1 || u > 4096) throw UsageError("LSTM units must be 1..4096");
+    for (int u : c.dec_units)
+      if (u < 1 || u > 4096) throw UsageError("LSTM units must be 1..4096");
+    return std::make_unique<LstmModel>(c, opt.seed);
+  }
+  if (opt.arch == "transformer") {
+    ModelConfig c;
+    c.d_model = opt.d_model;
+    c.n_heads = opt.n_heads;
+    c.d_ff = opt.d_ff;
+    c.enc_layers = opt.enc_layers;
+    c.cmam_layers = opt.cmam_layers;
+    c.dec_layers = opt.dec_layers;
+    copy_corpus_keys(c, cc);
+    c.dropout = opt.dropout;
+    if (opt.token_dropout < 0 || opt.token_dropout >= 1)
+      throw UsageError("--token-dropout must be in [0, 1)");
+    if (opt.token_dropout > 0) c.extra["token_dropout"] = opt.token_dropout;
+    if (opt.memory_variance < 0) throw UsageError("--memory-variance must be >= 0");
+    if (opt.memory_variance > 0) c.extra["memory_variance"] = opt.memory_variance;
+    if (opt.guided_attention < 0) throw UsageError("--guided-attention must be >= 0");
+    if (opt.guided_attention > 0) c.extra["guided_attention"] = opt.guided_attention;
+    if (opt.memory_supervision < 0) throw UsageError("--memory-supervision must be >= 0");
+    if (opt.memory_supervision > 0) c.extra["memory_supervision"] = opt.memory_supervision;
+    if (opt.decoder_embed_init_sd < 0)
+      throw UsageError("--embed-init-sd must be >= 0 (0: PyTorch's N(0, 1))");
+    if (opt.decoder_embed_init_sd > 0) c.extra["decoder_embed_init_sd"] = opt.decoder_embed_init_sd;
+    for (const auto& a : opt.ablate) {
+      c.ablate_speech |= a == "speech";
+      c.ablate_text |= a == "text";
+      c.ablate_cmam |= a == "cmam";
+      c.ablate_aur |= a == "aur";
+    }
+    if (c.text_dim < 1)
+      throw Error("--arch transformer needs a corpus with text input (text_dim 0); rebuild it with --text");
+    try {  // the checkpoint reader's own checks (sizes, d_model % n_heads)
+      c = ModelConfig::from_json(c.to_json());
+    } catch (const Error& e) {
+      throw UsageError(std::string("transformer sizes: ") + e.what());
+    }
+    return std::make_unique<TransformerModel>(c, opt.seed);
+  }
+  throw UsageError("--arch " + opt.arch + " is not one of lstm, transformer");
+}
+
+double parallel_forward_backward(TrainableModel& master,
+                                 std::vector<std::unique_ptr<TrainableModel>>& replicas, const Batch& batch,
+                                 bool train, uint64_t seed, uint64_t step) {
+  const int S = std::max(1, std::min(int(replicas.size()), batch.B));
+  std::vector<Batch> shards(static_cast<size_t>(S));
+  std::vector<double> loss(static_cast<size_t>(S), 0.0), terms(static_cast<size_t>(S), 0.0);
+  std::vector<std::exception_ptr> err(static_cast<size_t>(S));
+  for (int s = 0; s < S; ++s) {
+    const int b0 = batch.B * s / S, b1 = batch.B * (s + 1) / S;
+    shards[size_t(s)] = batch.slice(b0, b1);
+    terms[size_t(s)] = shards[size_t(s)].loss_terms();
+  }
+  auto work = [&](int s) {
+    try {
+      auto& m = *replicas[size_t(s)];
+      m.params() = master.params();
+      if (train) m.zero_grads();
+      Rng rng(seed, step, uint64_t(s));
+      loss[size_t(s)] = m.forward_backward(shards[size_t(s)], train, rng);
+    } catch (...) {
+      err[size_t(s)] = std::current_exception();
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int s = 1; s < S; ++s) pool.emplace_back(work, s);
+  work(0);
+  for (auto& t : pool) t.join();
+  for (auto& e : err)
+    if (e) std::rethrow_exception(e);
+  double total = 0;
+  for (double t : terms) total += t;
+  if (total <= 0) return 0.0;
+  double mean = 0;
+  for (int s = 0; s < S; ++s) mean += loss[size_t(s)] * terms[size_t(s)] / total;
+  if (train) {
+    auto& g = master.grads();
+    std::fill(g.begin(), g.end(), 0.f);
+    for (int s = 0; s < S; ++s) {  // fixed order: the sum does not depend on thread timing
+      const float w = float(terms[size_t(s)] / total);
+      const auto& gs = replicas[size_t(s)]->grads();
+      for (size_t i = 0; i < g.size(); ++i) g[i] += w * gs[i];
+    }
+  }
+  return mean;
+}
+
+namespace {
+
+struct RunState {
+  int epoch = 0;           // epochs completed
+  long step_in_epoch = 0;  // batches done in the current epoch
+  long step = 0;           // optimiser steps in total
+  double best_val = INFINITY;
+  int best_epoch = 0;
+  int bad_epochs = 0;
+  double train_loss_sum = 0, train_terms = 0;  // the current epoch so far
+  nlohmann::json log = nlohmann::json::array();
+};
+
+std::unique_ptr<Optimizer> make_optimizer(const TrainOptions& opt, const TrainableModel& m) {
+  std::string type = opt.optimizer.empty() ? (opt.arch == "lstm" ? "rmsprop" : "adam") : opt.optimizer;
+  if (type == "rmsprop") return std::make_unique<RmsProp>(m.num_params(), RmsPropConfig{opt.lr, 0.9, 1e-7});
+  if (type == "adam") {
+    AdamConfig a;
+    a.warmup = opt.warmup;
+    a.lr_scale = opt.lr_scale;
+    const auto cfg = m.config();
+    a.d_model = cfg.contains("d_model") ? cfg["d_model"].get<double>()
+                                        : double(cfg.value("enc_units", std::vector<int>{64}).front());
+    return std::make_unique<Adam>(m.num_params(), a);
+  }
+  throw UsageError("--optimizer " + type + " is not one of adam, rmsprop");
+}
+
+nlohmann::json options_json(const TrainOptions& o) {
+  auto j = o.trajectory_json();
+  j["corpus"] = o.corpus.string();
+  j["epochs"] = o.epochs;
+  j["patience"] = o.patience;
+  j["checkpoint_every"] = o.checkpoint_every;
+  return j;
+}
+
+void save_state(const TrainOptions& opt, const TrainableModel& m, Optimizer& o, const RunState& rs) {
+  detail::SafeTensorsWriter w;
+  w.set_metadata("format", "upperface-train-state");
+  w.set_metadata("version", "1");
+  w.set_metadata("config", m.config().dump());
+  nlohmann::json st = {
+      {"epoch", rs.epoch},
+      {"step_in_epoch", rs.step_in_epoch},
+      {"step", rs.step},
+      {"best_val", std::isfinite(rs.best_val) ? nlohmann::json(rs.best_val) : nlohmann::json()},
+      {"best_epoch", rs.best_epoch},
+      {"bad_epochs", rs.bad_epochs},
+      {"train_loss_sum", rs.train_loss_sum},
+      {"train_terms", rs.train_terms},
+      {"log", rs.log},
+      // Shuffles and dropout masks are drawn from streams keyed by (seed, epoch)
+      // and (seed, step, shard): the seed and the counters above are the RNG state.
+      {"rng", {{"seed", opt.seed}, {"epoch", rs.epoch}, {"step", rs.step}}},
+      {"optimizer", o.state_json()},
+      {"options", options_json(opt)}};
+  w.set_metadata("train_state", st.dump());
+  for (const auto& v : m.views()) w.add("model." + v.name, v.shape, m.params().data() + v.offset);
+  for (auto& [name, buf] : o.buffers()) w.add(name, {int64_t(buf->size())}, buf->data());
+  w.write(opt.state_path());
+}
+
+nlohmann::json read_state_json(const detail::SafeTensors& st) {
+  const auto& md = st.metadata();
+  auto f = md.find("format");
+  if (f == md.end() || f->second != "upperface-train-state")
+    throw FileError(st.path(), "not an upperface training state (format upperface-train-state)");
+  auto v = md.find("version");
+  if (v == md.end() || v->second != "1") throw FileError(st.path(), "training state version is not 1");
+  try {
+    return nlohmann::json::parse(md.at("train_state"));
+  } catch (const std::exception& e) {
+    throw FileError(st.path(), std::string("malformed train_state: ") + e.what());
+  }
+}
+
+void load_state(const TrainOptions& opt, TrainableModel& m, Optimizer& o, RunState& rs) {
+  const auto path = opt.state_path();
+  auto st = detail::SafeTensors::read(path);
+  auto j = read_state_json(st);
+  try {
+    const auto stored = j.at("options");
+    const auto want = opt.trajectory_json();
+    for (auto it = want.begin(); it != want.end(); ++it)
+      if (stored.value(it.key(), nlohmann::json()) != *it)
+        throw FileError(path, "cannot resume: --" + it.key() + " is " + it->dump() +
+                                  " but the run began with " +
+                                  stored.value(it.key(), nlohmann::json()).dump());
+    if (m.config() != nlohmann::json::parse(st.metadata().at("config")))
+      throw FileError(path, "cannot resume: the model config differs (another corpus?)");
+    for (const auto& v : m.views()) {
+      const auto& t = st.at("model." + v.name);
+      if (t.shape != v.shape) throw FileError(path, "tensor 'model." + v.name + "' has the wrong shape");
+      st.read_floats(t, m.params().data() + v.offset);
+    }
+    o.set_state_json(j.at("optimizer"));
+    for (auto& [name, buf] : o.buffers()) {
+      const auto& t = st.at(name);
+      if (t.shape != detail::Shape{int64_t(buf->size())})
+        throw FileError(path, "tensor '" + name + "' has the wrong size");
+      st.read_floats(t, buf->data());
+    }
+    rs.epoch = j.at("epoch");
+    rs.step_in_epoch = j.at("step_in_epoch");
+    rs.step = j.at("step");
+    rs.best_val = j.at("best_val").is_null() ? INFINITY : j.at("best_val").get<double>();
+    rs.best_epoch = j.at("best_epoch");
+    rs.bad_epochs = j.at("bad_epochs");
+    rs.train_loss_sum = j.at("train_loss_sum");
+    rs.train_terms = j.at("train_terms");
+    rs.log = j.at("log");
+  } catch (const FileError&) {
+    throw;
+  } catch (const std::exception& e) {
+    throw FileError(path, std::string("malformed training state: ") + e.what());
+  }
+}
+
+void write_log(const TrainOptions& opt, const RunState& rs, const std::string& status, bool synthetic) {
+  nlohmann::json j = {
+      {"arch", opt.arch},
+      {"options", options_json(opt)},
+      {"out", opt.out.string()},
+      {"synthetic_data", synthetic},
+      {"status", status},
+      {"steps", rs.step},
+      {"best_epoch", rs.best_epoch},
+      {"best_val_loss", std::isfinite(rs.best_val) ? nlohmann::json(rs.best_val) : nlohmann::json()},
+      {"epochs", rs.log}};
+  detail::write_file_atomic(opt.log_path(), j.dump(1) + "\n");
+}
+
+std::vector<IpuRef> epoch_order(const std::vector<IpuRef>& train, uint64_t seed, int epoch) {
+  auto v = train;
+  Rng rng(seed, 0xe0c, uint64_t(epoch));
+  for (size_t i = v.size(); i > 1; --i) std::swap(v[i - 1], v[rng.below(i)]);
+  return v;
+}
+
+}  // namespace
+
+TrainOptions read_state_options(const fs::path& state) {
+  auto st = detail::SafeTensors::read(state);
+  auto j = read_state_json(st);
+  TrainOptions o;
+  try {
+    const auto& s = j.at("options");
+    o.arch = s.at("arch");
+    o.split = s.at("split");
+    o.batch = s.at("batch");
+    o.threads = s.at("threads");
+    o.seed = s.at("seed");
+    o.optimizer = s.at("optimizer");
+    o.lr = s.at("lr");
+    o.lr_scale = s.at("lr_scale");
+    o.warmup = s.at("warmup");
+    o.clip = s.at("clip");
+    o.dropout = s.at("dropout");
+    if (s.contains("token_dropout")) o.token_dropout = s.at("token_dropout");
+    if (s.contains("memory_variance")) o.memory_variance = s.at("memory_variance");
+    if (s.contains("guided_attention")) o.guided_attention = s.at("guided_attention");
+    if (s.contains("memory_supervision")) o.memory_supervision = s.at("memory_supervision");
+    if (s.contains("decoder_embed_init_sd")) o.decoder_embed_init_sd = s.at("decoder_embed_init_sd");
+    if (s.contains("init")) o.init = s.at("init").get<std::string>();
+    o.ablate = s.at("ablate").get<std::vector<std::string>>();
+    o.enc_units = s.at("enc_units").get<std::vector<int>>();
+    o.dec_units = s.at("dec_units").get<std::vector<int>>();
+    if (s.contains("transformer")) {
+      const auto& t = s.at("transformer");
+      o.d_model = t.at("d_model");
+      o.n_heads = t.at("n_heads");
+      o.d_ff = t.at("d_ff");
+      o.enc_layers = t.at("enc_layers");
+      o.cmam_layers = t.at("cmam_layers");
+      o.dec_layers = t.at("dec_layers");
+    }
+    o.corpus = s.at("corpus").get<std::string>();
+    o.epochs = s.at("epochs");
+    o.patience = s.at("patience");
+    o.checkpoint_every = s.at("checkpoint_every");
+  } catch (const std::exception& e) {
+    throw FileError(state, std::string("malformed run options: ") + e.what());
+  }
+  o.state = state;
+  o.resume = true;
+  return o;
+}
+
+std::unique_ptr<TrainableModel> load_state_model(const fs::path& state) {
+  auto st = detail::SafeTensors::read(state);
+  read_state_json(st);
+  nlohmann::json cfg;
+  try {
+    cfg = nlohmann::json::parse(st.metadata().at("config"));
+  } catch (const std::exception& e) {
+    throw FileError(state, std::string("malformed config: ") + e.what());
+  }
+  std::unique_ptr<TrainableModel> m;
+  if (cfg.value("format", "") == "upperface-lstm") {
+    m = std::make_unique<LstmModel>(LstmConfig::from_json(cfg, state), 0);
+  } else if (cfg.value("format", "") == kModelFormat) {
+    try {
+      m = std::make_unique<TransformerModel>(ModelConfig::from_json(cfg), 0);
+    } catch (const Error& e) {
+      throw FileError(state, e.what());
+    }
+  } else {
+    throw FileError(state, "state of an unknown architecture '" + cfg.value("format", "") + "'");
+  }
+  for (const auto& v : m->views()) {
+    const auto& t = st.at("model." + v.name);
+    if (t.shape != v.shape) throw FileError(state, "tensor 'model." + v.name + "' has the wrong shape");
+    st.read_floats(t, m->params().data() + v.offset);
+  }
+  return m;
+}
+
+TrainResult run_training(const TrainOptions& opt, const Progress& progress,
+                         const std::function<void(const EpochLog&)>& on_epoch) {
+  if (opt.batch < 1 || opt.batch > 100000) throw UsageError("--batch must be 1..100000");
+  if (opt.threads < 1 || opt.threads > 256) throw UsageError("--threads must be 1..256");
+  if (opt.epochs < 1) throw UsageError("--epochs must be at least 1");
+  if (opt.patience < 1) throw UsageError("--patience must be at least 1");
+  if (!(opt.dropout >= 0 && opt.dropout < 1)) throw UsageError("--dropout must be in [0, 1)");
+  if (!(opt.lr > 0) || !(opt.lr_scale > 0)) throw UsageError("learning rates must be positive");
+  if (opt.warmup < 1) throw UsageError("--warmup must be at least 1");
+  if (opt.out.empty()) throw UsageError("--out is required");
+
+  const Corpus corpus = Corpus::open(opt.corpus);
+  const Split& split = corpus.split(opt.split);
+  if (split.train.empty())
+    throw Error("corpus " + opt.corpus.string() + ": the " + opt.split + " split has no training IPUs");
+  if (split.val.empty())
+    throw Error("corpus " + opt.corpus.string() + ": the " + opt.split +
+                " split has no validation IPUs (early stopping needs them; add recordings)");
+
+  auto model = make_model(opt, corpus.config());
+  if (!opt.init.empty() && !opt.resume) model->load_params(opt.init);
+  auto optim = make_optimizer(opt, *model);
+  RunState rs;
+  if (opt.resume) {
+    if (!fs::exists(opt.state_path())) throw FileError(opt.state_path(), "no training state to resume from");
+    load_state(opt, *model, *optim, rs);
+  }
+  std::vector<std::unique_ptr<TrainableModel>> replicas;
+  for (int i = 0; i < opt.threads; ++i) replicas.push_back(model->clone());
+
+  TrainResult res;
+  auto finish = [&](bool finished, const std::string& reason) {
+    res.finished = finished;
+    res.stop_reason = reason;
+    res.epochs_done = rs.epoch;
+    res.steps = rs.step;
+    res.best_val_loss = rs.best_val;
+    res.best_epoch = rs.best_epoch;
+    save_state(opt, *model, *optim, rs);
+    write_log(opt, rs, finished ? "finished: " + reason : "stopped: " + reason + " (resume with --resume)",
+              corpus.synthetic());
+    return res;
+  };
+  if (rs.epoch >= opt.epochs) return finish(true, "epochs");
+  if (rs.bad_epochs >= opt.patience) return finish(true, "early stopping");
+
+  const long n_train = long(split.train.size());
+  const long batches = (n_train + opt.batch - 1) / opt.batch;
+  const long session_total = (opt.epochs - rs.epoch) * n_train - rs.step_in_epoch * opt.batch;
+  long session_done = 0;
+  double last_lr = 0;
+  char what[200];
+
+  for (; rs.epoch < opt.epochs;) {
+    const auto order = epoch_order(split.train, opt.seed, rs.epoch);
+    const auto t0 = std::chrono::steady_clock::now();
+    long ipus_this_session = 0;
+    for (; rs.step_in_epoch < batches; ++rs.step_in_epoch) {
+      if (progress.stop_requested()) return finish(false, "interrupted");
+      if (opt.max_steps > 0 && rs.step >= opt.max_steps) return finish(false, "max steps");
+      const long b0 = rs.step_in_epoch * opt.batch, b1 = std::min(n_train, b0 + opt.batch);
+      const Batch batch = corpus.make_batch(std::span<const IpuRef>(order.data() + b0, size_t(b1 - b0)));
+      const double loss =
+          parallel_forward_backward(*model, replicas, batch, true, opt.seed, uint64_t(rs.step));
+      if (!std::isfinite(loss))
+        throw Error("training diverged: the loss is " + std::to_string(loss) + " at step " +
+                    std::to_string(rs.step));
+      clip_global_norm(model->grads(), opt.clip);
+      last_lr = optim->step(model->params(), model->grads());
+      ++rs.step;
+      rs.train_loss_sum += loss * batch.loss_terms();
+      rs.train_terms += batch.loss_terms();
+      session_done += b1 - b0;
+      ipus_this_session += b1 - b0;
+      std::snprintf(
+          what, sizeof what, "epoch %d/%d  loss %.4f  lr %.2g%s", rs.epoch + 1, opt.epochs, loss, last_lr,
+          std::isfinite(rs.best_val) ? ("  best val " + std::to_string(rs.best_val).substr(0, 6)).c_str()
+                                     : "");
+      progress(session_done, std::max(session_done, session_total), what);
+      if (opt.checkpoint_every > 0 && rs.step % opt.checkpoint_every == 0 && rs.step_in_epoch + 1 < batches) {
+        ++rs.step_in_epoch;  // the state records the batch as done
+        save_state(opt, *model, *optim, rs);
+        --rs.step_in_epoch;
+      }
+    }
+    const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    // Validation loss over the whole validation set.
+    double vsum = 0, vterms = 0;
+    for (size_t b0 = 0; b0 < split.val.size(); b0 += size_t(opt.batch)) {
+      const size_t b1 = std::min(split.val.size(), b0 + size_t(opt.batch));
+      const Batch vb = corpus.make_batch(std::span<const IpuRef>(split.val.data() + b0, b1 - b0));
+      vsum += parallel_forward_backward(*model, replicas, vb, false, opt.seed, 0) * vb.loss_terms();
+      vterms += vb.loss_terms();
+    }
+    EpochLog e;
+    e.epoch = rs.epoch + 1;
+    e.step = rs.step;
+    e.train_loss = rs.train_terms > 0 ? rs.train_loss_sum / rs.train_terms : 0.0;
+    e.val_loss = vterms > 0 ? vsum / vterms : 0.0;
+    e.lr = last_lr;
+    e.seconds = secs;
+    e.ipus_per_s = secs > 0 ? double(ipus_this_session) / secs : 0.0;
+    e.best = e.val_loss < rs.best_val;
+    if (e.best) {
+      rs.best_val = e.val_loss;
+      rs.best_epoch = e.epoch;
+      rs.bad_epochs = 0;
+      model->save(opt.out, {{"trained", nlohmann::json({{"epoch", e.epoch},
+                                                        {"step", e.step},
+                                                        {"val_loss", e.val_loss},
+                                                        {"split", opt.split},
+                                                        {"synthetic_data", corpus.synthetic()}})
+                                            .dump()}});
+    } else {
+      ++rs.bad_epochs;
+    }
+    rs.log.push_back(e.to_json());
+    ++rs.epoch;
+    rs.step_in_epoch = 0;
+    rs.train_loss_sum = rs.train_terms = 0;
+    save_state(opt, *model, *optim, rs);
+    write_log(opt, rs, "running", corpus.synthetic());
+    if (on_epoch) on_epoch(e);
+    if (rs.bad_epochs >= opt.patience) return finish(true, "early stopping");
+  }
+  return finish(true, "epochs");
+}
+
+}  // namespace upperface::train
