@@ -146,7 +146,7 @@ Verdict judge(const Predictor& p, const EmbeddingTable& table, const std::string
 void check_random_fails(const Predictor& p, const EmbeddingTable& table) {
   if (p.lstm()) {
     for (uint64_t seed : {1, 2}) {
-      const Predictor r(std::make_unique<train::LstmModel>(p.lstm()->cfg(), seed));
+      const Predictor r(train::LstmModel(p.lstm()->cfg(), seed).inference());
       CHECK_FALSE(judge(r, table, "random LSTM seed " + std::to_string(seed)).follows());
     }
   } else {

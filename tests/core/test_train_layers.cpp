@@ -6,7 +6,7 @@
 #include <vector>
 
 #include "grad_check.hpp"
-#include "upperface/nn/layers.hpp"
+#include "upperface/train/layers.hpp"
 
 using namespace upperface::train;
 

@@ -11,14 +11,14 @@
 #include "upperface/text/embeddings.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/model/batch.hpp"
-#include "upperface/train/lstm_model.hpp"
+#include "upperface/model/lstm.hpp"
 
 namespace upperface {
 
 namespace {
 
 // The data keys of an LSTM checkpoint in the config type every reader takes.
-ModelConfig data_keys(const train::LstmConfig& l) {
+ModelConfig data_keys(const LstmConfig& l) {
   ModelConfig c;
   c.bins = l.bins;
   c.f0_frames_per_word = l.f0_frames_per_word;
@@ -36,12 +36,12 @@ ModelConfig data_keys(const train::LstmConfig& l) {
   return c;
 }
 
-// IPUs [W_i words, T_i frames] padded into one batch [B, W, L, E, T] (what LstmModel::logits takes).
-train::Batch lstm_batch(const ModelConfig& cfg, const std::vector<const IpuInputs*>& in) {
+// IPUs [W_i words, T_i frames] padded into one batch [B, W, L, E, T] (what Lstm::logits takes).
+Batch lstm_batch(const ModelConfig& cfg, const std::vector<const IpuInputs*>& in) {
   int W = 1, T = 1;
   for (const auto* p : in) W = std::max(W, p->words()), T = std::max(T, p->frames);
   const int B = int(in.size()), L = cfg.f0_frames_per_word, E = cfg.text_dim;
-  train::Batch b;
+  Batch b;
   b.resize(B, W, L, E, T);
   for (int i = 0; i < B; ++i) {
     const IpuInputs& x = *in[size_t(i)];
@@ -69,7 +69,7 @@ Predictor::Predictor(Model transformer)
       cfg_(transformer.config()),
       transformer_(std::make_unique<Model>(std::move(transformer))) {}
 
-Predictor::Predictor(std::unique_ptr<train::LstmModel> lstm)
+Predictor::Predictor(std::unique_ptr<Lstm> lstm)
     : format_(kLstmFormat), cfg_(data_keys(lstm->cfg())), lstm_(std::move(lstm)) {}
 
 Predictor::Predictor(Predictor&&) noexcept = default;
@@ -98,7 +98,7 @@ Predictor Predictor::load(const std::filesystem::path& path) {
       throw FileError(path, e.what());
     }
   }
-  if (format == kLstmFormat) return Predictor(train::LstmModel::load(path));
+  if (format == kLstmFormat) return Predictor(Lstm::load(path));
   throw FileError(path, "config format '" + format + "' is neither '" + kModelFormat + "' nor '" +
                             kLstmFormat + "': not a checkpoint this program predicts with");
 }
@@ -131,7 +131,7 @@ Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, 
   std::exception_ptr failure;
   std::mutex mu;
   auto worker = [&] {
-    std::unique_ptr<train::TrainableModel> model;  // its own activation buffers
+    std::unique_ptr<Lstm> model;  // its own activation buffers
     for (;;) {
       const size_t ti = next.fetch_add(1);
       if (ti >= tasks.size()) return;
@@ -140,7 +140,7 @@ Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, 
         if (!model) model = p.lstm()->clone();
         std::vector<const IpuInputs*> in;
         for (int i : tasks[ti]) in.push_back(&ipus[size_t(i)].inputs);
-        const train::Batch b = lstm_batch(cfg, in);
+        const Batch b = lstm_batch(cfg, in);
         const std::vector<float> logits = model->logits(b);  // [B,C,T,V]
         for (size_t j = 0; j < in.size(); ++j) {
           // IPU j's [C,T,V] block re-strided to its own T (the batch is padded to b.T).

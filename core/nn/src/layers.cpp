@@ -5,7 +5,7 @@
 
 #include "upperface/nn/layers.hpp"
 
-namespace upperface::train {
+namespace upperface::nn {
 
 namespace {
 template <class T>
@@ -217,21 +217,6 @@ void expand_words_backward(T* denc, const T* dout, const int32_t* word_of, int B
     }
 }
 
-void word_of_frames(int32_t* word_of, const Batch& bt) {
-  for (int b = 0; b < bt.B; ++b) {
-    const int nw = bt.words(b), nt = bt.frames(b);
-    int w = 0;
-    for (int t = 0; t < bt.T; ++t) {
-      if (t >= nt || nw == 0) {
-        word_of[size_t(b) * bt.T + t] = -1;
-        continue;
-      }
-      while (w + 1 < nw && bt.word_pos[size_t(b) * bt.W + w + 1] <= float(t)) ++w;
-      word_of[size_t(b) * bt.T + t] = w;
-    }
-  }
-}
-
 #define UPPERFACE_INSTANTIATE(T)                                                                            \
   template void leaky_relu_forward<T>(T*, const T*, size_t, T);                                             \
   template void leaky_relu_backward<T>(T*, const T*, const T*, size_t, T);                                  \
@@ -249,4 +234,4 @@ UPPERFACE_INSTANTIATE(float)
 UPPERFACE_INSTANTIATE(double)
 #undef UPPERFACE_INSTANTIATE
 
-}  // namespace upperface::train
+}  // namespace upperface::nn

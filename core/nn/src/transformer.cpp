@@ -98,7 +98,7 @@ void dropout_inplace(float* x, std::vector<float>& keep, long n, const Dropout& 
     return;
   }
   keep.resize(size_t(n));
-  train::dropout_forward(x, keep.data(), x, size_t(n), drop.p, *drop.rng);
+  dropout_forward(x, keep.data(), x, size_t(n), drop.p, *drop.rng);
 }
 
 // The tail every block shares: o = dropout(o); r = in + o; x = LN(r).
@@ -217,7 +217,7 @@ void ffn_block_train(float* x, long R, const LinearW& l1, const LinearW& l2, con
   if (drop.on()) {
     c.a.resize(c.proj.size());
     c.keep_h.resize(c.proj.size());
-    train::dropout_forward(c.a.data(), c.keep_h.data(), c.proj.data(), c.proj.size(), drop.p, *drop.rng);
+    dropout_forward(c.a.data(), c.keep_h.data(), c.proj.data(), c.proj.size(), drop.p, *drop.rng);
     hidden = c.a.data();
   } else {
     c.a.clear();

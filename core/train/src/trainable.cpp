@@ -7,12 +7,6 @@
 
 namespace upperface::train {
 
-size_t ParamView::numel() const {
-  size_t n = 1;
-  for (auto d : shape) n *= size_t(d);
-  return n;
-}
-
 const ParamView& TrainableModel::view(const std::string& name) const {
   for (const auto& v : views_)
     if (v.name == name) return v;
@@ -43,17 +37,7 @@ void TrainableModel::save(const std::filesystem::path& path,
 }
 
 void TrainableModel::load_params(const std::filesystem::path& path) {
-  auto st = detail::SafeTensors::read(path);
-  for (const auto& v : views_) {
-    const auto* t = st.find(v.name);
-    if (!t)
-      throw FileError(path, "missing tensor '" + v.name + "' (expected " + detail::shape_str(v.shape) +
-                                "); is this a " + arch() + " checkpoint with the same config?");
-    if (t->shape != v.shape)
-      throw FileError(path, "tensor '" + v.name + "': got " + detail::shape_str(t->shape) + ", expected " +
-                                detail::shape_str(v.shape) + " (config and tensors disagree)");
-    st.read_floats(*t, params_.data() + v.offset);
-  }
+  read_params(path, views_, params_.data(), arch());
 }
 
 }  // namespace upperface::train

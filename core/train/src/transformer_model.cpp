@@ -9,7 +9,7 @@
 #include "upperface/nn/embedding.hpp"
 #include "upperface/nn/linear.hpp"
 #include "upperface/nn/transformer.hpp"
-#include "upperface/nn/layers.hpp"
+#include "upperface/train/layers.hpp"
 #include "upperface/train/transformer_model.hpp"
 
 namespace upperface::train {

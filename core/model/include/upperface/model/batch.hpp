@@ -1,4 +1,4 @@
-// A mini-batch of IPUs padded to the longest one (the model's inputs, MODEL.md), and the trainer's RNG.
+// A mini-batch of IPUs padded to the longest one (the model's inputs, MODEL.md).
 #pragma once
 #include <cstdint>
 #include <string>
@@ -6,7 +6,7 @@
 
 #include "upperface/base/channels.hpp"
 
-namespace upperface::train {
+namespace upperface {
 
 // B IPUs padded to W words, L F0 frames per word and T output frames. All buffers row-major.
 struct Batch {
@@ -36,23 +36,12 @@ struct Batch {
   void check_fits(int f0_frames_per_word, int text_dim, int bins) const;
 };
 
-// xoshiro256** seeded through splitmix64: small state, identical on every platform, serialisable.
-class Rng {
- public:
-  explicit Rng(uint64_t seed = 0) { reseed(seed); }
-  // A stream that is a pure function of (seed, a, b): the trainer derives dropout and shuffle
-  // streams from (seed, step, shard) so that resuming needs no hidden state.
-  Rng(uint64_t seed, uint64_t a, uint64_t b);
-  void reseed(uint64_t seed);
-  uint64_t next();
-  double uniform();                      // [0, 1)
-  float normal();                        // standard normal (Box-Muller)
-  uint64_t below(uint64_t n);            // [0, n)
-  std::string state() const;             // 4 hex words
-  void set_state(const std::string& s);  // throws upperface::Error on malformed text
+// word_of [B,T] from a batch: the last real word w with word_pos[w] <= t (word 0 before the first),
+// −1 on padded frames.
+void word_of_frames(int32_t* word_of, const Batch& batch);
 
- private:
-  uint64_t s_[4];
-};
+namespace train {
+using upperface::Batch;  // the trainer's name for it
+}
 
-}  // namespace upperface::train
+}  // namespace upperface

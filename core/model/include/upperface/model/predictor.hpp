@@ -20,19 +20,17 @@
 
 namespace upperface {
 
-namespace train {
-class LstmModel;
-}
+class Lstm;  // upperface/model/lstm.hpp
 
 inline constexpr const char* kLstmFormat = "upperface-lstm";
 
 class Predictor {
  public:
   // Reads the config's format and loads that architecture; every check of Model::load or
-  // LstmModel::load applies. Throws FileError naming the file (also for an unknown format).
+  // Lstm::load applies. Throws FileError naming the file (also for an unknown format).
   static Predictor load(const std::filesystem::path& path);
   explicit Predictor(Model transformer);
-  explicit Predictor(std::unique_ptr<train::LstmModel> lstm);
+  explicit Predictor(std::unique_ptr<Lstm> lstm);
   Predictor(Predictor&&) noexcept;
   Predictor& operator=(Predictor&&) noexcept;
   ~Predictor();
@@ -47,13 +45,13 @@ class Predictor {
   void check_embeddings(const WordEmbeddings& emb, const std::string& model_name = "model") const;
 
   const Model* transformer() const { return transformer_.get(); }
-  const train::LstmModel* lstm() const { return lstm_.get(); }
+  const Lstm* lstm() const { return lstm_.get(); }
 
  private:
   std::string format_;
   ModelConfig cfg_;
   std::unique_ptr<Model> transformer_;
-  std::unique_ptr<train::LstmModel> lstm_;
+  std::unique_ptr<Lstm> lstm_;
 };
 
 // decode_utterance (utterance.hpp) for either architecture. LSTM: all frames of an IPU at once,

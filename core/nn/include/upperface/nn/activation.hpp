@@ -1,5 +1,5 @@
-// Element-wise pieces: ReLU and the residual sum. (Dropout is train::dropout_forward/backward in
-// upperface/train/layers.hpp; the residual's backward is the identity on both inputs.)
+// Element-wise pieces: ReLU and the residual sum. (Dropout is dropout_forward/backward in
+// upperface/nn/layers.hpp; the residual's backward is the identity on both inputs.)
 #pragma once
 
 namespace upperface::nn {

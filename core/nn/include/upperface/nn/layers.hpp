@@ -6,12 +6,12 @@
 #include <cstddef>
 #include <cstdint>
 
-#include "upperface/model/batch.hpp"
+#include "upperface/base/rng.hpp"
 
-namespace upperface::train {
+namespace upperface::nn {
 
-// The linear layer is nn::linear_forward / nn::linear_backward (upperface/nn/linear.hpp), shared with
-// the transformer and inference.
+// The linear layer is linear_forward / linear_backward (upperface/nn/linear.hpp), shared with the
+// transformer and inference.
 
 // out[n] = in[n] > 0 ? in[n] : alpha * in[n]
 template <class T>
@@ -67,8 +67,4 @@ void expand_words_forward(T* out, const T* enc, const int32_t* word_of, int B, i
 template <class T>
 void expand_words_backward(T* denc, const T* dout, const int32_t* word_of, int B, int W, int T_, int K);
 
-// word_of [B,T] from a batch: the last real word w with word_pos[w] <= t (word 0 before the first),
-// −1 on padded frames.
-void word_of_frames(int32_t* word_of, const Batch& batch);
-
-}  // namespace upperface::train
+}  // namespace upperface::nn

@@ -5,8 +5,8 @@
 #pragma once
 #include <vector>
 
-namespace upperface::train {
-class Rng;
+namespace upperface {
+class Rng;  // upperface/base/rng.hpp
 }
 
 namespace upperface::nn {
@@ -63,7 +63,7 @@ void ffn_block_forward(float* x, int N, const LinearW& l1, const LinearW& l2, co
 // layers apply it: on each attention block's output before its residual, on the FFN's hidden units after
 // the ReLU, and on the FFN's output before its residual (not on the attention weights).
 struct Dropout {
-  train::Rng* rng = nullptr;
+  Rng* rng = nullptr;
   double p = 0.0;
   bool on() const { return rng && p > 0.0; }
 };

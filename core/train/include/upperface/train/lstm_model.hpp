@@ -1,35 +1,6 @@
-// The LSTM baseline of the paper (section III.C): a bidirectional LSTM encoder over words, one
-// bidirectional LSTM decoder per channel over frames, a dense softmax over the bins.
-//
-// Architecture (B IPUs, W words, T frames, L F0 frames per word, E text_dim, V bins):
-//   word input   x[b,w] = [f0[b,w,:]·f0_mask (L) ; f0_mask[b,w,:] (L) ; text[b,w,:] (E)]   [B,W,2L+E]
-//                (the contour is fed whole, as the authors' Keras code fed 100 F0 values per word;
-//                the mask tells the word's length; --ablate speech zeroes the F0 values, --ablate
-//                text the embedding)
-//   encoder      per layer k: BiLSTM(enc_units[k]) over the real words -> LeakyReLU(0.01) -> dropout
-//                (200 then 100 units: [B,W,400] then [B,W,200])
-//   frames       frame t takes the encoding of the word it falls in (last word with word_pos <= t)  [B,T,200]
-//   decoder c    per layer k: BiLSTM(dec_units[k]) over the real frames -> LeakyReLU -> dropout
-//                (200 then 100 units), then Linear(200 -> V): logits [B,T,V] per channel
-//   loss         mean cross-entropy over the 9 channels and the real frames
-// The decoders do not read tokens_in: a bidirectional decoder labels every frame at once, so
-// inference is the argmax per frame (no feedback of previous tokens).
-//
-// Checkpoint (safetensors, F32; `__metadata__.config` has format "upperface-lstm", version 1):
-// each BiLSTM layer is named as PyTorch's nn.LSTM(bidirectional=True) of one layer names it, so a
-// model trained in PyTorch loads as it is. With D the layer's input width and H its units:
-//   encoder.lstm.{k}.weight_ih_l0[_reverse]     [4H,D]   gates stacked i,f,g,o
-//   encoder.lstm.{k}.weight_hh_l0[_reverse]     [4H,H]
-//   encoder.lstm.{k}.bias_ih_l0[_reverse]       [4H]
-//   encoder.lstm.{k}.bias_hh_l0[_reverse]       [4H]
-//   decoders.{c}.lstm.{k}.*                     same four per direction (c = 0..8 in channel order)
-//   decoders.{c}.head.weight                    [V, 2·dec_units.back()]
-//   decoders.{c}.head.bias                      [V]
-// Encoder layer 0 has D = 2L+E, later layers D = 2·units of the layer before; decoder layer 0 has
-// D = 2·enc_units.back().
-// Config keys: format, version, arch ("lstm"), enc_units, dec_units, leaky_alpha, channels, bins,
-// f0_frames_per_word, max_words, max_frames, text_dim, fps, f0_hop_s, f0_min_hz, f0_max_hz, au_max,
-// rot_range_rad, dropout, ablate (list of "speech"/"text"), optional text_embedding.
+// The LSTM baseline's training half: a TrainableModel over the forward of upperface/model/lstm.hpp
+// (architecture, checkpoint names and config keys are described there), with its backward and the
+// random initialisation.
 #pragma once
 #include <filesystem>
 #include <memory>
@@ -37,34 +8,10 @@
 #include <string>
 #include <vector>
 
+#include "upperface/model/lstm.hpp"
 #include "upperface/train/trainable.hpp"
 
 namespace upperface::train {
-
-struct LstmConfig {
-  std::vector<int> enc_units{200, 100};
-  std::vector<int> dec_units{200, 100};
-  double leaky_alpha = 0.01;
-  int bins = 64;
-  int f0_frames_per_word = 100;
-  int max_words = 64;
-  int max_frames = 124;
-  int text_dim = 768;
-  double fps = 24.0;
-  double f0_hop_s = 0.005;
-  double f0_min_hz = 50.0;
-  double f0_max_hz = 550.0;
-  double au_max = 5.0;
-  double rot_range_rad = 0.5;
-  double dropout = 0.1;
-  bool ablate_speech = false;
-  bool ablate_text = false;
-  std::string text_embedding;  // empty: not recorded
-
-  nlohmann::json to_json() const;
-  // Throws FileError(source, ...) on a wrong format/version or a missing/invalid key.
-  static LstmConfig from_json(const nlohmann::json& j, const std::filesystem::path& source);
-};
 
 class LstmModel : public TrainableModel {
  public:
@@ -80,21 +27,16 @@ class LstmModel : public TrainableModel {
   double forward_backward(const Batch& batch, bool train, Rng& rng) override;
   std::vector<float> logits(const Batch& batch) override;
   std::unique_ptr<TrainableModel> clone() const override;
+  // The same config and parameters as an inference model (for Predictor).
+  std::unique_ptr<Lstm> inference() const;
 
  private:
-  struct BiLstm {  // one bidirectional layer: its widths and parameter offsets per direction
-    int D = 0, H = 0;
-    size_t w_ih[2], w_hh[2], b_ih[2], b_hh[2];
-  };
   struct Work;
-  void check_batch(const Batch& b) const;
-  // Runs everything; with `want_logits` fills out_logits [B,C,T,V]; with `backward` accumulates grads.
+  // Runs the forward; with `backward` accumulates grads.
   double run(const Batch& batch, bool train, bool backward, Rng* rng, std::vector<float>* out_logits);
 
   LstmConfig cfg_;
-  std::vector<BiLstm> enc_;
-  std::vector<std::vector<BiLstm>> dec_;  // [channel][layer]
-  std::vector<size_t> head_w_, head_b_;   // offsets per channel
+  LstmLayout layout_;
   std::shared_ptr<Work> work_;
 };
 

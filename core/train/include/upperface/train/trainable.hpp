@@ -14,17 +14,13 @@
 #include <string>
 #include <vector>
 
+#include "upperface/base/rng.hpp"
 #include "upperface/model/batch.hpp"
+#include "upperface/model/params.hpp"
 
 namespace upperface::train {
 
-// One named tensor inside the flat parameter buffer.
-struct ParamView {
-  std::string name;            // checkpoint tensor name
-  std::vector<int64_t> shape;  // row-major
-  size_t offset = 0;           // in floats, into params() / grads()
-  size_t numel() const;
-};
+using upperface::ParamView;  // model/params.hpp
 
 class TrainableModel {
  public:
