@@ -5,7 +5,7 @@
 #include <functional>
 #include <vector>
 
-#include "grad_check.hpp"
+#include "core/grad_check.hpp"
 #include "upperface/train/layers.hpp"
 
 using namespace upperface::train;

@@ -6,7 +6,7 @@
 #include <functional>
 #include <vector>
 
-#include "grad_check.hpp"
+#include "core/grad_check.hpp"
 #include "upperface/nn/activation.hpp"
 #include "upperface/nn/attention.hpp"
 #include "upperface/nn/conv1d.hpp"
