@@ -1,5 +1,5 @@
 // Finite-difference helpers shared by the layer tests: random vectors, a dot product and the central
-// difference check, for double layers (train/layers) and float ones (nn/).
+// difference check, for double layers (nn/layers) and float ones (nn/).
 #pragma once
 #include <doctest/doctest.h>
 
@@ -8,7 +8,7 @@
 #include <functional>
 #include <vector>
 
-#include "upperface/model/batch.hpp"
+#include "upperface/base/rng.hpp"
 
 namespace test {
 

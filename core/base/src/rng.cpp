@@ -1,5 +1,6 @@
 // The portable RNG (xoshiro256** seeded through splitmix64).
 #include <cinttypes>
+#include <cmath>
 #include <cstdio>
 #include <string>
 

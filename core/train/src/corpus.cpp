@@ -7,6 +7,7 @@
 
 #include "train_safetensors.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/base/rng.hpp"
 #include "upperface/train/corpus.hpp"
 
 namespace upperface::train {

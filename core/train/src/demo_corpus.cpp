@@ -10,7 +10,7 @@
 #include "upperface/prosody/prosody_gen.hpp"
 #include "upperface/prosody/say.hpp"
 #include "upperface/formats/textgrid.hpp"
-#include "upperface/model/batch.hpp"
+#include "upperface/base/rng.hpp"
 #include "upperface/train/demo_corpus.hpp"
 
 namespace upperface::train {

@@ -15,7 +15,7 @@
 #include "upperface/nn/layernorm.hpp"
 #include "upperface/nn/linear.hpp"
 #include "upperface/nn/transformer.hpp"
-#include "upperface/model/batch.hpp"
+#include "upperface/base/rng.hpp"
 
 using namespace upperface;
 using Vec = std::vector<float>;
