@@ -10,9 +10,9 @@
 #include "bench.hpp"
 #include "upperface/base/atomic_write.hpp"
 #include "upperface/formats/curves.hpp"
-#include "upperface/text/ipu.hpp"
 #include "upperface/formats/openface.hpp"
 #include "upperface/formats/textgrid.hpp"
+#include "upperface/text/ipu.hpp"
 
 namespace upperface::cli {
 namespace {

@@ -15,8 +15,8 @@
 #include <vector>
 
 #include "bench.hpp"
-#include "upperface/speech/audio.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/speech/audio.hpp"
 #include "upperface/speech/f0.hpp"
 
 namespace upperface::cli {

@@ -14,8 +14,8 @@
 
 #include "bench.hpp"
 #include "upperface/model/model.hpp"
-#include "upperface/nn/kernels.hpp"
 #include "upperface/model/utterance.hpp"
+#include "upperface/nn/kernels.hpp"
 
 namespace upperface::cli {
 

@@ -6,11 +6,11 @@
 #include <filesystem>
 
 #include "bench.hpp"
+#include "upperface/prosody/prosody_gen.hpp"
+#include "upperface/speech/f0.hpp"
+#include "upperface/speech/synth.hpp"
 #include "upperface/text/arctic.hpp"
 #include "upperface/text/embedding_table.hpp"
-#include "upperface/speech/f0.hpp"
-#include "upperface/prosody/prosody_gen.hpp"
-#include "upperface/speech/synth.hpp"
 
 namespace upperface::cli {
 namespace {

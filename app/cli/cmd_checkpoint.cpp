@@ -5,8 +5,8 @@
 #include <map>
 
 #include "command.hpp"
-#include "upperface/model/predictor.hpp"
 #include "upperface/formats/safetensors.hpp"
+#include "upperface/model/predictor.hpp"
 
 namespace upperface::cli {
 namespace {

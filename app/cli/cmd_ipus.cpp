@@ -4,9 +4,9 @@
 #include <nlohmann/json.hpp>
 
 #include "command.hpp"
-#include "upperface/text/ipu.hpp"
 #include "upperface/formats/session.hpp"
 #include "upperface/formats/textgrid.hpp"
+#include "upperface/text/ipu.hpp"
 
 namespace upperface::cli {
 namespace {

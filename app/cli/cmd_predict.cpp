@@ -6,15 +6,15 @@
 
 #include "command.hpp"
 #include "progress_line.hpp"
-#include "upperface/speech/audio.hpp"
-#include "upperface/model/bin_probabilities.hpp"
 #include "upperface/formats/curves.hpp"
+#include "upperface/formats/session.hpp"
+#include "upperface/formats/textgrid.hpp"
+#include "upperface/model/bin_probabilities.hpp"
+#include "upperface/model/predictor.hpp"
+#include "upperface/speech/audio.hpp"
 #include "upperface/text/embedding_table.hpp"
 #include "upperface/text/ipu.hpp"
 #include "upperface/text/precomputed_embeddings.hpp"
-#include "upperface/model/predictor.hpp"
-#include "upperface/formats/session.hpp"
-#include "upperface/formats/textgrid.hpp"
 
 namespace upperface::cli {
 

@@ -6,10 +6,10 @@
 
 #include "command.hpp"
 #include "progress_line.hpp"
-#include "upperface/text/embedding_table.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/model/predictor.hpp"
 #include "upperface/prosody/say.hpp"
+#include "upperface/text/embedding_table.hpp"
 
 namespace upperface::cli {
 namespace {

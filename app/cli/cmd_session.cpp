@@ -6,9 +6,9 @@
 
 #include "command.hpp"
 #include "upperface/formats/curves.hpp"
-#include "upperface/text/ipu.hpp"
 #include "upperface/formats/session.hpp"
 #include "upperface/formats/textgrid.hpp"
+#include "upperface/text/ipu.hpp"
 
 namespace upperface::cli {
 namespace {

@@ -16,13 +16,13 @@
 #include "compose.hpp"
 #include "export_video.hpp"
 #include "progress_line.hpp"
-#include "upperface/speech/audio.hpp"
 #include "upperface/formats/curves.hpp"
-#include "upperface/text/embedding_table.hpp"
-#include "upperface/model/predictor.hpp"
 #include "upperface/formats/session.hpp"
-#include "upperface/study/study.hpp"
 #include "upperface/formats/textgrid.hpp"
+#include "upperface/model/predictor.hpp"
+#include "upperface/speech/audio.hpp"
+#include "upperface/study/study.hpp"
+#include "upperface/text/embedding_table.hpp"
 
 namespace upperface::cli {
 

@@ -6,8 +6,8 @@
 #include <vector>
 
 #include "compose.hpp"
-#include "upperface/formats/curves.hpp"
 #include "upperface/base/progress.hpp"
+#include "upperface/formats/curves.hpp"
 #include "upperface/render/video.hpp"
 
 namespace upperface::cli {

@@ -4,8 +4,8 @@
 #include <optional>
 #include <string>
 
-#include "upperface/formats/curves.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/formats/curves.hpp"
 #include "upperface/formats/session.hpp"
 
 namespace upperface::cli {

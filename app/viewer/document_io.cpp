@@ -7,12 +7,12 @@
 #include <fstream>
 
 #include "upperface/base/atomic_write.hpp"
-#include "upperface/speech/audio.hpp"
-#include "upperface/formats/curves.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/formats/curves.hpp"
+#include "upperface/formats/textgrid.hpp"
+#include "upperface/speech/audio.hpp"
 #include "upperface/speech/f0.hpp"
 #include "upperface/text/ipu.hpp"
-#include "upperface/formats/textgrid.hpp"
 
 namespace upperface::viewer {
 

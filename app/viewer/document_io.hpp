@@ -6,11 +6,11 @@
 #include <string>
 #include <vector>
 
-#include "upperface/model/bin_probabilities.hpp"
-#include "upperface/edit/edit.hpp"
 #include "upperface/base/progress.hpp"
-#include "upperface/formats/session.hpp"
 #include "upperface/base/types.hpp"
+#include "upperface/edit/edit.hpp"
+#include "upperface/formats/session.hpp"
+#include "upperface/model/bin_probabilities.hpp"
 
 namespace upperface::viewer {
 

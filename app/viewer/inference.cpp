@@ -4,9 +4,9 @@
 #include <cstdio>
 
 #include "playback.hpp"
-#include "upperface/text/embedding_table.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/model/predictor.hpp"
+#include "upperface/text/embedding_table.hpp"
 
 namespace upperface::viewer {
 

@@ -7,8 +7,8 @@
 #include <string>
 #include <thread>
 
-#include "upperface/model/bin_probabilities.hpp"
 #include "upperface/base/types.hpp"
+#include "upperface/model/bin_probabilities.hpp"
 
 namespace upperface::viewer {
 

@@ -8,8 +8,8 @@
 #include <algorithm>
 #include <cmath>
 
-#include "upperface/formats/curves.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/formats/curves.hpp"
 #include "upperface/formats/session.hpp"
 
 namespace upperface::viewer {

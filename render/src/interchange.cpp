@@ -10,14 +10,13 @@
 #include <glm/gtc/quaternion.hpp>
 #include <glm/gtc/type_ptr.hpp>
 
-#include "upperface/base/error.hpp"
 #include "gltf_node.hpp"
+#include "upperface/base/error.hpp"
 #include "upperface/render/blendshapes.hpp"
 
 namespace upperface::render {
 
 namespace {
-
 
 int add_floats(tinygltf::Model& m, const std::vector<float>& v, int type, bool minmax) {
   if (m.buffers.empty()) m.buffers.emplace_back();

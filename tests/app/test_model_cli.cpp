@@ -8,8 +8,8 @@
 
 #include "app/run.hpp"
 #include "shared_data.hpp"
-#include "upperface/model/model.hpp"
 #include "upperface/formats/safetensors.hpp"
+#include "upperface/model/model.hpp"
 
 namespace {
 std::string cli() { return std::string(UPPERFACE_CLI); }

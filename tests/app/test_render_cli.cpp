@@ -9,9 +9,9 @@
 
 #include "app/run.hpp"
 #include "shared_data.hpp"
-#include "upperface/speech/audio.hpp"
 #include "upperface/formats/curves.hpp"
 #include "upperface/formats/session.hpp"
+#include "upperface/speech/audio.hpp"
 
 namespace fs = std::filesystem;
 using namespace upperface;

@@ -5,10 +5,10 @@
 
 #include "app/run.hpp"
 #include "shared_data.hpp"
-#include "upperface/speech/audio.hpp"
 #include "upperface/formats/curves.hpp"
 #include "upperface/formats/session.hpp"
 #include "upperface/formats/textgrid.hpp"
+#include "upperface/speech/audio.hpp"
 
 using namespace upperface;
 

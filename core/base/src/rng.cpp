@@ -1,11 +1,12 @@
 // The portable RNG (xoshiro256** seeded through splitmix64).
+#include "upperface/base/rng.hpp"
+
 #include <cinttypes>
 #include <cmath>
 #include <cstdio>
 #include <string>
 
 #include "upperface/base/error.hpp"
-#include "upperface/base/rng.hpp"
 
 namespace upperface {
 

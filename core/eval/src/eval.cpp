@@ -16,8 +16,8 @@
 
 #include "upperface/base/atomic_write.hpp"
 #include "upperface/base/error.hpp"
-#include "upperface/model/model.hpp"
 #include "upperface/formats/safetensors.hpp"
+#include "upperface/model/model.hpp"
 #include "upperface/train/corpus.hpp"
 #include "upperface/train/lstm_model.hpp"
 

@@ -1,9 +1,10 @@
 // Batch shape helpers, and which word each output frame falls in.
+#include "upperface/model/batch.hpp"
+
 #include <algorithm>
 #include <cmath>
 
 #include "upperface/base/error.hpp"
-#include "upperface/model/batch.hpp"
 
 namespace upperface {
 

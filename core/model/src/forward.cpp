@@ -2,13 +2,13 @@
 #include <cmath>
 
 #include "upperface/base/error.hpp"
+#include "upperface/base/normalise.hpp"
 #include "upperface/model/model.hpp"
 #include "upperface/nn/activation.hpp"
 #include "upperface/nn/conv1d.hpp"
 #include "upperface/nn/embedding.hpp"
 #include "upperface/nn/linear.hpp"
 #include "upperface/nn/transformer.hpp"
-#include "upperface/base/normalise.hpp"
 
 namespace upperface {
 

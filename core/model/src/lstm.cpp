@@ -1,11 +1,12 @@
 // The LSTM baseline's inference half: config, parameter layout, checkpoint loading and the forward
 // (see upperface/model/lstm.hpp; the backward is train/src/lstm_model.cpp).
+#include "upperface/model/lstm.hpp"
+
 #include <algorithm>
 #include <cmath>
 
 #include "upperface/base/error.hpp"
 #include "upperface/formats/safetensors.hpp"
-#include "upperface/model/lstm.hpp"
 #include "upperface/nn/layers.hpp"
 #include "upperface/nn/linear.hpp"
 
@@ -158,7 +159,9 @@ LstmLayout::LstmLayout(const LstmConfig& cfg) {
   }
 }
 
-size_t LstmLayout::size() const { return views.empty() ? size_t(0) : views.back().offset + views.back().numel(); }
+size_t LstmLayout::size() const {
+  return views.empty() ? size_t(0) : views.back().offset + views.back().numel();
+}
 
 // ---- forward ----
 
@@ -245,8 +248,8 @@ double lstm_forward(const LstmConfig& cfg, const LstmLayout& layout, const float
     }
     const int Dh = 2 * layers.back().H;
     wk.logits.resize(size_t(B) * T * V);
-    nn::linear_forward(wk.logits.data(), din, P + layout.head_w[size_t(c)], P + layout.head_b[size_t(c)], B * T,
-                       Dh, V);
+    nn::linear_forward(wk.logits.data(), din, P + layout.head_w[size_t(c)], P + layout.head_b[size_t(c)],
+                       B * T, Dh, V);
     if (out_logits)
       for (int b = 0; b < B; ++b)
         std::copy_n(wk.logits.data() + size_t(b) * T * V, size_t(T) * V,

@@ -6,8 +6,8 @@
 #include <random>
 #include <set>
 
-#include "upperface/text/embeddings.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/text/embeddings.hpp"
 
 namespace upperface {
 

@@ -1,7 +1,8 @@
 // Named views into a flat parameter buffer, read from a safetensors checkpoint.
+#include "upperface/model/params.hpp"
+
 #include "upperface/base/error.hpp"
 #include "upperface/formats/safetensors.hpp"
-#include "upperface/model/params.hpp"
 
 namespace upperface {
 

@@ -4,9 +4,9 @@
 #include <cmath>
 
 #include "upperface/base/error.hpp"
+#include "upperface/base/normalise.hpp"
 #include "upperface/speech/f0.hpp"
 #include "upperface/text/ipu.hpp"
-#include "upperface/base/normalise.hpp"
 
 namespace upperface {
 

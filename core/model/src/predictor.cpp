@@ -8,10 +8,10 @@
 #include <numeric>
 #include <thread>
 
-#include "upperface/text/embeddings.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/model/batch.hpp"
 #include "upperface/model/lstm.hpp"
+#include "upperface/text/embeddings.hpp"
 
 namespace upperface {
 

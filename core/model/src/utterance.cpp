@@ -49,7 +49,8 @@ void fill_rest_gaps(Curves& curves, const std::vector<uint8_t>& covered, const R
   }
 }
 
-std::vector<std::vector<int>> lockstep_batches(const std::vector<PlacedIpu>& ipus, const UtteranceOptions& opt) {
+std::vector<std::vector<int>> lockstep_batches(const std::vector<PlacedIpu>& ipus,
+                                               const UtteranceOptions& opt) {
   const int n = int(ipus.size());
   std::vector<int> order(static_cast<size_t>(n));
   std::iota(order.begin(), order.end(), 0);

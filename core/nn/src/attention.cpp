@@ -1,9 +1,10 @@
 // Multi-head attention: forward (scores, masked softmax, weighted sum of values, per head) and backward.
+#include "upperface/nn/attention.hpp"
+
 #include <cmath>
 #include <limits>
 #include <vector>
 
-#include "upperface/nn/attention.hpp"
 #include "upperface/nn/kernels.hpp"
 #include "upperface/nn/tensor.hpp"
 

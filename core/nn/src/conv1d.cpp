@@ -1,8 +1,9 @@
 // 1-D convolution: im2col into (T, IC*K) then a GEMM with the (OC, IC*K) weight; backward by col2im;
 // the masked mean over each word's frames.
+#include "upperface/nn/conv1d.hpp"
+
 #include <algorithm>
 
-#include "upperface/nn/conv1d.hpp"
 #include "upperface/nn/linear.hpp"
 
 namespace upperface::nn {

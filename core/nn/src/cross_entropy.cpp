@@ -1,9 +1,10 @@
 // Cross-entropy forward with a log-sum-exp per position.
+#include "upperface/nn/cross_entropy.hpp"
+
 #include <cmath>
 #include <string>
 
 #include "upperface/base/error.hpp"
-#include "upperface/nn/cross_entropy.hpp"
 
 namespace upperface::nn {
 

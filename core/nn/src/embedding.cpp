@@ -1,9 +1,10 @@
 // Token embedding forward/backward and the sinusoidal position encoding.
+#include "upperface/nn/embedding.hpp"
+
 #include <cmath>
 #include <string>
 
 #include "upperface/base/error.hpp"
-#include "upperface/nn/embedding.hpp"
 
 namespace upperface::nn {
 

@@ -1,12 +1,12 @@
 // Hot loops with run-time dispatch: AVX2+FMA intrinsics inside target("avx2,fma") functions (no Eigen
 // or inline code shared with the rest of the build, so nothing AVX leaks into the portable path).
+#include "upperface/nn/kernels.hpp"
+
 #include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <cstdlib>
 #include <limits>
-
-#include "upperface/nn/kernels.hpp"
 
 #if defined(__x86_64__) || defined(__i386__)
 #include <immintrin.h>

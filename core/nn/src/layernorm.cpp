@@ -1,7 +1,7 @@
 // Layer normalisation forward and backward over plain buffers.
-#include <cmath>
-
 #include "upperface/nn/layernorm.hpp"
+
+#include <cmath>
 
 namespace upperface::nn {
 

@@ -1,9 +1,9 @@
 // Forward/backward pairs of the trainable layers (see upperface/nn/layers.hpp).
+#include "upperface/nn/layers.hpp"
+
 #include <Eigen/Core>
 #include <algorithm>
 #include <cmath>
-
-#include "upperface/nn/layers.hpp"
 
 namespace upperface::nn {
 

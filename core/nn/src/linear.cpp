@@ -1,10 +1,11 @@
 // Linear layer forward over plain buffers: the dispatched dot-product kernel for the few rows of a
 // decoding step, Eigen's packed GEMM for long sequences; the backward as two GEMMs.
+#include "upperface/nn/linear.hpp"
+
 #include <algorithm>
 #include <vector>
 
 #include "upperface/nn/kernels.hpp"
-#include "upperface/nn/linear.hpp"
 #include "upperface/nn/tensor.hpp"
 
 namespace upperface::nn {

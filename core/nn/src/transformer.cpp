@@ -1,5 +1,7 @@
 // Post-norm transformer encoder and decoder layers composed from the nn layers: eval forwards, and the
 // batched training forwards with dropout beside their backwards.
+#include "upperface/nn/transformer.hpp"
+
 #include <algorithm>
 #include <cstddef>
 #include <vector>
@@ -7,9 +9,8 @@
 #include "upperface/nn/activation.hpp"
 #include "upperface/nn/attention.hpp"
 #include "upperface/nn/layernorm.hpp"
-#include "upperface/nn/linear.hpp"
-#include "upperface/nn/transformer.hpp"
 #include "upperface/nn/layers.hpp"
+#include "upperface/nn/linear.hpp"
 
 namespace upperface::nn {
 

@@ -3,11 +3,11 @@
 
 #include <algorithm>
 
-#include "upperface/speech/audio.hpp"
-#include "upperface/formats/curves.hpp"
 #include "upperface/base/error.hpp"
-#include "upperface/speech/f0.hpp"
+#include "upperface/formats/curves.hpp"
 #include "upperface/formats/textgrid.hpp"
+#include "upperface/speech/audio.hpp"
+#include "upperface/speech/f0.hpp"
 
 namespace upperface {
 

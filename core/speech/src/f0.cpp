@@ -12,8 +12,8 @@
 #include <string>
 #include <unsupported/Eigen/FFT>
 
-#include "upperface/speech/audio.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/speech/audio.hpp"
 
 namespace upperface {
 

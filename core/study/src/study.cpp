@@ -18,10 +18,10 @@
 
 #include "upperface/base/atomic_write.hpp"
 #include "upperface/base/error.hpp"
-#include "upperface/text/ipu.hpp"
-#include "upperface/formats/session.hpp"
 #include "upperface/base/sha256.hpp"
+#include "upperface/formats/session.hpp"
 #include "upperface/formats/textgrid.hpp"
+#include "upperface/text/ipu.hpp"
 
 namespace upperface::study {
 

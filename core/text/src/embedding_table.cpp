@@ -1,5 +1,4 @@
 // The built-in 8-bit embedding table: loading with checks, lookup with fallbacks, and the converter.
-#include "binary_file.hpp"
 #include "upperface/text/embedding_table.hpp"
 
 #include <algorithm>
@@ -10,6 +9,7 @@
 #include <limits>
 #include <nlohmann/json.hpp>
 
+#include "binary_file.hpp"
 #include "upperface/base/error.hpp"
 
 namespace upperface {

@@ -1,5 +1,4 @@
 // NumPy .npy reading/writing and the "precomputed" per-word embedding source.
-#include "binary_file.hpp"
 #include "upperface/text/precomputed_embeddings.hpp"
 
 #include <cmath>
@@ -7,6 +6,7 @@
 #include <fstream>
 #include <regex>
 
+#include "binary_file.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/base/types.hpp"
 

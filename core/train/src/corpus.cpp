@@ -1,4 +1,6 @@
 // The training corpus: recording feature files, the manifest, splits and batching.
+#include "upperface/train/corpus.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <fstream>
@@ -8,7 +10,6 @@
 #include "train_safetensors.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/base/rng.hpp"
-#include "upperface/train/corpus.hpp"
 
 namespace upperface::train {
 

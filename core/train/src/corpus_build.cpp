@@ -1,5 +1,7 @@
 // `corpus build`: feature extraction per recording, the recordings list, .npy embeddings, and the
 // incremental parallel build (see upperface/train/corpus_build.hpp).
+#include "upperface/train/corpus_build.hpp"
+
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -10,15 +12,14 @@
 #include <thread>
 
 #include "upperface/base/atomic_write.hpp"
-#include "upperface/speech/audio.hpp"
 #include "upperface/base/error.hpp"
-#include "upperface/speech/f0.hpp"
-#include "upperface/text/ipu.hpp"
 #include "upperface/base/normalise.hpp"
 #include "upperface/formats/openface.hpp"
-#include "upperface/text/precomputed_embeddings.hpp"
 #include "upperface/formats/textgrid.hpp"
-#include "upperface/train/corpus_build.hpp"
+#include "upperface/speech/audio.hpp"
+#include "upperface/speech/f0.hpp"
+#include "upperface/text/ipu.hpp"
+#include "upperface/text/precomputed_embeddings.hpp"
 
 namespace upperface::train {
 

@@ -1,17 +1,18 @@
 // The demo corpus: espeak-ng speakers x ARCTIC prompts -> source files -> corpus (train/demo_corpus.hpp).
+#include "upperface/train/demo_corpus.hpp"
+
 #include <atomic>
 #include <mutex>
 #include <thread>
 
 #include "upperface/base/atomic_write.hpp"
-#include "upperface/speech/audio.hpp"
-#include "upperface/formats/curves.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/base/rng.hpp"
+#include "upperface/formats/curves.hpp"
+#include "upperface/formats/textgrid.hpp"
 #include "upperface/prosody/prosody_gen.hpp"
 #include "upperface/prosody/say.hpp"
-#include "upperface/formats/textgrid.hpp"
-#include "upperface/base/rng.hpp"
-#include "upperface/train/demo_corpus.hpp"
+#include "upperface/speech/audio.hpp"
 
 namespace upperface::train {
 

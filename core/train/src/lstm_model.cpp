@@ -1,12 +1,13 @@
 // The LSTM baseline's training half: initialisation and the backward through the forward of
 // upperface/model/lstm.hpp (see upperface/train/lstm_model.hpp).
+#include "upperface/train/lstm_model.hpp"
+
 #include <algorithm>
 #include <cmath>
 
 #include "upperface/base/error.hpp"
 #include "upperface/nn/linear.hpp"
 #include "upperface/train/layers.hpp"
-#include "upperface/train/lstm_model.hpp"
 
 namespace upperface::train {
 
@@ -30,8 +31,8 @@ struct LstmModel::Work {
 namespace {
 // dout: gradient w.r.t. the layer's output [B,T,2H]; dx (may be null) receives += dL/dx.
 void bilstm_backward(const float* P, float* G, const LstmLayout::BiLstm& L, const LstmLayerCache& k,
-                     BiLstmGrad& g, const float* dout, float* dx, const float* x, const float* mask, int B, int T,
-                     double alpha) {
+                     BiLstmGrad& g, const float* dout, float* dx, const float* x, const float* mask, int B,
+                     int T, double alpha) {
   const size_t n = k.y.size();
   const int H = L.H;
   g.dact.assign(n, 0.f);
@@ -138,8 +139,8 @@ double LstmModel::run(const Batch& bt, bool train, bool backward, Rng* rng, std:
       } else {
         dx = wk.dframes.data();  // accumulates over channels
       }
-      bilstm_backward(P, G, layers[k], fw.dec[k], wk.dec[k], wk.dlayer[0].data(), dx, lin, bt.frame_mask.data(),
-                      B, T, alpha);
+      bilstm_backward(P, G, layers[k], fw.dec[k], wk.dec[k], wk.dlayer[0].data(), dx, lin,
+                      bt.frame_mask.data(), B, T, alpha);
       if (k) std::swap(wk.dlayer[0], wk.dlayer[1]);
     }
   };
@@ -159,8 +160,8 @@ double LstmModel::run(const Batch& bt, bool train, bool backward, Rng* rng, std:
       wk.dlayer[1].assign(size_t(B) * W * enc[k].D, 0.f);
       dx = wk.dlayer[1].data();
     }
-    bilstm_backward(P, G, enc[k], fw.enc[k], wk.enc[k], wk.dlayer[0].data(), dx, lin, bt.word_mask.data(), B, W,
-                    alpha);
+    bilstm_backward(P, G, enc[k], fw.enc[k], wk.enc[k], wk.dlayer[0].data(), dx, lin, bt.word_mask.data(), B,
+                    W, alpha);
     if (k) std::swap(wk.dlayer[0], wk.dlayer[1]);
   }
   return loss;

@@ -1,9 +1,10 @@
 // Adam, RMSProp, the warm-up schedule and gradient clipping.
+#include "upperface/train/optim.hpp"
+
 #include <algorithm>
 #include <cmath>
 
 #include "upperface/base/error.hpp"
-#include "upperface/train/optim.hpp"
 
 namespace upperface::train {
 

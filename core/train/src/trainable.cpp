@@ -1,9 +1,10 @@
 // TrainableModel's parameter layout and its safetensors save/load.
+#include "upperface/train/trainable.hpp"
+
 #include <algorithm>
 
 #include "train_safetensors.hpp"
 #include "upperface/base/error.hpp"
-#include "upperface/train/trainable.hpp"
 
 namespace upperface::train {
 

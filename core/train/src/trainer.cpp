@@ -1,4 +1,6 @@
 // The trainer loop, its resumable state file and the epoch log (see upperface/train/trainer.hpp).
+#include "upperface/train/trainer.hpp"
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -10,7 +12,6 @@
 #include "upperface/base/error.hpp"
 #include "upperface/train/lstm_model.hpp"
 #include "upperface/train/optim.hpp"
-#include "upperface/train/trainer.hpp"
 #include "upperface/train/transformer_model.hpp"
 
 namespace upperface::train {

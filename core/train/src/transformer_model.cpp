@@ -1,5 +1,7 @@
 // The transformer as a TrainableModel: batched teacher-forced forward with dropout, backward, chunking
 // (see upperface/train/transformer_model.hpp).
+#include "upperface/train/transformer_model.hpp"
+
 #include <algorithm>
 #include <cmath>
 
@@ -10,7 +12,6 @@
 #include "upperface/nn/linear.hpp"
 #include "upperface/nn/transformer.hpp"
 #include "upperface/train/layers.hpp"
-#include "upperface/train/transformer_model.hpp"
 
 namespace upperface::train {
 

@@ -1,8 +1,8 @@
 // The editing model: boundary moves keep tiers consistent, every command undoes exactly.
 #include <doctest/doctest.h>
 
-#include "upperface/edit/edit.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/edit/edit.hpp"
 
 using namespace upperface;
 using namespace upperface::edit;

@@ -4,8 +4,8 @@
 #include <fstream>
 
 #include "shared_data.hpp"
-#include "upperface/formats/curves.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/formats/curves.hpp"
 
 using namespace upperface;
 namespace fs = std::filesystem;

@@ -8,8 +8,8 @@
 
 #include "app/run.hpp"
 #include "shared_data.hpp"
-#include "upperface/formats/curves.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/formats/curves.hpp"
 #include "upperface/formats/openface.hpp"
 #include "upperface/formats/session.hpp"
 #include "upperface/formats/textgrid.hpp"

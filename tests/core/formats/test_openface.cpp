@@ -6,9 +6,9 @@
 #include <fstream>
 
 #include "shared_data.hpp"
-#include "upperface/formats/curves.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/base/normalise.hpp"
+#include "upperface/formats/curves.hpp"
 #include "upperface/formats/openface.hpp"
 
 using namespace upperface;

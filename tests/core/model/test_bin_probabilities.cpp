@@ -6,13 +6,13 @@
 #include <sstream>
 
 #include "shared_data.hpp"
-#include "upperface/speech/audio.hpp"
-#include "upperface/model/bin_probabilities.hpp"
-#include "upperface/text/embedding_table.hpp"
 #include "upperface/base/error.hpp"
-#include "upperface/model/predict.hpp"
 #include "upperface/formats/safetensors.hpp"
 #include "upperface/formats/textgrid.hpp"
+#include "upperface/model/bin_probabilities.hpp"
+#include "upperface/model/predict.hpp"
+#include "upperface/speech/audio.hpp"
+#include "upperface/text/embedding_table.hpp"
 
 using namespace upperface;
 

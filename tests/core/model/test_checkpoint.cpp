@@ -3,9 +3,9 @@
 #include <doctest/doctest.h>
 
 #include "shared_data.hpp"
-#include "upperface/text/embeddings.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/model/model.hpp"
+#include "upperface/text/embeddings.hpp"
 
 using namespace upperface;
 

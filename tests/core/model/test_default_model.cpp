@@ -8,11 +8,11 @@
 #include <fstream>
 
 #include "shared_data.hpp"
-#include "upperface/text/embedding_table.hpp"
-#include "upperface/speech/f0.hpp"
 #include "upperface/model/predictor.hpp"
 #include "upperface/prosody/prosody_gen.hpp"
+#include "upperface/speech/f0.hpp"
 #include "upperface/speech/synth.hpp"
+#include "upperface/text/embedding_table.hpp"
 #include "upperface/train/lstm_model.hpp"
 
 using namespace upperface;

@@ -6,8 +6,8 @@
 
 #include "shared_data.hpp"
 #include "upperface/model/model.hpp"
-#include "upperface/nn/kernels.hpp"
 #include "upperface/model/tensor_io.hpp"
+#include "upperface/nn/kernels.hpp"
 
 using namespace upperface;
 
@@ -46,7 +46,9 @@ TEST_CASE("parity: memory, teacher-forced logits, loss and greedy tokens match P
   // Every kernel path this machine can run: AVX-512, AVX2+FMA, portable.
   for (const auto set : {nn::KernelSet::best, nn::KernelSet::avx2, nn::KernelSet::portable}) {
     nn::limit_kernels(set);
-    const std::string kernels = nn::kernels_use_avx512() ? "avx512" : nn::kernels_use_avx2() ? "avx2" : "portable";
+    const std::string kernels = nn::kernels_use_avx512() ? "avx512"
+                                : nn::kernels_use_avx2() ? "avx2"
+                                                         : "portable";
     CAPTURE(kernels);
     MESSAGE("kernels: " << kernels);
     const auto r = run_tensor_batch(p.model, p.batch);

@@ -10,8 +10,8 @@
 #include <string>
 
 #include "shared_data.hpp"
-#include "upperface/model/model.hpp"
 #include "upperface/formats/safetensors.hpp"
+#include "upperface/model/model.hpp"
 #include "upperface/model/tensor_io.hpp"
 
 using namespace upperface;

@@ -5,13 +5,13 @@
 #include <cmath>
 
 #include "shared_data.hpp"
-#include "upperface/speech/audio.hpp"
-#include "upperface/text/embedding_table.hpp"
 #include "upperface/base/error.hpp"
-#include "upperface/speech/f0.hpp"
-#include "upperface/text/ipu.hpp"
-#include "upperface/model/predict.hpp"
 #include "upperface/formats/textgrid.hpp"
+#include "upperface/model/predict.hpp"
+#include "upperface/speech/audio.hpp"
+#include "upperface/speech/f0.hpp"
+#include "upperface/text/embedding_table.hpp"
+#include "upperface/text/ipu.hpp"
 
 using namespace upperface;
 

@@ -5,11 +5,11 @@
 #include <cmath>
 
 #include "shared_data.hpp"
-#include "upperface/text/embedding_table.hpp"
 #include "upperface/base/error.hpp"
-#include "upperface/model/predictor.hpp"
 #include "upperface/formats/safetensors.hpp"
+#include "upperface/model/predictor.hpp"
 #include "upperface/speech/synth.hpp"
+#include "upperface/text/embedding_table.hpp"
 #include "upperface/train/lstm_model.hpp"
 
 using namespace upperface;

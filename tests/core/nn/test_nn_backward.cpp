@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "core/grad_check.hpp"
+#include "upperface/base/rng.hpp"
 #include "upperface/nn/activation.hpp"
 #include "upperface/nn/attention.hpp"
 #include "upperface/nn/conv1d.hpp"
@@ -15,7 +16,6 @@
 #include "upperface/nn/layernorm.hpp"
 #include "upperface/nn/linear.hpp"
 #include "upperface/nn/transformer.hpp"
-#include "upperface/base/rng.hpp"
 
 using namespace upperface;
 using Vec = std::vector<float>;

@@ -5,11 +5,11 @@
 #include <cmath>
 
 #include "shared_data.hpp"
-#include "upperface/speech/audio.hpp"
 #include "upperface/base/error.hpp"
-#include "upperface/speech/f0.hpp"
-#include "upperface/prosody/prosody_gen.hpp"
 #include "upperface/formats/textgrid.hpp"
+#include "upperface/prosody/prosody_gen.hpp"
+#include "upperface/speech/audio.hpp"
+#include "upperface/speech/f0.hpp"
 
 using namespace upperface;
 

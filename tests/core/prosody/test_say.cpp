@@ -2,10 +2,10 @@
 #include <doctest/doctest.h>
 
 #include "shared_data.hpp"
-#include "upperface/formats/curves.hpp"
 #include "upperface/base/error.hpp"
-#include "upperface/prosody/say.hpp"
+#include "upperface/formats/curves.hpp"
 #include "upperface/formats/session.hpp"
+#include "upperface/prosody/say.hpp"
 
 using namespace upperface;
 

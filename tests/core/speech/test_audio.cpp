@@ -12,8 +12,8 @@
 #include <vector>
 
 #include "shared_data.hpp"
-#include "upperface/speech/audio.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/speech/audio.hpp"
 
 using namespace upperface;
 namespace fs = std::filesystem;

@@ -10,8 +10,8 @@
 #include <random>
 
 #include "shared_data.hpp"
-#include "upperface/speech/audio.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/speech/audio.hpp"
 #include "upperface/speech/f0.hpp"
 
 using namespace upperface;

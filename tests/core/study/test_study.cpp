@@ -10,8 +10,8 @@
 
 #include "shared_data.hpp"
 #include "upperface/base/error.hpp"
-#include "upperface/formats/session.hpp"
 #include "upperface/base/sha256.hpp"
+#include "upperface/formats/session.hpp"
 #include "upperface/study/study.hpp"
 #include "upperface/study/study_analysis.hpp"
 

@@ -4,8 +4,8 @@
 #include <algorithm>
 
 #include "shared_data.hpp"
-#include "upperface/text/arctic.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/text/arctic.hpp"
 
 using namespace upperface;
 

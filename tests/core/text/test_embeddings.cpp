@@ -4,8 +4,8 @@
 #include <fstream>
 
 #include "shared_data.hpp"
-#include "upperface/text/embedding_table.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/text/embedding_table.hpp"
 #include "upperface/text/precomputed_embeddings.hpp"
 
 using namespace upperface;

@@ -4,8 +4,8 @@
 
 #include "shared_data.hpp"
 #include "upperface/base/error.hpp"
-#include "upperface/text/ipu.hpp"
 #include "upperface/formats/textgrid.hpp"
+#include "upperface/text/ipu.hpp"
 
 using namespace upperface;
 

@@ -8,8 +8,8 @@
 
 #include "shared_data.hpp"
 #include "upperface/base/error.hpp"
-#include "upperface/text/ipu.hpp"
 #include "upperface/formats/textgrid.hpp"
+#include "upperface/text/ipu.hpp"
 #include "upperface/train/corpus_build.hpp"
 
 using namespace upperface;

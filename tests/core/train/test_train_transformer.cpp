@@ -7,8 +7,8 @@
 
 #include "shared_data.hpp"
 #include "upperface/model/model.hpp"
-#include "upperface/nn/kernels.hpp"
 #include "upperface/model/tensor_io.hpp"
+#include "upperface/nn/kernels.hpp"
 #include "upperface/train/transformer_model.hpp"
 
 using namespace upperface;

@@ -6,8 +6,8 @@
 #include <optional>
 #include <vector>
 
-#include "upperface/render/head.hpp"
 #include "upperface/base/types.hpp"
+#include "upperface/render/head.hpp"
 
 namespace upperface::render {
 

@@ -3,9 +3,9 @@
 #pragma once
 #include <filesystem>
 
+#include "upperface/base/types.hpp"
 #include "upperface/render/frame_state.hpp"
 #include "upperface/render/head.hpp"
-#include "upperface/base/types.hpp"
 
 namespace upperface::render {
 

@@ -17,9 +17,9 @@
 #include <vector>
 
 #include "upperface/base/channels.hpp"
-#include "upperface/eval/metrics.hpp"
 #include "upperface/base/progress.hpp"
 #include "upperface/base/stats.hpp"
+#include "upperface/eval/metrics.hpp"
 
 namespace upperface::eval {
 

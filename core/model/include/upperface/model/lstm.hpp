@@ -102,14 +102,14 @@ struct LstmLayerCache {
 };
 
 struct LstmActivations {
-  std::vector<float> x;                // [B,W,2L+E]
-  std::vector<LstmLayerCache> enc;     // per encoder layer
-  std::vector<LstmLayerCache> dec;     // per decoder layer, reused for every channel
-  std::vector<int32_t> word_of;        // [B,T]
-  std::vector<float> frames;           // [B,T,K]
-  std::vector<float> logits, probs;    // [B*T,V] of the channel being run
-  std::vector<float> weight;           // [B*T]
-  std::vector<int32_t> target;         // [B*T]
+  std::vector<float> x;              // [B,W,2L+E]
+  std::vector<LstmLayerCache> enc;   // per encoder layer
+  std::vector<LstmLayerCache> dec;   // per decoder layer, reused for every channel
+  std::vector<int32_t> word_of;      // [B,T]
+  std::vector<float> frames;         // [B,T,K]
+  std::vector<float> logits, probs;  // [B*T,V] of the channel being run
+  std::vector<float> weight;         // [B*T]
+  std::vector<int32_t> target;       // [B*T]
 };
 
 // The forward over `batch` (after Batch::check_fits): returns the mean cross-entropy over channels and

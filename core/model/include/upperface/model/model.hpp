@@ -13,10 +13,10 @@
 #include <vector>
 
 #include "upperface/base/channels.hpp"
+#include "upperface/base/types.hpp"
+#include "upperface/formats/safetensors.hpp"
 #include "upperface/nn/tensor.hpp"
 #include "upperface/nn/transformer.hpp"
-#include "upperface/formats/safetensors.hpp"
-#include "upperface/base/types.hpp"
 
 namespace upperface {
 

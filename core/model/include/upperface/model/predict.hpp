@@ -7,11 +7,11 @@
 #pragma once
 #include <functional>
 
-#include "upperface/text/embeddings.hpp"
-#include "upperface/model/model.hpp"
 #include "upperface/base/progress.hpp"
 #include "upperface/base/types.hpp"
+#include "upperface/model/model.hpp"
 #include "upperface/model/utterance.hpp"
+#include "upperface/text/embeddings.hpp"
 
 namespace upperface {
 

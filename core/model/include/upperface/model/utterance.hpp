@@ -3,9 +3,9 @@
 #pragma once
 #include <vector>
 
+#include "upperface/base/progress.hpp"
 #include "upperface/model/bin_probabilities.hpp"
 #include "upperface/model/model.hpp"
-#include "upperface/base/progress.hpp"
 
 namespace upperface {
 
@@ -37,7 +37,8 @@ struct UtteranceOptions {
 // The batches decode_utterance runs: IPU indices ordered by length (longest first, so a lockstep
 // batch has similar lengths and little padding), cut into batches of opt.batch, or by default the
 // IPUs split evenly over opt.threads, at most kMaxLockstepBatch each (bounded KV-cache memory).
-std::vector<std::vector<int>> lockstep_batches(const std::vector<PlacedIpu>& ipus, const UtteranceOptions& opt);
+std::vector<std::vector<int>> lockstep_batches(const std::vector<PlacedIpu>& ipus,
+                                               const UtteranceOptions& opt);
 
 Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long total_frames,
                         const UtteranceOptions& opt, const Progress& progress = {},

@@ -14,10 +14,10 @@
 #include <string_view>
 
 #include "upperface/base/progress.hpp"
-#include "upperface/prosody/prosody_gen.hpp"
-#include "upperface/formats/session.hpp"
-#include "upperface/speech/synth.hpp"
 #include "upperface/base/types.hpp"
+#include "upperface/formats/session.hpp"
+#include "upperface/prosody/prosody_gen.hpp"
+#include "upperface/speech/synth.hpp"
 
 namespace upperface {
 

@@ -23,8 +23,8 @@
 #include <unordered_map>
 #include <vector>
 
-#include "upperface/text/embeddings.hpp"
 #include "upperface/base/progress.hpp"
+#include "upperface/text/embeddings.hpp"
 
 namespace upperface {
 

@@ -21,8 +21,8 @@
 #include <string_view>
 #include <vector>
 
-#include "upperface/text/embeddings.hpp"
 #include "upperface/base/types.hpp"
+#include "upperface/text/embeddings.hpp"
 
 namespace upperface {
 

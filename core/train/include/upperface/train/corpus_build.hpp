@@ -15,8 +15,8 @@
 #include <utility>
 #include <vector>
 
-#include "upperface/text/embeddings.hpp"
 #include "upperface/base/progress.hpp"
+#include "upperface/text/embeddings.hpp"
 #include "upperface/train/corpus.hpp"
 
 namespace upperface::train {

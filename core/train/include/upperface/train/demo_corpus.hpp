@@ -22,10 +22,10 @@
 #include <utility>
 #include <vector>
 
-#include "upperface/text/arctic.hpp"
-#include "upperface/text/embeddings.hpp"
 #include "upperface/base/progress.hpp"
 #include "upperface/speech/synth.hpp"
+#include "upperface/text/arctic.hpp"
+#include "upperface/text/embeddings.hpp"
 #include "upperface/train/corpus_build.hpp"
 
 namespace upperface::train {
