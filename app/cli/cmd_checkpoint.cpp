@@ -5,6 +5,7 @@
 #include <map>
 
 #include "command.hpp"
+#include "upperface/base/atomic_write.hpp"
 #include "upperface/formats/safetensors.hpp"
 #include "upperface/model/predictor.hpp"
 
@@ -65,15 +66,10 @@ int run(Args& args) {
     }
   }
   // Written beside OUT and loaded before it replaces OUT: a conversion never leaves a broken model.
-  const fs::path tmp = fs::path(*out).string() + ".converting";
-  w.write(tmp);
-  try {
+  write_atomic(*out, [&](const fs::path& tmp) {
+    w.write(tmp);
     Predictor::load(tmp);
-  } catch (...) {
-    fs::remove(tmp);
-    throw;
-  }
-  fs::rename(tmp, *out);
+  });
   std::fprintf(stderr, "%s: %zu tensors as %s, %ju bytes (was %ju)\n", out->c_str(), st.tensors().size(),
                dtype_name(dtype), uintmax_t(fs::file_size(*out)), uintmax_t(fs::file_size(in)));
   return 0;

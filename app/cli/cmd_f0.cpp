@@ -1,12 +1,10 @@
 // `upperface f0`: track F0 in an audio file and write it as CSV (time_s,f0_hz,voiced).
-#include <unistd.h>
-
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 
 #include "command.hpp"
 #include "progress_line.hpp"
+#include "upperface/base/atomic_write.hpp"
 #include "upperface/speech/audio.hpp"
 #include "upperface/speech/f0.hpp"
 
@@ -29,31 +27,13 @@ constexpr const char* kUsage =
     "  --max-hz HZ        highest F0 searched (default 550)\n";
 
 void write_csv(const fs::path& path, const F0Track& t, const std::vector<float>& hz) {
-  fs::path tmp = path;
-  tmp += ".tmp-" + std::to_string(::getpid());
-  {
-    std::ofstream out(tmp);
-    if (!out) throw FileError(path, "cannot create the file");
-    out << "time_s,f0_hz,voiced\n";
-    char line[64];
-    for (size_t i = 0; i < t.size(); ++i) {
-      std::snprintf(line, sizeof line, "%.3f,%.2f,%d\n", t.time_s(i), double(hz[i]), int(t.voiced[i]));
-      out << line;
-    }
-    out.flush();
-    if (!out) {
-      std::error_code ec;
-      fs::remove(tmp, ec);
-      throw FileError(path, "writing failed");
-    }
+  std::string csv = "time_s,f0_hz,voiced\n";
+  char line[64];
+  for (size_t i = 0; i < t.size(); ++i) {
+    std::snprintf(line, sizeof line, "%.3f,%.2f,%d\n", t.time_s(i), double(hz[i]), int(t.voiced[i]));
+    csv += line;
   }
-  std::error_code ec;
-  fs::rename(tmp, path, ec);
-  if (ec) {
-    std::error_code ec2;
-    fs::remove(tmp, ec2);
-    throw FileError(path, "cannot move the finished file into place: " + ec.message());
-  }
+  write_file_atomic(path, csv);
 }
 
 int run_f0(Args& args) {

@@ -6,6 +6,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "upperface/base/atomic_write.hpp"
 #include "upperface/base/error.hpp"
 
 namespace upperface::cli::plot {
@@ -245,17 +246,7 @@ cv::Mat render(const LineChart& c) {
 void write_png(const cv::Mat& image, const std::filesystem::path& path) {
   std::vector<uchar> buf;
   if (image.empty() || !cv::imencode(".png", image, buf)) throw FileError(path, "PNG encoding failed");
-  const auto tmp = std::filesystem::path(path.string() + ".tmp");
-  FILE* f = std::fopen(tmp.c_str(), "wb");
-  if (!f) throw FileError(path, "cannot write");
-  const bool ok = std::fwrite(buf.data(), 1, buf.size(), f) == buf.size();
-  if (std::fclose(f) != 0 || !ok) {
-    std::remove(tmp.c_str());
-    throw FileError(path, "write failed (disk full?)");
-  }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) throw FileError(path, "cannot replace: " + ec.message());
+  write_file_atomic(path, std::string_view(reinterpret_cast<const char*>(buf.data()), buf.size()));
 }
 
 }  // namespace upperface::cli::plot

@@ -12,6 +12,7 @@
 #include <string>
 #include <vector>
 
+#include "upperface/base/atomic_write.hpp"
 #include "upperface/base/error.hpp"
 
 namespace upperface::render {
@@ -614,12 +615,11 @@ void write_default_head(const std::filesystem::path& out) {
 
   std::error_code ec;
   if (!out.parent_path().empty()) std::filesystem::create_directories(out.parent_path(), ec);
-  const auto tmp = out.string() + ".tmp";
-  tinygltf::TinyGLTF writer;
-  if (!writer.WriteGltfSceneToFile(&w.model, tmp, true, true, false, true))
-    throw FileError(out, "cannot write the head (is the folder writable?)");
-  std::filesystem::rename(tmp, out, ec);
-  if (ec) throw FileError(out, "cannot rename the written head into place: " + ec.message());
+  write_atomic(out, [&](const std::filesystem::path& tmp) {
+    tinygltf::TinyGLTF writer;
+    if (!writer.WriteGltfSceneToFile(&w.model, tmp.string(), true, true, false, true))
+      throw FileError(out, "cannot write the head (is the folder writable?)");
+  });
 }
 
 }  // namespace upperface::render

@@ -11,6 +11,7 @@
 #include <glm/gtc/type_ptr.hpp>
 
 #include "gltf_node.hpp"
+#include "upperface/base/atomic_write.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/render/blendshapes.hpp"
 
@@ -158,19 +159,16 @@ void export_gltf_animation(const Head& head, const ResolvedMapping& mapping, con
                           (model.asset.generator.empty() ? std::string("unknown") : model.asset.generator) +
                           ")";
 
-  std::error_code ec;
   const bool out_glb = out.extension() == ".glb";
-  const std::string tmp = out.string() + ".partial";
-  if (!io.WriteGltfSceneToFile(&model, tmp, true, true, !out_glb, out_glb))
-    throw FileError(out, "cannot write the animated glTF (is the folder writable?)");
-  std::filesystem::rename(tmp, out, ec);
-  if (ec) throw FileError(out, "cannot move the written file into place: " + ec.message());
+  write_atomic(out, [&](const std::filesystem::path& tmp) {
+    if (!io.WriteGltfSceneToFile(&model, tmp.string(), true, true, !out_glb, out_glb))
+      throw FileError(out, "cannot write the animated glTF (is the folder writable?)");
+  });
 }
 
 void export_livelink_csv(const AuMapping& mapping, const Curves& curves, const std::filesystem::path& out) {
   if (curves.frames() <= 0 || !(curves.fps > 0)) throw Error("nothing to export: the curves have no frames");
-  const std::string tmp = out.string() + ".partial";
-  {
+  write_atomic(out, [&](const std::filesystem::path& tmp) {
     std::ofstream f(tmp);
     if (!f) throw FileError(out, "cannot create the file (is the folder writable?)");
     f << "Timecode,BlendShapeCount";
@@ -201,10 +199,7 @@ void export_livelink_csv(const AuMapping& mapping, const Curves& curves, const s
       f << buf << ",0,0,0,0,0,0\n";
     }
     if (!f) throw FileError(out, "write failed (disk full?)");
-  }
-  std::error_code ec;
-  std::filesystem::rename(tmp, out, ec);
-  if (ec) throw FileError(out, "cannot move the written file into place: " + ec.message());
+  });
 }
 
 }  // namespace upperface::render

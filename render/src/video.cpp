@@ -13,6 +13,7 @@
 #include <sstream>
 #include <vector>
 
+#include "upperface/base/atomic_write.hpp"
 #include "upperface/base/error.hpp"
 
 extern char** environ;
@@ -43,7 +44,7 @@ VideoWriter::VideoWriter(std::filesystem::path out, VideoOptions opt)
   std::string stem =
       ".";  // hidden siblings of the output (built with += to dodge a GCC 12 -Wrestrict false alarm)
   stem += out_.filename().string();
-  tmp_ = dir / (stem + ".partial.mp4");
+  file_.emplace(out_);
   log_ = dir / (stem + ".ffmpeg.log");
 
   std::vector<std::string> a = {opt_.ffmpeg,  "-hide_banner",
@@ -68,7 +69,7 @@ VideoWriter::VideoWriter(std::filesystem::path out, VideoOptions opt)
   if (!opt_.audio.empty()) a.insert(a.end(), {"-map", "1:a:0", "-c:a", "aac", "-b:a", "160k"});
   a.insert(a.end(), {"-c:v", "libx264", "-preset", opt_.preset, "-crf", std::to_string(opt_.crf), "-pix_fmt",
                      "yuv420p", "-threads", std::to_string(opt_.threads), "-movflags", "+faststart", "-f",
-                     "mp4", tmp_.string()});
+                     "mp4", file_->temp().string()});
 
   // Close-on-exec: another thread may spawn its own ffmpeg meanwhile (stimuli render in parallel);
   // if that child inherited this pipe's write end, closing ours would never give this ffmpeg its
@@ -135,13 +136,12 @@ void VideoWriter::finish() {
   std::error_code ec;
   if (!WIFEXITED(status) || WEXITSTATUS(status) != 0) {
     std::string msg = failure("ffmpeg failed while encoding");
-    std::filesystem::remove(tmp_, ec);
+    file_->discard();
     std::filesystem::remove(log_, ec);
     throw FileError(out_, msg);
   }
   std::filesystem::remove(log_, ec);
-  std::filesystem::rename(tmp_, out_, ec);
-  if (ec) throw FileError(out_, "cannot move the finished video into place: " + ec.message());
+  file_->commit();
 }
 
 VideoWriter::~VideoWriter() {
@@ -154,7 +154,7 @@ VideoWriter::~VideoWriter() {
   }
   std::error_code ec;
   if (unfinished) {
-    std::filesystem::remove(tmp_, ec);
+    if (file_) file_->discard();
     std::filesystem::remove(log_, ec);
   }
 }

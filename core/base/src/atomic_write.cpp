@@ -11,45 +11,115 @@
 #include <sstream>
 
 #include "upperface/base/error.hpp"
+#include "upperface/base/progress.hpp"
 
 namespace upperface {
 
 namespace fs = std::filesystem;
 
-void write_file_atomic(const fs::path& path, std::string_view contents) {
+namespace {
+
+std::string errno_text(int e) { return std::strerror(e); }
+
+}  // namespace
+
+AtomicFile::AtomicFile(fs::path path) : path_(std::move(path)) {
   static std::atomic<long> counter{0};
-  fs::path dir = path.parent_path();
+  const fs::path dir = path_.parent_path();
   if (!dir.empty() && !fs::is_directory(dir))
-    throw FileError(path, "cannot write: folder " + dir.string() + " does not exist");
-  fs::path tmp = path;
-  tmp += ".tmp." + std::to_string(::getpid()) + "." + std::to_string(counter++);
-  int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) throw FileError(path, std::string("cannot write: ") + std::strerror(errno));
-  const char* p = contents.data();
-  size_t left = contents.size();
-  while (left > 0) {
-    ssize_t n = ::write(fd, p, left);
-    if (n < 0) {
-      if (errno == EINTR) continue;
-      int e = errno;
-      ::close(fd);
-      ::unlink(tmp.c_str());
-      throw FileError(path, std::string("cannot write: ") + std::strerror(e));
-    }
-    p += n;
-    left -= size_t(n);
+    throw FileError(path_, "cannot write: folder " + dir.string() + " does not exist");
+  // Built with += (not +) to dodge a GCC 12 -Wrestrict false alarm.
+  std::string name = ".";
+  name += path_.stem().string();
+  name += ".partial-" + std::to_string(::getpid()) + "-" + std::to_string(counter++);
+  name += path_.extension().string();
+  temp_ = dir / name;
+  open_ = true;
+}
+
+AtomicFile::AtomicFile(AtomicFile&& other) noexcept
+    : path_(std::move(other.path_)), temp_(std::move(other.temp_)), open_(other.open_) {
+  other.open_ = false;
+}
+
+AtomicFile& AtomicFile::operator=(AtomicFile&& other) noexcept {
+  if (this != &other) {
+    discard();
+    path_ = std::move(other.path_);
+    temp_ = std::move(other.temp_);
+    open_ = other.open_;
+    other.open_ = false;
   }
+  return *this;
+}
+
+AtomicFile::~AtomicFile() { discard(); }
+
+void AtomicFile::discard() noexcept {
+  if (!open_) return;
+  open_ = false;
+  ::unlink(temp_.c_str());
+}
+
+void AtomicFile::commit() {
+  if (!open_) throw FileError(path_, "cannot replace the file: its temporary file was already used");
   // fsync so that the rename never exposes an empty file after a crash.
-  if (::fsync(fd) != 0 || ::close(fd) != 0) {
-    int e = errno;
-    ::unlink(tmp.c_str());
-    throw FileError(path, std::string("cannot write: ") + std::strerror(e));
+  const int fd = ::open(temp_.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) {
+    const int e = errno;
+    discard();
+    throw FileError(path_, e == ENOENT ? std::string("cannot write: nothing was written")
+                                       : "cannot write: " + errno_text(e));
   }
-  if (::rename(tmp.c_str(), path.c_str()) != 0) {
-    int e = errno;
-    ::unlink(tmp.c_str());
-    throw FileError(path, std::string("cannot replace the file: ") + std::strerror(e));
+  if (::fsync(fd) != 0) {
+    const int e = errno;
+    ::close(fd);
+    discard();
+    throw FileError(path_, "cannot write: " + errno_text(e));
   }
+  ::close(fd);
+  if (::rename(temp_.c_str(), path_.c_str()) != 0) {
+    const int e = errno;
+    discard();
+    throw FileError(path_, "cannot replace the file: " + errno_text(e));
+  }
+  open_ = false;
+}
+
+void write_atomic(const fs::path& path, const std::function<void(const fs::path& temp)>& writer) {
+  AtomicFile file(path);
+  try {
+    writer(file.temp());
+  } catch (const FileError& e) {
+    if (e.path() == path) throw;
+    throw FileError(path, describe(e));
+  } catch (const Interrupted&) {
+    throw;
+  } catch (const std::exception& e) {
+    throw FileError(path, describe(e));
+  }
+  file.commit();
+}
+
+void write_file_atomic(const fs::path& path, std::string_view contents) {
+  write_atomic(path, [&](const fs::path& tmp) {
+    const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+    if (fd < 0) throw FileError(path, "cannot write: " + errno_text(errno));
+    const char* p = contents.data();
+    size_t left = contents.size();
+    while (left > 0) {
+      const ssize_t n = ::write(fd, p, left);
+      if (n < 0) {
+        if (errno == EINTR) continue;
+        const int e = errno;
+        ::close(fd);
+        throw FileError(path, "cannot write: " + errno_text(e));
+      }
+      p += n;
+      left -= size_t(n);
+    }
+    if (::close(fd) != 0) throw FileError(path, "cannot write: " + errno_text(errno));
+  });
 }
 
 std::string read_file_bytes(const fs::path& path, std::size_t max_bytes) {

@@ -7,6 +7,7 @@
 #include <fstream>
 #include <limits>
 
+#include "upperface/base/atomic_write.hpp"
 #include "upperface/base/error.hpp"
 
 namespace upperface {
@@ -279,27 +280,15 @@ void SafeTensorsWriter::write(const std::filesystem::path& path) const {
   std::string h = header.dump();
   while ((h.size() + 8) % 8) h += ' ';  // align the data section to 8 bytes, as the reference writer does
   const uint64_t hlen = h.size();
-  std::filesystem::path tmp = path;
-  tmp += ".tmp";
-  {
+  write_atomic(path, [&](const std::filesystem::path& tmp) {
     std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
     if (!f) throw FileError(path, "cannot open for writing");
     f.write(reinterpret_cast<const char*>(&hlen), 8);
     f.write(h.data(), static_cast<std::streamsize>(h.size()));
     for (const auto& e : entries_) f.write(e.bytes.data(), static_cast<std::streamsize>(e.bytes.size()));
     f.flush();
-    if (!f) {
-      std::error_code ec;
-      std::filesystem::remove(tmp, ec);
-      throw FileError(path, "write error (disk full?)");
-    }
-  }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) {
-    std::filesystem::remove(tmp, ec);
-    throw FileError(path, "cannot rename the temporary file into place: " + ec.message());
-  }
+    if (!f) throw FileError(path, "write error (disk full?)");
+  });
 }
 
 }  // namespace upperface

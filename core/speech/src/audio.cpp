@@ -3,11 +3,9 @@
 
 #include <samplerate.h>
 #include <sndfile.h>
-#include <unistd.h>
 
 #include <algorithm>
 #include <array>
-#include <atomic>
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
@@ -15,6 +13,7 @@
 #include <string>
 #include <system_error>
 
+#include "upperface/base/atomic_write.hpp"
 #include "upperface/base/error.hpp"
 
 namespace upperface {
@@ -189,31 +188,20 @@ void write_wav(const fs::path& path, const Audio& audio) {
   if (audio.sample_rate <= 0) throw FileError(path, "cannot write audio without a sample rate");
   for (float s : audio.samples)
     if (!std::isfinite(s)) throw FileError(path, "cannot write non-finite (NaN or infinite) samples");
-  static std::atomic<int> counter{0};
-  fs::path tmp = path;
-  tmp += ".tmp-" + std::to_string(::getpid()) + "-" + std::to_string(counter++);
-  SF_INFO info{};
-  info.samplerate = audio.sample_rate;
-  info.channels = 1;
-  info.format = SF_FORMAT_WAV | SF_FORMAT_PCM_16;
-  SNDFILE* f = sf_open(tmp.c_str(), SFM_WRITE, &info);
-  if (!f) throw FileError(path, std::string("cannot create the file: ") + sf_strerror(nullptr));
-  sf_command(f, SFC_SET_CLIPPING, nullptr, SF_TRUE);  // clip rather than wrap around
-  const sf_count_t n = sf_count_t(audio.samples.size());
-  const sf_count_t wrote = n > 0 ? sf_writef_float(f, audio.samples.data(), n) : 0;
-  const std::string werr = sf_strerror(f);
-  const int cerr = sf_close(f);
-  std::error_code ec;
-  if (wrote != n || cerr != 0) {
-    fs::remove(tmp, ec);
-    throw FileError(path, "writing failed (" + werr + ")");
-  }
-  fs::rename(tmp, path, ec);
-  if (ec) {
-    std::error_code ec2;
-    fs::remove(tmp, ec2);
-    throw FileError(path, "cannot move the finished file into place: " + ec.message());
-  }
+  write_atomic(path, [&](const fs::path& tmp) {
+    SF_INFO info{};
+    info.samplerate = audio.sample_rate;
+    info.channels = 1;
+    info.format = SF_FORMAT_WAV | SF_FORMAT_PCM_16;
+    SNDFILE* f = sf_open(tmp.c_str(), SFM_WRITE, &info);
+    if (!f) throw FileError(path, std::string("cannot create the file: ") + sf_strerror(nullptr));
+    sf_command(f, SFC_SET_CLIPPING, nullptr, SF_TRUE);  // clip rather than wrap around
+    const sf_count_t n = sf_count_t(audio.samples.size());
+    const sf_count_t wrote = n > 0 ? sf_writef_float(f, audio.samples.data(), n) : 0;
+    const std::string werr = sf_strerror(f);
+    const int cerr = sf_close(f);
+    if (wrote != n || cerr != 0) throw FileError(path, "writing failed (" + werr + ")");
+  });
 }
 
 }  // namespace upperface

@@ -10,6 +10,7 @@
 #include <nlohmann/json.hpp>
 
 #include "binary_file.hpp"
+#include "upperface/base/atomic_write.hpp"
 #include "upperface/base/error.hpp"
 
 namespace upperface {
@@ -475,15 +476,7 @@ EmbeddingBuildStats build_embedding_table(const std::filesystem::path& wink_json
   file += nm;
   file += body;
 
-  auto tmp = out;
-  tmp += ".tmp";
-  {
-    std::ofstream o(tmp, std::ios::binary | std::ios::trunc);
-    if (!o) throw FileError(tmp, "cannot create");
-    o.write(file.data(), std::streamsize(file.size()));
-    if (!o) throw FileError(tmp, "write failed");
-  }
-  std::filesystem::rename(tmp, out);
+  write_file_atomic(out, file);
   progress(st.source_words, st.source_words, "done");
   return st;
 }

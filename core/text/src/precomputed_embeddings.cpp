@@ -3,10 +3,10 @@
 
 #include <cmath>
 #include <cstring>
-#include <fstream>
 #include <regex>
 
 #include "binary_file.hpp"
+#include "upperface/base/atomic_write.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/base/types.hpp"
 
@@ -109,15 +109,7 @@ void write_npy_matrix(const std::filesystem::path& path, const float* data, long
   out += char((header.size() >> 8) & 0xff);
   out += header;
   out.append(reinterpret_cast<const char*>(data), size_t(rows) * size_t(cols) * 4);
-  auto tmp = path;
-  tmp += ".tmp";
-  {
-    std::ofstream o(tmp, std::ios::binary | std::ios::trunc);
-    if (!o) throw FileError(tmp, "cannot create");
-    o.write(out.data(), std::streamsize(out.size()));
-    if (!o) throw FileError(tmp, "write failed");
-  }
-  std::filesystem::rename(tmp, path);
+  write_file_atomic(path, out);
 }
 
 PrecomputedEmbeddings::PrecomputedEmbeddings(const std::filesystem::path& npy, long words)

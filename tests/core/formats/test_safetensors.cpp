@@ -49,7 +49,8 @@ TEST_CASE("safetensors round trip in F32, F16, BF16 and I64, with metadata") {
   w.add("abf", {3, 2}, x.data(), DType::BF16);
   w.add("ints", {4}, k.data());
   w.write(dir / "t.safetensors");
-  CHECK_FALSE(std::filesystem::exists(dir / "t.safetensors.tmp"));
+  for (const auto& e : std::filesystem::directory_iterator(dir))  // no temporary file is left
+    CHECK(e.path().filename() == "t.safetensors");
   const auto st = SafeTensors::read(dir / "t.safetensors");
   CHECK(st.metadata().at("note") == "hello");
   CHECK(st.at("a32").shape == Shape{2, 3});

@@ -1,11 +1,14 @@
 // H.264 + AAC video writing by piping raw frames (RGB, or YUV 4:2:0 already converted) to the
-// `ffmpeg` program, which also reads and muxes the audio file. Written to a temporary file,
-// renamed on finish().
+// `ffmpeg` program, which also reads and muxes the audio file. Written to a temporary file
+// (AtomicFile), renamed on finish().
 #pragma once
 #include <sys/types.h>
 
 #include <filesystem>
+#include <optional>
 #include <string>
+
+#include "upperface/base/atomic_write.hpp"
 
 namespace upperface::render {
 
@@ -39,7 +42,8 @@ class VideoWriter {
   long frames() const { return frames_; }
 
  private:
-  std::filesystem::path out_, tmp_, log_;
+  std::filesystem::path out_, log_;
+  std::optional<AtomicFile> file_;  // ffmpeg's output until finish() renames it
   VideoOptions opt_;
   int fd_ = -1;
   pid_t pid_ = -1;

@@ -66,7 +66,7 @@ class SafeTensorsWriter {
   // Floats stored as `dtype` (F32, F16 or BF16, rounded to nearest even).
   void add(const std::string& name, const Shape& shape, const float* data, DType dtype = DType::F32);
   void add(const std::string& name, const Shape& shape, const int64_t* data);
-  // Writes NAME.tmp then renames it over `path`. Throws FileError.
+  // Writes `path` atomically (write_atomic). Throws FileError.
   void write(const std::filesystem::path& path) const;
 
  private:
