@@ -3,12 +3,11 @@
 
 #include <algorithm>
 #include <atomic>
-#include <exception>
 #include <mutex>
 #include <numeric>
-#include <thread>
 
 #include "upperface/base/error.hpp"
+#include "upperface/base/parallel.hpp"
 #include "upperface/model/batch.hpp"
 #include "upperface/model/lstm.hpp"
 #include "upperface/text/embeddings.hpp"
@@ -126,57 +125,40 @@ Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, 
 
   std::vector<Tokens> tokens(static_cast<size_t>(n));
   std::vector<nn::RowMat> ipu_probs(probs ? size_t(n) : 0);  // per IPU (C*T, V)
-  std::atomic<size_t> next{0};
   std::atomic<long> done{0};
-  std::exception_ptr failure;
   std::mutex mu;
-  auto worker = [&] {
-    std::unique_ptr<Lstm> model;  // its own activation buffers
-    for (;;) {
-      const size_t ti = next.fetch_add(1);
-      if (ti >= tasks.size()) return;
-      try {
-        if (progress.stop_requested()) throw Interrupted{};
-        if (!model) model = p.lstm()->clone();
-        std::vector<const IpuInputs*> in;
-        for (int i : tasks[ti]) in.push_back(&ipus[size_t(i)].inputs);
-        const Batch b = lstm_batch(cfg, in);
-        const std::vector<float> logits = model->logits(b);  // [B,C,T,V]
-        for (size_t j = 0; j < in.size(); ++j) {
-          // IPU j's [C,T,V] block re-strided to its own T (the batch is padded to b.T).
-          const int T = in[j]->frames;
-          std::vector<float> own(size_t(kNumChannels) * size_t(T) * size_t(V));
-          for (int c = 0; c < kNumChannels; ++c)
-            std::copy_n(logits.data() + ((j * kNumChannels + size_t(c)) * size_t(b.T)) * size_t(V),
-                        size_t(T) * V, own.data() + size_t(c) * size_t(T) * size_t(V));
-          const int i = tasks[ti][j];
-          tokens[size_t(i)] = choose_tokens(own.data(), T, V, opt.decode, uint64_t(i));
-          if (probs) {
-            nn::RowMat& pr = ipu_probs[size_t(i)];
-            pr = Eigen::Map<const nn::RowMat>(own.data(), long(kNumChannels) * T, V);
-            for (long r = 0; r < pr.rows(); ++r) {  // softmax at temperature 1
-              pr.row(r).array() -= pr.row(r).maxCoeff();
-              pr.row(r) = pr.row(r).array().exp().matrix();
-              pr.row(r) /= pr.row(r).sum();
-            }
-          }
+  std::vector<std::unique_ptr<Lstm>> models(size_t(std::max(1, opt.threads)));  // per worker: activations
+  parallel_for(tasks.size(), opt.threads, [&](size_t ti, int worker) {
+    if (progress.stop_requested()) throw Interrupted{};
+    std::unique_ptr<Lstm>& model = models[size_t(worker)];
+    if (!model) model = p.lstm()->clone();
+    std::vector<const IpuInputs*> in;
+    for (int i : tasks[ti]) in.push_back(&ipus[size_t(i)].inputs);
+    const Batch b = lstm_batch(cfg, in);
+    const std::vector<float> logits = model->logits(b);  // [B,C,T,V]
+    for (size_t j = 0; j < in.size(); ++j) {
+      // IPU j's [C,T,V] block re-strided to its own T (the batch is padded to b.T).
+      const int T = in[j]->frames;
+      std::vector<float> own(size_t(kNumChannels) * size_t(T) * size_t(V));
+      for (int c = 0; c < kNumChannels; ++c)
+        std::copy_n(logits.data() + ((j * kNumChannels + size_t(c)) * size_t(b.T)) * size_t(V), size_t(T) * V,
+                    own.data() + size_t(c) * size_t(T) * size_t(V));
+      const int i = tasks[ti][j];
+      tokens[size_t(i)] = choose_tokens(own.data(), T, V, opt.decode, uint64_t(i));
+      if (probs) {
+        nn::RowMat& pr = ipu_probs[size_t(i)];
+        pr = Eigen::Map<const nn::RowMat>(own.data(), long(kNumChannels) * T, V);
+        for (long r = 0; r < pr.rows(); ++r) {  // softmax at temperature 1
+          pr.row(r).array() -= pr.row(r).maxCoeff();
+          pr.row(r) = pr.row(r).array().exp().matrix();
+          pr.row(r) /= pr.row(r).sum();
         }
-        const long d = done.fetch_add(long(in.size())) + long(in.size());
-        std::lock_guard<std::mutex> lk(mu);
-        progress(d, n, "IPUs");
-      } catch (...) {
-        std::lock_guard<std::mutex> lk(mu);
-        if (!failure) failure = std::current_exception();
-        return;
       }
     }
-  };
-  const int nthreads = std::min<int>(opt.threads, std::max<int>(1, int(tasks.size())));
-  std::vector<std::thread> pool;
-  for (int t = 1; t < nthreads; ++t) pool.emplace_back(worker);
-  worker();
-  for (auto& t : pool) t.join();
-  if (failure) std::rethrow_exception(failure);
+    const long d = done.fetch_add(long(in.size())) + long(in.size());
+    std::lock_guard<std::mutex> lk(mu);
+    progress(d, n, "IPUs");
+  });
   return join_ipus(cfg, ipus, tokens, total_frames, opt, probs ? &ipu_probs : nullptr, probs);
 }
 

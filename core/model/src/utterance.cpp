@@ -4,12 +4,11 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
-#include <exception>
 #include <mutex>
 #include <numeric>
-#include <thread>
 
 #include "upperface/base/error.hpp"
+#include "upperface/base/parallel.hpp"
 
 namespace upperface {
 
@@ -76,46 +75,24 @@ Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long
 
   std::vector<Tokens> tokens(static_cast<size_t>(n));
   std::vector<nn::RowMat> ipu_probs(probs ? size_t(n) : 0);  // per IPU (C*T, V)
-  std::atomic<size_t> next{0};
   std::atomic<long> done{0};
-  std::exception_ptr failure;
   std::mutex mu;
-  auto worker = [&] {
-    for (;;) {
-      const size_t ti = next.fetch_add(1);
-      if (ti >= tasks.size()) return;
-      {
-        std::lock_guard<std::mutex> lk(mu);
-        if (failure) return;
-      }
-      try {
-        if (progress.stop_requested()) throw Interrupted{};
-        std::vector<const IpuInputs*> in;
-        std::vector<uint64_t> streams;
-        for (int i : tasks[ti]) {
-          in.push_back(&ipus[size_t(i)].inputs);
-          streams.push_back(uint64_t(i));
-        }
-        std::vector<nn::RowMat> pr;
-        auto out = decode_batch(m, in, opt.decode, streams, probs ? &pr : nullptr);
-        for (size_t j = 0; j < out.size(); ++j) tokens[size_t(tasks[ti][j])] = std::move(out[j]);
-        for (size_t j = 0; j < pr.size(); ++j) ipu_probs[size_t(tasks[ti][j])] = std::move(pr[j]);
-        const long d = done.fetch_add(long(out.size())) + long(out.size());
-        std::lock_guard<std::mutex> lk(mu);
-        progress(d, n, "IPUs");
-      } catch (...) {
-        std::lock_guard<std::mutex> lk(mu);
-        if (!failure) failure = std::current_exception();
-        return;
-      }
+  parallel_for(tasks.size(), opt.threads, [&](size_t ti) {
+    if (progress.stop_requested()) throw Interrupted{};
+    std::vector<const IpuInputs*> in;
+    std::vector<uint64_t> streams;
+    for (int i : tasks[ti]) {
+      in.push_back(&ipus[size_t(i)].inputs);
+      streams.push_back(uint64_t(i));
     }
-  };
-  const int nthreads = std::min<int>(opt.threads, std::max<int>(1, int(tasks.size())));
-  std::vector<std::thread> pool;
-  for (int t = 1; t < nthreads; ++t) pool.emplace_back(worker);
-  worker();
-  for (auto& t : pool) t.join();
-  if (failure) std::rethrow_exception(failure);
+    std::vector<nn::RowMat> pr;
+    auto out = decode_batch(m, in, opt.decode, streams, probs ? &pr : nullptr);
+    for (size_t j = 0; j < out.size(); ++j) tokens[size_t(tasks[ti][j])] = std::move(out[j]);
+    for (size_t j = 0; j < pr.size(); ++j) ipu_probs[size_t(tasks[ti][j])] = std::move(pr[j]);
+    const long d = done.fetch_add(long(out.size())) + long(out.size());
+    std::lock_guard<std::mutex> lk(mu);
+    progress(d, n, "IPUs");
+  });
 
   return join_ipus(cfg, ipus, tokens, total_frames, opt, probs ? &ipu_probs : nullptr, probs);
 }

@@ -9,11 +9,11 @@
 #include <fstream>
 #include <map>
 #include <mutex>
-#include <thread>
 
 #include "upperface/base/atomic_write.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/base/normalise.hpp"
+#include "upperface/base/parallel.hpp"
 #include "upperface/formats/openface.hpp"
 #include "upperface/formats/textgrid.hpp"
 #include "upperface/speech/audio.hpp"
@@ -241,54 +241,48 @@ BuildReport build_corpus(const std::vector<RecordingSource>& list, const fs::pat
   std::vector<std::string> errors(n);
   std::vector<int> reused(n, 0);
   std::vector<long> skipped(n, 0);
-  std::atomic<size_t> next{0};
   std::atomic<long> done{0};
   std::mutex report_mutex;
-  auto work = [&] {
-    for (size_t i; (i = next.fetch_add(1)) < n;) {
-      if (progress.stop_requested()) break;
-      const auto& src = list[i];
-      auto& e = entries[i];
-      e.id = src.id;
-      e.speaker = src.speaker;
-      e.synthetic = src.synthetic;
-      e.file = "recordings/" + src.id + ".safetensors";
-      e.inputs = {{"audio", file_stamp(src.audio)},       {"words", file_stamp(src.words)},
-                  {"openface", file_stamp(src.openface)}, {"embeddings", file_stamp(src.embeddings)},
-                  {"words_tier", opt.words_tier},         {"synthetic", src.synthetic}};
-      try {
-        auto prev = previous.find(src.id);
-        bool ok = false;
-        if (prev != previous.end() && prev->second.value("inputs", nlohmann::json()) == e.inputs &&
-            prev->second.value("speaker", "") == src.speaker && fs::exists(out / e.file)) {
-          try {
-            recs[i] = read_recording(out / e.file, opt.cfg);
-            skipped[i] = prev->second.value("skipped_ipus", 0L);
-            reused[i] = 1;
-            ok = true;
-          } catch (const std::exception&) {
-            ok = false;  // a damaged cache file is rebuilt
-          }
+  // A recording's failure is recorded in errors[i], not thrown: the others still build.
+  parallel_for(n, opt.threads, [&](size_t i) {
+    if (progress.stop_requested()) return;
+    const auto& src = list[i];
+    auto& e = entries[i];
+    e.id = src.id;
+    e.speaker = src.speaker;
+    e.synthetic = src.synthetic;
+    e.file = "recordings/" + src.id + ".safetensors";
+    e.inputs = {{"audio", file_stamp(src.audio)},       {"words", file_stamp(src.words)},
+                {"openface", file_stamp(src.openface)}, {"embeddings", file_stamp(src.embeddings)},
+                {"words_tier", opt.words_tier},         {"synthetic", src.synthetic}};
+    try {
+      auto prev = previous.find(src.id);
+      bool ok = false;
+      if (prev != previous.end() && prev->second.value("inputs", nlohmann::json()) == e.inputs &&
+          prev->second.value("speaker", "") == src.speaker && fs::exists(out / e.file)) {
+        try {
+          recs[i] = read_recording(out / e.file, opt.cfg);
+          skipped[i] = prev->second.value("skipped_ipus", 0L);
+          reused[i] = 1;
+          ok = true;
+        } catch (const std::exception&) {
+          ok = false;  // a damaged cache file is rebuilt
         }
-        if (!ok) {
-          recs[i] = extract_recording(src, opt, &skipped[i]);
-          write_recording(out / e.file, opt.cfg, recs[i]);
-        }
-        e.ipus = int(recs[i].ipus.size());
-        e.frames = 0;
-        for (const auto& ip : recs[i].ipus) e.frames += ip.num_frames();
-      } catch (const std::exception& ex) {
-        errors[i] = describe(ex);
       }
-      const long d = ++done;
-      std::lock_guard<std::mutex> lock(report_mutex);
-      progress(d, long(n), src.id);
+      if (!ok) {
+        recs[i] = extract_recording(src, opt, &skipped[i]);
+        write_recording(out / e.file, opt.cfg, recs[i]);
+      }
+      e.ipus = int(recs[i].ipus.size());
+      e.frames = 0;
+      for (const auto& ip : recs[i].ipus) e.frames += ip.num_frames();
+    } catch (const std::exception& ex) {
+      errors[i] = describe(ex);
     }
-  };
-  std::vector<std::thread> pool;
-  for (int t = 1; t < std::min<int>(opt.threads, int(n)); ++t) pool.emplace_back(work);
-  work();
-  for (auto& t : pool) t.join();
+    const long d = ++done;
+    std::lock_guard<std::mutex> lock(report_mutex);
+    progress(d, long(n), src.id);
+  });
   if (progress.stop_requested() && done.load() < long(n)) throw Interrupted{};
 
   BuildReport rep;

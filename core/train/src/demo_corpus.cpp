@@ -3,10 +3,10 @@
 
 #include <atomic>
 #include <mutex>
-#include <thread>
 
 #include "upperface/base/atomic_write.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/base/parallel.hpp"
 #include "upperface/base/rng.hpp"
 #include "upperface/formats/curves.hpp"
 #include "upperface/formats/textgrid.hpp"
@@ -212,36 +212,28 @@ DemoCorpusReport build_demo_corpus(const std::vector<Prompt>& all_prompts, const
 
   const size_t n = items.size();
   std::vector<std::string> errors(n);
-  std::atomic<size_t> next{0};
   std::atomic<long> done{0};
   std::mutex report_mutex;
   std::atomic<int> generated{0}, reused{0};
-  auto work = [&] {
-    for (size_t i; (i = next.fetch_add(1)) < n;) {
-      if (synthesis.stop_requested()) break;
-      const Item& it = items[i];
-      if (it.done) {
-        ++reused;
-      } else {
-        try {
-          const uint64_t seed = Rng(opt.seed, 0xde30 + it.speaker, it.prompt).next();
-          generate_item(it, prompts[it.prompt].text, speakers[it.speaker], seed);
-          ++generated;
-        } catch (const std::exception& e) {
-          errors[i] = describe(e);
-        }
+  // An item's failure is recorded in errors[i], not thrown: the others still generate.
+  parallel_for(n, opt.jobs, [&](size_t i) {
+    if (synthesis.stop_requested()) return;
+    const Item& it = items[i];
+    if (it.done) {
+      ++reused;
+    } else {
+      try {
+        const uint64_t seed = Rng(opt.seed, 0xde30 + it.speaker, it.prompt).next();
+        generate_item(it, prompts[it.prompt].text, speakers[it.speaker], seed);
+        ++generated;
+      } catch (const std::exception& e) {
+        errors[i] = describe(e);
       }
-      const long d = ++done;
-      std::lock_guard<std::mutex> lock(report_mutex);
-      synthesis(d, long(n), it.id);
     }
-  };
-  {
-    std::vector<std::thread> pool;
-    for (int t = 1; t < std::min<int>(opt.jobs, int(n)); ++t) pool.emplace_back(work);
-    work();
-    for (auto& t : pool) t.join();
-  }
+    const long d = ++done;
+    std::lock_guard<std::mutex> lock(report_mutex);
+    synthesis(d, long(n), it.id);
+  });
   if (synthesis.stop_requested() && done.load() < long(n)) throw Interrupted{};
   rep.generated = generated;
   rep.reused = reused;

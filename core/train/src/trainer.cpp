@@ -6,10 +6,10 @@
 #include <cmath>
 #include <cstring>
 #include <fstream>
-#include <thread>
 
 #include "train_safetensors.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/base/parallel.hpp"
 #include "upperface/train/lstm_model.hpp"
 #include "upperface/train/optim.hpp"
 #include "upperface/train/transformer_model.hpp"
@@ -163,29 +163,19 @@ double parallel_forward_backward(TrainableModel& master,
   const int S = std::max(1, std::min(int(replicas.size()), batch.B));
   std::vector<Batch> shards(static_cast<size_t>(S));
   std::vector<double> loss(static_cast<size_t>(S), 0.0), terms(static_cast<size_t>(S), 0.0);
-  std::vector<std::exception_ptr> err(static_cast<size_t>(S));
   for (int s = 0; s < S; ++s) {
     const int b0 = batch.B * s / S, b1 = batch.B * (s + 1) / S;
     shards[size_t(s)] = batch.slice(b0, b1);
     terms[size_t(s)] = shards[size_t(s)].loss_terms();
   }
-  auto work = [&](int s) {
-    try {
-      auto& m = *replicas[size_t(s)];
-      m.params() = master.params();
-      if (train) m.zero_grads();
-      Rng rng(seed, step, uint64_t(s));
-      loss[size_t(s)] = m.forward_backward(shards[size_t(s)], train, rng);
-    } catch (...) {
-      err[size_t(s)] = std::current_exception();
-    }
-  };
-  std::vector<std::thread> pool;
-  for (int s = 1; s < S; ++s) pool.emplace_back(work, s);
-  work(0);
-  for (auto& t : pool) t.join();
-  for (auto& e : err)
-    if (e) std::rethrow_exception(e);
+  // One shard per thread; each shard's loss and gradients land in its own replica.
+  parallel_for(size_t(S), S, [&](size_t s) {
+    auto& m = *replicas[s];
+    m.params() = master.params();
+    if (train) m.zero_grads();
+    Rng rng(seed, step, uint64_t(s));
+    loss[s] = m.forward_backward(shards[s], train, rng);
+  });
   double total = 0;
   for (double t : terms) total += t;
   if (total <= 0) return 0.0;
