@@ -110,19 +110,6 @@ double parse_number(const std::filesystem::path& path, long line, std::string_vi
   return v;
 }
 
-std::string csv_quote(std::string_view cell) {
-  bool need = cell.find_first_of(",\"\n\r") != std::string_view::npos ||
-              (!cell.empty() && (cell.front() == ' ' || cell.back() == ' ' || cell.front() == '\t'));
-  if (!need) return std::string(cell);
-  std::string out = "\"";
-  for (char c : cell) {
-    if (c == '"') out += '"';
-    out += c;
-  }
-  out += '"';
-  return out;
-}
-
 std::string format_number(double v) {
   char buf[64];
   auto [p, ec] = std::to_chars(buf, buf + sizeof buf, v);

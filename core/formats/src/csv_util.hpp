@@ -24,9 +24,6 @@ CsvTable parse_csv(const std::filesystem::path& path, std::string_view text);
 double parse_number(const std::filesystem::path& path, long line, std::string_view column,
                     std::string_view cell);
 
-// A cell quoted for CSV when it has a comma, quote, or line break, or leading/trailing space.
-std::string csv_quote(std::string_view cell);
-
 // Shortest text that reads back as the same double / float (std::to_chars).
 std::string format_number(double v);
 std::string format_number(float v);

@@ -5,6 +5,7 @@
 
 #include "csv_util.hpp"
 #include "upperface/base/atomic_write.hpp"
+#include "upperface/base/csv.hpp"
 #include "upperface/base/error.hpp"
 
 namespace upperface {
@@ -28,7 +29,7 @@ std::string curves_csv_text(const Curves& c) {
   std::string tail = ",";  // appended, not chained with +, to dodge a GCC 12 -Wrestrict false positive
   tail += format_number(c.fps);
   tail += c.synthetic ? ",1," : ",0,";
-  tail += detail::csv_quote(c.source);
+  tail += csv_field(c.source);
   tail += '\n';
   out.reserve(out.size() + size_t(c.frames()) * 120);
   for (long k = 0; k < c.frames(); ++k) {

@@ -8,6 +8,7 @@
 
 #include "csv_util.hpp"
 #include "upperface/base/atomic_write.hpp"
+#include "upperface/base/csv.hpp"
 #include "upperface/base/error.hpp"
 
 namespace upperface {
@@ -484,7 +485,7 @@ std::string words_csv_text(const Tier& t) {
     o += ',';
     o += format_number(iv.end_s);
     o += ',';
-    o += detail::csv_quote(iv.label);
+    o += csv_field(iv.label);
     o += '\n';
   }
   return o;

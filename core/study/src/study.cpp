@@ -14,10 +14,11 @@
 #include <random>
 #include <set>
 #include <sstream>
-#include <thread>
 
 #include "upperface/base/atomic_write.hpp"
+#include "upperface/base/csv.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/base/parallel.hpp"
 #include "upperface/base/sha256.hpp"
 #include "upperface/formats/session.hpp"
 #include "upperface/formats/textgrid.hpp"
@@ -155,16 +156,6 @@ bool valid_id(std::string_view s) {
   for (char c : s)
     if (!(std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '-' || c == '.')) return false;
   return s.find("__") == std::string_view::npos && s[0] != '.' && s[0] != '-';
-}
-
-std::string csv_field(std::string_view s) {
-  if (s.find_first_of(",\"\n\r") == std::string_view::npos) return std::string(s);
-  std::string out = "\"";
-  for (char c : s) {
-    if (c == '"') out += '"';
-    out += c;
-  }
-  return out + "\"";
 }
 
 std::string fmt(double v, int prec = 3) {
@@ -959,26 +950,20 @@ BuildSummary build_stimuli(const Plan& plan, const std::vector<Stimulus>& stimul
     }
   }
   std::mutex mu;
-  std::atomic<size_t> next{0};
-  std::atomic<bool> failed{false}, interrupted{false};
-  std::exception_ptr error;
   std::string error_id;
   long finished = sum.skipped;
   progress(finished, sum.total, "");
-  auto worker = [&] {
-    for (;;) {
-      if (failed.load() || interrupted.load() || progress.stop_requested()) return;
-      const size_t n = next.fetch_add(1);
-      if (n >= pending.size()) return;
+  try {
+    parallel_for(pending.size(), threads, [&](size_t n) {
+      if (progress.stop_requested()) return;
       const Stimulus& s = stimuli[pending[n]];
       const fs::path out = dir / s.file;
-      const fs::path tmp = out.parent_path() / (out.stem().string() + ".partial" + out.extension().string());
       try {
-        fs::remove(tmp);
-        render(plan, s, tmp);
-        if (!fs::is_regular_file(tmp) || fs::file_size(tmp) == 0)
-          throw Error("the renderer wrote no output to " + tmp.string());
-        fs::rename(tmp, out);
+        write_atomic(out, [&](const fs::path& tmp) {
+          render(plan, s, tmp);
+          if (!fs::is_regular_file(tmp) || fs::file_size(tmp) == 0)
+            throw Error("the renderer wrote no output to " + tmp.string());
+        });
         const std::string sha = sha256_file(out);
         std::lock_guard<std::mutex> lock(mu);
         done[s.id] = sha;
@@ -986,36 +971,20 @@ BuildSummary build_stimuli(const Plan& plan, const std::vector<Stimulus>& stimul
         ++sum.rendered;
         progress(++finished, sum.total, s.id);
       } catch (const Interrupted&) {  // the renderer saw the stop request (e.g. Ctrl-C reached it)
-        std::error_code rm;
-        fs::remove(tmp, rm);
-        interrupted.store(true);
-        return;
+        throw;
       } catch (...) {
-        std::error_code rm;
-        fs::remove(tmp, rm);
         std::lock_guard<std::mutex> lock(mu);
-        if (!failed.exchange(true)) {
-          error = std::current_exception();
-          error_id = s.id;
-        }
-        return;
+        if (error_id.empty()) error_id = s.id;
+        throw;
       }
-    }
-  };
-  std::vector<std::thread> pool;
-  const int nthreads = int(std::min<size_t>(size_t(threads), std::max<size_t>(pending.size(), 1)));
-  for (int t = 0; t < nthreads; ++t) pool.emplace_back(worker);
-  for (auto& t : pool) t.join();
-  if (error) {
-    try {
-      std::rethrow_exception(error);
-    } catch (...) {
-      std::throw_with_nested(Error("stimulus " + error_id + " failed (" + std::to_string(sum.rendered) +
-                                   " rendered this run are kept; rerun to resume)"));
-    }
+    });
+  } catch (const Interrupted&) {
+    throw;
+  } catch (...) {
+    std::throw_with_nested(Error("stimulus " + error_id + " failed (" + std::to_string(sum.rendered) +
+                                 " rendered this run are kept; rerun to resume)"));
   }
-  if (interrupted.load() || (progress.stop_requested() && size_t(sum.rendered) < pending.size()))
-    throw Interrupted{};
+  if (progress.stop_requested() && size_t(sum.rendered) < pending.size()) throw Interrupted{};
 
   std::vector<ManifestEntry> entries;
   for (const auto& s : stimuli) {

@@ -8,6 +8,7 @@
 #include <set>
 #include <sstream>
 
+#include "upperface/base/csv.hpp"
 #include "upperface/base/error.hpp"
 
 namespace upperface::study {
@@ -105,16 +106,6 @@ std::string fmt_p(double p) {
 }
 
 json num(double v) { return std::isfinite(v) ? json(v) : json(nullptr); }
-
-std::string csv_field(std::string_view s) {
-  if (s.find_first_of(",\"\n\r") == std::string_view::npos) return std::string(s);
-  std::string out = "\"";
-  for (char c : s) {
-    if (c == '"') out += '"';
-    out += c;
-  }
-  return out + "\"";
-}
 
 }  // namespace
 
