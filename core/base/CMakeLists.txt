@@ -1,4 +1,4 @@
-# upperface_base: errors, progress, atomic writes, SHA-256, the RNG, channels, types, versions,
+# upperface_base: errors, progress, atomic writes, parallel_for, CSV fields, SHA-256, the RNG, channels, types, versions,
 # normalisation and the statistics (stats is used by eval and study, which do not depend on each other).
 upperface_core_library(base)
 target_link_libraries(upperface_base
