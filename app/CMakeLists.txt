@@ -1,10 +1,13 @@
 # The `upperface` command-line program (headless; renders through OSMesa, never links libGL)
 # and `upperface-view`, the GLFW + Dear ImGui viewer (links libGL).
+# `upperface bench` (app/bench/) is compiled into the same program: each benchmark registers itself
+# from a static object, which a static library would drop at link time.
 file(GLOB UPPERFACE_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cli/*.cpp)
-add_executable(upperface ${UPPERFACE_CLI_SOURCES})
+file(GLOB UPPERFACE_BENCH_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench/*.cpp)
+add_executable(upperface ${UPPERFACE_CLI_SOURCES} ${UPPERFACE_BENCH_SOURCES})
 target_link_libraries(upperface PRIVATE upperface_warnings upperface_core upperface_render
                       PkgConfig::OSMESA ${OpenCV_LIBS})
-target_include_directories(upperface PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/cli)
+target_include_directories(upperface PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/cli ${CMAKE_CURRENT_SOURCE_DIR}/bench)
 target_compile_definitions(upperface PRIVATE
   UPPERFACE_ASSETS_DIR="${UPPERFACE_SOURCE_DIR}/assets" UPPERFACE_VERSION="${PROJECT_VERSION}")
 
