@@ -8,9 +8,11 @@
 #include <chrono>
 #include <cmath>
 #include <fstream>
+#include <functional>
 #include <map>
 #include <sstream>
 #include <thread>
+#include <tuple>
 
 #include "upperface/base/error.hpp"
 
@@ -74,37 +76,6 @@ std::optional<KeySpec> parse_key(const std::string& spec) {
   return k;
 }
 
-// Argument counts of every command (min, max words after the command name).
-const std::map<std::string, std::pair<size_t, size_t>>& arity() {
-  static const std::map<std::string, std::pair<size_t, size_t>> m = {{"open", {1, 1}},
-                                                                     {"reopen", {0, 0}},
-                                                                     {"close", {0, 0}},
-                                                                     {"quit", {0, 0}},
-                                                                     {"wait", {1, 1}},
-                                                                     {"key", {1, 1}},
-                                                                     {"type", {1, 99}},
-                                                                     {"play", {1, 1}},
-                                                                     {"speed", {1, 1}},
-                                                                     {"zoom", {2, 2}},
-                                                                     {"fit", {0, 0}},
-                                                                     {"scrub", {2, 2}},
-                                                                     {"drag-boundary", {4, 4}},
-                                                                     {"select", {2, 2}},
-                                                                     {"select-span", {2, 2}},
-                                                                     {"drag-tier", {3, 3}},
-                                                                     {"recover-autosave", {0, 0}},
-                                                                     {"predict", {1, 5}},
-                                                                     {"keep-comparison", {0, 0}},
-                                                                     {"compare", {1, 1}},
-                                                                     {"clear-comparison", {0, 0}},
-                                                                     {"heads", {1, 1}},
-                                                                     {"export-video", {1, 3}},
-                                                                     {"draw-stroke", {5, 5}},
-                                                                     {"screenshot", {1, 2}},
-                                                                     {"expect", {1, 99}}};
-  return m;
-}
-
 double num(const std::string& s, int line) {
   try {
     size_t n = 0;
@@ -124,6 +95,518 @@ std::string join(const std::vector<std::string>& w, size_t from) {
 
 }  // namespace
 
+// What an op sees of the script during one UI frame: the command's words, the viewer, this
+// frame's input, and the script's state that spans frames.
+struct Script::Frame {
+  Script& s;
+  Viewer& v;
+  ImGuiIO& io;
+  const std::vector<std::string>& w;
+  int line;
+
+  double num(size_t i) const { return viewer::num(w[i], line); }
+  int& sub() { return s.sub_; }
+  std::filesystem::path& last_opened() { return s.last_opened_; }
+  void quit() { s.pc_ = s.cmds_.size(); }
+  void screenshot(const std::string& name, const std::string& panel) {
+    s.pending_shot_ = name;
+    s.pending_panel_ = panel;
+  }
+  void fail(const std::string& what) { s.fail(what); }
+  void next() { s.next(); }
+  bool need_session() {
+    if (v.has_session()) return true;
+    fail("no session is open");
+    return false;
+  }
+  void press(const KeySpec& k) {
+    io.KeysDown[k.key] = true;
+    io.KeyCtrl = k.ctrl;
+    io.KeyShift = k.shift;
+  }
+  ImVec2 tier_point(const std::string& tier, double t) const { return s.tier_point(v, tier, t); }
+  // Mouse state of step `sub` of a gesture, or the command is over (next) when `sub` is past it.
+  void mouse_step(bool over) {
+    if (over) return next();
+    io.MousePos = s.mouse_;
+    io.MouseDown[0] = s.mouse_down_;
+    ++s.sub_;
+  }
+  // A drag over kDragFrames frames: up at `from`, down, move, release at `to`, settle.
+  void drag(ImVec2 from, ImVec2 to) {
+    const int k = s.sub_;
+    if (k == 0) {
+      s.mouse_ = from;
+      s.mouse_down_ = false;
+    } else if (k == 1) {
+      s.mouse_down_ = true;
+    } else if (k < 2 + kDragFrames) {
+      const float u = float(k - 1) / float(kDragFrames);
+      s.mouse_ = {from.x + u * (to.x - from.x), from.y + u * (to.y - from.y)};
+    } else if (k == 2 + kDragFrames) {
+      s.mouse_ = to;
+      s.mouse_down_ = false;
+    }
+    mouse_step(k > 2 + kDragFrames);
+  }
+  // The drag of the command's first frame, from and to computed then (the view may move after).
+  void drag_once(const std::function<std::pair<ImVec2, ImVec2>()>& ends) {
+    if (s.sub_ == 0) std::tie(s.from_, s.to_) = ends();
+    drag(s.from_, s.to_);
+  }
+  void click(ImVec2 at) {
+    const int k = s.sub_;
+    if (k == 0) {
+      s.mouse_ = at;
+      s.mouse_down_ = false;
+    } else if (k == 1) {
+      s.mouse_down_ = true;
+    } else if (k == 2) {
+      s.mouse_down_ = false;
+    }
+    mouse_step(k > 2);
+  }
+  // Waits for background work (a prediction, an export): sleeps, since the worker (or the child)
+  // needs the CPU more than the UI does; fails after 10 minutes.
+  void wait_for(bool busy, const std::string& what) {
+    if (!busy) return next();
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    if (++s.sub_ > 50 * 600) fail(what + " did not finish in 10 minutes");
+  }
+  // Item `w[i]` of tier `w[tier_word]` in the document, or nullptr after failing.
+  const Interval* item(size_t tier_word, size_t i) {
+    const auto tier = edit::tier_from_name(w[tier_word]);
+    if (!tier) {
+      fail("unknown tier '" + w[tier_word] + "'");
+      return nullptr;
+    }
+    const long k = long(num(i));
+    const auto& items = v.editor()->doc().tier(*tier).items;
+    if (k < 0 || k >= long(items.size())) {
+      fail("no item " + w[i]);
+      return nullptr;
+    }
+    return &items[size_t(k)];
+  }
+  // A span of time dragged across the middle of a panel.
+  void drag_across(const ImVec4& r) {
+    const float y = (r.y + r.w) / 2;
+    drag({v.axis().x(num(1)), y}, {v.axis().x(num(2)), y});
+  }
+};
+
+namespace {
+
+using Frame = Script::Frame;
+
+// [SECTION] session and model ops
+
+void op_open(Frame& f) {
+  f.v.open(f.w[1]);
+  f.last_opened() = f.w[1];
+  f.next();
+}
+
+void op_reopen(Frame& f) {
+  if (f.last_opened().empty()) return f.fail("nothing was opened");
+  f.v.close();
+  f.v.open(f.last_opened());
+  f.next();
+}
+
+void op_close(Frame& f) {
+  if (f.v.request_close()) f.v.close();
+  f.next();
+}
+
+void op_recover_autosave(Frame& f) {
+  if (!f.v.recover_autosave()) return f.fail("there is no autosave to recover");
+  f.next();
+}
+
+// predict MODEL [TEMPERATURE SEED] [no-text] [no-speech]: greedy, or sampled; inputs dropped;
+// waits (UI frames keep running).
+void op_predict(Frame& f) {
+  if (!f.need_session()) return;
+  if (f.sub() > 0) return f.wait_for(f.v.predicting(), "the prediction");
+  std::vector<size_t> nums;
+  bool no_text = false, no_speech = false;
+  for (size_t i = 2; i < f.w.size(); ++i) {
+    if (f.w[i] == "no-text")
+      no_text = true;
+    else if (f.w[i] == "no-speech")
+      no_speech = true;
+    else
+      nums.push_back(i);
+  }
+  if (nums.size() == 1 || nums.size() > 2) return f.fail("sampling needs a temperature and a seed");
+  const bool sampled = nums.size() == 2;
+  f.v.start_prediction(f.w[1], sampled, sampled ? float(f.num(nums[0])) : 1.0f,
+                       sampled ? (unsigned long)f.num(nums[1]) : 0UL, no_speech, no_text);
+  ++f.sub();
+}
+
+void op_keep_comparison(Frame& f) {
+  if (!f.need_session()) return;
+  f.v.keep_for_comparison();
+  f.next();
+}
+
+void op_compare(Frame& f) {
+  if (!f.need_session()) return;
+  f.v.compare_with(f.w[1]);
+  f.next();
+}
+
+void op_clear_comparison(Frame& f) {
+  f.v.clear_comparison();
+  f.next();
+}
+
+void op_heads(Frame& f) {
+  const std::string& a = f.w[1];
+  if (a == "pred-gt")
+    f.v.head_layout() = HeadLayout::kPredictionAndTruth;
+  else if (a == "pred-compared")
+    f.v.head_layout() = HeadLayout::kPredictionAndComparison;
+  else if (a == "all")
+    f.v.head_layout() = HeadLayout::kAll;
+  else
+    return f.fail("heads takes pred-gt, pred-compared or all");
+  f.next();
+}
+
+// export-video OUT.mp4 [pred-vs-gt|single] [WxH]: through `upperface render`; waits.
+void op_export_video(Frame& f) {
+  if (!f.need_session()) return;
+  if (f.sub() > 0) {
+    if (!f.v.exporting() && f.v.last_export_result().rfind("exported", 0) != 0)
+      return f.fail(f.v.last_export_result());
+    return f.wait_for(f.v.exporting(), "the export");
+  }
+  VideoExportRequest q;
+  q.cli = default_cli_path();
+  q.session = f.v.data()->path;
+  q.output = f.w[1];
+  if (f.w.size() > 2) q.layout = f.w[2];
+  if (f.w.size() > 3 && std::sscanf(f.w[3].c_str(), "%dx%d", &q.width, &q.height) != 2)
+    return f.fail("size must be WxH");
+  q.prediction = f.v.data()->prediction_name;
+  try {
+    f.v.start_video_export(q);
+  } catch (const Error& e) {
+    // As in the GUI: a refused export is reported in the status bar (scripts expect it).
+    f.v.set_status("error: " + describe(e));
+    return f.next();
+  }
+  ++f.sub();
+}
+
+// [SECTION] input ops
+
+void op_quit(Frame& f) { f.quit(); }
+
+void op_wait(Frame& f) {
+  if (f.sub()++ >= int(f.num(1))) f.next();
+}
+
+void op_key(Frame& f) {
+  if (f.sub() > 0) return f.next();
+  f.press(*parse_key(f.w[1]));
+  ++f.sub();
+}
+
+void op_type(Frame& f) {
+  for (char ch : join(f.w, 1)) f.io.AddInputCharacter((unsigned)ch);
+  f.next();
+}
+
+// Space starts, the manual clock advances, Space stops: SECONDS of playback time.
+void op_play(Frame& f) {
+  if (!f.need_session()) return;
+  const int frames = int(std::lround(f.num(1) / kScriptDt));
+  const int k = f.sub();
+  if (k == 0) {
+    f.press({GLFW_KEY_SPACE});
+  } else if (k == 1) {
+    if (!f.v.playback().playing()) return f.fail("Space did not start playback");
+  } else if (k < 2 + frames) {
+    f.v.playback().step(kScriptDt);
+  } else if (k == 2 + frames) {
+    f.press({GLFW_KEY_SPACE});
+  } else {
+    return f.next();
+  }
+  ++f.sub();
+}
+
+void op_speed(Frame& f) {
+  f.v.playback().set_speed(f.num(1));
+  f.next();
+}
+
+void op_zoom(Frame& f) {
+  f.v.axis().t0 = f.num(1);
+  f.v.axis().t1 = f.num(2);
+  f.next();
+}
+
+void op_fit(Frame& f) {
+  f.v.fit_view();
+  f.next();
+}
+
+void op_scrub(Frame& f) {
+  if (f.need_session()) f.drag_across(f.v.rects().ruler);
+}
+
+void op_select_span(Frame& f) {
+  if (f.need_session()) f.drag_across(f.v.rects().waveform);
+}
+
+void op_drag_boundary(Frame& f) {
+  if (!f.need_session()) return;
+  const Interval* it = f.item(1, 2);
+  if (!it) return;
+  if (f.w[3] != "start" && f.w[3] != "end") return f.fail("side must be start or end");
+  f.drag_once([&] {
+    return std::pair{f.tier_point(f.w[1], f.w[3] == "end" ? it->end_s : it->start_s),
+                     f.tier_point(f.w[1], f.num(4))};
+  });
+}
+
+void op_select(Frame& f) {
+  if (!f.need_session()) return;
+  if (const Interval* it = f.item(1, 2)) f.click(f.tier_point(f.w[1], (it->start_s + it->end_s) / 2));
+}
+
+void op_drag_tier(Frame& f) {
+  if (!f.need_session()) return;
+  if (!edit::tier_from_name(f.w[1])) return f.fail("unknown tier '" + f.w[1] + "'");
+  f.drag(f.tier_point(f.w[1], f.num(2)), f.tier_point(f.w[1], f.num(3)));
+}
+
+void op_draw_stroke(Frame& f) {
+  if (!f.need_session()) return;
+  const auto ch = channel_from_name(f.w[1]);
+  if (!ch) return f.fail("unknown channel '" + f.w[1] + "'");
+  const ImVec4 r = f.v.rects().curves[size_t(index(*ch))];
+  if (r.z <= r.x) return f.fail("channel lane " + f.w[1] + " is hidden");
+  const auto [lo, hi] = f.v.lane_range(*ch);
+  auto Y = [&, lo = lo, hi = hi](double val) { return r.w - float((val - lo) / (hi - lo)) * (r.w - r.y); };
+  f.drag_once([&] {
+    return std::pair{ImVec2{f.v.axis().x(f.num(2)), Y(f.num(3))},
+                     ImVec2{f.v.axis().x(f.num(4)), Y(f.num(5))}};
+  });
+}
+
+void op_screenshot(Frame& f) {
+  f.screenshot(f.w[1], f.w.size() > 2 ? f.w[2] : "window");  // taken in after_render of this frame
+}
+
+// [SECTION] expectations: `expect WHAT ...`, each checks one thing and fails with what it found
+
+// The arguments of an expectation: w[2], w[3], ... of `expect WHAT ...`.
+struct Expect {
+  Frame& f;
+  const std::string& what;
+
+  void args(size_t n) const {
+    if (f.w.size() < n + 2)
+      throw UsageError("script line " + std::to_string(f.line) + ": expect " + what + " needs " +
+                       std::to_string(n) + " values");
+  }
+  void close_to(double got, size_t want, const std::string& name) const {  // w[want] V, w[want+1] TOL
+    const double v = f.num(want), tol = f.num(want + 1);
+    if (!(std::abs(got - v) <= tol)) {
+      char b[200];
+      std::snprintf(b, sizeof b, "%s is %.6g, expected %.6g +- %.3g", name.c_str(), got, v, tol);
+      f.fail(b);
+    }
+  }
+  void flag(bool got, const std::string& name) const {
+    args(1);
+    const bool want = f.num(2) != 0;
+    if (got != want) f.fail(name + " is " + (got ? "1" : "0") + ", expected " + f.w[2]);
+  }
+  const edit::Document& doc() const { return f.v.editor()->doc(); }
+};
+
+void expect_boundary_or_label(const Expect& e) {
+  Frame& f = e.f;
+  e.args(3);
+  const auto tier = edit::tier_from_name(f.w[2]);
+  if (!tier) return f.fail("unknown tier " + f.w[2]);
+  const long item = long(f.num(3));
+  if (item < 0 || item >= long(e.doc().tier(*tier).items.size())) return f.fail("no item " + f.w[3]);
+  const Interval& it = e.doc().tier(*tier).items[size_t(item)];
+  if (e.what == "label") {
+    if (it.label != join(f.w, 4)) f.fail("label is \"" + it.label + "\"");
+  } else {
+    e.args(5);
+    e.close_to(f.w[4] == "end" ? it.end_s : it.start_s, 5, "boundary");
+  }
+}
+
+// expect metric INDEX CH rmse|pcc|ahr|nahr V TOL (INDEX 0: the prediction, 1: the compared)
+void expect_metric(const Expect& e) {
+  Frame& f = e.f;
+  e.args(5);
+  const auto& ms = f.v.span_metrics();
+  const long i = long(f.num(2));
+  const auto ch = channel_from_name(f.w[3]);
+  if (!ch) return f.fail("unknown channel " + f.w[3]);
+  if (i < 0 || i >= long(ms.size())) return f.fail("no metrics row " + f.w[2] + " (select a span?)");
+  const auto& m = ms[size_t(i)].ch[size_t(index(*ch))];
+  const std::string& k = f.w[4];
+  if (k != "rmse" && k != "pcc" && k != "ahr" && k != "nahr")
+    return f.fail("metric must be rmse, pcc, ahr or nahr");
+  const double got = k == "rmse" ? m.rmse_raw : k == "pcc" ? m.pcc : k == "ahr" ? m.ahr : m.nahr;
+  e.close_to(got, 5, k + " of " + f.w[3]);
+}
+
+void expect_curve(const Expect& e) {
+  Frame& f = e.f;
+  e.args(5);
+  const auto set = edit::curve_set_from_name(f.w[2]);
+  const auto ch = channel_from_name(f.w[3]);
+  if (!set || !ch) return f.fail("unknown curve set or channel");
+  const Curves& cv = e.doc().curve_set(*set);
+  if (cv.frames() == 0) return f.fail("no " + f.w[2] + " curves");
+  const long k = std::clamp(long(std::llround(f.num(4) * cv.fps)), 0L, cv.frames() - 1);
+  e.close_to(cv.values(k, index(*ch)), 5, f.w[2] + " " + f.w[3]);
+}
+
+struct Expectation {
+  const char* name;
+  bool needs_session;
+  void (*check)(const Expect& e);
+};
+
+const Expectation kExpectations[] = {
+    {"session-open", false, [](const Expect& e) { e.flag(e.f.v.has_session(), "session-open"); }},
+    {"file", false,
+     [](const Expect& e) {
+       e.args(1);
+       if (!std::filesystem::exists(e.f.w[2])) e.f.fail(e.f.w[2] + " does not exist");
+     }},
+    {"status-contains", false,
+     [](const Expect& e) {
+       e.args(1);
+       if (e.f.v.status_message().find(join(e.f.w, 2)) == std::string::npos)
+         e.f.fail("status is \"" + e.f.v.status_message() + "\"");
+     }},
+    {"no-error", false,
+     [](const Expect& e) {
+       if (e.f.v.status_message().rfind("error", 0) == 0)
+         e.f.fail("status is \"" + e.f.v.status_message() + "\"");
+     }},
+    {"playhead", true,
+     [](const Expect& e) {
+       e.args(2);
+       e.close_to(e.f.v.playhead(), 2, "playhead");
+     }},
+    {"playing", true, [](const Expect& e) { e.flag(e.f.v.playback().playing(), "playing"); }},
+    {"modified", true, [](const Expect& e) { e.flag(e.f.v.editor()->modified(), "modified"); }},
+    {"title-modified", true,
+     [](const Expect& e) {
+       e.flag(e.f.v.title().rfind("* ", 0) == 0, "title-modified (" + e.f.v.title() + ")");
+     }},
+    {"synthetic", true,
+     [](const Expect& e) { e.flag(e.doc().curve_set(edit::CurveSet::kGroundTruth).synthetic, "synthetic"); }},
+    {"undo-depth", true,
+     [](const Expect& e) {
+       e.args(1);
+       if (long(e.f.v.editor()->undo_depth()) != long(e.f.num(2)))
+         e.f.fail("undo depth is " + std::to_string(e.f.v.editor()->undo_depth()));
+     }},
+    {"count", true,
+     [](const Expect& e) {
+       e.args(2);
+       const auto tier = edit::tier_from_name(e.f.w[2]);
+       if (!tier) return e.f.fail("unknown tier " + e.f.w[2]);
+       if (long(e.doc().tier(*tier).items.size()) != long(e.f.num(3)))
+         e.f.fail(e.f.w[2] + " has " + std::to_string(e.doc().tier(*tier).items.size()) + " items");
+     }},
+    {"boundary", true, &expect_boundary_or_label},
+    {"label", true, &expect_boundary_or_label},
+    {"comparison", true,
+     [](const Expect& e) {
+       e.args(1);
+       const std::string got = e.f.v.comparison() ? e.f.v.comparison()->name : "none";
+       if (got != e.f.w[2]) e.f.fail("comparison is \"" + got + "\"");
+     }},
+    {"prediction-name", true,
+     [](const Expect& e) {
+       e.args(1);
+       if (e.f.v.data()->prediction_name != e.f.w[2])
+         e.f.fail("prediction is \"" + e.f.v.data()->prediction_name + "\"");
+     }},
+    {"probabilities", true,
+     [](const Expect& e) { e.flag(e.f.v.data()->probabilities.has_value(), "probabilities"); }},
+    {"metric", true, &expect_metric},
+    {"curve", true, &expect_curve},
+};
+
+void op_expect(Frame& f) {
+  const std::string& what = f.w[1];
+  const Expectation* x = nullptr;
+  for (const auto& c : kExpectations)
+    if (what == c.name) x = &c;
+  if (x && x->needs_session && !f.need_session()) return;
+  if (!x) {
+    if (!f.need_session()) return;  // as before: a session is checked before the name
+    throw UsageError("script line " + std::to_string(f.line) + ": unknown expectation '" + what + "'");
+  }
+  x->check(Expect{f, what});
+  if (!f.s.failed()) f.next();
+}
+
+// [SECTION] the op table: name, argument counts (words after the name), what one frame of it does
+
+struct Op {
+  const char* name;
+  size_t min_args, max_args;
+  void (*run)(Frame& f);
+};
+
+const Op kOps[] = {
+    {"open", 1, 1, &op_open},
+    {"reopen", 0, 0, &op_reopen},
+    {"close", 0, 0, &op_close},
+    {"quit", 0, 0, &op_quit},
+    {"wait", 1, 1, &op_wait},
+    {"key", 1, 1, &op_key},
+    {"type", 1, 99, &op_type},
+    {"play", 1, 1, &op_play},
+    {"speed", 1, 1, &op_speed},
+    {"zoom", 2, 2, &op_zoom},
+    {"fit", 0, 0, &op_fit},
+    {"scrub", 2, 2, &op_scrub},
+    {"drag-boundary", 4, 4, &op_drag_boundary},
+    {"select", 2, 2, &op_select},
+    {"select-span", 2, 2, &op_select_span},
+    {"drag-tier", 3, 3, &op_drag_tier},
+    {"recover-autosave", 0, 0, &op_recover_autosave},
+    {"predict", 1, 5, &op_predict},
+    {"keep-comparison", 0, 0, &op_keep_comparison},
+    {"compare", 1, 1, &op_compare},
+    {"clear-comparison", 0, 0, &op_clear_comparison},
+    {"heads", 1, 1, &op_heads},
+    {"export-video", 1, 3, &op_export_video},
+    {"draw-stroke", 5, 5, &op_draw_stroke},
+    {"screenshot", 1, 2, &op_screenshot},
+    {"expect", 1, 99, &op_expect},
+};
+
+const Op* find_op(const std::string& name) {
+  for (const auto& op : kOps)
+    if (name == op.name) return &op;
+  return nullptr;
+}
+
+}  // namespace
+
 Script::Script(const std::filesystem::path& path, std::filesystem::path screenshot_dir)
     : path_(path), shots_(std::move(screenshot_dir)) {
   std::ifstream f(path);
@@ -137,16 +620,14 @@ Script::Script(const std::filesystem::path& path, std::filesystem::path screensh
     Cmd c{n, {}};
     for (std::string w; ss >> w;) c.w.push_back(w);
     if (c.w.empty()) continue;
-    const auto it = arity().find(c.w[0]);
-    if (it == arity().end())
-      throw UsageError(path.string() + ":" + std::to_string(n) + ": unknown command '" + c.w[0] + "'");
+    const Op* op = find_op(c.w[0]);
+    if (!op) throw UsageError(path.string() + ":" + std::to_string(n) + ": unknown command '" + c.w[0] + "'");
     const size_t args = c.w.size() - 1;
-    if (args < it->second.first || args > it->second.second)
-      throw UsageError(
-          path.string() + ":" + std::to_string(n) + ": '" + c.w[0] + "' takes " +
-          std::to_string(it->second.first) +
-          (it->second.second != it->second.first ? ".." + std::to_string(it->second.second) : "") +
-          " arguments, got " + std::to_string(args));
+    if (args < op->min_args || args > op->max_args)
+      throw UsageError(path.string() + ":" + std::to_string(n) + ": '" + c.w[0] + "' takes " +
+                       std::to_string(op->min_args) +
+                       (op->max_args != op->min_args ? ".." + std::to_string(op->max_args) : "") +
+                       " arguments, got " + std::to_string(args));
     if (c.w[0] == "key" && !parse_key(c.w[1]))
       throw UsageError(path.string() + ":" + std::to_string(n) + ": unknown key '" + c.w[1] + "'");
     cmds_.push_back(std::move(c));
@@ -180,354 +661,9 @@ void Script::before_frame(Viewer& v, ImGuiIO& io) {
   io.MouseDown[0] = mouse_down_;
   if (done()) return;
   const Cmd& c = cmds_[pc_];
-  const auto& w = c.w;
-  const std::string& op = w[0];
-  const int L = c.line;
-  auto need_session = [&] {
-    if (!v.has_session()) {
-      fail("no session is open");
-      return false;
-    }
-    return true;
-  };
-  auto press = [&](const KeySpec& k) {
-    io.KeysDown[k.key] = true;
-    io.KeyCtrl = k.ctrl;
-    io.KeyShift = k.shift;
-  };
-  // A drag over kDragFrames frames: up at `from`, down, move, release at `to`, settle.
-  auto drag = [&](ImVec2 from, ImVec2 to) {
-    if (sub_ == 0) {
-      mouse_ = from;
-      mouse_down_ = false;
-    } else if (sub_ == 1) {
-      mouse_down_ = true;
-    } else if (sub_ < 2 + kDragFrames) {
-      const float u = float(sub_ - 1) / float(kDragFrames);
-      mouse_ = {from.x + u * (to.x - from.x), from.y + u * (to.y - from.y)};
-    } else if (sub_ == 2 + kDragFrames) {
-      mouse_ = to;
-      mouse_down_ = false;
-    } else {
-      next();
-      return;
-    }
-    io.MousePos = mouse_;
-    io.MouseDown[0] = mouse_down_;
-    ++sub_;
-  };
-  auto click = [&](ImVec2 at) {
-    if (sub_ == 0) {
-      mouse_ = at;
-      mouse_down_ = false;
-    } else if (sub_ == 1) {
-      mouse_down_ = true;
-    } else if (sub_ == 2) {
-      mouse_down_ = false;
-    } else {
-      next();
-      return;
-    }
-    io.MousePos = mouse_;
-    io.MouseDown[0] = mouse_down_;
-    ++sub_;
-  };
-
+  Frame f{*this, v, io, c.w, c.line};
   try {
-    if (op == "open") {
-      v.open(w[1]);
-      last_opened_ = w[1];
-      next();
-    } else if (op == "reopen") {
-      if (last_opened_.empty()) return fail("nothing was opened");
-      v.close();
-      v.open(last_opened_);
-      next();
-    } else if (op == "close") {
-      if (v.request_close()) v.close();
-      next();
-    } else if (op == "recover-autosave") {
-      if (!v.recover_autosave()) return fail("there is no autosave to recover");
-      next();
-    } else if (op == "predict") {
-      // predict MODEL [TEMPERATURE SEED] [no-text] [no-speech]: greedy, or sampled; inputs dropped;
-      // waits (UI frames keep running).
-      if (!need_session()) return;
-      if (sub_ == 0) {
-        std::vector<std::string> nums;
-        bool no_text = false, no_speech = false;
-        for (size_t i = 2; i < w.size(); ++i) {
-          if (w[i] == "no-text")
-            no_text = true;
-          else if (w[i] == "no-speech")
-            no_speech = true;
-          else
-            nums.push_back(w[i]);
-        }
-        if (nums.size() == 1 || nums.size() > 2) return fail("sampling needs a temperature and a seed");
-        const bool sampled = nums.size() == 2;
-        v.start_prediction(w[1], sampled, sampled ? float(num(nums[0], L)) : 1.0f,
-                           sampled ? (unsigned long)num(nums[1], L) : 0UL, no_speech, no_text);
-        ++sub_;
-      } else if (!v.predicting()) {
-        next();
-      } else if (std::this_thread::sleep_for(std::chrono::milliseconds(20)); ++sub_ > 50 * 600) {
-        // Waiting frames sleep: the worker (or the child) needs the CPU more than the UI does.
-        return fail("the prediction did not finish in 10 minutes");
-      }
-    } else if (op == "keep-comparison") {
-      if (!need_session()) return;
-      v.keep_for_comparison();
-      next();
-    } else if (op == "compare") {
-      if (!need_session()) return;
-      v.compare_with(w[1]);
-      next();
-    } else if (op == "clear-comparison") {
-      v.clear_comparison();
-      next();
-    } else if (op == "heads") {
-      if (w[1] == "pred-gt")
-        v.head_layout() = HeadLayout::kPredictionAndTruth;
-      else if (w[1] == "pred-compared")
-        v.head_layout() = HeadLayout::kPredictionAndComparison;
-      else if (w[1] == "all")
-        v.head_layout() = HeadLayout::kAll;
-      else
-        return fail("heads takes pred-gt, pred-compared or all");
-      next();
-    } else if (op == "export-video") {
-      // export-video OUT.mp4 [pred-vs-gt|single] [WxH]: through `upperface render`; waits.
-      if (!need_session()) return;
-      if (sub_ == 0) {
-        VideoExportRequest q;
-        q.cli = default_cli_path();
-        q.session = v.data()->path;
-        q.output = w[1];
-        if (w.size() > 2) q.layout = w[2];
-        if (w.size() > 3 && std::sscanf(w[3].c_str(), "%dx%d", &q.width, &q.height) != 2)
-          return fail("size must be WxH");
-        q.prediction = v.data()->prediction_name;
-        try {
-          v.start_video_export(q);
-        } catch (const Error& e) {
-          // As in the GUI: a refused export is reported in the status bar (scripts expect it).
-          v.set_status("error: " + describe(e));
-          next();
-          return;
-        }
-        ++sub_;
-      } else if (!v.exporting()) {
-        if (v.last_export_result().rfind("exported", 0) != 0) return fail(v.last_export_result());
-        next();
-      } else if (std::this_thread::sleep_for(std::chrono::milliseconds(20)); ++sub_ > 50 * 600) {
-        return fail("the export did not finish in 10 minutes");
-      }
-    } else if (op == "quit") {
-      pc_ = cmds_.size();
-    } else if (op == "wait") {
-      if (sub_++ >= int(num(w[1], L))) next();
-    } else if (op == "key") {
-      if (sub_ == 0) {
-        press(*parse_key(w[1]));
-        ++sub_;
-      } else {
-        next();
-      }
-    } else if (op == "type") {
-      for (char ch : join(w, 1)) io.AddInputCharacter((unsigned)ch);
-      next();
-    } else if (op == "play") {
-      if (!need_session()) return;
-      // Space starts, the manual clock advances, Space stops: SECONDS of playback time.
-      const int frames = int(std::lround(num(w[1], L) / kScriptDt));
-      if (sub_ == 0) {
-        press({GLFW_KEY_SPACE});
-      } else if (sub_ == 1) {
-        if (!v.playback().playing()) return fail("Space did not start playback");
-      } else if (sub_ < 2 + frames) {
-        v.playback().step(kScriptDt);
-      } else if (sub_ == 2 + frames) {
-        press({GLFW_KEY_SPACE});
-      } else {
-        next();
-        return;
-      }
-      ++sub_;
-    } else if (op == "speed") {
-      v.playback().set_speed(num(w[1], L));
-      next();
-    } else if (op == "zoom") {
-      v.axis().t0 = num(w[1], L);
-      v.axis().t1 = num(w[2], L);
-      next();
-    } else if (op == "fit") {
-      v.fit_view();
-      next();
-    } else if (op == "scrub") {
-      if (!need_session()) return;
-      const ImVec4 r = v.rects().ruler;
-      const float y = (r.y + r.w) / 2;
-      drag({v.axis().x(num(w[1], L)), y}, {v.axis().x(num(w[2], L)), y});
-    } else if (op == "drag-boundary") {
-      if (!need_session()) return;
-      const auto tier = edit::tier_from_name(w[1]);
-      if (!tier) return fail("unknown tier '" + w[1] + "'");
-      const long item = long(num(w[2], L));
-      const auto& items = v.editor()->doc().tier(*tier).items;
-      if (item < 0 || item >= long(items.size())) return fail("no item " + w[2]);
-      if (w[3] != "start" && w[3] != "end") return fail("side must be start or end");
-      if (sub_ == 0) {
-        from_ = tier_point(v, w[1], w[3] == "end" ? items[size_t(item)].end_s : items[size_t(item)].start_s);
-        to_ = tier_point(v, w[1], num(w[4], L));
-      }
-      drag(from_, to_);
-    } else if (op == "select") {
-      if (!need_session()) return;
-      const auto tier = edit::tier_from_name(w[1]);
-      if (!tier) return fail("unknown tier '" + w[1] + "'");
-      const long item = long(num(w[2], L));
-      const auto& items = v.editor()->doc().tier(*tier).items;
-      if (item < 0 || item >= long(items.size())) return fail("no item " + w[2]);
-      click(tier_point(v, w[1], (items[size_t(item)].start_s + items[size_t(item)].end_s) / 2));
-    } else if (op == "select-span") {
-      if (!need_session()) return;
-      const ImVec4 r = v.rects().waveform;
-      const float y = (r.y + r.w) / 2;
-      drag({v.axis().x(num(w[1], L)), y}, {v.axis().x(num(w[2], L)), y});
-    } else if (op == "drag-tier") {
-      if (!need_session()) return;
-      if (!edit::tier_from_name(w[1])) return fail("unknown tier '" + w[1] + "'");
-      drag(tier_point(v, w[1], num(w[2], L)), tier_point(v, w[1], num(w[3], L)));
-    } else if (op == "draw-stroke") {
-      if (!need_session()) return;
-      const auto ch = channel_from_name(w[1]);
-      if (!ch) return fail("unknown channel '" + w[1] + "'");
-      const ImVec4 r = v.rects().curves[size_t(index(*ch))];
-      if (r.z <= r.x) return fail("channel lane " + w[1] + " is hidden");
-      const auto [lo, hi] = v.lane_range(*ch);
-      auto Y = [&, lo = lo, hi = hi](double val) {
-        return r.w - float((val - lo) / (hi - lo)) * (r.w - r.y);
-      };
-      if (sub_ == 0) {
-        from_ = {v.axis().x(num(w[2], L)), Y(num(w[3], L))};
-        to_ = {v.axis().x(num(w[4], L)), Y(num(w[5], L))};
-      }
-      drag(from_, to_);
-    } else if (op == "screenshot") {
-      pending_shot_ = w[1];
-      pending_panel_ = w.size() > 2 ? w[2] : "window";
-      // Taken in after_render of this frame.
-    } else if (op == "expect") {
-      const std::string& what = w[1];
-      auto args = [&](size_t n) {
-        if (w.size() < n + 2)
-          throw UsageError("script line " + std::to_string(L) + ": expect " + what + " needs " +
-                           std::to_string(n) + " values");
-      };
-      auto close_to = [&](double got, double want, double tol, const std::string& name) {
-        if (!(std::abs(got - want) <= tol)) {
-          char b[200];
-          std::snprintf(b, sizeof b, "%s is %.6g, expected %.6g +- %.3g", name.c_str(), got, want, tol);
-          fail(b);
-          return false;
-        }
-        return true;
-      };
-      auto flag = [&](bool got, const std::string& name) {
-        args(1);
-        const bool want = num(w[2], L) != 0;
-        if (got != want) fail(name + " is " + (got ? "1" : "0") + ", expected " + w[2]);
-      };
-      if (what == "session-open") {
-        flag(v.has_session(), "session-open");
-      } else if (what == "file") {
-        args(1);
-        if (!std::filesystem::exists(w[2])) fail(w[2] + " does not exist");
-      } else if (what == "status-contains") {
-        args(1);
-        if (v.status_message().find(join(w, 2)) == std::string::npos)
-          fail("status is \"" + v.status_message() + "\"");
-      } else if (what == "no-error") {
-        if (v.status_message().rfind("error", 0) == 0) fail("status is \"" + v.status_message() + "\"");
-      } else {
-        if (!need_session()) return;
-        const auto& doc = v.editor()->doc();
-        if (what == "playhead") {
-          args(2);
-          close_to(v.playhead(), num(w[2], L), num(w[3], L), "playhead");
-        } else if (what == "playing") {
-          flag(v.playback().playing(), "playing");
-        } else if (what == "modified") {
-          flag(v.editor()->modified(), "modified");
-        } else if (what == "title-modified") {
-          flag(v.title().rfind("* ", 0) == 0, "title-modified (" + v.title() + ")");
-        } else if (what == "synthetic") {
-          flag(doc.curve_set(edit::CurveSet::kGroundTruth).synthetic, "synthetic");
-        } else if (what == "undo-depth") {
-          args(1);
-          if (long(v.editor()->undo_depth()) != long(num(w[2], L)))
-            fail("undo depth is " + std::to_string(v.editor()->undo_depth()));
-        } else if (what == "count") {
-          args(2);
-          const auto tier = edit::tier_from_name(w[2]);
-          if (!tier) return fail("unknown tier " + w[2]);
-          if (long(doc.tier(*tier).items.size()) != long(num(w[3], L)))
-            fail(w[2] + " has " + std::to_string(doc.tier(*tier).items.size()) + " items");
-        } else if (what == "boundary" || what == "label") {
-          args(3);
-          const auto tier = edit::tier_from_name(w[2]);
-          if (!tier) return fail("unknown tier " + w[2]);
-          const long item = long(num(w[3], L));
-          if (item < 0 || item >= long(doc.tier(*tier).items.size())) return fail("no item " + w[3]);
-          const Interval& it = doc.tier(*tier).items[size_t(item)];
-          if (what == "label") {
-            if (it.label != join(w, 4)) fail("label is \"" + it.label + "\"");
-          } else {
-            args(5);
-            close_to(w[4] == "end" ? it.end_s : it.start_s, num(w[5], L), num(w[6], L), "boundary");
-          }
-        } else if (what == "comparison") {
-          args(1);
-          const std::string got = v.comparison() ? v.comparison()->name : "none";
-          if (got != w[2]) fail("comparison is \"" + got + "\"");
-        } else if (what == "prediction-name") {
-          args(1);
-          if (v.data()->prediction_name != w[2]) fail("prediction is \"" + v.data()->prediction_name + "\"");
-        } else if (what == "probabilities") {
-          flag(v.data()->probabilities.has_value(), "probabilities");
-        } else if (what == "metric") {
-          // expect metric INDEX CH rmse|pcc|ahr|nahr V TOL (INDEX 0: the prediction, 1: the compared)
-          args(5);
-          const auto& ms = v.span_metrics();
-          const long i = long(num(w[2], L));
-          const auto ch = channel_from_name(w[3]);
-          if (!ch) return fail("unknown channel " + w[3]);
-          if (i < 0 || i >= long(ms.size())) return fail("no metrics row " + w[2] + " (select a span?)");
-          const auto& m = ms[size_t(i)].ch[size_t(index(*ch))];
-          const double got = w[4] == "rmse"   ? m.rmse_raw
-                             : w[4] == "pcc"  ? m.pcc
-                             : w[4] == "ahr"  ? m.ahr
-                             : w[4] == "nahr" ? m.nahr
-                                              : std::nan("");
-          if (std::isnan(got) && w[4] != "rmse" && w[4] != "pcc" && w[4] != "ahr" && w[4] != "nahr")
-            return fail("metric must be rmse, pcc, ahr or nahr");
-          close_to(got, num(w[5], L), num(w[6], L), w[4] + " of " + w[3]);
-        } else if (what == "curve") {
-          args(5);
-          const auto set = edit::curve_set_from_name(w[2]);
-          const auto ch = channel_from_name(w[3]);
-          if (!set || !ch) return fail("unknown curve set or channel");
-          const Curves& cv = doc.curve_set(*set);
-          if (cv.frames() == 0) return fail("no " + w[2] + " curves");
-          const long k = std::clamp(long(std::llround(num(w[4], L) * cv.fps)), 0L, cv.frames() - 1);
-          close_to(cv.values(k, index(*ch)), num(w[5], L), num(w[6], L), w[2] + " " + w[3]);
-        } else {
-          throw UsageError("script line " + std::to_string(L) + ": unknown expectation '" + what + "'");
-        }
-      }
-      if (!failed_) next();
-    }
+    find_op(c.w[0])->run(f);  // the constructor checked every name
   } catch (const UsageError&) {
     throw;
   } catch (const std::exception& e) {

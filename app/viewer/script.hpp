@@ -52,6 +52,9 @@ class Script {
   const std::string& error() const { return error_; }
   const std::vector<std::string>& log() const { return log_; }
 
+  // What one op of the table in script.cpp sees during one UI frame.
+  struct Frame;
+
  private:
   struct Cmd {
     int line;
