@@ -352,14 +352,10 @@ SpeakerStyle make_speaker(std::string_view style, uint64_t speaker_seed) {
 
 // [SECTION] the generator
 
-ProsodyGen generate_visual_prosody(const std::vector<Interval>& words_in, const F0Track& f0,
-                                   const SpeakerStyle& sp, uint64_t seed, const ProsodyGenOptions& opt) {
-  if (!(opt.fps > 0 && opt.fps <= 1000)) throw Error("prosody generator: fps must be in (0, 1000]");
-  if (!(f0.hop_s > 0) && f0.size() > 0) throw Error("prosody generator: F0 hop must be positive");
-  if (!f0.voiced.empty() && f0.voiced.size() != f0.f0_hz.size())
-    throw Error("prosody generator: F0 track has " + std::to_string(f0.f0_hz.size()) + " values but " +
-                std::to_string(f0.voiced.size()) + " voicing flags");
-  // The words that speak (labels other than "" and ","), in order.
+namespace {
+
+// The words that speak (labels other than "" and ","), in order; checks every interval.
+std::vector<Interval> speaking_words(const std::vector<Interval>& words_in) {
   std::vector<Interval> words;
   double last_start = -1e300;
   for (const auto& w : words_in) {
@@ -371,38 +367,32 @@ ProsodyGen generate_visual_prosody(const std::vector<Interval>& words_in, const 
     last_start = w.start_s;
     if (!w.label.empty() && w.label != kPauseWord) words.push_back(w);
   }
-  double duration = opt.duration_s;
-  if (duration <= 0) {
-    duration = double(f0.size()) * f0.hop_s;
-    if (!words.empty()) duration = std::max(duration, words.back().end_s + 0.5);
-  }
-  if (duration > 4 * 3600.0)
-    throw Error("prosody generator: duration of " + std::to_string(duration) + " s is absurd");
-  const long frames = std::max(1L, long(std::ceil(duration * opt.fps - 1e-9)));
+  return words;
+}
 
-  ProsodyGen out;
-  auto& ev = out.events;
-  const F0Analysis fa = analyse_f0(f0);
-  Rng gate(stream(seed, "gate")), jit(stream(seed, "jitter"));
-  auto chance = [&](double p) { return !opt.noise || gate.uniform() < p; };
-  auto jitter = [&](double lo, double hi) { return opt.noise ? jit.uniform(lo, hi) : 0.5 * (lo + hi); };
-  auto add = [&](Channel c, double onset, double apex, double hold_end, double offset, double amp,
-                 const char* rule, const std::string& word, RuleInput in, double peak = -1, double osc = 0) {
+// What the rules share: the speaker's style, the options, the gate and jitter random streams (drawn
+// from in rule order, so the order of the rules below is part of the output) and the events.
+struct Rules {
+  const SpeakerStyle& sp;
+  const ProsodyGenOptions& opt;
+  Rng gate, jit;
+  std::vector<GestureEvent>& ev;
+
+  bool chance(double p) { return !opt.noise || gate.uniform() < p; }
+  double jitter(double lo, double hi) { return opt.noise ? jit.uniform(lo, hi) : 0.5 * (lo + hi); }
+  void add(Channel c, double onset, double apex, double hold_end, double offset, double amp, const char* rule,
+           const std::string& word, RuleInput in, double peak = -1, double osc = 0) {
     GestureEvent e{
         c,  onset, apex, std::max(apex, hold_end), std::max(offset, hold_end + 1e-3), amp, rule, word,
         in, peak,  osc};
     ev.push_back(std::move(e));
-  };
-
-  // IPUs from the word timings (MODEL.md's 0.2 s threshold).
-  std::vector<std::pair<size_t, size_t>> ipus;  // [first, last] word indices
-  for (size_t i = 0; i < words.size(); ++i) {
-    if (i == 0 || words[i].start_s - words[i - 1].end_s > kIpuGapS) ipus.push_back({i, i});
-    ipus.back().second = i;
   }
+};
 
-  // Rule 1 (words + F0): brow raise on accented content words, onset 100-200 ms before the F0 peak.
-  // Each F0 peak belongs to one word: the one containing it, else the nearest within 30 ms.
+// Rule 1 (words + F0): brow raise on accented content words, onset 100-200 ms before the F0 peak.
+// Each F0 peak belongs to one word: the one containing it, else the nearest within 30 ms.
+void accent_brows(Rules& R, const std::vector<Interval>& words, const F0Analysis& fa) {
+  const SpeakerStyle& sp = R.sp;
   std::vector<long> peak_word(fa.peaks.size(), -1);
   for (size_t p = 0; p < fa.peaks.size(); ++p) {
     double best_d = 0.03 + 1e-9;
@@ -421,102 +411,111 @@ ProsodyGen generate_visual_prosody(const std::vector<Interval>& words_in, const 
     for (size_t p = 0; p < fa.peaks.size(); ++p)
       if (peak_word[p] == long(i) && (!best || fa.peaks[p].prominence > best->prominence))
         best = &fa.peaks[p];
-    if (!best || !chance(sp.brow_prob)) continue;
-    const double lead = std::clamp(sp.brow_lead_s + jitter(-0.02, 0.02), 0.10, 0.20);
+    if (!best || !R.chance(sp.brow_prob)) continue;
+    const double lead = std::clamp(sp.brow_lead_s + R.jitter(-0.02, 0.02), 0.10, 0.20);
     const double gain = std::clamp(0.55 + 0.15 * (best->prominence - kAccentMinSt), 0.55, 1.25);
-    const double amp = sp.brow_raise * gain * jitter(0.9, 1.1);
-    const double hold = sp.brow_hold_s * jitter(0.8, 1.2), rel = jitter(0.25, 0.4);
+    const double amp = sp.brow_raise * gain * R.jitter(0.9, 1.1);
+    const double hold = sp.brow_hold_s * R.jitter(0.8, 1.2), rel = R.jitter(0.25, 0.4);
     const double on = best->t - lead;
-    add(Channel::AU01, on, best->t, best->t + hold, best->t + hold + rel, amp, "accent-brow", w.label,
-        RuleInput::words_and_f0, best->t);
-    add(Channel::AU02, on + 0.02, best->t + 0.02, best->t + hold + 0.02, best->t + hold + rel + 0.03,
-        amp * sp.outer_brow_ratio, "accent-brow", w.label, RuleInput::words_and_f0, best->t);
+    R.add(Channel::AU01, on, best->t, best->t + hold, best->t + hold + rel, amp, "accent-brow", w.label,
+          RuleInput::words_and_f0, best->t);
+    R.add(Channel::AU02, on + 0.02, best->t + 0.02, best->t + hold + 0.02, best->t + hold + rel + 0.03,
+          amp * sp.outer_brow_ratio, "accent-brow", w.label, RuleInput::words_and_f0, best->t);
   }
+}
 
-  // Rules 2-4, 6, 8 (words only).
+// Rules 2-4, 6 (words only) on one word; `first_content` and `last_nod` carry across the IPU.
+void word_gestures(Rules& R, const Interval& w, bool& first_content, double& last_nod) {
+  const SpeakerStyle& sp = R.sp;
+  const double s = w.start_s, e = std::max(w.end_s, w.start_s + 0.05);
+  const bool neg = word_in_class(w.label, WordClass::negation);
+  if (neg || word_in_class(w.label, WordClass::hesitation)) {
+    R.add(Channel::AU04, s - 0.1, s + 0.12, e, e + 0.35, sp.frown * R.jitter(0.9, 1.1),
+          neg ? "negation-frown" : "hesitation-frown", w.label, RuleInput::words);
+  }
+  if (neg) {  // a lateral head shake of about two cycles around the negation
+    const double on = s - 0.1, off = std::max(e + 0.5, on + 2.0 / sp.shake_hz);
+    const double hz = std::round((off - on) * sp.shake_hz) / (off - on);  // whole cycles: ends at rest
+    R.add(Channel::RY, on, on, on, off, sp.shake_rad * R.jitter(0.85, 1.15), "negation-shake", w.label,
+          RuleInput::words, -1, hz);
+  }
+  if (word_in_class(w.label, WordClass::positive))
+    R.add(Channel::AU06, s - 0.15, s + 0.2, std::max(e, s + 0.2), std::max(e, s + 0.2) + 0.6,
+          sp.cheek_raise * R.jitter(0.9, 1.1), "positive-cheek", w.label, RuleInput::words);
+  if (word_in_class(w.label, WordClass::negative))
+    R.add(Channel::AU07, s - 0.1, s + 0.15, std::max(e, s + 0.15), std::max(e, s + 0.15) + 0.4,
+          sp.lid_tighten * R.jitter(0.9, 1.1), "negative-tighten", w.label, RuleInput::words);
+  if (is_content_word(w.label)) {
+    // Stressed words: the first content word of the IPU and polysyllabic-looking ones.
+    size_t letters = normalise(w.label).size();
+    const bool stressed = first_content || letters >= 5;
+    first_content = false;
+    const double apex = s + 0.3 * (e - s);
+    if (stressed && apex - last_nod >= 0.35 && R.chance(sp.nod_prob)) {
+      R.add(Channel::RX, apex - 0.15, apex, apex + 0.05, apex + 0.35, sp.nod_rad * R.jitter(0.8, 1.2),
+            "stress-nod", w.label, RuleInput::words);
+      last_nod = apex;
+    }
+  }
+}
+
+// Rules 2-4, 6 per word and rule 8 (words only) per IPU: a roll tilt at the IPU's end, released
+// into the pause. IPUs from the word timings (MODEL.md's 0.2 s threshold).
+void word_rules(Rules& R, const std::vector<Interval>& words) {
+  std::vector<std::pair<size_t, size_t>> ipus;  // [first, last] word indices
+  for (size_t i = 0; i < words.size(); ++i) {
+    if (i == 0 || words[i].start_s - words[i - 1].end_s > kIpuGapS) ipus.push_back({i, i});
+    ipus.back().second = i;
+  }
   double last_nod = -1e9;
   for (size_t ip = 0; ip < ipus.size(); ++ip) {
     bool first_content = true;
-    for (size_t i = ipus[ip].first; i <= ipus[ip].second; ++i) {
-      const auto& w = words[i];
-      const double s = w.start_s, e = std::max(w.end_s, w.start_s + 0.05);
-      const bool neg = word_in_class(w.label, WordClass::negation);
-      if (neg || word_in_class(w.label, WordClass::hesitation)) {
-        add(Channel::AU04, s - 0.1, s + 0.12, e, e + 0.35, sp.frown * jitter(0.9, 1.1),
-            neg ? "negation-frown" : "hesitation-frown", w.label, RuleInput::words);
-      }
-      if (neg) {  // a lateral head shake of about two cycles around the negation
-        const double on = s - 0.1, off = std::max(e + 0.5, on + 2.0 / sp.shake_hz);
-        const double hz = std::round((off - on) * sp.shake_hz) / (off - on);  // whole cycles: ends at rest
-        add(Channel::RY, on, on, on, off, sp.shake_rad * jitter(0.85, 1.15), "negation-shake", w.label,
-            RuleInput::words, -1, hz);
-      }
-      if (word_in_class(w.label, WordClass::positive))
-        add(Channel::AU06, s - 0.15, s + 0.2, std::max(e, s + 0.2), std::max(e, s + 0.2) + 0.6,
-            sp.cheek_raise * jitter(0.9, 1.1), "positive-cheek", w.label, RuleInput::words);
-      if (word_in_class(w.label, WordClass::negative))
-        add(Channel::AU07, s - 0.1, s + 0.15, std::max(e, s + 0.15), std::max(e, s + 0.15) + 0.4,
-            sp.lid_tighten * jitter(0.9, 1.1), "negative-tighten", w.label, RuleInput::words);
-      if (is_content_word(w.label)) {
-        // Stressed words: the first content word of the IPU and polysyllabic-looking ones.
-        size_t letters = normalise(w.label).size();
-        const bool stressed = first_content || letters >= 5;
-        first_content = false;
-        const double apex = s + 0.3 * (e - s);
-        if (stressed && apex - last_nod >= 0.35 && chance(sp.nod_prob)) {
-          add(Channel::RX, apex - 0.15, apex, apex + 0.05, apex + 0.35, sp.nod_rad * jitter(0.8, 1.2),
-              "stress-nod", w.label, RuleInput::words);
-          last_nod = apex;
-        }
-      }
-    }
-    // Rule 8 (words only): a roll tilt at the IPU's end, released into the pause.
+    for (size_t i = ipus[ip].first; i <= ipus[ip].second; ++i)
+      word_gestures(R, words[i], first_content, last_nod);
     const auto& lw = words[ipus[ip].second];
     const double end = std::max(lw.end_s, lw.start_s + 0.05);
-    const double side = (opt.noise ? gate.uniform() < sp.tilt_right : (ip % 2 == 0)) ? 1.0 : -1.0;
-    add(Channel::RZ, std::max(lw.start_s, end - 0.4), end, end + 0.1, end + 0.7,
-        side * sp.tilt_rad * jitter(0.8, 1.2), "ipu-end-tilt", lw.label, RuleInput::words);
+    const double side = (R.opt.noise ? R.gate.uniform() < R.sp.tilt_right : (ip % 2 == 0)) ? 1.0 : -1.0;
+    R.add(Channel::RZ, std::max(lw.start_s, end - 0.4), end, end + 0.1, end + 0.7,
+          side * R.sp.tilt_rad * R.jitter(0.8, 1.2), "ipu-end-tilt", lw.label, RuleInput::words);
   }
+}
 
-  // Rule 5 (F0 only): upper-lid raise on emphatic F0 peaks, whatever the words.
+// Rule 5 (F0 only): upper-lid raise on emphatic F0 peaks, whatever the words.
+void emphasis_lids(Rules& R, const F0Analysis& fa) {
   for (const auto& p : fa.peaks) {
-    if (p.prominence < sp.emphasis_st) continue;
-    const double gain = std::clamp(0.6 + (p.prominence - sp.emphasis_st) / 3.0, 0.6, 1.3);
-    add(Channel::AU05, p.t - 0.12, p.t, p.t + 0.08, p.t + 0.38, sp.lid_raise * gain * jitter(0.9, 1.1),
-        "emphasis-lid", "", RuleInput::f0, p.t);
+    if (p.prominence < R.sp.emphasis_st) continue;
+    const double gain = std::clamp(0.6 + (p.prominence - R.sp.emphasis_st) / 3.0, 0.6, 1.3);
+    R.add(Channel::AU05, p.t - 0.12, p.t, p.t + 0.08, p.t + 0.38, R.sp.lid_raise * gain * R.jitter(0.9, 1.1),
+          "emphasis-lid", "", RuleInput::f0, p.t);
   }
+}
 
-  // Base rate (no input): spontaneous brow flashes while speaking.
-  if (opt.noise && !words.empty() && sp.spontaneous_brow_hz > 0) {
-    Rng r(stream(seed, "spontaneous"));
-    double t = words.front().start_s;
-    while (true) {
-      t += -std::log(std::max(r.uniform(), 1e-12)) / sp.spontaneous_brow_hz;
-      if (t >= words.back().end_s) break;
-      const double amp = sp.brow_raise * r.uniform(0.3, 0.6);
-      add(Channel::AU01, t - 0.12, t, t + 0.1, t + 0.4, amp, "spontaneous-brow", "", RuleInput::none);
-      add(Channel::AU02, t - 0.1, t + 0.02, t + 0.12, t + 0.42, amp * sp.outer_brow_ratio, "spontaneous-brow",
+// Base rate (no input): spontaneous brow flashes while speaking, on their own random stream.
+void spontaneous_brows(Rules& R, const std::vector<Interval>& words, uint64_t seed) {
+  const SpeakerStyle& sp = R.sp;
+  if (!R.opt.noise || words.empty() || !(sp.spontaneous_brow_hz > 0)) return;
+  Rng r(stream(seed, "spontaneous"));
+  double t = words.front().start_s;
+  while (true) {
+    t += -std::log(std::max(r.uniform(), 1e-12)) / sp.spontaneous_brow_hz;
+    if (t >= words.back().end_s) break;
+    const double amp = sp.brow_raise * r.uniform(0.3, 0.6);
+    R.add(Channel::AU01, t - 0.12, t, t + 0.1, t + 0.4, amp, "spontaneous-brow", "", RuleInput::none);
+    R.add(Channel::AU02, t - 0.1, t + 0.02, t + 0.12, t + 0.42, amp * sp.outer_brow_ratio, "spontaneous-brow",
           "", RuleInput::none);
-    }
   }
+}
 
-  // Synthesis: AUs are rest + the strongest gesture at each frame (gestures of one muscle do not
-  // add up); rotations add up (nod + drift + shake + tilt + sway).
-  Curves& cv = out.curves;
-  cv.fps = opt.fps;
-  cv.synthetic = true;
-  cv.source = std::string("synthetic:") + kProsodyGeneratorName + " style=" + sp.style +
-              " speaker=" + std::to_string(sp.speaker_seed) + " seed=" + std::to_string(seed);
-  cv.values.resize(frames, kNumChannels);
-  for (long k = 0; k < frames; ++k)
-    for (int c = 0; c < kNumChannels; ++c) cv.values(k, c) = float(sp.rest[c]);
+// The gestures per frame and channel, [frames][C]: AUs take the strongest gesture at each frame
+// (gestures of one muscle do not add up); rotations add up (nod + shake + tilt).
+std::vector<double> gesture_frames(const std::vector<GestureEvent>& ev, long frames, double fps) {
   std::vector<double> peak(size_t(frames) * kNumChannels, 0.0);
   for (const auto& e : ev) {
     const int c = index(e.channel);
-    const long k0 = std::max(0L, long(std::floor(e.onset_s * opt.fps))),
-               k1 = std::min(frames - 1, long(std::ceil(e.offset_s * opt.fps)));
+    const long k0 = std::max(0L, long(std::floor(e.onset_s * fps))),
+               k1 = std::min(frames - 1, long(std::ceil(e.offset_s * fps)));
     for (long k = k0; k <= k1; ++k) {
-      const double v = e.amplitude * bump(e, double(k) / opt.fps);
+      const double v = e.amplitude * bump(e, double(k) / fps);
       double& slot = peak[size_t(k) * kNumChannels + size_t(c)];
       if (is_au(e.channel))
         slot = std::max(slot, v);
@@ -524,26 +523,38 @@ ProsodyGen generate_visual_prosody(const std::vector<Interval>& words_in, const 
         slot += v;
     }
   }
-  // Rule 7 (F0 only): RX drift with the F0 register: higher register, head up (negative RX).
+  return peak;
+}
+
+// Rule 7 (F0 only): RX drift with the F0 register per frame: higher register, head up (negative
+// RX), through a 0.6 s moving average (the head follows the register slowly).
+std::vector<double> register_drift(const F0Analysis& fa, const SpeakerStyle& sp, long frames, double fps) {
   std::vector<double> drift(size_t(frames), 0.0);
-  if (!fa.register_st.empty()) {
-    const long n = long(fa.register_st.size());
-    for (long k = 0; k < frames; ++k) {
-      long i = std::clamp(long(std::lround(double(k) / opt.fps / fa.hop)), 0L, n - 1);
-      drift[size_t(k)] = -sp.drift_rad_per_st * (fa.register_st[size_t(i)] - fa.register_median);
-    }
-    // 0.6 s moving average: the head follows the register slowly.
-    const long half = std::max(1L, long(0.3 * opt.fps));
-    std::vector<double> sm(drift.size());
-    for (long k = 0; k < frames; ++k) {
-      double s = 0;
-      long c = 0;
-      for (long j = std::max(0L, k - half); j <= std::min(frames - 1, k + half); ++j)
-        s += drift[size_t(j)], ++c;
-      sm[size_t(k)] = s / double(c);
-    }
-    drift = std::move(sm);
+  if (fa.register_st.empty()) return drift;
+  const long n = long(fa.register_st.size());
+  for (long k = 0; k < frames; ++k) {
+    long i = std::clamp(long(std::lround(double(k) / fps / fa.hop)), 0L, n - 1);
+    drift[size_t(k)] = -sp.drift_rad_per_st * (fa.register_st[size_t(i)] - fa.register_median);
   }
+  const long half = std::max(1L, long(0.3 * fps));
+  std::vector<double> sm(drift.size());
+  for (long k = 0; k < frames; ++k) {
+    double s = 0;
+    long c = 0;
+    for (long j = std::max(0L, k - half); j <= std::min(frames - 1, k + half); ++j)
+      s += drift[size_t(j)], ++c;
+    sm[size_t(k)] = s / double(c);
+  }
+  return sm;
+}
+
+// Synthesis: rest + gestures + drift (RX) + noise (AU: 1.5 Hz; rotations: 0.3 Hz sway and 3 Hz
+// tremor), AUs clipped to OpenFace's 0..5.
+void synthesise(Curves& cv, const std::vector<double>& peak, const std::vector<double>& drift,
+                const SpeakerStyle& sp, uint64_t seed, const ProsodyGenOptions& opt, long frames) {
+  cv.values.resize(frames, kNumChannels);
+  for (long k = 0; k < frames; ++k)
+    for (int c = 0; c < kNumChannels; ++c) cv.values(k, c) = float(sp.rest[c]);
   Rng noise_rng(stream(seed ^ (sp.speaker_seed * 0x9e3779b97f4a7c15ull), "noise"));
   for (int c = 0; c < kNumChannels; ++c) {
     const Channel ch = channel_at(c);
@@ -566,7 +577,43 @@ ProsodyGen generate_visual_prosody(const std::vector<Interval>& words_in, const 
       cv.values(k, c) = float(v);
     }
   }
-  std::stable_sort(ev.begin(), ev.end(),
+}
+
+}  // namespace
+
+ProsodyGen generate_visual_prosody(const std::vector<Interval>& words_in, const F0Track& f0,
+                                   const SpeakerStyle& sp, uint64_t seed, const ProsodyGenOptions& opt) {
+  if (!(opt.fps > 0 && opt.fps <= 1000)) throw Error("prosody generator: fps must be in (0, 1000]");
+  if (!(f0.hop_s > 0) && f0.size() > 0) throw Error("prosody generator: F0 hop must be positive");
+  if (!f0.voiced.empty() && f0.voiced.size() != f0.f0_hz.size())
+    throw Error("prosody generator: F0 track has " + std::to_string(f0.f0_hz.size()) + " values but " +
+                std::to_string(f0.voiced.size()) + " voicing flags");
+  const std::vector<Interval> words = speaking_words(words_in);
+  double duration = opt.duration_s;
+  if (duration <= 0) {
+    duration = double(f0.size()) * f0.hop_s;
+    if (!words.empty()) duration = std::max(duration, words.back().end_s + 0.5);
+  }
+  if (duration > 4 * 3600.0)
+    throw Error("prosody generator: duration of " + std::to_string(duration) + " s is absurd");
+  const long frames = std::max(1L, long(std::ceil(duration * opt.fps - 1e-9)));
+
+  ProsodyGen out;
+  const F0Analysis fa = analyse_f0(f0);
+  Rules rules{sp, opt, Rng(stream(seed, "gate")), Rng(stream(seed, "jitter")), out.events};
+  accent_brows(rules, words, fa);
+  word_rules(rules, words);
+  emphasis_lids(rules, fa);
+  spontaneous_brows(rules, words, seed);
+
+  Curves& cv = out.curves;
+  cv.fps = opt.fps;
+  cv.synthetic = true;
+  cv.source = std::string("synthetic:") + kProsodyGeneratorName + " style=" + sp.style +
+              " speaker=" + std::to_string(sp.speaker_seed) + " seed=" + std::to_string(seed);
+  synthesise(cv, gesture_frames(out.events, frames, opt.fps), register_drift(fa, sp, frames, opt.fps), sp,
+             seed, opt, frames);
+  std::stable_sort(out.events.begin(), out.events.end(),
                    [](const GestureEvent& a, const GestureEvent& b) { return a.onset_s < b.onset_s; });
   return out;
 }
