@@ -215,19 +215,12 @@ size_t Plan::condition_index(std::string_view id) const {
 
 // [SECTION] plan parsing
 
-Plan parse_plan(const json& j, const fs::path& file) {
-  const Checker ck{file};
-  if (!j.is_object()) ck.fail("", std::string("a study plan must be a JSON object, got ") + j.type_name());
-  ck.only_keys(j, "",
-               {"format", "version", "name", "seed", "participants", "design", "render", "pairing",
-                "attention_checks", "conditions", "ipus", "sessions", "select"});
-  if (ck.str(j, "format", "", std::string("upperface-study-plan")) != "upperface-study-plan")
-    ck.fail("format", "must be \"upperface-study-plan\"");
-  if (ck.integer(j, "version", "", 1, 1, 1000) != 1)
-    ck.fail("version", "unsupported (this build reads version 1)");
-  Plan plan;
-  plan.file = file;
-  const fs::path base = file.parent_path();
+namespace {
+
+// The plan's scalar settings: name, seed, participants, design, render, pairing, attention checks
+// (the attention condition's id is returned: it is checked once the conditions are known).
+std::string parse_settings(const Checker& ck, const json& j, const fs::path& file, Plan& plan) {
+  std::string attn_condition;
   plan.name = ck.str(j, "name", "", file.stem().string());
   if (const json* s = ck.find(j, "seed")) {
     if (!s->is_number_integer() || (!s->is_number_unsigned() && s->get<long long>() < 0))
@@ -258,7 +251,6 @@ Plan parse_plan(const json& j, const fs::path& file) {
     ck.only_keys(*p, "pairing", {"tolerance"});
     plan.pairing_tolerance = ck.num(*p, "tolerance", "pairing", 0.10, 0.0, 1.0);
   }
-  std::string attn_condition;
   if (const json* a = ck.find(j, "attention_checks")) {
     if (!a->is_object()) ck.fail("attention_checks", "must be an object");
     ck.only_keys(*a, "attention_checks", {"count", "answer", "condition"});
@@ -266,7 +258,11 @@ Plan parse_plan(const json& j, const fs::path& file) {
     plan.attention_answer = int(ck.integer(*a, "answer", "attention_checks", 2, 1, kLikertPoints));
     attn_condition = ck.str(*a, "condition", "attention_checks", std::string());
   }
+  return attn_condition;
+}
 
+// "conditions": 2 to 26, unique ids, model files resolved against the plan's folder.
+void parse_conditions(const Checker& ck, const json& j, const fs::path& base, Plan& plan) {
   const json& conds = ck.array(j, "conditions", "");
   if (conds.size() < 2)
     ck.fail("conditions", "a study needs at least 2 conditions, got " + std::to_string(conds.size()));
@@ -308,15 +304,16 @@ Plan parse_plan(const json& j, const fs::path& file) {
     }
     plan.conditions.push_back(std::move(cond));
   }
+}
 
-  const bool needs_gt = std::any_of(plan.conditions.begin(), plan.conditions.end(),
-                                    [](const Condition& c) { return c.kind == ConditionKind::GroundTruth; });
+// "ipus": the listed IPUs, each with a session and/or an audio file. Their ids go into `seen`.
+void parse_listed_ipus(const Checker& ck, const json& j, const fs::path& base, bool needs_gt, Plan& plan,
+                       std::set<std::string>& seen) {
   static const json kEmpty = json::array();
   if (!ck.find(j, "ipus") && !ck.find(j, "sessions"))
     ck.fail("", "no IPUs: give \"ipus\" and/or \"sessions\"");
   const json& ipus = ck.find(j, "ipus") ? ck.array(j, "ipus", "") : kEmpty;
   if (ipus.size() > 100000) ck.fail("ipus", "too many IPUs (" + std::to_string(ipus.size()) + ")");
-  seen.clear();
   for (size_t i = 0; i < ipus.size(); ++i) {
     const std::string where = "ipus[" + std::to_string(i) + "]";
     const json& u = ipus[i];
@@ -349,7 +346,13 @@ Plan parse_plan(const json& j, const fs::path& file) {
     if (ipu.duration_s() > 600) ck.fail(where, "an IPU longer than 10 minutes is not a stimulus");
     plan.ipus.push_back(std::move(ipu));
   }
-  // Every IPU of the listed sessions whose duration is within select.min_s..max_s.
+}
+
+// "sessions" (with "select"): every IPU of the listed sessions whose duration is within
+// select.min_s..max_s, named after the session file (or its folder for DIR/session.json).
+void parse_session_ipus(const Checker& ck, const json& j, const fs::path& file, bool needs_gt, Plan& plan,
+                        std::set<std::string>& seen) {
+  const fs::path base = file.parent_path();
   double min_s = 1.0, max_s = 600.0;
   if (const json* sel = ck.find(j, "select")) {
     if (!sel->is_object()) ck.fail("select", "must be an object");
@@ -397,6 +400,11 @@ Plan parse_plan(const json& j, const fs::path& file) {
       }
     }
   }
+}
+
+// The checks across the parts (enough IPUs for the design, the attention condition and count),
+// then the audio pairing of mismatched conditions, which must exist before any rendering starts.
+void check_plan(const Checker& ck, const std::string& attn_condition, Plan& plan) {
   if (plan.ipus.empty()) ck.fail("ipus", "no IPUs (none listed, or no session IPU passes select)");
 
   const size_t k = plan.conditions.size(), n = plan.ipus.size();
@@ -429,6 +437,31 @@ Plan parse_plan(const json& j, const fs::path& file) {
   if (std::any_of(plan.conditions.begin(), plan.conditions.end(),
                   [](const Condition& c) { return c.kind == ConditionKind::Mismatched; }))
     pair_audio_donors(plan);
+}
+
+}  // namespace
+
+Plan parse_plan(const json& j, const fs::path& file) {
+  const Checker ck{file};
+  if (!j.is_object()) ck.fail("", std::string("a study plan must be a JSON object, got ") + j.type_name());
+  ck.only_keys(j, "",
+               {"format", "version", "name", "seed", "participants", "design", "render", "pairing",
+                "attention_checks", "conditions", "ipus", "sessions", "select"});
+  if (ck.str(j, "format", "", std::string("upperface-study-plan")) != "upperface-study-plan")
+    ck.fail("format", "must be \"upperface-study-plan\"");
+  if (ck.integer(j, "version", "", 1, 1, 1000) != 1)
+    ck.fail("version", "unsupported (this build reads version 1)");
+  Plan plan;
+  plan.file = file;
+  const fs::path base = file.parent_path();
+  const std::string attn_condition = parse_settings(ck, j, file, plan);
+  parse_conditions(ck, j, base, plan);
+  const bool needs_gt = std::any_of(plan.conditions.begin(), plan.conditions.end(),
+                                    [](const Condition& c) { return c.kind == ConditionKind::GroundTruth; });
+  std::set<std::string> seen;
+  parse_listed_ipus(ck, j, base, needs_gt, plan, seen);
+  parse_session_ipus(ck, j, file, needs_gt, plan, seen);
+  check_plan(ck, attn_condition, plan);
   return plan;
 }
 
