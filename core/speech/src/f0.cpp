@@ -151,131 +151,104 @@ struct Trough {
 
 }  // namespace
 
-F0Track track_f0(const Audio& audio, const F0Options& o, const Progress& progress) {
-  if (audio.sample_rate <= 0 || audio.samples.empty()) throw Error("track_f0: the audio is empty");
-  if (!(o.hop_s > 0) || !(o.min_hz > 0) || !(o.max_hz > o.min_hz) || !(o.window_s > 0))
-    throw Error("track_f0: need hop > 0 and 0 < min_hz < max_hz");
-  if (o.analysis_rate < 4 * o.max_hz) throw Error("track_f0: analysis rate too low for max_hz");
+namespace {
 
-  // Analyse at most analysis_rate: the fastest sinc converter keeps 80 % of the band, far above F0.
-  Audio low;
-  const Audio* src = &audio;
-  if (audio.sample_rate > o.analysis_rate) {
-    if (!decimate(audio, o.analysis_rate, low))
-      low = resample(audio, o.analysis_rate, ResampleQuality::kFastest);
-    src = &low;
-  }
-  const int fs = src->sample_rate;
-  if (fs < 4 * o.max_hz)
-    throw Error("track_f0: a sample rate of " + std::to_string(fs) + " Hz is too low for max_hz " +
-                std::to_string(o.max_hz));
-  const std::vector<float>& x = src->samples;
+// The analysis signal: the audio at no more than analysis_rate (the fastest sinc converter keeps
+// 80 % of the band, far above F0). Points into `audio` or holds the converted copy in `low`.
+const Audio& analysis_audio(const Audio& audio, const F0Options& o, Audio& low) {
+  if (audio.sample_rate <= o.analysis_rate) return audio;
+  if (!decimate(audio, o.analysis_rate, low))
+    low = resample(audio, o.analysis_rate, ResampleQuality::kFastest);
+  return low;
+}
+
+// Frame t's centre in samples of the analysis signal.
+struct FrameClock {
+  double hop_s;
+  int fs;
+  long centre(long t) const { return long(std::lround(double(t) * hop_s * fs)); }
+};
+
+// Loudness per frame (mean square over the integration window around the centre: short, so it
+// follows onsets), and a robust reference level: a high percentile of the non-silent frames
+// rather than the maximum, so that one click or bump does not make all the speech "quiet".
+std::vector<float> frame_levels_db(const std::vector<float>& x, const FrameClock& clock, long n_frames,
+                                   int window, double percentile, float& ref_db) {
   const long n_samples = long(x.size());
-
-  const int tau_min = std::max(2, int(std::floor(fs / o.max_hz)));
-  const int tau_max = int(std::ceil(fs / o.min_hz));
-  const int window = std::max(8, int(std::lround(o.window_s * fs)));
-  Yin yin(window, tau_max);
-  const int span = yin.span();
-  const int half = span / 2;  // the frame centre sits at b[half]
-
-  F0Track out;
-  out.hop_s = o.hop_s;
-  const long n_frames = long(std::floor(audio.duration_s() / o.hop_s + 1e-9)) + 1;
-  out.f0_hz.assign(size_t(n_frames), 0.0f);
-  out.voiced.assign(size_t(n_frames), 0);
-
-  // Loudness per frame (mean square over the integration window around the centre: short, so it
-  // follows onsets), and a robust reference level: a high percentile of the non-silent frames
-  // rather than the maximum, so that one click or bump does not make all the speech "quiet".
-  auto centre_of = [&](long t) { return long(std::lround(double(t) * o.hop_s * fs)); };
   std::vector<float> level_db(static_cast<size_t>(n_frames));
   std::vector<float> audible;
   for (long t = 0; t < n_frames; ++t) {
-    const long lo = std::max(0L, centre_of(t) - window / 2),
-               hi = std::min(n_samples, centre_of(t) + window / 2);
+    const long lo = std::max(0L, clock.centre(t) - window / 2),
+               hi = std::min(n_samples, clock.centre(t) + window / 2);
     double e = 0;
     for (long k = lo; k < hi; ++k) e += double(x[size_t(k)]) * x[size_t(k)];
     level_db[size_t(t)] = float(10.0 * std::log10(e / window + 1e-12));
     if (level_db[size_t(t)] > kSilentDb) audible.push_back(level_db[size_t(t)]);
   }
-  float ref_db = 0;
+  ref_db = 0;
   if (!audible.empty()) {
-    auto at = audible.begin() + long(double(audible.size() - 1) * o.level_percentile / 100.0);
+    auto at = audible.begin() + long(double(audible.size() - 1) * percentile / 100.0);
     std::nth_element(audible.begin(), at, audible.end());
     ref_db = *at;
   }
+  return level_db;
+}
 
-  const auto cum = beta_cumulative(o.beta_a, o.beta_b);
-  auto prior_le = [&](double v) {  // P(threshold <= v)
-    const int k = int(std::floor(v * kThresholds + 1e-9));
-    return k <= 0 ? 0.0 : k >= kThresholds ? 1.0 : cum[size_t(k)];
-  };
+// The pitch candidates of every frame (flat, kMaxCandidates slots): frequency and log-probability,
+// and the log-probability of the frame being unvoiced.
+struct Candidates {
+  std::vector<float> hz, lp;
+  std::vector<uint8_t> n;
+  std::vector<float> unvoiced_lp;
+};
 
-  // Candidates per frame (flat, kMaxCandidates slots): frequency and log-probability.
-  std::vector<float> cand_hz(size_t(n_frames) * kMaxCandidates), cand_lp(size_t(n_frames) * kMaxCandidates);
-  std::vector<uint8_t> cand_n(size_t(n_frames), 0);
-  std::vector<float> unvoiced_lp(static_cast<size_t>(n_frames));
-  std::vector<Trough> troughs;
-  std::vector<std::pair<float, float>> scored;  // (prob, hz)
-
-  for (long t = 0; t < n_frames; ++t) {
-    if ((t & 4095) == 0) {
-      if (progress.stop_requested()) throw Interrupted{};
-      progress(t, n_frames, "F0");
+// One voiced frame's candidates from YIN's difference function `d` (pYIN: trough j is YIN's choice
+// for thresholds in (v_j, min_{i<j} v_i]). Returns the probability mass of the candidates kept.
+template <class PriorLe>
+double frame_candidates(const std::vector<float>& d, int tau_min, int tau_max, int fs, const F0Options& o,
+                        const PriorLe& prior_le, std::vector<Trough>& troughs,
+                        std::vector<std::pair<float, float>>& scored, Candidates& c, long t) {
+  troughs.clear();
+  for (int tau = tau_min; tau <= tau_max; ++tau) {
+    if (d[size_t(tau)] < d[size_t(tau) - 1] && d[size_t(tau)] <= d[size_t(tau) + 1]) {
+      const double l = d[size_t(tau) - 1], m = d[size_t(tau)], r = d[size_t(tau) + 1];
+      const double den = l - 2 * m + r;
+      double delta = den > 0 ? 0.5 * (l - r) / den : 0.0;
+      delta = std::clamp(delta, -1.0, 1.0);
+      troughs.push_back({float(tau + delta), float(m - 0.25 * (l - r) * delta)});
     }
-    float* b = yin.frame();
-    const long s = centre_of(t) - half;
-    for (int j = 0; j < span; ++j) {
-      const long k = s + j;
-      b[j] = (k >= 0 && k < n_samples) ? x[size_t(k)] : 0.0f;
-    }
-    double voiced_p = 0;
-    const float rel_db = level_db[size_t(t)] - ref_db;
-    if (level_db[size_t(t)] > kSilentDb) {
-      const auto& d = yin.analyse();
-      troughs.clear();
-      for (int tau = tau_min; tau <= tau_max; ++tau) {
-        if (d[size_t(tau)] < d[size_t(tau) - 1] && d[size_t(tau)] <= d[size_t(tau) + 1]) {
-          const double l = d[size_t(tau) - 1], m = d[size_t(tau)], r = d[size_t(tau) + 1];
-          const double den = l - 2 * m + r;
-          double delta = den > 0 ? 0.5 * (l - r) / den : 0.0;
-          delta = std::clamp(delta, -1.0, 1.0);
-          troughs.push_back({float(tau + delta), float(m - 0.25 * (l - r) * delta)});
-        }
-      }
-      // pYIN: trough j is YIN's choice for thresholds in (v_j, min_{i<j} v_i].
-      scored.clear();
-      double running_min = 2.0;
-      int argmin = -1;
-      for (size_t j = 0; j < troughs.size(); ++j) {
-        const double v = troughs[j].value;
-        const double p = running_min > v ? prior_le(running_min) - prior_le(v) : 0.0;
-        if (v < running_min) {
-          running_min = v;
-          argmin = int(j);
-        }
-        scored.push_back({float(p), float(fs / troughs[j].tau)});
-      }
-      if (argmin >= 0) scored[size_t(argmin)].first += float(kNoTroughProb * prior_le(running_min));
-      std::sort(scored.begin(), scored.end(), [](auto& p, auto& q) { return p.first > q.first; });
-      int n = 0;
-      for (const auto& [p, hz] : scored) {
-        if (n == kMaxCandidates || p < 1e-5f) break;
-        if (hz < o.min_hz || hz > o.max_hz) continue;
-        cand_hz[size_t(t) * kMaxCandidates + size_t(n)] = hz;
-        cand_lp[size_t(t) * kMaxCandidates + size_t(n)] = float(std::log(p) + o.voiced_bias);
-        voiced_p += p;
-        ++n;
-      }
-      cand_n[size_t(t)] = uint8_t(n);
-    }
-    double ulp = std::log(std::max(1e-6, 1.0 - std::min(voiced_p, 1.0)));
-    if (rel_db < o.silence_rel_db) ulp += o.silence_cost * (o.silence_rel_db - rel_db);
-    unvoiced_lp[size_t(t)] = float(ulp);
   }
+  scored.clear();  // (prob, hz)
+  double running_min = 2.0;
+  int argmin = -1;
+  for (size_t j = 0; j < troughs.size(); ++j) {
+    const double v = troughs[j].value;
+    const double p = running_min > v ? prior_le(running_min) - prior_le(v) : 0.0;
+    if (v < running_min) {
+      running_min = v;
+      argmin = int(j);
+    }
+    scored.push_back({float(p), float(fs / troughs[j].tau)});
+  }
+  if (argmin >= 0) scored[size_t(argmin)].first += float(kNoTroughProb * prior_le(running_min));
+  std::sort(scored.begin(), scored.end(), [](auto& p, auto& q) { return p.first > q.first; });
+  double voiced_p = 0;
+  int n = 0;
+  for (const auto& [p, hz] : scored) {
+    if (n == kMaxCandidates || p < 1e-5f) break;
+    if (hz < o.min_hz || hz > o.max_hz) continue;
+    c.hz[size_t(t) * kMaxCandidates + size_t(n)] = hz;
+    c.lp[size_t(t) * kMaxCandidates + size_t(n)] = float(std::log(p) + o.voiced_bias);
+    voiced_p += p;
+    ++n;
+  }
+  c.n[size_t(t)] = uint8_t(n);
+  return voiced_p;
+}
 
-  // Viterbi over (candidates + unvoiced) per frame. Scores are log-probabilities (higher is better).
+// Viterbi over (candidates + unvoiced) per frame into `out`. Scores are log-probabilities (higher
+// is better).
+void viterbi(const Candidates& cd, const F0Options& o, long n_frames, F0Track& out) {
   constexpr int U = kMaxCandidates;  // slot of the unvoiced state
   std::vector<int8_t> back(size_t(n_frames) * (kMaxCandidates + 1), -1);
   std::array<double, kMaxCandidates + 1> prev{}, cur{};
@@ -284,9 +257,9 @@ F0Track track_f0(const Audio& audio, const F0Options& o, const Progress& progres
   int prev_n = 0;
   const float* prev_hz = nullptr;
   for (long t = 0; t < n_frames; ++t) {
-    const int n = cand_n[size_t(t)];
-    const float* hz = &cand_hz[size_t(t) * kMaxCandidates];
-    const float* lp = &cand_lp[size_t(t) * kMaxCandidates];
+    const int n = cd.n[size_t(t)];
+    const float* hz = &cd.hz[size_t(t) * kMaxCandidates];
+    const float* lp = &cd.lp[size_t(t) * kMaxCandidates];
     int8_t* bp = &back[size_t(t) * (kMaxCandidates + 1)];
     cur.fill(-1e300);
     for (int c = 0; c < n; ++c) {
@@ -303,7 +276,7 @@ F0Track track_f0(const Audio& audio, const F0Options& o, const Progress& progres
     int8_t arg = U;
     for (int k = 0; k < prev_n; ++k)
       if (prev[size_t(k)] - o.switch_cost > best) best = prev[size_t(k)] - o.switch_cost, arg = int8_t(k);
-    cur[U] = best + unvoiced_lp[size_t(t)];
+    cur[U] = best + cd.unvoiced_lp[size_t(t)];
     bp[U] = arg;
     prev = cur;
     prev_n = n;
@@ -314,11 +287,80 @@ F0Track track_f0(const Audio& audio, const F0Options& o, const Progress& progres
     if (prev[size_t(k)] > prev[size_t(state)]) state = k;
   for (long t = n_frames - 1; t >= 0; --t) {
     if (state != U) {
-      out.f0_hz[size_t(t)] = cand_hz[size_t(t) * kMaxCandidates + size_t(state)];
+      out.f0_hz[size_t(t)] = cd.hz[size_t(t) * kMaxCandidates + size_t(state)];
       out.voiced[size_t(t)] = 1;
     }
     state = back[size_t(t) * (kMaxCandidates + 1) + size_t(state)];
   }
+}
+
+}  // namespace
+
+F0Track track_f0(const Audio& audio, const F0Options& o, const Progress& progress) {
+  if (audio.sample_rate <= 0 || audio.samples.empty()) throw Error("track_f0: the audio is empty");
+  if (!(o.hop_s > 0) || !(o.min_hz > 0) || !(o.max_hz > o.min_hz) || !(o.window_s > 0))
+    throw Error("track_f0: need hop > 0 and 0 < min_hz < max_hz");
+  if (o.analysis_rate < 4 * o.max_hz) throw Error("track_f0: analysis rate too low for max_hz");
+
+  Audio low;
+  const Audio& src = analysis_audio(audio, o, low);
+  const int fs = src.sample_rate;
+  if (fs < 4 * o.max_hz)
+    throw Error("track_f0: a sample rate of " + std::to_string(fs) + " Hz is too low for max_hz " +
+                std::to_string(o.max_hz));
+  const std::vector<float>& x = src.samples;
+  const long n_samples = long(x.size());
+
+  const int tau_min = std::max(2, int(std::floor(fs / o.max_hz)));
+  const int tau_max = int(std::ceil(fs / o.min_hz));
+  const int window = std::max(8, int(std::lround(o.window_s * fs)));
+  Yin yin(window, tau_max);
+  const int span = yin.span();
+  const int half = span / 2;  // the frame centre sits at b[half]
+
+  F0Track out;
+  out.hop_s = o.hop_s;
+  const long n_frames = long(std::floor(audio.duration_s() / o.hop_s + 1e-9)) + 1;
+  out.f0_hz.assign(size_t(n_frames), 0.0f);
+  out.voiced.assign(size_t(n_frames), 0);
+
+  const FrameClock clock{o.hop_s, fs};
+  float ref_db = 0;
+  const std::vector<float> level_db = frame_levels_db(x, clock, n_frames, window, o.level_percentile, ref_db);
+
+  const auto cum = beta_cumulative(o.beta_a, o.beta_b);
+  auto prior_le = [&](double v) {  // P(threshold <= v)
+    const int k = int(std::floor(v * kThresholds + 1e-9));
+    return k <= 0 ? 0.0 : k >= kThresholds ? 1.0 : cum[size_t(k)];
+  };
+
+  Candidates cd;
+  cd.hz.resize(size_t(n_frames) * kMaxCandidates);
+  cd.lp.resize(size_t(n_frames) * kMaxCandidates);
+  cd.n.assign(size_t(n_frames), 0);
+  cd.unvoiced_lp.resize(size_t(n_frames));
+  std::vector<Trough> troughs;
+  std::vector<std::pair<float, float>> scored;
+  for (long t = 0; t < n_frames; ++t) {
+    if ((t & 4095) == 0) {
+      if (progress.stop_requested()) throw Interrupted{};
+      progress(t, n_frames, "F0");
+    }
+    float* b = yin.frame();
+    const long s = clock.centre(t) - half;
+    for (int j = 0; j < span; ++j) {
+      const long k = s + j;
+      b[j] = (k >= 0 && k < n_samples) ? x[size_t(k)] : 0.0f;
+    }
+    double voiced_p = 0;
+    const float rel_db = level_db[size_t(t)] - ref_db;
+    if (level_db[size_t(t)] > kSilentDb)
+      voiced_p = frame_candidates(yin.analyse(), tau_min, tau_max, fs, o, prior_le, troughs, scored, cd, t);
+    double ulp = std::log(std::max(1e-6, 1.0 - std::min(voiced_p, 1.0)));
+    if (rel_db < o.silence_rel_db) ulp += o.silence_cost * (o.silence_rel_db - rel_db);
+    cd.unvoiced_lp[size_t(t)] = float(ulp);
+  }
+  viterbi(cd, o, n_frames, out);
   progress(n_frames, n_frames, "F0");
   return out;
 }
