@@ -209,19 +209,25 @@ glm::mat4 gltf_local_matrix(const tinygltf::Node& n) {
   return m;
 }
 
-Head load_head(const std::filesystem::path& path) {
-  const tinygltf::Model model = read_model(path);
-  Head head;
-  head.source = path;
+namespace {
 
-  // Parents and world matrices of the nodes of the default scene (or of every root).
+// The nodes of the default scene (or of every root) in depth-first order, with their parents and
+// world matrices.
+struct SceneGraph {
+  std::vector<int> parent;
+  std::vector<glm::mat4> world;
+  std::vector<int> order;
+};
+
+SceneGraph scene_graph(const tinygltf::Model& model, const std::filesystem::path& path) {
   const size_t nn = model.nodes.size();
-  std::vector<int> parent(nn, -1);
+  SceneGraph g;
+  g.parent.assign(nn, -1);
   for (size_t i = 0; i < nn; ++i)
     for (int c : model.nodes[i].children) {
       if (c < 0 || size_t(c) >= nn)
         throw FileError(path, "node " + std::to_string(i) + " has an invalid child");
-      parent[size_t(c)] = int(i);
+      g.parent[size_t(c)] = int(i);
     }
   std::vector<int> roots;
   if (!model.scenes.empty()) {
@@ -229,10 +235,9 @@ Head load_head(const std::filesystem::path& path) {
     roots = sc.nodes;
   } else {
     for (size_t i = 0; i < nn; ++i)
-      if (parent[i] < 0) roots.push_back(int(i));
+      if (g.parent[i] < 0) roots.push_back(int(i));
   }
-  std::vector<glm::mat4> world(nn, glm::mat4(1.0f));
-  std::vector<int> order;
+  g.world.assign(nn, glm::mat4(1.0f));
   std::vector<int> stack(roots.rbegin(), roots.rend());
   std::vector<char> seen(nn, 0);
   while (!stack.empty()) {
@@ -241,15 +246,18 @@ Head load_head(const std::filesystem::path& path) {
     if (i < 0 || size_t(i) >= nn || seen[size_t(i)])
       throw FileError(path, "the node hierarchy has a cycle or a bad index");
     seen[size_t(i)] = 1;
-    world[size_t(i)] = (parent[size_t(i)] >= 0 ? world[size_t(parent[size_t(i)])] : glm::mat4(1.0f)) *
-                       gltf_local_matrix(model.nodes[size_t(i)]);
-    order.push_back(i);
+    g.world[size_t(i)] = (g.parent[size_t(i)] >= 0 ? g.world[size_t(g.parent[size_t(i)])] : glm::mat4(1.0f)) *
+                         gltf_local_matrix(model.nodes[size_t(i)]);
+    g.order.push_back(i);
     for (auto it = model.nodes[size_t(i)].children.rbegin(); it != model.nodes[size_t(i)].children.rend();
          ++it)
       stack.push_back(*it);
   }
+  return g;
+}
 
-  // The neck pivot node: "neck_pivot" exactly, else the first whose name contains "neck".
+// The neck pivot node: "neck_pivot" exactly, else the first whose name contains "neck"; -1 if none.
+int find_pivot_node(const tinygltf::Model& model, const std::vector<int>& order) {
   int pivot_node = -1;
   for (int i : order)
     if (lower(model.nodes[size_t(i)].name) == "neck_pivot") pivot_node = i;
@@ -257,122 +265,116 @@ Head load_head(const std::filesystem::path& path) {
     for (int i : order)
       if (pivot_node < 0 && lower(model.nodes[size_t(i)].name).find("neck") != std::string::npos)
         pivot_node = i;
-  auto under_pivot = [&](int i) {
-    if (pivot_node < 0) return true;
-    for (; i >= 0; i = parent[size_t(i)])
-      if (i == pivot_node) return true;
-    return false;
-  };
+  return pivot_node;
+}
 
-  Bounds all, hb, mouth;
-  bool all_empty = true, hb_empty = true, mouth_empty = true;
-  for (int i : order) {
-    const auto& n = model.nodes[size_t(i)];
-    if (n.mesh < 0) continue;
-    if (size_t(n.mesh) >= model.meshes.size())
-      throw FileError(path, "node " + std::to_string(i) + " has an invalid mesh");
-    const auto& mesh = model.meshes[size_t(n.mesh)];
-    std::vector<std::string> target_names;
-    if (mesh.extras.IsObject() && mesh.extras.Has("targetNames")) {
-      const auto& tn = mesh.extras.Get("targetNames");
-      for (size_t k = 0; tn.IsArray() && k < tn.ArrayLen(); ++k)
-        target_names.push_back(tn.Get(int(k)).IsString() ? tn.Get(int(k)).Get<std::string>() : std::string());
-    }
-    MeshNode node;
-    node.name = n.name.empty() ? (mesh.name.empty() ? "node" + std::to_string(i) : mesh.name) : n.name;
-    node.world = world[size_t(i)];
-    node.follows_head = under_pivot(i);
-    // Own names plus the parent's (Face Cap puts an unnamed mesh node under "teeth").
-    std::string lname = lower(node.name + " " + mesh.name);
-    if (parent[size_t(i)] >= 0) lname += " " + lower(model.nodes[size_t(parent[size_t(i)])].name);
-    const bool is_mouth = lname.find("mouth") != std::string::npos ||
-                          lname.find("lip") != std::string::npos || lname.find("teeth") != std::string::npos;
-    for (const auto& pr : mesh.primitives) {
-      if (pr.mode != -1 && pr.mode != TINYGLTF_MODE_TRIANGLES)
-        continue;  // points/lines/strips: not a surface we shade
-      auto pos_it = pr.attributes.find("POSITION");
-      if (pos_it == pr.attributes.end())
-        throw FileError(path, "mesh '" + mesh.name + "' has a primitive without POSITION");
-      Primitive p;
-      p.position = to_vec3(read_accessor(model, pos_it->second, 3, path));
-      const size_t nv = p.position.size();
-      if (pr.indices >= 0) {
-        auto idx = read_accessor(model, pr.indices, 1, path);
-        p.indices.reserve(idx.size());
-        for (float f : idx) {
-          if (!(f >= 0) || size_t(f) >= nv)
-            throw FileError(path, "mesh '" + mesh.name + "' has an index past its vertices");
-          p.indices.push_back(uint32_t(f));
-        }
-      } else {
-        for (uint32_t k = 0; k < nv; ++k) p.indices.push_back(k);
-      }
-      p.indices.resize(p.indices.size() / 3 * 3);
-      if (p.indices.empty()) continue;
-      auto nit = pr.attributes.find("NORMAL");
-      p.normal = nit != pr.attributes.end() ? to_vec3(read_accessor(model, nit->second, 3, path))
-                                            : face_normals(p.position, p.indices);
-      if (p.normal.size() != nv)
-        throw FileError(path, "mesh '" + mesh.name + "': NORMAL and POSITION counts differ");
-      auto cit = pr.attributes.find("COLOR_0");
-      // An untextured white material without vertex colours (e.g. Face Cap's) is drawn as clay skin.
-      glm::vec4 base = cit == pr.attributes.end() ? glm::vec4(0.62f, 0.42f, 0.33f, 1.0f) : glm::vec4(1.0f);
-      if (pr.material >= 0 && size_t(pr.material) < model.materials.size()) {
-        const auto& mat = model.materials[size_t(pr.material)];
-        const auto& f = mat.pbrMetallicRoughness.baseColorFactor;
-        if (f.size() == 4 && !(f[0] == 1 && f[1] == 1 && f[2] == 1)) base = glm::vec4(f[0], f[1], f[2], f[3]);
-        p.roughness = float(mat.pbrMetallicRoughness.roughnessFactor);
-        p.double_sided = mat.doubleSided;
-      }
-      p.color.assign(nv, base);
-      if (cit != pr.attributes.end()) {
-        const int nc =
-            tinygltf::GetNumComponentsInType(uint32_t(model.accessors.at(size_t(cit->second)).type));
-        auto c = read_accessor(model, cit->second, nc, path);
-        if (c.size() != nv * size_t(nc))
-          throw FileError(path, "mesh '" + mesh.name + "': COLOR_0 and POSITION counts differ");
-        for (size_t k = 0; k < nv; ++k)
-          p.color[k] *= glm::vec4(c[k * size_t(nc)], c[k * size_t(nc) + 1], c[k * size_t(nc) + 2],
-                                  nc == 4 ? c[k * 4 + 3] : 1.0f);
-      }
-      for (size_t t = 0; t < pr.targets.size(); ++t) {
-        std::string tname = t < target_names.size() && !target_names[t].empty()
-                                ? target_names[t]
-                                : (mesh.name.empty() ? node.name : mesh.name) + ".target" + std::to_string(t);
-        MorphTarget mt;
-        int bi = head.find_blendshape(tname);
-        if (bi < 0) {
-          head.blendshapes.push_back(tname);
-          bi = int(head.blendshapes.size()) - 1;
-        }
-        mt.blendshape = bi;
-        const auto& tg = pr.targets[t];
-        auto tp = tg.find("POSITION");
-        mt.dpos = tp != tg.end() ? to_vec3(read_accessor(model, tp->second, 3, path))
-                                 : std::vector<glm::vec3>(nv, glm::vec3(0));
-        auto tnm = tg.find("NORMAL");
-        mt.dnormal = tnm != tg.end() ? to_vec3(read_accessor(model, tnm->second, 3, path))
-                                     : std::vector<glm::vec3>(nv, glm::vec3(0));
-        if (mt.dpos.size() != nv || mt.dnormal.size() != nv)
-          throw FileError(
-              path, "mesh '" + mesh.name + "': morph target '" + tname + "' has a different vertex count");
-        p.targets.push_back(std::move(mt));
-      }
-      for (const auto& v : p.position) {
-        glm::vec3 w = glm::vec3(node.world * glm::vec4(v, 1.0f));
-        grow(all, all_empty, w);
-        if (node.follows_head) grow(hb, hb_empty, w);
-        if (is_mouth) grow(mouth, mouth_empty, w);
-      }
-      node.primitives.push_back(std::move(p));
-    }
-    if (!node.primitives.empty()) head.nodes.push_back(std::move(node));
+// The base colour of every vertex: the material's factor (an untextured white material without
+// vertex colours, e.g. Face Cap's, is drawn as clay skin) times COLOR_0; also roughness and sidedness.
+void read_colours(const tinygltf::Model& model, const tinygltf::Primitive& pr, const tinygltf::Mesh& mesh,
+                  const std::filesystem::path& path, Primitive& p) {
+  const size_t nv = p.position.size();
+  auto cit = pr.attributes.find("COLOR_0");
+  glm::vec4 base = cit == pr.attributes.end() ? glm::vec4(0.62f, 0.42f, 0.33f, 1.0f) : glm::vec4(1.0f);
+  if (pr.material >= 0 && size_t(pr.material) < model.materials.size()) {
+    const auto& mat = model.materials[size_t(pr.material)];
+    const auto& f = mat.pbrMetallicRoughness.baseColorFactor;
+    if (f.size() == 4 && !(f[0] == 1 && f[1] == 1 && f[2] == 1)) base = glm::vec4(f[0], f[1], f[2], f[3]);
+    p.roughness = float(mat.pbrMetallicRoughness.roughnessFactor);
+    p.double_sided = mat.doubleSided;
   }
-  if (head.nodes.empty()) throw FileError(path, "has no triangle meshes to draw");
-  if (hb_empty) hb = all;
+  p.color.assign(nv, base);
+  if (cit == pr.attributes.end()) return;
+  const int nc = tinygltf::GetNumComponentsInType(uint32_t(model.accessors.at(size_t(cit->second)).type));
+  auto c = read_accessor(model, cit->second, nc, path);
+  if (c.size() != nv * size_t(nc))
+    throw FileError(path, "mesh '" + mesh.name + "': COLOR_0 and POSITION counts differ");
+  for (size_t k = 0; k < nv; ++k)
+    p.color[k] *= glm::vec4(c[k * size_t(nc)], c[k * size_t(nc) + 1], c[k * size_t(nc) + 2],
+                            nc == 4 ? c[k * 4 + 3] : 1.0f);
+}
+
+// The morph targets of one primitive, each bound to its blendshape in `head` (added when new).
+void read_targets(const tinygltf::Model& model, const tinygltf::Primitive& pr, const tinygltf::Mesh& mesh,
+                  const std::string& node_name, const std::vector<std::string>& target_names,
+                  const std::filesystem::path& path, Head& head, Primitive& p) {
+  const size_t nv = p.position.size();
+  for (size_t t = 0; t < pr.targets.size(); ++t) {
+    std::string tname = t < target_names.size() && !target_names[t].empty()
+                            ? target_names[t]
+                            : (mesh.name.empty() ? node_name : mesh.name) + ".target" + std::to_string(t);
+    MorphTarget mt;
+    int bi = head.find_blendshape(tname);
+    if (bi < 0) {
+      head.blendshapes.push_back(tname);
+      bi = int(head.blendshapes.size()) - 1;
+    }
+    mt.blendshape = bi;
+    const auto& tg = pr.targets[t];
+    auto tp = tg.find("POSITION");
+    mt.dpos = tp != tg.end() ? to_vec3(read_accessor(model, tp->second, 3, path))
+                             : std::vector<glm::vec3>(nv, glm::vec3(0));
+    auto tnm = tg.find("NORMAL");
+    mt.dnormal = tnm != tg.end() ? to_vec3(read_accessor(model, tnm->second, 3, path))
+                                 : std::vector<glm::vec3>(nv, glm::vec3(0));
+    if (mt.dpos.size() != nv || mt.dnormal.size() != nv)
+      throw FileError(path,
+                      "mesh '" + mesh.name + "': morph target '" + tname + "' has a different vertex count");
+    p.targets.push_back(std::move(mt));
+  }
+}
+
+// One triangle primitive: positions, indices (checked), normals (computed when absent), colours and
+// morph targets. False for what is not a surface we shade (points, lines, strips, no triangles).
+bool read_primitive(const tinygltf::Model& model, const tinygltf::Primitive& pr, const tinygltf::Mesh& mesh,
+                    const std::string& node_name, const std::vector<std::string>& target_names,
+                    const std::filesystem::path& path, Head& head, Primitive& p) {
+  if (pr.mode != -1 && pr.mode != TINYGLTF_MODE_TRIANGLES) return false;
+  auto pos_it = pr.attributes.find("POSITION");
+  if (pos_it == pr.attributes.end())
+    throw FileError(path, "mesh '" + mesh.name + "' has a primitive without POSITION");
+  p.position = to_vec3(read_accessor(model, pos_it->second, 3, path));
+  const size_t nv = p.position.size();
+  if (pr.indices >= 0) {
+    auto idx = read_accessor(model, pr.indices, 1, path);
+    p.indices.reserve(idx.size());
+    for (float f : idx) {
+      if (!(f >= 0) || size_t(f) >= nv)
+        throw FileError(path, "mesh '" + mesh.name + "' has an index past its vertices");
+      p.indices.push_back(uint32_t(f));
+    }
+  } else {
+    for (uint32_t k = 0; k < nv; ++k) p.indices.push_back(k);
+  }
+  p.indices.resize(p.indices.size() / 3 * 3);
+  if (p.indices.empty()) return false;
+  auto nit = pr.attributes.find("NORMAL");
+  p.normal = nit != pr.attributes.end() ? to_vec3(read_accessor(model, nit->second, 3, path))
+                                        : face_normals(p.position, p.indices);
+  if (p.normal.size() != nv)
+    throw FileError(path, "mesh '" + mesh.name + "': NORMAL and POSITION counts differ");
+  read_colours(model, pr, mesh, path, p);
+  read_targets(model, pr, mesh, node_name, target_names, path, head, p);
+  return true;
+}
+
+// The mesh's morph target names (extras.targetNames, the glTF convention), "" where absent.
+std::vector<std::string> target_names_of(const tinygltf::Mesh& mesh) {
+  std::vector<std::string> names;
+  if (mesh.extras.IsObject() && mesh.extras.Has("targetNames")) {
+    const auto& tn = mesh.extras.Get("targetNames");
+    for (size_t k = 0; tn.IsArray() && k < tn.ArrayLen(); ++k)
+      names.push_back(tn.Get(int(k)).IsString() ? tn.Get(int(k)).Get<std::string>() : std::string());
+  }
+  return names;
+}
+
+// Where the head turns and where its mouth is, from the pivot node (or the head's bounds) and the
+// bounds of the mouth's meshes.
+void place_pivot_and_mouth(const tinygltf::Model& model, const SceneGraph& g, int pivot_node,
+                           const Bounds& hb, const Bounds& mouth, bool mouth_empty, Head& head) {
   head.head_bounds = hb;
   if (pivot_node >= 0) {
-    head.pivot = glm::vec3(world[size_t(pivot_node)][3]);
+    head.pivot = glm::vec3(g.world[size_t(pivot_node)][3]);
     head.pivot_node = model.nodes[size_t(pivot_node)].name;
   } else {
     // No neck node: turn about the neck's centre, a fifth of the way up from the lowest point.
@@ -387,6 +389,57 @@ Head load_head(const std::filesystem::path& path) {
     head.mouth_centre = glm::vec3(hb.centre().x, hb.min.y + 0.3f * hb.size().y, hb.max.z);
     head.mouth_radius = 0.18f * hb.size().x;
   }
+}
+
+}  // namespace
+
+Head load_head(const std::filesystem::path& path) {
+  const tinygltf::Model model = read_model(path);
+  Head head;
+  head.source = path;
+  const SceneGraph g = scene_graph(model, path);
+  const int pivot_node = find_pivot_node(model, g.order);
+  auto under_pivot = [&](int i) {
+    if (pivot_node < 0) return true;
+    for (; i >= 0; i = g.parent[size_t(i)])
+      if (i == pivot_node) return true;
+    return false;
+  };
+
+  Bounds all, hb, mouth;
+  bool all_empty = true, hb_empty = true, mouth_empty = true;
+  for (int i : g.order) {
+    const auto& n = model.nodes[size_t(i)];
+    if (n.mesh < 0) continue;
+    if (size_t(n.mesh) >= model.meshes.size())
+      throw FileError(path, "node " + std::to_string(i) + " has an invalid mesh");
+    const auto& mesh = model.meshes[size_t(n.mesh)];
+    const std::vector<std::string> target_names = target_names_of(mesh);
+    MeshNode node;
+    node.name = n.name.empty() ? (mesh.name.empty() ? "node" + std::to_string(i) : mesh.name) : n.name;
+    node.world = g.world[size_t(i)];
+    node.follows_head = under_pivot(i);
+    // Own names plus the parent's (Face Cap puts an unnamed mesh node under "teeth").
+    std::string lname = lower(node.name + " " + mesh.name);
+    if (g.parent[size_t(i)] >= 0) lname += " " + lower(model.nodes[size_t(g.parent[size_t(i)])].name);
+    const bool is_mouth = lname.find("mouth") != std::string::npos ||
+                          lname.find("lip") != std::string::npos || lname.find("teeth") != std::string::npos;
+    for (const auto& pr : mesh.primitives) {
+      Primitive p;
+      if (!read_primitive(model, pr, mesh, node.name, target_names, path, head, p)) continue;
+      for (const auto& v : p.position) {
+        glm::vec3 w = glm::vec3(node.world * glm::vec4(v, 1.0f));
+        grow(all, all_empty, w);
+        if (node.follows_head) grow(hb, hb_empty, w);
+        if (is_mouth) grow(mouth, mouth_empty, w);
+      }
+      node.primitives.push_back(std::move(p));
+    }
+    if (!node.primitives.empty()) head.nodes.push_back(std::move(node));
+  }
+  if (head.nodes.empty()) throw FileError(path, "has no triangle meshes to draw");
+  if (hb_empty) hb = all;
+  place_pivot_and_mouth(model, g, pivot_node, hb, mouth, mouth_empty, head);
   return head;
 }
 
