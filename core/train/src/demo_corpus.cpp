@@ -149,6 +149,38 @@ std::vector<DemoSpeaker> demo_speakers(int n) {
   return out;
 }
 
+namespace {
+
+// Source folders: a speaker whose parameters changed (or --force) starts from an empty folder,
+// so every item file present was made with the current parameters. Returns the speakers' records.
+nlohmann::json prepare_speaker_folders(const std::vector<DemoSpeaker>& speakers, const fs::path& src,
+                                       const DemoCorpusOptions& opt) {
+  nlohmann::json speakers_json = nlohmann::json::array();
+  for (const auto& s : speakers) {
+    const fs::path dir = src / s.id;
+    const nlohmann::json j = speaker_json(s, opt);
+    speakers_json.push_back(j);
+    bool same = false;
+    if (!opt.force && fs::exists(dir / "speaker.json")) {
+      try {
+        same = nlohmann::json::parse(read_file_bytes(dir / "speaker.json")) == j;
+      } catch (const std::exception&) {
+        same = false;
+      }
+    }
+    if (!same) {
+      std::error_code ec;
+      fs::remove_all(dir, ec);
+      fs::create_directories(dir, ec);
+      if (ec) throw FileError(dir, "cannot create the speaker folder: " + ec.message());
+      write_file_atomic(dir / "speaker.json", j.dump(1) + "\n");
+    }
+  }
+  return speakers_json;
+}
+
+}  // namespace
+
 DemoCorpusReport build_demo_corpus(const std::vector<Prompt>& all_prompts, const fs::path& out,
                                    const DemoCorpusOptions& opt, const Progress& synthesis,
                                    const Progress& build) {
@@ -172,30 +204,8 @@ DemoCorpusReport build_demo_corpus(const std::vector<Prompt>& all_prompts, const
     for (size_t i = 0; i < nval; ++i) rep.si_val_speakers.push_back(speakers[n - 1 - ntest - i].id);
   }
 
-  // Source folders: a speaker whose parameters changed (or --force) starts from an empty folder,
-  // so every item file present was made with the current parameters.
   const fs::path src = out / "source";
-  nlohmann::json speakers_json = nlohmann::json::array();
-  for (const auto& s : speakers) {
-    const fs::path dir = src / s.id;
-    const nlohmann::json j = speaker_json(s, opt);
-    speakers_json.push_back(j);
-    bool same = false;
-    if (!opt.force && fs::exists(dir / "speaker.json")) {
-      try {
-        same = nlohmann::json::parse(read_file_bytes(dir / "speaker.json")) == j;
-      } catch (const std::exception&) {
-        same = false;
-      }
-    }
-    if (!same) {
-      std::error_code ec;
-      fs::remove_all(dir, ec);
-      fs::create_directories(dir, ec);
-      if (ec) throw FileError(dir, "cannot create the speaker folder: " + ec.message());
-      write_file_atomic(dir / "speaker.json", j.dump(1) + "\n");
-    }
-  }
+  const nlohmann::json speakers_json = prepare_speaker_folders(speakers, src, opt);
 
   // Prompt-major order, so that a partial run already covers every speaker.
   std::vector<Item> items;
