@@ -90,6 +90,67 @@ Tokens choose_tokens(const float* logits, int T, int V, const DecodeOptions& opt
   return out;
 }
 
+namespace {
+
+// What one decoder layer step of a lockstep decode reads and writes: the IPUs and which of them
+// are active (rows of the step buffers), the cross-attention keys/values of M and the
+// self-attention caches per IPU, decoder and layer, and the step buffers.
+struct LockstepState {
+  const std::vector<const IpuInputs*>& ipus;
+  const std::vector<int>& act;
+  nn::LayerDims dims;
+  int C, L, H, d, dh, Tmax;
+  float scale;
+  long kv_block, cache_block;  // (W, 2d) cross blocks; K then V, each (H, Tmax, dh), cache blocks
+  float* cross;
+  float* cache;
+  RowMat &qkv, &a, &o, &hidden;
+  std::vector<float>& scratch;
+
+  float* cross_at(int b, int c, int l) const { return cross + ((long(b) * C + c) * L + l) * kv_block; }
+  float* cache_at(int b, int c, int l) const { return cache + ((long(b) * C + c) * L + l) * cache_block; }
+};
+
+// Decoder layer l of channel c at step t on the Ba active rows of x (Ba, d), in place: causal
+// self-attention over the cache rows 0..t (row t written here), cross-attention to M with the word
+// padding mask, then the FFN block.
+void decoder_layer_step(const LockstepState& s, RowMat& x, const nn::DecoderLayerW& lw, int c, int l, int t,
+                        int Ba) {
+  const int d = s.d, H = s.H, dh = s.dh, Tmax = s.Tmax;
+  nn::linear_forward(s.qkv.data(), x.data(), lw.self_attn.in_w, lw.self_attn.in_b, Ba, d, 3 * d);
+  for (int r = 0; r < Ba; ++r) {
+    const int b = s.act[size_t(r)];
+    float* K = s.cache_at(b, c, l);
+    float* Vc = K + long(Tmax) * d;
+    const float* q = s.qkv.data() + long(r) * 3 * d;
+    for (int h = 0; h < H; ++h) {
+      const long row = (long(h) * Tmax + t) * dh;
+      std::copy(q + d + h * dh, q + d + (h + 1) * dh, K + row);
+      std::copy(q + 2 * d + h * dh, q + 2 * d + (h + 1) * dh, Vc + row);
+    }
+    for (int h = 0; h < H; ++h)
+      nn::attend_head(s.a.data() + long(r) * d + h * dh, s.scratch.data(), q + h * dh,
+                      K + long(h) * Tmax * dh, dh, Vc + long(h) * Tmax * dh, dh, t + 1, dh, s.scale, nullptr);
+  }
+  nn::linear_forward(s.o.data(), s.a.data(), lw.self_attn.out_w, lw.self_attn.out_b, Ba, d, d);
+  nn::residual_forward(x.data(), x.data(), s.o.data(), long(Ba) * d);
+  nn::layernorm_forward(x.data(), x.data(), lw.norm1.g, lw.norm1.b, Ba, d);
+  nn::linear_forward(s.qkv.data(), x.data(), lw.cross_attn.in_w, lw.cross_attn.in_b, Ba, d, d);
+  for (int r = 0; r < Ba; ++r) {
+    const int b = s.act[size_t(r)];
+    const float* kv = s.cross_at(b, c, l);
+    nn::attention_step(s.a.data() + long(r) * d, s.qkv.data() + long(r) * d, kv, 2 * d, kv + d, 2 * d,
+                       s.ipus[size_t(b)]->words(), d, H, s.ipus[size_t(b)]->word_mask.data(),
+                       s.scratch.data());
+  }
+  nn::linear_forward(s.o.data(), s.a.data(), lw.cross_attn.out_w, lw.cross_attn.out_b, Ba, d, d);
+  nn::residual_forward(x.data(), x.data(), s.o.data(), long(Ba) * d);
+  nn::layernorm_forward(x.data(), x.data(), lw.norm2.g, lw.norm2.b, Ba, d);
+  nn::ffn_block_forward(x.data(), Ba, lw.linear1, lw.linear2, lw.norm3, s.dims, s.hidden.data(), s.o.data());
+}
+
+}  // namespace
+
 std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInputs*>& ipus,
                                  const DecodeOptions& opt, const std::vector<uint64_t>& streams,
                                  std::vector<RowMat>* probs) {
@@ -118,9 +179,6 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
   // before anything reads it.
   std::unique_ptr<float[]> cache(new float[size_t(long(B) * C * L * cache_block)]);
   auto cross_at = [&](int b, int c, int l) { return cross.data() + ((long(b) * C + c) * L + l) * kv_block; };
-  auto cache_at = [&](int b, int c, int l) {
-    return cache.get() + ((long(b) * C + c) * L + l) * cache_block;
-  };
   for (int b = 0; b < B; ++b) {
     const RowMat M = forward_memory(m, *ipus[size_t(b)]);
     for (int c = 0; c < C; ++c)
@@ -144,6 +202,9 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
   std::vector<int> act;
   Chooser choose;
   const float emb_scale = std::sqrt(float(d));
+  const LockstepState state{
+      ipus,     act,         dims,         C,           L,   H, d, dh,     Tmax,   scale,
+      kv_block, cache_block, cross.data(), cache.get(), qkv, a, o, hidden, scratch};
 
   // conv step: rows r of `in_now` (Ba, IC) with history (B, 2*IC) -> out (Ba, OC), then the history shifts.
   auto conv_step = [&](const float* in_now, int IC, RowMat& hist, const nn::LinearW& cw, int Ba) {
@@ -193,42 +254,7 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
                               1, V + 1, d, emb_scale);
         nn::add_positional_encoding(x.data() + long(r) * d, &pos, 1, d);
       }
-      for (int l = 0; l < L; ++l) {
-        const auto& lw = D.layers[size_t(l)];
-        // Causal self-attention over the cache rows 0..t.
-        nn::linear_forward(qkv.data(), x.data(), lw.self_attn.in_w, lw.self_attn.in_b, Ba, d, 3 * d);
-        for (int r = 0; r < Ba; ++r) {
-          const int b = act[size_t(r)];
-          float* K = cache_at(b, c, l);
-          float* Vc = K + long(Tmax) * d;
-          const float* q = qkv.data() + long(r) * 3 * d;
-          for (int h = 0; h < H; ++h) {
-            const long row = (long(h) * Tmax + t) * dh;
-            std::copy(q + d + h * dh, q + d + (h + 1) * dh, K + row);
-            std::copy(q + 2 * d + h * dh, q + 2 * d + (h + 1) * dh, Vc + row);
-          }
-          for (int h = 0; h < H; ++h)
-            nn::attend_head(a.data() + long(r) * d + h * dh, scratch.data(), q + h * dh,
-                            K + long(h) * Tmax * dh, dh, Vc + long(h) * Tmax * dh, dh, t + 1, dh, scale,
-                            nullptr);
-        }
-        nn::linear_forward(o.data(), a.data(), lw.self_attn.out_w, lw.self_attn.out_b, Ba, d, d);
-        nn::residual_forward(x.data(), x.data(), o.data(), long(Ba) * d);
-        nn::layernorm_forward(x.data(), x.data(), lw.norm1.g, lw.norm1.b, Ba, d);
-        // Cross-attention to M with the word padding mask.
-        nn::linear_forward(qkv.data(), x.data(), lw.cross_attn.in_w, lw.cross_attn.in_b, Ba, d, d);
-        for (int r = 0; r < Ba; ++r) {
-          const int b = act[size_t(r)];
-          const float* kv = cross_at(b, c, l);
-          nn::attention_step(a.data() + long(r) * d, qkv.data() + long(r) * d, kv, 2 * d, kv + d, 2 * d,
-                             ipus[size_t(b)]->words(), d, H, ipus[size_t(b)]->word_mask.data(),
-                             scratch.data());
-        }
-        nn::linear_forward(o.data(), a.data(), lw.cross_attn.out_w, lw.cross_attn.out_b, Ba, d, d);
-        nn::residual_forward(x.data(), x.data(), o.data(), long(Ba) * d);
-        nn::layernorm_forward(x.data(), x.data(), lw.norm2.g, lw.norm2.b, Ba, d);
-        nn::ffn_block_forward(x.data(), Ba, lw.linear1, lw.linear2, lw.norm3, dims, hidden.data(), o.data());
-      }
+      for (int l = 0; l < L; ++l) decoder_layer_step(state, x, D.layers[size_t(l)], c, l, t, Ba);
       for (int r = 0; r < Ba; ++r) Hc.block(r, c * d, 1, d) = x.row(r);
       if (cfg.ablate_aur) {  // the channel's own head on H_c; its token feeds only its own next step
         nn::linear_forward(logits.data(), x.data(), w.aur_heads[size_t(c)].w, w.aur_heads[size_t(c)].b, Ba, d,
