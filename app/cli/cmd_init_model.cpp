@@ -1,4 +1,5 @@
 // `upperface init-model`: writes a checkpoint with random weights for a config (until one is trained).
+#include <algorithm>
 #include <cstdio>
 #include <fstream>
 
@@ -15,6 +16,7 @@ int run_init_model(Args& args) {
   const auto text_dim = args.value({"--text-dim"});
   const auto text_embedding = args.value({"--text-embedding"});
   const std::string dtype_s = args.value_or({"--dtype"}, "F32");
+  const std::vector<std::string> extensions = args.values({"--extension"});
   args.positionals(0, 0);
   DType dtype;
   if (dtype_s == "F32")
@@ -47,6 +49,16 @@ int run_init_model(Args& args) {
     }
   }
   if (text_embedding) j["text_embedding"] = *text_embedding;
+  if (!extensions.empty()) {
+    j["extensions"] = extensions;
+    if (std::find(extensions.begin(), extensions.end(), kExtFrameDecoder) != extensions.end()) {
+      j["dec_layers"] = 0;  // the frame decoder replaces the channel decoders
+      const ModelConfig def;
+      if (!j.contains("frame_channels")) j["frame_channels"] = def.frame_channels;
+      if (!j.contains("frame_kernel")) j["frame_kernel"] = def.frame_kernel;
+      if (!j.contains("frame_layers")) j["frame_layers"] = def.frame_layers;
+    }
+  }
   ModelConfig cfg;
   try {
     cfg = ModelConfig::from_json(j);
@@ -65,10 +77,13 @@ const Registration reg{
     {"init-model", "write a checkpoint with random weights (default or given config)",
      "usage: upperface init-model -o M.safetensors [--config CONFIG.json] [--text-dim N]\n"
      "                            [--text-embedding NAME] [--seed N] [--dtype F32|F16|BF16]\n"
+     "                            [--extension NAME ...]\n"
      "  Writes a checkpoint of the model in ../shared/spec/MODEL.md with random weights (fan-in uniform,\n"
      "  reproducible from --seed). CONFIG.json holds config keys overriding the default model\n"
      "  (d_model 64, 4 heads, d_ff 400, 4/4/4 layers, 64 bins, text_dim 768).\n"
-     "  --text-embedding NAME  the word-embedding source the model expects (checked by predict)\n",
+     "  --text-embedding NAME  the word-embedding source the model expects (checked by predict)\n"
+     "  --extension NAME       a named extension beyond the paper's model (repeatable): frame_decoder,\n"
+     "                         f0_relative (docs/model.md, \"Extensions\"); without it, the paper's model\n",
      &run_init_model}};
 }  // namespace
 

@@ -77,6 +77,9 @@ int run_predict(Args& args) {
   if (draws < 1 || draws > 1000) throw UsageError("--draws must be 1..1000");
   if (draws > 1 && !d.sample) throw UsageError("--draws needs --sample");
   opt.draws = int(draws);
+  opt.utterance.expected = args.flag({"--expected"});
+  if (opt.utterance.expected && (d.sample || draws > 1))
+    throw UsageError("--expected takes neither --sample nor --draws (it is the mean of the distribution itself)");
   opt.utterance.threads = int(args.integer({"--threads"}, 2));
   opt.utterance.rest_ramp_s = args.number({"--rest-ramp"}, 0.5);
   const auto pos = args.positionals(0, 1);
@@ -108,7 +111,8 @@ int run_predict(Args& args) {
       throw UsageError("need SESSION.json, or --audio A.wav --words W.TextGrid");
     if (!out_path) throw UsageError("without a session, -o PRED.csv is required");
   }
-  const std::string name = pred_name.value_or(d.sample ? "sampled" : "greedy");
+  const std::string name =
+      pred_name.value_or(opt.utterance.expected ? "expected" : d.sample ? "sampled" : "greedy");
   if (session_path && !out_path)
     out_path = (session_path->parent_path() / (session_path->stem().string() + "." + name + ".csv")).string();
 
@@ -139,6 +143,7 @@ int run_predict(Args& args) {
                                            {"seed", d.seed}}
                           : nlohmann::json{{"mode", "greedy"}};
     if (opt.draws > 1) p.decoding["mode"] = "sampled-mean", p.decoding["draws"] = opt.draws;
+    if (opt.utterance.expected) p.decoding = {{"mode", "expected"}};
     p.decoding["embeddings"] = emb->name();
     if (opt.drop_speech || opt.drop_text) {
       p.decoding["dropped"] = nlohmann::json::array();
@@ -171,7 +176,7 @@ const Registration reg{
      "  and writes AU01..AU07 and pose_Rx..Rz at the model's fps in\n"
      "  OpenFace's columns. Between IPUs the face eases to rest (AU 0, rotation = centre) and back.\n"
      "  With a session, the CSV (default SESSION.NAME.csv beside it) is recorded as prediction NAME\n"
-     "  (default 'greedy' or 'sampled'), replacing one of the same name.\n"
+     "  (default 'greedy', 'sampled' or 'expected'), replacing one of the same name.\n"
      "  --vectors F.npy      per-word vectors (one row per word of the tier; models trained on "
      "'precomputed')\n"
      "  --table T.ufemb      word-embedding table (default: the built-in assets/"
@@ -179,6 +184,8 @@ const Registration reg{
      "  --sample             top-p sampling instead of greedy; --temperature T (1), --top-p P (1), --seed N "
      "(0)\n"
      "  --draws N            with --sample: the mean curve of N draws (seeds S..S+N-1; default 1)\n"
+     "  --expected           the curves are the expectation of the model's distribution over bins at\n"
+     "                       every frame (the greedy tokens are what an autoregressive model feeds back)\n"
      "  --centre RX,RY,RZ    rotation centre added back, radians (default 0,0,0)\n"
      "  --drop speech|text   zero the F0 values (speech) or the word embeddings (text), as training's\n"
      "                       --ablate does; repeatable\n"

@@ -17,7 +17,7 @@ namespace {
 const char* kUsage =
     "usage: upperface say \"TEXT\" -o DIR [--voice V] [--pitch P] [--rate R] [--range G]\n"
     "                     [--style S] [--speaker N] [--seed N] [--model M|default|baseline|none]\n"
-    "                     [--greedy | --draws N [--temperature T]] [--list-voices]\n"
+    "                     [--expected | --greedy | --draws N [--temperature T]] [--list-voices]\n"
     "  Speaks TEXT with espeak-ng and writes into DIR:\n"
     "    speech.wav                  22050 Hz mono, 16-bit\n"
     "    words.TextGrid              tier \"words\": espeak-ng's word timings, pauses as empty intervals\n"
@@ -35,11 +35,12 @@ const char* kUsage =
     "  --model M      the checkpoint that predicts (transformer or LSTM baseline): a file, 'default'\n"
     "                 (assets/model.safetensors), 'baseline' (assets/baseline-lstm.safetensors) or\n"
     "                 'none'. Without --model: the default model, else the baseline, else none.\n"
-    "  --draws N      the prediction is the mean of N sampled decodes (default 8; seeds 0..N-1) at\n"
-    "                 --temperature T (default 1): what the model expects, which greedy decoding of\n"
-    "                 an autoregressive model over bins does not show\n"
-    "                 (docs/results/default-transformer.md)\n"
-    "  --greedy       greedy decoding (argmax per frame) instead\n"
+    "  The decoding defaults to the model's own: the expectation of its distribution at every frame\n"
+    "  for a model that scores every frame at once (frame_decoder, the LSTM baseline), the mean of 8\n"
+    "  sampled decodes for the paper's autoregressive transformer (docs/model.md, \"Decoding\").\n"
+    "  --expected     the expectation of the model's distribution over bins at every frame\n"
+    "  --draws N      the mean of N sampled decodes (seeds 0..N-1) at --temperature T (default 1)\n"
+    "  --greedy       greedy decoding (argmax per frame)\n"
     "  --list-voices  print the English voices and the variants, then exit\n";
 
 namespace fs = std::filesystem;
@@ -80,18 +81,21 @@ int run(Args& args) {
   opt.speaker_seed = seed_arg(args, {"--speaker"}, 1);
   opt.seed = seed_arg(args, {"--seed"}, 1);
   const auto model_arg = args.value({"--model", "-m"});
-  PredictOptions popt = demo_predict_options();
-  if (args.flag({"--greedy"})) {
-    if (args.value({"--draws"}) || args.value({"--temperature"}))
-      throw UsageError("--greedy takes neither --draws nor --temperature");
-    popt = PredictOptions{};
-  } else {
-    const long draws = args.integer({"--draws"}, popt.draws);
+  // The decoding: the model's own default (demo_predict_options(Predictor)) unless one is asked for.
+  const bool greedy = args.flag({"--greedy"}), expected = args.flag({"--expected"});
+  const auto draws_arg = args.value({"--draws"}), temp_arg = args.value({"--temperature"});
+  if (greedy + expected > 1) throw UsageError("--greedy and --expected exclude each other");
+  if ((greedy || expected) && (draws_arg || temp_arg))
+    throw UsageError(std::string(greedy ? "--greedy" : "--expected") + " takes neither --draws nor --temperature");
+  long draws = 8;
+  float temperature = 1.0f;
+  if (draws_arg) {
+    draws = args.integer({"--draws"}, 8);
     if (draws < 1 || draws > 1000) throw UsageError("--draws must be 1..1000");
-    popt.draws = int(draws);
-    popt.utterance.decode.temperature = float(args.number({"--temperature"}, 1.0));
-    if (!(popt.utterance.decode.temperature > 0) || popt.utterance.decode.temperature > 100)
-      throw UsageError("--temperature must be in (0, 100]");
+  }
+  if (temp_arg) {
+    temperature = float(args.number({"--temperature"}, 1.0));
+    if (!(temperature > 0) || temperature > 100) throw UsageError("--temperature must be in (0, 100]");
   }
   auto text = args.positionals(1, 1);
   if (pitch < 0 || pitch > 100) throw UsageError("--pitch must be 0..100");
@@ -116,6 +120,17 @@ int run(Args& args) {
     table.emplace(load_builtin_embeddings(UPPERFACE_ASSETS_DIR));
     model->check_embeddings(*table, model_path.string());
   }
+  PredictOptions popt = model ? demo_predict_options(*model) : PredictOptions{};
+  if (greedy) {
+    popt = PredictOptions{};
+  } else if (expected) {
+    popt = PredictOptions{};
+    popt.utterance.expected = true;
+  } else if (draws_arg || temp_arg) {
+    popt = demo_predict_options();  // the mean of sampled draws
+    popt.draws = int(draws);
+    popt.utterance.decode.temperature = temperature;
+  }
 
   ProgressLine line("say");
   SayResult r = say_to_folder(text[0], out, opt, line.sink());
@@ -125,7 +140,9 @@ int run(Args& args) {
     Curves c = predict_curves(*model, r.utterance.speech.audio, words, *table, popt);
     c.source = "model:" + model_path.filename().string();
     c.synthetic = false;
-    nlohmann::json meta = {{"mode", popt.utterance.decode.sample ? "sampled-mean" : "greedy"},
+    nlohmann::json meta = {{"mode", popt.utterance.expected           ? "expected"
+                                    : popt.utterance.decode.sample ? "sampled-mean"
+                                                                   : "greedy"},
                            {"arch", model->arch()},
                            {"embeddings", table->name()}};
     if (popt.utterance.decode.sample) {

@@ -46,6 +46,12 @@ constexpr const char* kUsage =
     "  --init M.safetensors  start from this checkpoint's parameters (same architecture and sizes)\n"
     "  --ablate WHAT       speech (F0 zeroed) | text (embeddings zeroed) | cmam | aur (transformer\n"
     "                      only); repeatable\n"
+    "  --extension NAME    transformer: a named extension beyond the paper's model (repeatable):\n"
+    "                      frame_decoder (every frame decoded at once from M through the word\n"
+    "                      alignment, in place of the nine autoregressive decoders), f0_relative (F0 in\n"
+    "                      semitones from the speaker's reference); docs/model.md, \"Extensions\"\n"
+    "  --frame-channels N --frame-kernel K --frame-layers N  frame_decoder's filters (default 128),\n"
+    "                      taps (odd, default 9) and convolutions (default 3)\n"
     "  --enc-units A,B     LSTM encoder units per layer (default 200,100)\n"
     "  --dec-units A,B     LSTM decoder units per layer (default 200,100)\n"
     "  --d-model N         transformer width (default 64)\n"
@@ -120,6 +126,10 @@ int run_train(Args& args) {
   o.memory_supervision = args.number({"--memory-supervision"}, o.memory_supervision);
   o.decoder_embed_init_sd = args.number({"--embed-init-sd"}, o.decoder_embed_init_sd);
   if (auto i = args.value({"--init"})) o.init = *i;
+  if (auto e = args.values({"--extension"}); !e.empty()) o.extensions = e;
+  o.frame_channels = int(args.integer({"--frame-channels"}, o.frame_channels));
+  o.frame_kernel = int(args.integer({"--frame-kernel"}, o.frame_kernel));
+  o.frame_layers = int(args.integer({"--frame-layers"}, o.frame_layers));
   auto ablate = args.values({"--ablate"});
   if (!ablate.empty()) o.ablate = ablate;
   if (auto u = args.value({"--enc-units"})) o.enc_units = parse_units(*u, "--enc-units");

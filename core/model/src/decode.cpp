@@ -149,12 +149,33 @@ void decoder_layer_step(const LockstepState& s, RowMat& x, const nn::DecoderLaye
   nn::ffn_block_forward(x.data(), Ba, lw.linear1, lw.linear2, lw.norm3, s.dims, s.hidden.data(), s.o.data());
 }
 
+// The frame_decoder extension: every frame of an IPU scored at once, then chosen like the LSTM's.
+std::vector<Tokens> decode_frames(const Model& m, const std::vector<const IpuInputs*>& ipus,
+                                  const DecodeOptions& opt, const std::vector<uint64_t>& streams,
+                                  std::vector<RowMat>* probs) {
+  const int B = int(ipus.size()), V = m.config().bins;
+  if (!streams.empty() && int(streams.size()) != B) throw Error("decode_batch: one stream id per IPU");
+  std::vector<Tokens> out(static_cast<size_t>(B));
+  if (probs) probs->assign(size_t(B), RowMat());
+  for (int b = 0; b < B; ++b) {
+    const IpuInputs& in = *ipus[size_t(b)];
+    const RowMat lg = forward_frame_logits(m, in, forward_memory(m, in));
+    out[size_t(b)] = choose_tokens(lg.data(), in.frames, V, opt, streams.empty() ? uint64_t(b) : streams[size_t(b)]);
+    if (probs) {
+      RowMat& pr = (*probs)[size_t(b)];
+      pr.resize(lg.rows(), V);
+      for (long r = 0; r < lg.rows(); ++r) softmax_row(pr.data() + r * V, lg.data() + r * V, V);
+    }
+  }
+  return out;
+}
 }  // namespace
 
 std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInputs*>& ipus,
                                  const DecodeOptions& opt, const std::vector<uint64_t>& streams,
                                  std::vector<RowMat>* probs) {
   check_options(opt);
+  if (m.config().frame_decoder()) return decode_frames(m, ipus, opt, streams, probs);
   const auto& cfg = m.config();
   const auto& w = m.weights();
   const auto dims = m.dims();
@@ -284,6 +305,7 @@ Tokens decode(const Model& m, const IpuInputs& in, const DecodeOptions& opt, uin
 
 Tokens decode_naive(const Model& m, const IpuInputs& in, const DecodeOptions& opt, uint64_t stream) {
   check_options(opt);
+  if (m.config().frame_decoder()) return decode(m, in, opt, stream);  // nothing to re-run
   const auto& cfg = m.config();
   const int C = kNumChannels, T = in.frames, V = cfg.bins;
   const RowMat M = forward_memory(m, in);

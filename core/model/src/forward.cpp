@@ -76,8 +76,30 @@ RowMat forward_memory(const Model& m, const IpuInputs& in) {
   return t;
 }
 
+RowMat forward_frame_logits(const Model& m, const IpuInputs& in, const RowMat& memory) {
+  const auto& cfg = m.config();
+  if (!cfg.frame_decoder()) throw Error("forward_frame_logits: the model has no frame_decoder extension");
+  in.check(cfg);
+  const int W = in.words(), T = in.frames, L = cfg.f0_frames_per_word;
+  if (memory.rows() != W || memory.cols() != cfg.d_model) throw Error("memory shape does not match the IPU");
+  FrameDecoderCache cache;
+  frame_align(cfg, 1, W, L, T, in.word_pos.data(), in.word_mask.data(), in.f0.data(), in.f0_mask.data(), &T,
+              cfg.ablate_speech, cache);
+  RowMat logits(long(kNumChannels) * T, cfg.bins);
+  frame_decoder_forward(logits.data(), memory.data(), m.weights().frame, frame_dims(cfg), 1, T, cache);
+  return logits;
+}
+
 RowMat forward_logits(const Model& m, const IpuInputs& in, const RowMat& memory, const Tokens& tokens_in) {
   const auto& cfg = m.config();
+  if (cfg.frame_decoder()) {
+    if (tokens_in.rows() != kNumChannels)
+      throw Error("tokens_in has " + std::to_string(tokens_in.rows()) + " rows, expected 9");
+    if (tokens_in.cols() != in.frames)
+      throw Error("tokens_in has " + std::to_string(tokens_in.cols()) + " frames, the IPU " +
+                  std::to_string(in.frames));
+    return forward_frame_logits(m, in, memory);
+  }
   const auto& w = m.weights();
   const auto dims = m.dims();
   const int C = kNumChannels, T = int(tokens_in.cols()), d = cfg.d_model, W = in.words(), V = cfg.bins;

@@ -1,6 +1,7 @@
 // The model's config, its one tensor table, the parameter buffer's views, and checkpoint I/O.
 #include "upperface/model/model.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <map>
 #include <random>
@@ -58,7 +59,11 @@ const std::set<std::string>& known_keys() {
                                        "rot_range_rad",
                                        "dropout",
                                        "text_embedding",
-                                       "ablate"};
+                                       "ablate",
+                                       "extensions",
+                                       "frame_channels",
+                                       "frame_kernel",
+                                       "frame_layers"};
   return k;
 }
 }  // namespace
@@ -129,9 +134,41 @@ ModelConfig ModelConfig::from_json(const nlohmann::json& j) {
         throw Error("config: ablate " + a.dump() + " is not one of speech, text, cmam, aur");
     }
   }
+  if (j.contains("extensions")) {
+    if (!j["extensions"].is_array())
+      throw Error("config: extensions " + j["extensions"].dump() + " is not a list of names");
+    const auto known = known_extensions();
+    for (const auto& e : j["extensions"]) {
+      const std::string s = e.is_string() ? e.get<std::string>() : e.dump();
+      if (std::find(known.begin(), known.end(), s) == known.end()) {
+        std::string list;
+        for (const auto& k : known) list += (list.empty() ? "" : ", ") + k;
+        throw Error("config: extension " + e.dump() + " is not one this program knows (" + list +
+                    "): a newer upperface wrote this checkpoint");
+      }
+      if (!c.has_extension(s)) c.extensions.push_back(s);
+    }
+  }
+  if (c.frame_decoder()) {
+    c.frame_channels = int_key(j, "frame_channels", 1, 4096);
+    c.frame_kernel = int_key(j, "frame_kernel", 1, 63);
+    c.frame_layers = int_key(j, "frame_layers", 1, 16);
+    if (c.frame_kernel % 2 == 0)
+      throw Error("config: frame_kernel " + std::to_string(c.frame_kernel) + " must be odd (\"same\" convolutions)");
+    if (c.dec_layers != 0)
+      throw Error("config: frame_decoder replaces the channel decoders, so dec_layers must be 0, not " +
+                  std::to_string(c.dec_layers));
+    if (c.ablate_aur) throw Error("config: ablate aur has no meaning with frame_decoder (there is no AU/R decoder)");
+  }
   for (auto it = j.begin(); it != j.end(); ++it)
     if (!known_keys().count(it.key())) c.extra[it.key()] = it.value();
   return c;
+}
+
+std::vector<std::string> known_extensions() { return {kExtF0Relative, kExtFrameDecoder}; }
+
+bool ModelConfig::has_extension(const std::string& n) const {
+  return std::find(extensions.begin(), extensions.end(), n) != extensions.end();
 }
 
 nlohmann::json ModelConfig::to_json() const {
@@ -161,6 +198,12 @@ nlohmann::json ModelConfig::to_json() const {
   j["dropout"] = dropout;
   if (!text_embedding.empty()) j["text_embedding"] = text_embedding;
   if (const auto a = ablations(); !a.empty()) j["ablate"] = a;
+  if (!extensions.empty()) j["extensions"] = extensions;
+  if (frame_decoder()) {
+    j["frame_channels"] = frame_channels;
+    j["frame_kernel"] = frame_kernel;
+    j["frame_layers"] = frame_layers;
+  }
   return j;
 }
 
@@ -227,6 +270,20 @@ std::vector<ParamSpec> param_table(const ModelConfig& c) {
   }
   for (int i = 0; i < (c.ablate_cmam ? 0 : c.cmam_layers); ++i)
     t.decoder_layer("cmam.layers." + std::to_string(i), d, ff);
+  if (c.frame_decoder()) {  // frame_decoder.hpp: no channel decoders, no AU/R decoder
+    const int64_t H = c.frame_channels, K = c.frame_kernel;
+    for (int i = 0; i < c.frame_layers; ++i) {
+      const std::string p = "frame_decoder.conv." + std::to_string(i);
+      t.add(p + ".weight", {H, i == 0 ? 2 * d + kFrameFeatures : H, K},
+            i == 0 ? "(frame_channels, 2*d_model+7, frame_kernel)" : "(frame_channels, frame_channels, frame_kernel)");
+      t.add(p + ".bias", {H}, "(frame_channels)");
+    }
+    for (int ch = 0; ch < kNumChannels; ++ch) {
+      t.add("frame_decoder.heads." + std::to_string(ch) + ".weight", {V, H}, "(bins, frame_channels)");
+      t.add("frame_decoder.heads." + std::to_string(ch) + ".bias", {V}, "(bins)");
+    }
+    return t.rows;
+  }
   for (int ch = 0; ch < kNumChannels; ++ch) {
     const std::string p = "decoders." + std::to_string(ch);
     t.add(p + ".embed.weight", {V + 1, d}, "(bins+1, d_model)");
@@ -279,6 +336,12 @@ ModelWeights bind_weights(const ModelConfig& c, float* base) {
   }
   for (int i = 0; i < (c.ablate_cmam ? 0 : c.cmam_layers); ++i)
     w.cmam.push_back(dec("cmam.layers." + std::to_string(i)));
+  if (c.frame_decoder()) {
+    for (int i = 0; i < c.frame_layers; ++i) w.frame.conv.push_back(lin("frame_decoder.conv." + std::to_string(i)));
+    for (int ch = 0; ch < kNumChannels; ++ch)
+      w.frame.heads[size_t(ch)] = lin("frame_decoder.heads." + std::to_string(ch));
+    return w;
+  }
   for (int ch = 0; ch < kNumChannels; ++ch) {
     const std::string p = "decoders." + std::to_string(ch);
     auto& D = w.decoders[size_t(ch)];

@@ -123,8 +123,9 @@ Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, 
   const int n = int(ipus.size()), V = cfg.bins;
   const std::vector<std::vector<int>> tasks = lockstep_batches(ipus, opt);
 
+  const bool want_probs = probs || opt.expected;
   std::vector<Tokens> tokens(static_cast<size_t>(n));
-  std::vector<nn::RowMat> ipu_probs(probs ? size_t(n) : 0);  // per IPU (C*T, V)
+  std::vector<nn::RowMat> ipu_probs(want_probs ? size_t(n) : 0);  // per IPU (C*T, V)
   std::atomic<long> done{0};
   std::mutex mu;
   std::vector<std::unique_ptr<Lstm>> models(size_t(std::max(1, opt.threads)));  // per worker: activations
@@ -145,7 +146,7 @@ Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, 
                     own.data() + size_t(c) * size_t(T) * size_t(V));
       const int i = tasks[ti][j];
       tokens[size_t(i)] = choose_tokens(own.data(), T, V, opt.decode, uint64_t(i));
-      if (probs) {
+      if (want_probs) {
         nn::RowMat& pr = ipu_probs[size_t(i)];
         pr = Eigen::Map<const nn::RowMat>(own.data(), long(kNumChannels) * T, V);
         for (long r = 0; r < pr.rows(); ++r) {  // softmax at temperature 1
@@ -159,7 +160,7 @@ Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, 
     std::lock_guard<std::mutex> lk(mu);
     progress(d, n, "IPUs");
   });
-  return join_ipus(cfg, ipus, tokens, total_frames, opt, probs ? &ipu_probs : nullptr, probs);
+  return join_ipus(cfg, ipus, tokens, total_frames, opt, want_probs ? &ipu_probs : nullptr, probs);
 }
 
 Curves predict_curves(const Predictor& p, const Audio& audio, const Tier& words, const WordEmbeddings& emb,

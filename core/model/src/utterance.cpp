@@ -9,6 +9,7 @@
 
 #include "upperface/base/error.hpp"
 #include "upperface/base/parallel.hpp"
+#include "upperface/base/normalise.hpp"
 
 namespace upperface {
 
@@ -73,8 +74,9 @@ Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long
   const int n = int(ipus.size());
   const std::vector<std::vector<int>> tasks = lockstep_batches(ipus, opt);
 
+  const bool want_probs = probs || opt.expected;
   std::vector<Tokens> tokens(static_cast<size_t>(n));
-  std::vector<nn::RowMat> ipu_probs(probs ? size_t(n) : 0);  // per IPU (C*T, V)
+  std::vector<nn::RowMat> ipu_probs(want_probs ? size_t(n) : 0);  // per IPU (C*T, V)
   std::atomic<long> done{0};
   std::mutex mu;
   parallel_for(tasks.size(), opt.threads, [&](size_t ti) {
@@ -86,7 +88,7 @@ Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long
       streams.push_back(uint64_t(i));
     }
     std::vector<nn::RowMat> pr;
-    auto out = decode_batch(m, in, opt.decode, streams, probs ? &pr : nullptr);
+    auto out = decode_batch(m, in, opt.decode, streams, want_probs ? &pr : nullptr);
     for (size_t j = 0; j < out.size(); ++j) tokens[size_t(tasks[ti][j])] = std::move(out[j]);
     for (size_t j = 0; j < pr.size(); ++j) ipu_probs[size_t(tasks[ti][j])] = std::move(pr[j]);
     const long d = done.fetch_add(long(out.size())) + long(out.size());
@@ -94,14 +96,39 @@ Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long
     progress(d, n, "IPUs");
   });
 
-  return join_ipus(cfg, ipus, tokens, total_frames, opt, probs ? &ipu_probs : nullptr, probs);
+  return join_ipus(cfg, ipus, tokens, total_frames, opt, want_probs ? &ipu_probs : nullptr, probs);
+}
+
+Curves expected_curves(const ModelConfig& cfg, const nn::RowMat& probs, long T, const RotationCentre& centre) {
+  const int V = cfg.bins;
+  if (probs.rows() != long(kNumChannels) * T || probs.cols() != V)
+    throw Error("expected_curves: probabilities are not (9*T, bins)");
+  Curves out;
+  out.fps = cfg.fps;
+  out.values.resize(T, kNumChannels);
+  NormParams np;
+  np.f0_min_hz = cfg.f0_min_hz;
+  np.f0_max_hz = cfg.f0_max_hz;
+  np.au_max = cfg.au_max;
+  np.rot_range_rad = cfg.rot_range_rad;
+  for (int c = 0; c < kNumChannels; ++c) {
+    const Channel ch = channel_at(c);
+    const double ctr = is_au(ch) ? 0.0 : centre.rad[size_t(c - kNumAUs)];
+    for (long t = 0; t < T; ++t) {
+      const float* p = probs.row(long(c) * T + t).data();
+      double x = 0, mass = 0;
+      for (int k = 0; k < V; ++k) x += p[k] * (k + 0.5), mass += p[k];
+      out.values(t, c) = float(denormalise(ch, mass > 0 ? x / (mass * V) : 0.5, ctr, np));
+    }
+  }
+  return out;
 }
 
 Curves join_ipus(const ModelConfig& cfg, const std::vector<PlacedIpu>& ipus,
                  const std::vector<Tokens>& tokens, long total_frames, const UtteranceOptions& opt,
                  const std::vector<nn::RowMat>* ipu_probs, BinProbabilities* probs) {
   if (tokens.size() != ipus.size()) throw Error("join_ipus: one token matrix per IPU is needed");
-  if (probs && (!ipu_probs || ipu_probs->size() != ipus.size()))
+  if ((probs || opt.expected) && (!ipu_probs || ipu_probs->size() != ipus.size()))
     throw Error("join_ipus: one probability matrix per IPU is needed");
   const int n = int(ipus.size());
   Curves out;
@@ -110,7 +137,9 @@ Curves join_ipus(const ModelConfig& cfg, const std::vector<PlacedIpu>& ipus,
   std::vector<uint8_t> covered(static_cast<size_t>(total_frames), 0);
   for (int i = 0; i < n; ++i) {
     const auto& p = ipus[size_t(i)];
-    const Curves c = tokens_to_curves(cfg, tokens[size_t(i)], opt.centre);
+    const Curves c = opt.expected
+                         ? expected_curves(cfg, (*ipu_probs)[size_t(i)], p.inputs.frames, opt.centre)
+                         : tokens_to_curves(cfg, tokens[size_t(i)], opt.centre);
     for (long f = 0; f < c.frames(); ++f) {
       const long g = p.start_frame + f;
       if (g < 0 || g >= total_frames) continue;

@@ -47,6 +47,10 @@ nlohmann::json TrainOptions::trajectory_json() const {
   if (memory_supervision > 0) j["memory_supervision"] = memory_supervision;
   if (decoder_embed_init_sd > 0) j["decoder_embed_init_sd"] = decoder_embed_init_sd;
   if (!init.empty()) j["init"] = init.string();
+  if (!extensions.empty()) {
+    j["extensions"] = extensions;
+    j["frame_decoder"] = {{"channels", frame_channels}, {"kernel", frame_kernel}, {"layers", frame_layers}};
+  }
   return j;
 }
 
@@ -103,6 +107,8 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
       throw UsageError(
           "--token-dropout applies to the transformer only (the LSTM baseline does not feed "
           "its previous tokens)");
+    if (!opt.extensions.empty())
+      throw UsageError("--extension applies to the transformer only");
     LstmConfig c;
     c.enc_units = opt.enc_units;
     c.dec_units = opt.dec_units;
@@ -125,6 +131,17 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
     c.enc_layers = opt.enc_layers;
     c.cmam_layers = opt.cmam_layers;
     c.dec_layers = opt.dec_layers;
+    c.extensions = opt.extensions;
+    if (c.frame_decoder()) {
+      c.dec_layers = 0;  // the frame decoder replaces the channel decoders
+      c.frame_channels = opt.frame_channels;
+      c.frame_kernel = opt.frame_kernel;
+      c.frame_layers = opt.frame_layers;
+      if (opt.token_dropout > 0 || opt.guided_attention > 0 || opt.decoder_embed_init_sd > 0)
+        throw UsageError(
+            "--token-dropout, --guided-attention and --embed-init-sd act on the channel decoders, which "
+            "frame_decoder replaces");
+    }
     copy_corpus_keys(c, cc);
     c.dropout = opt.dropout;
     if (opt.token_dropout < 0 || opt.token_dropout >= 1)
@@ -358,6 +375,13 @@ TrainOptions read_state_options(const fs::path& state) {
     if (s.contains("memory_supervision")) o.memory_supervision = s.at("memory_supervision");
     if (s.contains("decoder_embed_init_sd")) o.decoder_embed_init_sd = s.at("decoder_embed_init_sd");
     if (s.contains("init")) o.init = s.at("init").get<std::string>();
+    if (s.contains("extensions")) {
+      o.extensions = s.at("extensions").get<std::vector<std::string>>();
+      const auto& f = s.at("frame_decoder");
+      o.frame_channels = f.at("channels");
+      o.frame_kernel = f.at("kernel");
+      o.frame_layers = f.at("layers");
+    }
     o.ablate = s.at("ablate").get<std::vector<std::string>>();
     o.enc_units = s.at("enc_units").get<std::vector<int>>();
     o.dec_units = s.at("dec_units").get<std::vector<int>>();

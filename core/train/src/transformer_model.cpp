@@ -6,6 +6,7 @@
 #include <cmath>
 
 #include "upperface/base/error.hpp"
+#include "upperface/model/frame_decoder.hpp"
 #include "upperface/nn/activation.hpp"
 #include "upperface/nn/conv1d.hpp"
 #include "upperface/nn/embedding.hpp"
@@ -69,8 +70,10 @@ struct TransformerModel::Work {
   Buf weight;                            // (B*T) loss weight of a frame
   Buf pos;                               // (B*T) frame positions
   // Gradient buffers of the backward, kept so that their memory is reused across chunks and steps.
+  FrameDecoderCache frame;                 // frame_decoder: alignment, features, activations
   std::array<Buf, C> dx;
-  Buf logits, dlogits, dhead, dcur, dpre, dcols, dmem, dt, dz, dmean, dh, din;
+  Buf logits, dlogits;                     // (C, B*T, V) channel-major
+  Buf dhead, dcur, dpre, dcols, dmem, dmem_terms, dt, dz, dmean, dh, din;
 };
 
 TransformerModel::TransformerModel(const ModelConfig& cfg, uint64_t seed)
@@ -81,7 +84,7 @@ TransformerModel::TransformerModel(const ModelConfig& cfg, uint64_t seed)
   // Config key "decoder_embed_init_sd" (training only): the channel decoders' token embeddings drawn
   // with this standard deviation instead of PyTorch's 1, so that Embedding * sqrt(d) starts at the
   // scale of PE and of the cross-attention's output rather than sqrt(d) times above them.
-  if (cfg_.extra.contains("decoder_embed_init_sd")) {
+  if (cfg_.extra.contains("decoder_embed_init_sd") && !cfg_.frame_decoder()) {
     const float sd = cfg_.extra.value("decoder_embed_init_sd", 1.0f);
     const ModelWeights w = bind_weights(cfg_, params_.data());
     const size_t n = size_t(cfg_.bins + 1) * size_t(cfg_.d_model);
@@ -138,20 +141,18 @@ double TransformerModel::run(const Batch& batch, bool train, bool backward, Rng*
   return loss;
 }
 
-double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool train, bool backward, Rng* rng,
-                                   Outputs* out, int out_b0, int out_W, int out_T) {
+// [SECTION] forward
+
+void TransformerModel::forward_memory(const Batch& bt, const nn::Dropout& drop) {
   Work& k = *work_;
   const ModelWeights w = bind_weights(cfg_, params_.data());
-  const ModelWeights g = bind_weights(cfg_, grads_.data());
   const nn::LayerDims dims{cfg_.d_model, cfg_.n_heads, cfg_.d_ff};
-  const int B = bt.B, W = bt.W, L = bt.L, E = bt.E, T = bt.T, d = cfg_.d_model, V = cfg_.bins;
-  const int F = kF0Filters, A = kAurFilters;
-  const long BW = long(B) * W, BT = long(B) * T, R0 = BW * L;
-  const nn::Dropout drop{train ? rng : nullptr, train ? cfg_.dropout : 0.0};
+  const int B = bt.B, W = bt.W, L = bt.L, E = bt.E, d = cfg_.d_model, F = kF0Filters;
+  const long BW = long(B) * W, R0 = BW * L;
   const float* wmask = bt.word_mask.data();
   const float* fmask = bt.f0_mask.data();
 
-  // ---- F0 encoder: three masked "same" convs per word, ReLU, masked mean, projection.
+  // F0 encoder: three masked "same" convs per word, ReLU, masked mean, projection. (B*W*L, 1) -> (B*W, 64)
   k.f0_in[0].resize(size_t(R0));
   for (long r = 0; r < R0; ++r)
     k.f0_in[0][size_t(r)] = cfg_.ablate_speech ? 0.f : bt.f0[size_t(r)] * fmask[r];
@@ -172,7 +173,7 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
   k.f0_mean.resize(size_t(BW * F));
   nn::masked_mean_forward(k.f0_mean.data(), k.f0_h[2].data(), fmask, int(BW), L, F);
 
-  // ---- speech stream z and the encoder.
+  // Speech stream z (B*W, d) and the encoder.
   k.z.resize(size_t(BW * d));
   nn::linear_forward(k.z.data(), k.f0_mean.data(), w.f0_proj.w, w.f0_proj.b, int(BW), F, d);
   nn::add_positional_encoding(k.z.data(), bt.word_pos.data(), int(BW), d);
@@ -181,7 +182,7 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
   for (size_t i = 0; i < w.encoder.size(); ++i)
     nn::encoder_layer_forward_train(k.z.data(), B, W, wmask, w.encoder[i], dims, k.enc[i], drop);
 
-  // ---- text stream t and the CMAM: M.
+  // Text stream t (B*W, d) and the CMAM: M (B*W, d).
   if (cfg_.ablate_text)
     k.text_in.assign(size_t(BW * E), 0.f);
   else
@@ -200,13 +201,12 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
                                       k.cmam[i], drop);
     k.mem = k.t;
   }
-  if (out)
-    for (int b = 0; b < B; ++b)
-      for (int i = 0; i < W; ++i)
-        std::copy_n(k.mem.data() + (long(b) * W + i) * d, d,
-                    out->memory.data() + ((long(out_b0) + b) * out_W + i) * d);
+}
 
-  // ---- channel decoders.
+void TransformerModel::prepare_targets(const Batch& bt, double loss_terms, bool train, Rng* rng) {
+  Work& k = *work_;
+  const int B = bt.B, T = bt.T, V = cfg_.bins;
+  const long BT = long(B) * T;
   k.tokens.resize(size_t(C * BT));
   k.targets.resize(size_t(C * BT));
   k.pos.resize(size_t(BT));
@@ -226,6 +226,17 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
             bt.frame_mask[size_t(r)] > 0.5f ? bt.targets[(size_t(b) * C + c) * T + t] : 0;
       }
     }
+}
+
+double TransformerModel::forward_decoders(const Batch& bt, const nn::Dropout& drop, Outputs* out, int out_b0,
+                                          int out_T) {
+  Work& k = *work_;
+  const ModelWeights w = bind_weights(cfg_, params_.data());
+  const nn::LayerDims dims{cfg_.d_model, cfg_.n_heads, cfg_.d_ff};
+  const int B = bt.B, W = bt.W, T = bt.T, d = cfg_.d_model, V = cfg_.bins, A = kAurFilters;
+  const long BT = long(B) * T;
+  const float* wmask = bt.word_mask.data();
+  // Channel decoders: H_c (B*T, d) from the tokens and M.
   const float emb_scale = std::sqrt(float(d));
   for (int c = 0; c < C; ++c) {
     auto& x = k.x[size_t(c)];
@@ -240,9 +251,8 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
       nn::decoder_layer_forward_train(x.data(), B, T, nullptr, true, k.mem.data(), W, wmask,
                                       w.decoders[size_t(c)].layers[size_t(i)], dims, caches[size_t(i)], drop);
   }
-
-  // ---- AU/R decoder and the loss.
-  const float* head_in = nullptr;  // (BT, head_dim) for every channel unless ablate aur
+  // AU/R decoder: [H_1..H_9] (B*T, 9d) -> 3 causal convs + ReLU (B*T, 64) -> a head per channel.
+  const float* head_in = nullptr;
   int head_dim = A;
   if (!cfg_.ablate_aur) {
     k.hcat.resize(size_t(BT * C * d));
@@ -264,30 +274,64 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
   } else {
     head_dim = d;
   }
+  k.logits.resize(size_t(C * BT * V));
+  for (int c = 0; c < C; ++c)
+    nn::linear_forward(k.logits.data() + c * BT * V, cfg_.ablate_aur ? k.x[size_t(c)].data() : head_in,
+                       w.aur_heads[size_t(c)].w, w.aur_heads[size_t(c)].b, int(BT), head_dim, V);
+  return channel_loss(bt, out, out_b0, out_T);
+}
+
+double TransformerModel::forward_frames(const Batch& bt, Outputs* out, int out_b0, int out_T) {
+  Work& k = *work_;
+  const ModelWeights w = bind_weights(cfg_, params_.data());
+  const int B = bt.B, T = bt.T, V = cfg_.bins;
+  std::vector<int> frames(size_t(B), 0);
+  for (int b = 0; b < B; ++b)
+    for (int t = 0; t < T; ++t) frames[size_t(b)] += bt.frame_mask[size_t(long(b) * T + t)] > 0.5f;
+  frame_align(cfg_, B, bt.W, bt.L, T, bt.word_pos.data(), bt.word_mask.data(), bt.f0.data(), bt.f0_mask.data(),
+              frames.data(), cfg_.ablate_speech, k.frame);
+  k.logits.resize(size_t(C * long(B) * T * V));
+  frame_decoder_forward(k.logits.data(), k.mem.data(), w.frame, frame_dims(cfg_), B, T, k.frame);
+  return channel_loss(bt, out, out_b0, out_T);
+}
+
+double TransformerModel::channel_loss(const Batch& bt, Outputs* out, int out_b0, int out_T) {
+  Work& k = *work_;
+  const int B = bt.B, T = bt.T, V = cfg_.bins;
+  const long BT = long(B) * T;
   double loss = 0;
-  Buf& logits = k.logits;
-  logits.resize(size_t(BT * V));
   for (int c = 0; c < C; ++c) {
-    const float* hin = cfg_.ablate_aur ? k.x[size_t(c)].data() : head_in;
-    nn::linear_forward(logits.data(), hin, w.aur_heads[size_t(c)].w, w.aur_heads[size_t(c)].b, int(BT),
-                       head_dim, V);
+    const float* lg = k.logits.data() + c * BT * V;
     if (out)
       for (int b = 0; b < B; ++b)
-        std::copy_n(logits.data() + long(b) * T * V, long(T) * V,
-                    out->logits.data() + (((long(out_b0) + b) * C + c) * out_T) * V);
-    k.probs[size_t(c)].resize(logits.size());
-    loss += softmax_cross_entropy_forward(k.probs[size_t(c)].data(), logits.data(), k.targets.data() + c * BT,
-                                          k.weight.data(), int(BT), V);
+        std::copy_n(lg + long(b) * T * V, long(T) * V, out->logits.data() + (((long(out_b0) + b) * C + c) * out_T) * V);
+    k.probs[size_t(c)].resize(size_t(BT * V));
+    loss += softmax_cross_entropy_forward(k.probs[size_t(c)].data(), lg, k.targets.data() + c * BT, k.weight.data(),
+                                          int(BT), V);
   }
-  // Memory variance term (training only, config key "memory_variance" = lambda; VICReg's variance
-  // hinge, Bardes et al. 2022): per IPU of >= 2 words and per dimension j of M, lambda/d *
-  // max(0, 1 - sd_w M[w, j]), weighted by the IPU's share of the batch's frames. It keeps M from
-  // collapsing to one row for every word (docs/results/eval-demo.md). dmem_var: its gradient.
+  return loss;
+}
+
+// Memory variance term (training only, config key "memory_variance" = lambda; VICReg's variance
+// hinge, Bardes et al. 2022): per IPU of >= 2 words and per dimension j of M, lambda/d *
+// max(0, 1 - sd_w M[w, j]), weighted by the IPU's share of the batch's frames. It keeps M from
+// collapsing to one row for every word (docs/results/eval-demo.md). Memory supervision (training only, config key
+// "memory_supervision" = lambda; deep supervision, Lee et al. 2015): M's first nine dimensions are asked
+// to carry each channel's mean target over the word's span [start, next word's start), through a fixed
+// readout 0.5 + M[w, c] / 4 (M is a LayerNorm output, so about -2..2), with a squared error averaged
+// over channels and words and weighted by the IPU's share of the batch's frames. No parameter is added
+// to the checkpoint: it gives the F0 encoder, the text projection and the CMAM a direct, per-word
+// gradient. Both gradients go to k.dmem_terms (empty when both are off).
+double TransformerModel::memory_terms(const Batch& bt, const IpuCounts& counts, double loss_terms, bool train) {
+  Work& k = *work_;
+  const int B = bt.B, W = bt.W, T = bt.T, d = cfg_.d_model, V = cfg_.bins;
+  const long BW = long(B) * W;
+  const float* wmask = bt.word_mask.data();
+  double loss = 0;
+  k.dmem_terms.clear();
   const double mem_lambda = train ? cfg_.extra.value("memory_variance", 0.0) : 0.0;
-  const IpuCounts counts = count_ipus(bt);
-  Buf dmem_var;
   if (mem_lambda > 0) {
-    dmem_var.assign(size_t(BW * d), 0.f);
+    k.dmem_terms.assign(size_t(BW * d), 0.f);
     for (int b = 0; b < B; ++b) {
       const int nw = counts.words[size_t(b)];
       const double frames = counts.frames[size_t(b)];
@@ -309,21 +353,14 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
         for (int i = 0; i < W; ++i)
           if (wmask[long(b) * W + i] > 0.5f) {
             const size_t at = size_t((long(b) * W + i) * d + j);
-            dmem_var[at] = float(-scale * (k.mem[at] - mean) / (nw * sd));
+            k.dmem_terms[at] = float(-scale * (k.mem[at] - mean) / (nw * sd));
           }
       }
     }
   }
-  // Memory supervision (training only, config key "memory_supervision" = lambda; deep supervision,
-  // Lee et al. 2015): M's first nine dimensions are asked to carry each channel's mean target over the
-  // word's span [start, next word's start), through a fixed readout 0.5 + M[w, c] / 4 (M is a
-  // LayerNorm output, so about -2..2), with a squared error averaged over channels and words and
-  // weighted by the IPU's share of the batch's frames. No parameter is added to the checkpoint: it
-  // gives the F0 encoder, the text projection and the CMAM a direct, per-word gradient, which the
-  // decoders do not give them before they read M.
   const double sup_lambda = train ? cfg_.extra.value("memory_supervision", 0.0) : 0.0;
   if (sup_lambda > 0 && loss_terms > 0 && d >= C) {
-    if (dmem_var.empty()) dmem_var.assign(size_t(BW * d), 0.f);
+    if (k.dmem_terms.empty()) k.dmem_terms.assign(size_t(BW * d), 0.f);
     for (int b = 0; b < B; ++b) {
       const int nw = counts.words[size_t(b)];
       const double frames = counts.frames[size_t(b)];
@@ -341,28 +378,83 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
           const size_t at = size_t((long(b) * W + i) * d + c);
           const double r = 0.5 + 0.25 * k.mem[at] - y;
           loss += scale * r * r;
-          dmem_var[at] += float(scale * 2.0 * r * 0.25);
+          k.dmem_terms[at] += float(scale * 2.0 * r * 0.25);
         }
       }
     }
   }
+  return loss;
+}
+
+double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool train, bool backward, Rng* rng,
+                                   Outputs* out, int out_b0, int out_W, int out_T) {
+  Work& k = *work_;
+  const int B = bt.B, W = bt.W, d = cfg_.d_model;
+  const nn::Dropout drop{train ? rng : nullptr, train ? cfg_.dropout : 0.0};
+  forward_memory(bt, drop);
+  if (out)
+    for (int b = 0; b < B; ++b)
+      for (int i = 0; i < W; ++i)
+        std::copy_n(k.mem.data() + (long(b) * W + i) * d, d,
+                    out->memory.data() + ((long(out_b0) + b) * out_W + i) * d);
+  prepare_targets(bt, loss_terms, train, rng);
+  double loss = cfg_.frame_decoder() ? forward_frames(bt, out, out_b0, out_T)
+                                     : forward_decoders(bt, drop, out, out_b0, out_T);
+  const IpuCounts counts = count_ipus(bt);
+  loss += memory_terms(bt, counts, loss_terms, train);
   loss += guided_attention(bt, counts, loss_terms, train);
   if (!backward) return loss;
+  // dL/dM: the terms on M, then what the decoders send back.
+  if (k.dmem_terms.empty())
+    k.dmem.assign(size_t(long(B) * W * d), 0.f);
+  else
+    k.dmem = k.dmem_terms;
+  channel_loss_backward(bt);
+  if (cfg_.frame_decoder())
+    backward_frames(bt);
+  else
+    backward_decoders(bt);
+  backward_memory(bt);
+  return loss;
+}
 
-  // ================= backward =================
+// [SECTION] backward
+
+void TransformerModel::channel_loss_backward(const Batch& bt) {
+  Work& k = *work_;
+  const long BT = long(bt.B) * bt.T;
+  const int V = cfg_.bins;
+  k.dlogits.assign(size_t(C * BT * V), 0.f);
+  for (int c = 0; c < C; ++c)
+    softmax_cross_entropy_backward(k.dlogits.data() + c * BT * V, k.probs[size_t(c)].data(),
+                                   k.targets.data() + c * BT, k.weight.data(), int(BT), V, 1.f);
+}
+
+void TransformerModel::backward_frames(const Batch& bt) {
+  Work& k = *work_;
+  const ModelWeights w = bind_weights(cfg_, params_.data());
+  const ModelWeights g = bind_weights(cfg_, grads_.data());
+  frame_decoder_backward(k.dmem.data(), g.frame, k.dlogits.data(), w.frame, frame_dims(cfg_), bt.B, bt.T, k.frame);
+}
+
+void TransformerModel::backward_decoders(const Batch& bt) {
+  Work& k = *work_;
+  const ModelWeights w = bind_weights(cfg_, params_.data());
+  const ModelWeights g = bind_weights(cfg_, grads_.data());
+  const nn::LayerDims dims{cfg_.d_model, cfg_.n_heads, cfg_.d_ff};
+  const int B = bt.B, W = bt.W, T = bt.T, d = cfg_.d_model, V = cfg_.bins, A = kAurFilters;
+  const long BT = long(B) * T;
   auto& dx = k.dx;  // dL/dH_c (BT, d)
   for (auto& v : dx) v.assign(size_t(BT * d), 0.f);
-  Buf &dlogits = k.dlogits, &dhead = k.dhead;
-  dlogits.resize(size_t(BT * V));
+  Buf& dhead = k.dhead;
   dhead.assign(cfg_.ablate_aur ? 0 : size_t(BT * A), 0.f);
+  const int head_dim = cfg_.ablate_aur ? d : A;
+  const float* head_in = cfg_.ablate_aur ? nullptr : k.aur_h[2].data();
   for (int c = 0; c < C; ++c) {
-    std::fill(dlogits.begin(), dlogits.end(), 0.f);
-    softmax_cross_entropy_backward(dlogits.data(), k.probs[size_t(c)].data(), k.targets.data() + c * BT,
-                                   k.weight.data(), int(BT), V, 1.f);
     const float* hin = cfg_.ablate_aur ? k.x[size_t(c)].data() : head_in;
     nn::linear_backward(cfg_.ablate_aur ? dx[size_t(c)].data() : dhead.data(), g.aur_heads[size_t(c)].w,
-                        g.aur_heads[size_t(c)].b, dlogits.data(), hin, w.aur_heads[size_t(c)].w, int(BT),
-                        head_dim, V);
+                        g.aur_heads[size_t(c)].b, k.dlogits.data() + c * BT * V, hin, w.aur_heads[size_t(c)].w,
+                        int(BT), head_dim, V);
   }
   if (!cfg_.ablate_aur) {
     Buf &dcur = k.dcur, &dpre = k.dpre, &dcols = k.dcols;
@@ -380,27 +472,33 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
     for (long r = 0; r < BT; ++r)
       for (int c = 0; c < C; ++c) std::copy_n(dcur.data() + (r * C + c) * d, d, dx[size_t(c)].data() + r * d);
   }
-  Buf& dmem = k.dmem;
-  if (dmem_var.empty())
-    dmem.assign(size_t(BW * d), 0.f);
-  else
-    dmem = dmem_var;
+  const float emb_scale = std::sqrt(float(d));
   for (int c = 0; c < C; ++c) {
     auto& dxc = dx[size_t(c)];
     for (int i = cfg_.dec_layers - 1; i >= 0; --i)
       nn::decoder_layer_backward(
-          dxc.data(), dmem.data(), k.mem.data(), W, g.decoders[size_t(c)].layers[size_t(i)],
+          dxc.data(), k.dmem.data(), k.mem.data(), W, g.decoders[size_t(c)].layers[size_t(i)],
           w.decoders[size_t(c)].layers[size_t(i)], dims, k.dec[size_t(c)][size_t(i)], B, T);
     dropout_back_inplace(dxc, k.x_keep[size_t(c)]);
     nn::embedding_backward(g.decoders[size_t(c)].embed, dxc.data(), k.tokens.data() + c * BT, int(BT), d,
                            emb_scale);
   }
+}
+
+void TransformerModel::backward_memory(const Batch& bt) {
+  Work& k = *work_;
+  const ModelWeights w = bind_weights(cfg_, params_.data());
+  const ModelWeights g = bind_weights(cfg_, grads_.data());
+  const nn::LayerDims dims{cfg_.d_model, cfg_.n_heads, cfg_.d_ff};
+  const int B = bt.B, W = bt.W, L = bt.L, E = bt.E, d = cfg_.d_model, F = kF0Filters;
+  const long BW = long(B) * W, R0 = BW * L;
+  const float* fmask = bt.f0_mask.data();
   // M = CMAM(t, z) or t + z.
   Buf &dt = k.dt, &dz = k.dz;
-  dt = dmem;
+  dt = k.dmem;
   dz.assign(size_t(BW * d), 0.f);
   if (cfg_.ablate_cmam) {
-    dz = dmem;
+    dz = k.dmem;
   } else {
     for (size_t i = w.cmam.size(); i-- > 0;) {
       // The CMAM's memory is the encoder output z (unchanged since), its queries t.
@@ -438,7 +536,6 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
         for (int f = 0; f < F; ++f) dh[size_t(r * F + f)] = din[size_t(r * F + f)] * fmask[r];
     }
   }
-  return loss;
 }
 
 // Guided attention (training only, config key "guided_attention" = lambda; Tachibana, Uenoyama and

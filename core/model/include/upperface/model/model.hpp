@@ -15,6 +15,7 @@
 #include "upperface/base/channels.hpp"
 #include "upperface/base/types.hpp"
 #include "upperface/formats/safetensors.hpp"
+#include "upperface/model/frame_decoder.hpp"
 #include "upperface/nn/tensor.hpp"
 #include "upperface/nn/transformer.hpp"
 
@@ -26,6 +27,12 @@ inline constexpr const char* kModelFormat = "upperface-transformer";
 inline constexpr int kModelVersion = 1;
 inline constexpr int kF0Filters = 64;   // F0 encoder conv filters (fixed by the contract)
 inline constexpr int kAurFilters = 64;  // AU/R decoder conv filters
+
+// The extensions this reader knows (MODEL.md, "Extensions"; docs/model.md). A checkpoint whose
+// config.extensions names any other is refused.
+inline constexpr const char* kExtF0Relative = "f0_relative";     // F0 in semitones from a reference
+inline constexpr const char* kExtFrameDecoder = "frame_decoder";  // frame_decoder.hpp
+std::vector<std::string> known_extensions();
 
 // Every config key of the contract; defaults are the paper-sized model.
 struct ModelConfig {
@@ -40,9 +47,16 @@ struct ModelConfig {
   //   cmam: no cmam.layers.* tensors, M = encoder output + (text_proj(text) + PE(word_pos));
   //   aur: no aur.conv.* tensors, aur.heads.{c} is [bins, d_model] applied to H_c directly.
   bool ablate_speech = false, ablate_text = false, ablate_cmam = false, ablate_aur = false;
+  // Optional key "extensions": named computations beyond the paper's model, in the order given.
+  std::vector<std::string> extensions;
+  // frame_decoder's keys (written only with that extension): filters, taps (odd), convolutions.
+  int frame_channels = 128, frame_kernel = 9, frame_layers = 3;
   nlohmann::json extra = nlohmann::json::object();  // keys this reader does not know, kept on save
 
   int bos() const { return bins; }
+  bool has_extension(const std::string& name) const;
+  bool frame_decoder() const { return has_extension(kExtFrameDecoder); }
+  bool f0_relative() const { return has_extension(kExtF0Relative); }
   std::vector<std::string> ablations() const;  // in the order speech, text, cmam, aur
   // Parses and checks every key (types, ranges, d_model % n_heads, the channel list).
   // Throws Error("config: ...") naming the key.
@@ -76,6 +90,7 @@ struct ModelWeights {
   std::array<ChannelDecoderW, kNumChannels> decoders;
   std::array<nn::LinearW, 3> aur_conv;              // (64, 9d|64, 3), (64); null when ablate_aur
   std::array<nn::LinearW, kNumChannels> aur_heads;  // (bins, 64), (bins); (bins, d) when ablate_aur
+  FrameDecoderW frame;  // frame_decoder only (then decoders, aur_conv and aur_heads are null)
 };
 ModelWeights bind_weights(const ModelConfig& cfg, float* base);
 
@@ -130,9 +145,12 @@ struct IpuInputs {
 // ---- forward pass (teacher forcing) ----
 // M (W, d): the cross-modality attention module's output.
 nn::RowMat forward_memory(const Model& m, const IpuInputs& in);
-// Logits (C*T, V), row c*T + t, for tokens_in (C, T) (BOS then targets shifted right).
+// Logits (C*T, V), row c*T + t, for tokens_in (C, T) (BOS then targets shifted right). With the
+// frame_decoder extension tokens_in only gives T: every frame is scored from M at once.
 nn::RowMat forward_logits(const Model& m, const IpuInputs& in, const nn::RowMat& memory,
                           const Tokens& tokens_in);
+// frame_decoder only: logits (C*T, V) of all T = in.frames frames from M.
+nn::RowMat forward_frame_logits(const Model& m, const IpuInputs& in, const nn::RowMat& memory);
 
 // ---- decoding ----
 struct DecodeOptions {

@@ -54,6 +54,12 @@ class Predictor {
   std::unique_ptr<Lstm> lstm_;
 };
 
+// What `say`, `demo` and the viewer predict with for this checkpoint: a model that scores every frame
+// at once (the frame_decoder extension, the LSTM baseline) shows the expectation of its distribution
+// (UtteranceOptions::expected: no draws needed, no noise); an autoregressive transformer the mean of 8
+// draws (demo_predict_options() in predict.hpp).
+PredictOptions demo_predict_options(const Predictor& p);
+
 // decode_utterance (utterance.hpp) for either architecture. LSTM: all frames of an IPU at once,
 // greedy = argmax per frame, sampling = the transformer's sampler (temperature, top-p, the IPU's
 // random stream); IPUs run in batches of up to kMaxLockstepBatch on opt.threads threads. probs: as

@@ -27,6 +27,11 @@ struct UtteranceOptions {
   // Between IPUs the face eases to rest (AU 0, rotations = centre) and out of it again with raised-
   // cosine ramps of at most rest_ramp_s each, never longer than half the gap.
   double rest_ramp_s = 0.5;
+  // The curves are the expectation of the model's distribution over bins at every frame, sum_k p_k
+  // (k + 0.5) / V denormalised, instead of the chosen tokens' values (`decode` still chooses the tokens
+  // an autoregressive model feeds back). The estimate that RMSE and Pearson's r reward; a model that
+  // scores every frame at once (frame_decoder, the LSTM baseline) needs no draws for it.
+  bool expected = false;
 };
 
 // Decodes every IPU (IPU i uses random stream i, so results do not depend on threads or batching)
@@ -47,6 +52,7 @@ Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long
 // The joining step of decode_utterance: each IPU's tokens [C,T] to curves (tokens_to_curves with
 // opt.centre) at its start frame, then the rest rule in the gaps. With `probs`, ipu_probs holds per
 // IPU its (C*T, V) distributions, placed on the utterance's frames as decode_utterance describes.
+// With opt.expected the values come from ipu_probs (required then) instead of the tokens.
 // Throws Error when IPUs overlap.
 Curves join_ipus(const ModelConfig& cfg, const std::vector<PlacedIpu>& ipus,
                  const std::vector<Tokens>& tokens, long total_frames, const UtteranceOptions& opt,
@@ -55,6 +61,10 @@ Curves join_ipus(const ModelConfig& cfg, const std::vector<PlacedIpu>& ipus,
 // The rest-return rule alone: fills the frames of `curves` outside every [start, start+frames) span
 // (flags 0 in `covered`) by easing from the previous span's last value to rest and from rest to the
 // next span's first value. Exposed for tests.
+// Curves (T frames) from per-frame distributions (C*T, V), row c*T + t: the expected normalised value
+// sum_k p_k (k + 0.5) / V, denormalised as tokens_to_curves does.
+Curves expected_curves(const ModelConfig& cfg, const nn::RowMat& probs, long T, const RotationCentre& centre);
+
 void fill_rest_gaps(Curves& curves, const std::vector<uint8_t>& covered, const RotationCentre& centre,
                     double rest_ramp_s);
 

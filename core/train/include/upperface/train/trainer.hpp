@@ -53,6 +53,10 @@ struct TrainOptions {
   // initialisation; the optimiser starts fresh. Empty: random.
   std::filesystem::path init;
   std::vector<std::string> ablate;  // "speech", "text"; "cmam", "aur" (transformer only)
+  // Transformer: named extensions (model.hpp's known_extensions(); docs/model.md, "Extensions") and
+  // the frame_decoder's sizes. With frame_decoder the model has no channel decoders (dec_layers 0).
+  std::vector<std::string> extensions;
+  int frame_channels = 128, frame_kernel = 9, frame_layers = 3;
   std::vector<int> enc_units{200, 100}, dec_units{200, 100};  // lstm sizes
   // Transformer sizes (MODEL.md's defaults).
   int d_model = 64, n_heads = 4, d_ff = 400, enc_layers = 4, cmam_layers = 4, dec_layers = 4;

@@ -59,12 +59,30 @@ class TransformerModel : public TrainableModel {
   double run_chunk(const Batch& bt, double loss_terms, bool train, bool backward, Rng* rng, Outputs* out,
                    int out_b0, int out_W, int out_T);
   double run(const Batch& batch, bool train, bool backward, Rng* rng, Outputs* out);
+  // The stages of run_chunk, over the named buffers of Work:
+  //   forward_memory   F0 encoder, encoder, text stream, CMAM          -> mem (B*W, d)
+  //   prepare_targets  decoder inputs (token dropout), targets, frame weights
+  //   forward_decoders nine channel decoders + AU/R decoder            -> logits (C, B*T, V), CE
+  //   forward_frames   the frame_decoder extension over mem            -> logits (C, B*T, V), CE
+  //   memory_terms     training-only terms on M                        -> dmem_terms
+  // and the backward in reverse: channel_loss_backward (dlogits), backward_decoders or backward_frames
+  // (dmem), backward_memory (every parameter below M).
+  void forward_memory(const Batch& bt, const nn::Dropout& drop);
+  void prepare_targets(const Batch& bt, double loss_terms, bool train, Rng* rng);
+  double forward_decoders(const Batch& bt, const nn::Dropout& drop, Outputs* out, int out_b0, int out_T);
+  double forward_frames(const Batch& bt, Outputs* out, int out_b0, int out_T);
+  double channel_loss(const Batch& bt, Outputs* out, int out_b0, int out_T);
+  void channel_loss_backward(const Batch& bt);
+  void backward_decoders(const Batch& bt);
+  void backward_frames(const Batch& bt);
+  void backward_memory(const Batch& bt);
   // Real words and real frames of each IPU of a chunk, for the training-only terms.
   struct IpuCounts {
     std::vector<int> words;
     std::vector<double> frames;
   };
   static IpuCounts count_ipus(const Batch& bt);
+  double memory_terms(const Batch& bt, const IpuCounts& counts, double loss_terms, bool train);
   // The guided-attention term of a chunk just run forward (training only; see the .cpp).
   double guided_attention(const Batch& bt, const IpuCounts& counts, double loss_terms, bool train);
   void check_batch(const Batch& b) const;

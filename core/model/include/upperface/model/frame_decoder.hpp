@@ -1,0 +1,67 @@
+// The `frame_decoder` extension (docs/model.md, "Extensions"): a non-autoregressive decoder that reads
+// the CMAM memory M frame by frame through the word alignment, in place of the nine autoregressive
+// channel decoders and the AU/R decoder (FastSpeech's length regulator, Ren et al. 2019, over M).
+//
+// Per IPU (W words, T frames), frame t reads
+//   word(t) = the last real word whose start word_pos is <= t + 0.5 (word 0 before the first start),
+//   X[t]    = [ M[word(t)] (d) | M[word(t)+1], or zeros after the last word (d) | kFrameFeatures ]  (2d+7)
+// with the features (seconds, clipped): the frame's F0 (the mean of the word's normalised F0 samples
+// whose time falls within half a frame of t, held from the previous frame when none does), whether any
+// sample fell there, time since word(t) started, time to the next word's start (or the IPU's end),
+// word(t)'s duration, time since the IPU's start, time to its end. Then frame_layers "same"
+// convolutions (frame_kernel taps, frame_channels filters, ReLU), each output zeroed on padding
+// frames so that a padded batch computes exactly what each IPU alone does, and one
+// Linear(frame_channels -> bins) per channel: logits (C, T, V) for every frame at once.
+//
+// Shapes below: B sequences padded to T frames and W words; rows b*T + t and b*W + w.
+#pragma once
+#include <array>
+#include <vector>
+
+#include "upperface/base/channels.hpp"
+#include "upperface/nn/transformer.hpp"
+
+namespace upperface {
+
+struct ModelConfig;
+
+inline constexpr int kFrameFeatures = 7;
+
+struct FrameDecoderW {
+  std::vector<nn::LinearW> conv;                // (H, 2d+7 | H, K), (H)
+  std::array<nn::LinearW, kNumChannels> heads;  // (V, H), (V)
+};
+
+struct FrameDims {
+  int d = 64, H = 128, K = 9, layers = 3, V = 64;
+  int din() const { return 2 * d + kFrameFeatures; }
+};
+FrameDims frame_dims(const ModelConfig& cfg);
+
+// The alignment and features of a padded batch: what X is made of, and the activations kept for the
+// backward. Rebuilt by frame_decoder_forward; the buffers are reused across calls.
+struct FrameDecoderCache {
+  std::vector<int> word, next;     // (B*T) rows into M, -1 = none (padding frame, or no next word)
+  std::vector<float> feat;         // (B*T, kFrameFeatures)
+  std::vector<float> mask;         // (B*T) 1 on real frames
+  std::vector<float> x;            // (B*T, din)
+  std::vector<std::vector<float>> cols, h;  // per layer: im2col (B*T, K*ic), masked ReLU output (B*T, H)
+  std::vector<float> dcur, dpre, dcols;     // backward scratch
+};
+
+// Fills cache.word/next/feat/mask for B IPUs: word_pos, word_mask (B*W); f0, f0_mask (B*W*L) as
+// MODEL.md's inputs; frames[b] = the real frames of IPU b (<= T). zero_f0: the F0 features are zeroed
+// (the speech ablation and dropped speech).
+void frame_align(const ModelConfig& cfg, int B, int W, int L, int T, const float* word_pos,
+                 const float* word_mask, const float* f0, const float* f0_mask, const int* frames, bool zero_f0,
+                 FrameDecoderCache& cache);
+
+// logits (C, B*T, V), channel-major, from M (B*W, d); frame_align must have filled `cache`.
+void frame_decoder_forward(float* logits, const float* M, const FrameDecoderW& w, const FrameDims& dims, int B,
+                           int T, FrameDecoderCache& cache);
+
+// Backward of frame_decoder_forward from dlogits (C, B*T, V). ADDS: dM (B*W, d) and the gradients g.
+void frame_decoder_backward(float* dM, const FrameDecoderW& g, const float* dlogits, const FrameDecoderW& w,
+                            const FrameDims& dims, int B, int T, FrameDecoderCache& cache);
+
+}  // namespace upperface

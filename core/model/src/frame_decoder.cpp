@@ -1,0 +1,144 @@
+// The frame_decoder extension: word-aligned frame inputs, "same" convolutions, per-channel heads.
+#include "upperface/model/frame_decoder.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+#include "upperface/model/model.hpp"
+#include "upperface/nn/activation.hpp"
+#include "upperface/nn/conv1d.hpp"
+#include "upperface/nn/linear.hpp"
+
+namespace upperface {
+
+FrameDims frame_dims(const ModelConfig& cfg) {
+  return {cfg.d_model, cfg.frame_channels, cfg.frame_kernel, cfg.frame_layers, cfg.bins};
+}
+
+void frame_align(const ModelConfig& cfg, int B, int W, int L, int T, const float* word_pos,
+                 const float* word_mask, const float* f0, const float* f0_mask, const int* frames, bool zero_f0,
+                 FrameDecoderCache& c) {
+  constexpr int NF = kFrameFeatures;
+  const long BT = long(B) * T;
+  const double fps = cfg.fps, hop_frames = cfg.f0_hop_s * cfg.fps;
+  c.word.assign(size_t(BT), -1);
+  c.next.assign(size_t(BT), -1);
+  c.feat.assign(size_t(BT * NF), 0.f);
+  c.mask.assign(size_t(BT), 0.f);
+  std::vector<int> real;
+  std::vector<double> sum, cnt;
+  for (int b = 0; b < B; ++b) {
+    const int Tb = std::clamp(frames[b], 0, T);
+    real.clear();
+    for (int i = 0; i < W; ++i)
+      if (word_mask[long(b) * W + i] > 0.5f) real.push_back(i);
+    if (real.empty() || Tb == 0) continue;
+    // The frame F0: samples at word start + i * hop, each given to its nearest frame.
+    sum.assign(size_t(Tb), 0.0);
+    cnt.assign(size_t(Tb), 0.0);
+    if (!zero_f0)
+      for (int wd : real) {
+        const long base = (long(b) * W + wd) * L;
+        for (int i = 0; i < L; ++i) {
+          const float mk = f0_mask[base + i];
+          if (mk <= 0.f) continue;
+          const long k = std::lround(double(word_pos[long(b) * W + wd]) + i * hop_frames);
+          if (k < 0 || k >= Tb) continue;
+          sum[size_t(k)] += double(f0[base + i]) * mk;
+          cnt[size_t(k)] += mk;
+        }
+      }
+    size_t j = 0;
+    double held = 0.0;
+    for (int t = 0; t < Tb; ++t) {
+      while (j + 1 < real.size() && word_pos[long(b) * W + real[j + 1]] <= t + 0.5f) ++j;
+      const int wd = real[j];
+      const int nx = j + 1 < real.size() ? real[j + 1] : -1;
+      const long row = long(b) * T + t;
+      c.word[size_t(row)] = b * W + wd;
+      c.next[size_t(row)] = nx >= 0 ? b * W + nx : -1;
+      c.mask[size_t(row)] = 1.f;
+      const double ts = t / fps, start = word_pos[long(b) * W + wd] / fps;
+      const double next = nx >= 0 ? word_pos[long(b) * W + nx] / fps : Tb / fps;
+      const bool present = cnt[size_t(t)] > 0;
+      if (present) held = sum[size_t(t)] / cnt[size_t(t)];
+      float* f = c.feat.data() + row * NF;
+      f[0] = float(held);
+      f[1] = present ? 1.f : 0.f;
+      f[2] = float(std::clamp(ts - start, -1.0, 2.0));
+      f[3] = float(std::clamp(next - ts, 0.0, 2.0));
+      f[4] = float(std::clamp(next - start, 0.0, 2.0));
+      f[5] = float(std::clamp(ts, 0.0, 5.0));
+      f[6] = float(std::clamp((Tb - t) / fps, 0.0, 5.0));
+    }
+  }
+}
+
+void frame_decoder_forward(float* logits, const float* M, const FrameDecoderW& w, const FrameDims& dm, int B,
+                           int T, FrameDecoderCache& c) {
+  const long BT = long(B) * T;
+  const int d = dm.d, Din = dm.din(), H = dm.H, K = dm.K, V = dm.V;
+  // X (B*T, 2d+7): the frame's word, the next word, the features.
+  c.x.assign(size_t(BT * Din), 0.f);
+  for (long r = 0; r < BT; ++r) {
+    if (c.word[size_t(r)] < 0) continue;
+    float* x = c.x.data() + r * Din;
+    std::copy_n(M + long(c.word[size_t(r)]) * d, d, x);
+    if (c.next[size_t(r)] >= 0) std::copy_n(M + long(c.next[size_t(r)]) * d, d, x + d);
+    std::copy_n(c.feat.data() + r * kFrameFeatures, kFrameFeatures, x + 2 * d);
+  }
+  c.cols.resize(size_t(dm.layers));
+  c.h.resize(size_t(dm.layers));
+  const float* in = c.x.data();
+  int ic = Din;
+  for (int l = 0; l < dm.layers; ++l) {
+    auto& h = c.h[size_t(l)];
+    c.cols[size_t(l)].resize(size_t(BT * K * ic));
+    h.resize(size_t(BT * H));
+    nn::conv1d_forward(h.data(), in, w.conv[size_t(l)].w, w.conv[size_t(l)].b, T, ic, H, K, (K - 1) / 2,
+                       c.cols[size_t(l)].data(), B);
+    nn::relu_forward(h.data(), BT * H);
+    for (long r = 0; r < BT; ++r)  // padding frames stay zero, as the convolution's own padding is
+      if (c.mask[size_t(r)] == 0.f) std::fill_n(h.data() + r * H, H, 0.f);
+    in = h.data();
+    ic = H;
+  }
+  for (int ch = 0; ch < kNumChannels; ++ch)
+    nn::linear_forward(logits + long(ch) * BT * V, in, w.heads[size_t(ch)].w, w.heads[size_t(ch)].b, int(BT), H,
+                       V);
+}
+
+void frame_decoder_backward(float* dM, const FrameDecoderW& g, const float* dlogits, const FrameDecoderW& w,
+                            const FrameDims& dm, int B, int T, FrameDecoderCache& c) {
+  const long BT = long(B) * T;
+  const int d = dm.d, Din = dm.din(), H = dm.H, K = dm.K, V = dm.V;
+  const float* hin = c.h.back().data();
+  c.dcur.assign(size_t(BT * H), 0.f);
+  for (int ch = 0; ch < kNumChannels; ++ch)
+    nn::linear_backward(c.dcur.data(), g.heads[size_t(ch)].w, g.heads[size_t(ch)].b, dlogits + long(ch) * BT * V,
+                        hin, w.heads[size_t(ch)].w, int(BT), H, V);
+  for (int l = dm.layers - 1; l >= 0; --l) {
+    const int ic = l == 0 ? Din : H;
+    // h = mask * relu(conv(in)): a zeroed row has y = 0, so relu_backward passes nothing through it.
+    c.dpre.assign(size_t(BT * H), 0.f);
+    nn::relu_backward(c.dpre.data(), c.dcur.data(), c.h[size_t(l)].data(), BT * H);
+    c.dcur.assign(size_t(BT * ic), 0.f);
+    c.dcols.resize(size_t(BT * K * ic));
+    nn::conv1d_backward(c.dcur.data(), g.conv[size_t(l)].w, g.conv[size_t(l)].b, c.dpre.data(),
+                        c.cols[size_t(l)].data(), w.conv[size_t(l)].w, T, ic, H, K, (K - 1) / 2, c.dcols.data(),
+                        B);
+  }
+  // dcur is dX (B*T, Din): back to the rows of M it was gathered from.
+  for (long r = 0; r < BT; ++r) {
+    if (c.word[size_t(r)] < 0) continue;
+    const float* dx = c.dcur.data() + r * Din;
+    float* a = dM + long(c.word[size_t(r)]) * d;
+    for (int j = 0; j < d; ++j) a[j] += dx[j];
+    if (c.next[size_t(r)] >= 0) {
+      float* n = dM + long(c.next[size_t(r)]) * d;
+      for (int j = 0; j < d; ++j) n[j] += dx[d + j];
+    }
+  }
+}
+
+}  // namespace upperface

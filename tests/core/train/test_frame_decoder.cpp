@@ -1,0 +1,304 @@
+// The frame_decoder extension: config and tensor table, the word alignment, training against the
+// inference core, padding, finite-difference gradients of every tensor, decoding and expected curves.
+#include <doctest/doctest.h>
+
+#include <cmath>
+
+#include "upperface/base/error.hpp"
+#include "upperface/model/frame_decoder.hpp"
+#include "upperface/model/model.hpp"
+#include "upperface/train/transformer_model.hpp"
+#include "upperface/model/utterance.hpp"
+
+using namespace upperface;
+
+namespace {
+
+ModelConfig frame_config() {
+  ModelConfig c;
+  c.d_model = 8;
+  c.n_heads = 2;
+  c.d_ff = 12;
+  c.enc_layers = c.cmam_layers = 1;
+  c.dec_layers = 0;
+  c.bins = 6;
+  c.f0_frames_per_word = 12;
+  c.text_dim = 4;
+  c.dropout = 0.0;
+  c.extensions = {kExtFrameDecoder};
+  c.frame_channels = 5;
+  c.frame_kernel = 3;
+  c.frame_layers = 2;
+  return ModelConfig::from_json(c.to_json());
+}
+
+// Three IPUs of different lengths (padding in words and frames) with random inputs and targets.
+train::Batch frame_batch(const ModelConfig& c, uint64_t seed) {
+  train::Rng r(seed);
+  train::Batch b;
+  const int B = 3, W = 4, T = 11, L = c.f0_frames_per_word;
+  b.resize(B, W, L, c.text_dim, T);
+  const int words[B] = {4, 2, 3}, frames[B] = {11, 6, 9};
+  for (int i = 0; i < B; ++i) {
+    for (int w = 0; w < words[i]; ++w) {
+      const size_t bw = size_t(i * W + w);
+      b.word_mask[bw] = 1.f;
+      b.word_pos[bw] = float(w) * float(frames[i]) / float(words[i]) + 0.3f * float(r.uniform());
+      for (int l = 0; l < L - w; ++l) {
+        b.f0[bw * size_t(L) + size_t(l)] = float(r.uniform());
+        b.f0_mask[bw * size_t(L) + size_t(l)] = 1.f;
+      }
+      for (int e = 0; e < c.text_dim; ++e) b.text[bw * size_t(c.text_dim) + size_t(e)] = r.normal();
+    }
+    for (int t = 0; t < frames[i]; ++t) {
+      b.frame_mask[size_t(i * T + t)] = 1.f;
+      for (int ch = 0; ch < kNumChannels; ++ch) {
+        const size_t k = (size_t(i) * kNumChannels + size_t(ch)) * T + size_t(t);
+        b.targets[k] = int32_t(r.below(uint64_t(c.bins)));
+        b.tokens_in[k] = t == 0 ? c.bos() : b.targets[k - 1];
+      }
+    }
+  }
+  return b;
+}
+
+IpuInputs ipu_of(const train::Batch& b, int i) {
+  IpuInputs in;
+  const int W = b.W, L = b.L, E = b.E;
+  int nw = 0;
+  for (int w = 0; w < W; ++w) nw += b.word_mask[size_t(i * W + w)] > 0.5f;
+  in.f0.resize(nw, L);
+  in.f0_mask.resize(nw, L);
+  in.text.resize(nw, E);
+  in.word_pos.resize(nw);
+  in.word_mask.resize(nw);
+  for (int w = 0; w < nw; ++w) {
+    const size_t bw = size_t(i * W + w);
+    for (int l = 0; l < L; ++l)
+      in.f0(w, l) = b.f0[bw * size_t(L) + size_t(l)], in.f0_mask(w, l) = b.f0_mask[bw * size_t(L) + size_t(l)];
+    for (int e = 0; e < E; ++e) in.text(w, e) = b.text[bw * size_t(E) + size_t(e)];
+    in.word_pos(w) = b.word_pos[bw];
+    in.word_mask(w) = 1.f;
+  }
+  in.frames = b.frames(i);
+  return in;
+}
+
+}  // namespace
+
+TEST_CASE("frame_decoder config: extensions round trip, its tensors replace the decoders, bad keys refused") {
+  const ModelConfig c = frame_config();
+  CHECK(c.frame_decoder());
+  CHECK_FALSE(c.f0_relative());
+  const nlohmann::json j = c.to_json();
+  CHECK(j["extensions"] == nlohmann::json::array({"frame_decoder"}));
+  CHECK(j["frame_channels"] == 5);
+  bool decoders = false, aur = false;
+  int frame = 0;
+  for (const auto& p : param_table(c)) {
+    decoders |= p.name.rfind("decoders.", 0) == 0;
+    aur |= p.name.rfind("aur.", 0) == 0;
+    frame += p.name.rfind("frame_decoder.", 0) == 0;
+    if (p.name == "frame_decoder.conv.0.weight") CHECK(p.shape == Shape{5, 2 * 8 + kFrameFeatures, 3});
+    if (p.name == "frame_decoder.heads.8.weight") CHECK(p.shape == Shape{6, 5});
+  }
+  CHECK_FALSE(decoders);
+  CHECK_FALSE(aur);
+  CHECK(frame == 2 * 2 + 2 * kNumChannels);
+  // The paper's model has no extension key at all.
+  CHECK_FALSE(ModelConfig{}.to_json().contains("extensions"));
+
+  auto refused = [&](nlohmann::json k, const std::string& what) {
+    CAPTURE(what);
+    try {
+      ModelConfig::from_json(k);
+      FAIL("accepted");
+    } catch (const Error& e) {
+      CHECK(std::string(e.what()).find(what) != std::string::npos);
+    }
+  };
+  nlohmann::json k = j;
+  k["extensions"] = {"frame_decoder", "time_travel"};
+  refused(k, "extension \"time_travel\" is not one this program knows");
+  k = j;
+  k["extensions"] = "frame_decoder";
+  refused(k, "not a list");
+  k = j;
+  k["dec_layers"] = 2;
+  refused(k, "dec_layers must be 0");
+  k = j;
+  k["frame_kernel"] = 4;
+  refused(k, "must be odd");
+  k = j;
+  k.erase("frame_channels");
+  refused(k, "missing key frame_channels");
+  k = j;
+  k["ablate"] = {"aur"};
+  refused(k, "ablate aur has no meaning");
+}
+
+TEST_CASE("frame_decoder checkpoint: save and load; a reader refuses an unknown extension") {
+  const ModelConfig c = frame_config();
+  const Model m = Model::random(c, 3);
+  const auto dir = std::filesystem::temp_directory_path() / "upperface-test-frame-decoder";
+  std::filesystem::create_directories(dir);
+  m.save(dir / "m.safetensors");
+  const Model back = Model::load(dir / "m.safetensors");
+  CHECK(back.config().frame_decoder());
+  CHECK(back.params() == m.params());
+  // The same tensors under a config that names an extension this reader does not know.
+  SafeTensorsWriter w;
+  nlohmann::json j = c.to_json();
+  j["extensions"].push_back("future_head");
+  w.set_metadata("config", j.dump());
+  for (const auto& p : param_table(c)) w.add(p.name, p.shape, m.params().data() + p.offset, DType::F32);
+  w.write(dir / "future.safetensors");
+  try {
+    (void)Model::load(dir / "future.safetensors");
+    FAIL("a checkpoint with an unknown extension was read");
+  } catch (const FileError& e) {
+    const std::string msg = e.what();
+    CHECK(msg.find("future.safetensors") != std::string::npos);
+    CHECK(msg.find("\"future_head\"") != std::string::npos);
+  }
+  std::filesystem::remove_all(dir);
+}
+
+TEST_CASE("frame_align: each frame reads the word it falls in, the next word, and its timing") {
+  ModelConfig c = frame_config();
+  c.fps = 10.0;       // frames of 0.1 s
+  c.f0_hop_s = 0.05;  // two F0 samples per frame
+  const int W = 3, L = c.f0_frames_per_word, T = 8;
+  // Words start at frames 0, 2.6 and 5; one IPU of 8 real frames.
+  std::vector<float> pos{0.f, 2.6f, 5.f}, mask{1.f, 1.f, 1.f};
+  std::vector<float> f0(size_t(W * L), 0.f), f0m(size_t(W * L), 0.f);
+  for (int i = 0; i < 4; ++i) f0[size_t(i)] = 0.1f * float(i + 1), f0m[size_t(i)] = 1.f;  // word 0: 0.0-0.15 s
+  const int frames = T;
+  FrameDecoderCache cache;
+  frame_align(c, 1, W, L, T, pos.data(), mask.data(), f0.data(), f0m.data(), &frames, false, cache);
+  const std::vector<int> word{0, 0, 0, 1, 1, 2, 2, 2}, next{1, 1, 1, 2, 2, -1, -1, -1};
+  for (int t = 0; t < T; ++t) {
+    CAPTURE(t);
+    CHECK(cache.word[size_t(t)] == word[size_t(t)]);
+    CHECK(cache.next[size_t(t)] == next[size_t(t)]);
+    CHECK(cache.mask[size_t(t)] == 1.f);
+  }
+  const float* f = cache.feat.data();
+  // Frame 0 takes samples 0 (t 0) and 1 (0.5 frames, rounded away from zero to frame 1): only 0.1.
+  CHECK(f[0] == doctest::Approx(0.1));
+  CHECK(f[1] == 1.f);
+  // Frame 1: samples 1 and 2 (frames 0.5 and 1.0) -> mean 0.25; frame 2: sample 3 (1.5 -> 2) -> 0.4.
+  CHECK(f[kFrameFeatures + 0] == doctest::Approx(0.25));
+  CHECK(f[2 * kFrameFeatures + 0] == doctest::Approx(0.4));
+  // Frame 3 has no sample: the last value held, flagged absent.
+  CHECK(f[3 * kFrameFeatures + 0] == doctest::Approx(0.4));
+  CHECK(f[3 * kFrameFeatures + 1] == 0.f);
+  // Frame 4 (0.4 s) in word 1 (0.26 s .. 0.5 s): since 0.14, to next 0.1, duration 0.24, from start
+  // 0.4, to end 0.4.
+  const float* f4 = f + 4 * kFrameFeatures;
+  CHECK(f4[2] == doctest::Approx(0.14));
+  CHECK(f4[3] == doctest::Approx(0.1));
+  CHECK(f4[4] == doctest::Approx(0.24));
+  CHECK(f4[5] == doctest::Approx(0.4));
+  CHECK(f4[6] == doctest::Approx(0.4));
+  // The last word runs to the IPU's end (0.8 s).
+  CHECK(f[7 * kFrameFeatures + 3] == doctest::Approx(0.1));
+  // Dropped speech zeroes the F0 features only.
+  frame_align(c, 1, W, L, T, pos.data(), mask.data(), f0.data(), f0m.data(), &frames, true, cache);
+  CHECK(cache.feat[0] == 0.f);
+  CHECK(cache.feat[1] == 0.f);
+  CHECK(cache.feat[4 * kFrameFeatures + 2] == doctest::Approx(0.14));
+}
+
+TEST_CASE("frame_decoder training: a padded batch computes what the inference core does for each IPU") {
+  const ModelConfig c = frame_config();
+  train::TransformerModel tm(c, 7);
+  const train::Batch b = frame_batch(c, 11);
+  const auto o = tm.outputs(b);  // logits [B, C, T, V]
+  Model m = Model::random(c, 0);
+  m.params() = tm.params();
+  const int V = c.bins, T = b.T;
+  double worst = 0;
+  for (int i = 0; i < b.B; ++i) {
+    const IpuInputs in = ipu_of(b, i);
+    const nn::RowMat lg = forward_frame_logits(m, in, forward_memory(m, in));
+    // forward_logits ignores the tokens with this extension (they only give T).
+    const nn::RowMat lg2 = forward_logits(m, in, forward_memory(m, in), Tokens::Zero(kNumChannels, in.frames));
+    CHECK((lg - lg2).cwiseAbs().maxCoeff() == 0.f);
+    for (int ch = 0; ch < kNumChannels; ++ch)
+      for (int t = 0; t < in.frames; ++t)
+        for (int v = 0; v < V; ++v)
+          worst = std::max(worst, double(std::abs(lg(long(ch) * in.frames + t, v) -
+                                                  o.logits[size_t(((long(i) * kNumChannels + ch) * T + t) * V + v)])));
+  }
+  CHECK(worst < 1e-5);
+}
+
+TEST_CASE("frame_decoder training: every tensor's gradient matches central differences") {
+  const ModelConfig c = frame_config();
+  train::TransformerModel m(c, 5);
+  const train::Batch b = frame_batch(c, 2);
+  train::Rng rng(1);
+  m.zero_grads();
+  const double loss = m.forward_backward(b, true, rng);
+  CHECK(loss > 0);
+  const std::vector<float> g = m.grads();
+  int checked = 0;
+  for (const auto& p : param_table(c)) {
+    size_t n = 1;
+    for (auto d : p.shape) n *= size_t(d);
+    // Each tensor's largest gradient entry, where the difference quotient is far above rounding.
+    size_t at = p.offset;
+    for (size_t i = 0; i < n; ++i)
+      if (std::abs(g[p.offset + i]) > std::abs(g[at])) at = p.offset + i;
+    if (std::abs(g[at]) < 1e-4) continue;  // e.g. an attention bias the softmax cancels
+    float& x = m.params()[at];
+    const float x0 = x, h = 1e-3f * std::max(1.0f, std::abs(x0));
+    x = x0 + h;
+    const double lp = m.forward_backward(b, false, rng);
+    x = x0 - h;
+    const double lm = m.forward_backward(b, false, rng);
+    x = x0;
+    CAPTURE(p.name);
+    CHECK(g[at] == doctest::Approx((lp - lm) / (2.0 * h)).epsilon(2e-2));
+    ++checked;
+  }
+  // Every frame-decoder tensor and the memory path below it were compared.
+  CHECK(checked >= int(param_table(c).size()) - 4);
+}
+
+TEST_CASE("frame_decoder decoding: greedy is the argmax of every frame; expected curves the mean of the bins") {
+  const ModelConfig c = frame_config();
+  const Model m = Model::random(c, 9);
+  const train::Batch b = frame_batch(c, 4);
+  const IpuInputs in = ipu_of(b, 0);
+  const nn::RowMat lg = forward_frame_logits(m, in, forward_memory(m, in));
+  std::vector<nn::RowMat> probs;
+  const Tokens tok = decode_batch(m, {&in}, {}, {}, &probs)[0];
+  const int V = c.bins, T = in.frames;
+  REQUIRE(probs.size() == 1);
+  bool moves = false;
+  for (int ch = 0; ch < kNumChannels; ++ch)
+    for (int t = 0; t < T; ++t) {
+      const auto row = lg.row(long(ch) * T + t);
+      Eigen::Index k;
+      row.maxCoeff(&k);
+      CHECK(tok(ch, t) == int(k));
+      moves |= t > 0 && tok(ch, t) != tok(ch, t - 1);
+      CHECK(probs[0].row(long(ch) * T + t).sum() == doctest::Approx(1.0));
+    }
+  CHECK(moves);  // random weights: not a constant
+  CHECK(decode_naive(m, in, {}) == tok);
+  // Expected curves: AU01 at frame 2 is au_max times the mean bin value.
+  PlacedIpu p{in, 3};
+  UtteranceOptions u;
+  u.expected = true;
+  u.threads = 1;
+  const Curves cv = decode_utterance(m, {p}, 3 + T + 2, u);
+  double mean = 0;
+  for (int k = 0; k < V; ++k) mean += probs[0](2, k) * (k + 0.5) / V;
+  CHECK(cv.values(3 + 2, 0) == doctest::Approx(mean * c.au_max).epsilon(1e-5));
+  u.expected = false;
+  const Curves gv = decode_utterance(m, {p}, 3 + T + 2, u);
+  CHECK(gv.values(3 + 2, 0) == doctest::Approx((tok(0, 2) + 0.5) / V * c.au_max).epsilon(1e-5));
+}
