@@ -1,7 +1,9 @@
 // `upperface say "TEXT" -o DIR`: speech, words, synthetic ground truth and a session from text.
 #include <Eigen/Core>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <limits>
 #include <optional>
 
 #include "command.hpp"
@@ -83,20 +85,17 @@ int run(Args& args) {
   const auto model_arg = args.value({"--model", "-m"});
   // The decoding: the model's own default (demo_predict_options(Predictor)) unless one is asked for.
   const bool greedy = args.flag({"--greedy"}), expected = args.flag({"--expected"});
-  const auto draws_arg = args.value({"--draws"}), temp_arg = args.value({"--temperature"});
+  constexpr long kUnset = std::numeric_limits<long>::min();
+  const long draws_v = args.integer({"--draws"}, kUnset);
+  const double temp_v = args.number({"--temperature"}, std::numeric_limits<double>::quiet_NaN());
+  const bool draws_arg = draws_v != kUnset, temp_arg = !std::isnan(temp_v);
   if (greedy + expected > 1) throw UsageError("--greedy and --expected exclude each other");
   if ((greedy || expected) && (draws_arg || temp_arg))
     throw UsageError(std::string(greedy ? "--greedy" : "--expected") + " takes neither --draws nor --temperature");
-  long draws = 8;
-  float temperature = 1.0f;
-  if (draws_arg) {
-    draws = args.integer({"--draws"}, 8);
-    if (draws < 1 || draws > 1000) throw UsageError("--draws must be 1..1000");
-  }
-  if (temp_arg) {
-    temperature = float(args.number({"--temperature"}, 1.0));
-    if (!(temperature > 0) || temperature > 100) throw UsageError("--temperature must be in (0, 100]");
-  }
+  const long draws = draws_arg ? draws_v : 8;
+  const float temperature = temp_arg ? float(temp_v) : 1.0f;
+  if (draws < 1 || draws > 1000) throw UsageError("--draws must be 1..1000");
+  if (!(temperature > 0) || temperature > 100) throw UsageError("--temperature must be in (0, 100]");
   auto text = args.positionals(1, 1);
   if (pitch < 0 || pitch > 100) throw UsageError("--pitch must be 0..100");
   if (range < 0 || range > 100) throw UsageError("--range must be 0..100");

@@ -108,9 +108,9 @@ TEST_CASE("say writes the prediction of the bundled model, or of --model, into t
   REQUIRE(s.predictions.size() == 1);
   CHECK(s.predictions[0].name == "baseline-lstm");
   CHECK(s.predictions[0].decoding.at("arch") == "lstm");
-  CHECK(s.predictions[0].decoding.at("mode") == "sampled-mean");  // what say shows by default
-  CHECK(s.predictions[0].decoding.at("draws") == 8);
-  CHECK(s.predictions[0].decoding.at("temperature") == 1.0);
+  // What say shows by default for a model that scores every frame at once: its expectation.
+  CHECK(s.predictions[0].decoding.at("mode") == "expected");
+  CHECK_FALSE(s.predictions[0].decoding.contains("draws"));
   auto pred = read_curves_csv(s.predictions[0].path);
   auto gt = read_curves_csv(s.ground_truth->path);
   CHECK_FALSE(pred.synthetic);
@@ -134,6 +134,16 @@ TEST_CASE("say writes the prediction of the bundled model, or of --model, into t
   REQUIRE(sg.predictions.size() == 1);
   CHECK(sg.predictions[0].decoding.at("mode") == "greedy");
   CHECK(read_curves_csv(sg.predictions[0].path).values != pred.values);
+  // --draws N: the mean of N sampled decodes, recorded with its draws and temperature.
+  auto d = test::run(cli + " say \"We really loved the little house.\" -o " + (dir / "d").string() +
+                     " --model baseline --draws 3");
+  REQUIRE(d.code == 0);
+  auto sd = load_session(dir / "d" / "session.json");
+  CHECK(sd.predictions[0].decoding.at("mode") == "sampled-mean");
+  CHECK(sd.predictions[0].decoding.at("draws") == 3);
+  CHECK(sd.predictions[0].decoding.at("temperature") == 1.0);
+  CHECK(read_curves_csv(sd.predictions[0].path).values != pred.values);
   CHECK(test::run(cli + " say \"Hello.\" -o " + (dir / "x").string() + " --draws 0").code == 2);
+  CHECK(test::run(cli + " say \"Hello.\" -o " + (dir / "x").string() + " --greedy --expected").code == 2);
   CHECK(test::run(cli + " say \"Hello.\" -o " + (dir / "x").string() + " --greedy --draws 2").code == 2);
 }

@@ -89,7 +89,6 @@ IpuInputs ipu_of(const train::Batch& b, int i) {
 TEST_CASE("frame_decoder config: extensions round trip, its tensors replace the decoders, bad keys refused") {
   const ModelConfig c = frame_config();
   CHECK(c.frame_decoder());
-  CHECK_FALSE(c.f0_relative());
   const nlohmann::json j = c.to_json();
   CHECK(j["extensions"] == nlohmann::json::array({"frame_decoder"}));
   CHECK(j["frame_channels"] == 5);

@@ -30,7 +30,6 @@ inline constexpr int kAurFilters = 64;  // AU/R decoder conv filters
 
 // The extensions this reader knows (MODEL.md, "Extensions"; docs/model.md). A checkpoint whose
 // config.extensions names any other is refused.
-inline constexpr const char* kExtF0Relative = "f0_relative";     // F0 in semitones from a reference
 inline constexpr const char* kExtFrameDecoder = "frame_decoder";  // frame_decoder.hpp
 std::vector<std::string> known_extensions();
 
@@ -56,7 +55,6 @@ struct ModelConfig {
   int bos() const { return bins; }
   bool has_extension(const std::string& name) const;
   bool frame_decoder() const { return has_extension(kExtFrameDecoder); }
-  bool f0_relative() const { return has_extension(kExtF0Relative); }
   std::vector<std::string> ablations() const;  // in the order speech, text, cmam, aur
   // Parses and checks every key (types, ranges, d_model % n_heads, the channel list).
   // Throws Error("config: ...") naming the key.
