@@ -163,6 +163,13 @@ Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, 
   return join_ipus(cfg, ipus, tokens, total_frames, opt, want_probs ? &ipu_probs : nullptr, probs);
 }
 
+PredictOptions demo_predict_options(const Predictor& p) {
+  if (p.transformer() && !p.config().frame_decoder()) return demo_predict_options();
+  PredictOptions o;
+  o.utterance.expected = true;  // tokens greedy (unused: nothing is fed back)
+  return o;
+}
+
 Curves predict_curves(const Predictor& p, const Audio& audio, const Tier& words, const WordEmbeddings& emb,
                       const PredictOptions& opt, const Progress& progress, BinProbabilities* probs) {
   p.check_embeddings(emb);
