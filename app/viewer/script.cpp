@@ -5,6 +5,7 @@
 #include <GLFW/glfw3.h>
 #include <stb_image_write.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <fstream>
@@ -125,46 +126,36 @@ struct Script::Frame {
     io.KeyShift = k.shift;
   }
   ImVec2 tier_point(const std::string& tier, double t) const { return s.tier_point(v, tier, t); }
-  // Mouse state of step `sub` of a gesture, or the command is over (next) when `sub` is past it.
-  void mouse_step(bool over) {
-    if (over) return next();
-    io.MousePos = s.mouse_;
-    io.MouseDown[0] = s.mouse_down_;
-    ++s.sub_;
-  }
-  // A drag over kDragFrames frames: up at `from`, down, move, release at `to`, settle.
-  void drag(ImVec2 from, ImVec2 to) {
+  // A mouse gesture, one step per frame: up at `from`, down, `moves` frames of motion, release at
+  // `to`, settle (then the command is over).
+  void gesture(ImVec2 from, ImVec2 to, int moves) {
     const int k = s.sub_;
     if (k == 0) {
       s.mouse_ = from;
       s.mouse_down_ = false;
     } else if (k == 1) {
       s.mouse_down_ = true;
-    } else if (k < 2 + kDragFrames) {
-      const float u = float(k - 1) / float(kDragFrames);
+    } else if (k < 2 + moves) {
+      const float u = float(k - 1) / float(moves);
       s.mouse_ = {from.x + u * (to.x - from.x), from.y + u * (to.y - from.y)};
-    } else if (k == 2 + kDragFrames) {
+    } else if (k == 2 + moves) {
       s.mouse_ = to;
       s.mouse_down_ = false;
+    } else {
+      return next();
     }
-    mouse_step(k > 2 + kDragFrames);
+    io.MousePos = s.mouse_;
+    io.MouseDown[0] = s.mouse_down_;
+    ++s.sub_;
   }
+  // A drag over kDragFrames frames.
+  void drag(ImVec2 from, ImVec2 to) { gesture(from, to, kDragFrames); }
+  // A click: down and up at one place.
+  void click(ImVec2 at) { gesture(at, at, 0); }
   // The drag of the command's first frame, from and to computed then (the view may move after).
   void drag_once(const std::function<std::pair<ImVec2, ImVec2>()>& ends) {
     if (s.sub_ == 0) std::tie(s.from_, s.to_) = ends();
     drag(s.from_, s.to_);
-  }
-  void click(ImVec2 at) {
-    const int k = s.sub_;
-    if (k == 0) {
-      s.mouse_ = at;
-      s.mouse_down_ = false;
-    } else if (k == 1) {
-      s.mouse_down_ = true;
-    } else if (k == 2) {
-      s.mouse_down_ = false;
-    }
-    mouse_step(k > 2);
   }
   // Waits for background work (a prediction, an export): sleeps, since the worker (or the child)
   // needs the CPU more than the UI does; fails after 10 minutes.
@@ -599,6 +590,17 @@ const Op kOps[] = {
     {"expect", 1, 99, &op_expect},
 };
 
+// The panels a screenshot can crop to by name (besides tiers, channels and "window").
+struct Panel {
+  const char* name;
+  ImVec4 PanelRects::*rect;
+};
+
+const Panel kPanels[] = {{"head", &PanelRects::head},         {"toolbar", &PanelRects::toolbar},
+                         {"timeline", &PanelRects::timeline}, {"ruler", &PanelRects::ruler},
+                         {"waveform", &PanelRects::waveform}, {"f0", &PanelRects::f0},
+                         {"status", &PanelRects::status},     {"metrics", &PanelRects::metrics}};
+
 const Op* find_op(const std::string& name) {
   for (const auto& op : kOps)
     if (name == op.name) return &op;
@@ -678,22 +680,10 @@ void Script::after_render(Viewer& v, int fb_w, int fb_h) {
   ImVec4 r{0, 0, disp.x, disp.y};
   const auto& R = v.rects();
   const std::string& p = pending_panel_;
-  if (p == "head")
-    r = R.head;
-  else if (p == "toolbar")
-    r = R.toolbar;
-  else if (p == "timeline")
-    r = R.timeline;
-  else if (p == "ruler")
-    r = R.ruler;
-  else if (p == "waveform")
-    r = R.waveform;
-  else if (p == "f0")
-    r = R.f0;
-  else if (p == "status")
-    r = R.status;
-  else if (p == "metrics")
-    r = R.metrics;
+  const auto named =
+      std::find_if(std::begin(kPanels), std::end(kPanels), [&](const Panel& q) { return p == q.name; });
+  if (named != std::end(kPanels))
+    r = R.*(named->rect);
   else if (auto t = edit::tier_from_name(p))
     r = R.tiers[size_t(*t)];
   else if (auto ch = channel_from_name(p))

@@ -1,6 +1,9 @@
 // CSV field quoting.
 #include "upperface/base/csv.hpp"
 
+#include <cmath>
+#include <sstream>
+
 namespace upperface {
 
 std::string csv_field(std::string_view cell) {
@@ -14,6 +17,16 @@ std::string csv_field(std::string_view cell) {
   }
   out += '"';
   return out;
+}
+
+std::string fixed_number(double v, int decimals) {
+  if (std::isnan(v)) return "";
+  if (std::isinf(v)) return v > 0 ? "inf" : "-inf";
+  std::ostringstream os;
+  os.setf(std::ios::fixed);
+  os.precision(decimals);
+  os << v;
+  return os.str();
 }
 
 }  // namespace upperface

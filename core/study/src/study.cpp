@@ -158,13 +158,8 @@ bool valid_id(std::string_view s) {
   return s.find("__") == std::string_view::npos && s[0] != '.' && s[0] != '-';
 }
 
-std::string fmt(double v, int prec = 3) {
-  std::ostringstream os;
-  os.setf(std::ios::fixed);
-  os.precision(prec);
-  os << v;
-  return os.str();
-}
+// Durations and percentages in the plan's files (always finite: the plan checks them).
+std::string fmt(double v, int prec = 3) { return fixed_number(v, prec); }
 
 std::string participant_id(size_t p) {
   std::string s = std::to_string(p + 1);

@@ -84,15 +84,7 @@ std::string lower(std::string s) {
   return s;
 }
 
-std::string fmt(double v, int prec) {
-  if (std::isnan(v)) return "";
-  if (std::isinf(v)) return v > 0 ? "inf" : "-inf";
-  std::ostringstream os;
-  os.setf(std::ios::fixed);
-  os.precision(prec);
-  os << v;
-  return os.str();
-}
+std::string fmt(double v, int prec) { return fixed_number(v, prec); }
 
 std::string fmt_p(double p) {
   if (std::isnan(p)) return "";

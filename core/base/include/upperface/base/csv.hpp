@@ -9,4 +9,8 @@ namespace upperface {
 // comma, a quote or a line break, or starts or ends with white space that a reader would trim.
 std::string csv_field(std::string_view cell);
 
+// `v` with `decimals` digits after the point (std::fixed), as CSV cells and report tables show
+// numbers: "" for NaN (an empty cell: no value), "inf" / "-inf" for infinities.
+std::string fixed_number(double v, int decimals);
+
 }  // namespace upperface
