@@ -10,9 +10,13 @@
 
 namespace upperface::viewer {
 
-std::string prediction_base_name(const InferenceRequest& r) {
+std::string prediction_base_name(const InferenceRequest& r, const PredictOptions& opt) {
   char buf[64];
-  if (r.sample)
+  if (opt.utterance.expected)
+    std::snprintf(buf, sizeof buf, "expected");
+  else if (opt.draws > 1)
+    std::snprintf(buf, sizeof buf, "sampled-mean-%d", opt.draws);
+  else if (r.sample)
     std::snprintf(buf, sizeof buf, "sampled-t%.2f-s%lu", double(r.temperature), r.seed);
   else
     std::snprintf(buf, sizeof buf, "greedy");
@@ -20,6 +24,21 @@ std::string prediction_base_name(const InferenceRequest& r) {
   if (r.drop_text) s += "-no-text";
   if (r.drop_speech) s += "-no-speech";
   return s;
+}
+
+nlohmann::json decoding_record(const InferenceRequest& r, const PredictOptions& opt) {
+  const auto& d = opt.utterance.decode;
+  nlohmann::json j = opt.utterance.expected ? nlohmann::json{{"mode", "expected"}}
+                     : opt.draws > 1 ? nlohmann::json{{"mode", "sampled-mean"}, {"draws", opt.draws},
+                                                      {"temperature", d.temperature}, {"seed", d.seed}}
+                     : d.sample ? nlohmann::json{{"mode", "sample"}, {"temperature", d.temperature}, {"seed", d.seed}}
+                                : nlohmann::json{{"mode", "greedy"}};
+  if (r.drop_speech || r.drop_text) {
+    j["dropped"] = nlohmann::json::array();
+    if (r.drop_speech) j["dropped"].push_back("speech");
+    if (r.drop_text) j["dropped"].push_back("text");
+  }
+  return j;
 }
 
 InferenceJob::InferenceJob(InferenceRequest request) : req_(std::move(request)) {
@@ -43,9 +62,13 @@ void InferenceJob::run() {
     set_stage("loading word embeddings");
     const EmbeddingTable emb = load_builtin_embeddings(req_.assets);
     PredictOptions opt;
-    opt.utterance.decode.sample = req_.sample;
-    opt.utterance.decode.temperature = req_.temperature;
-    opt.utterance.decode.seed = req_.seed;
+    if (req_.model_default) {
+      opt = demo_predict_options(model);
+    } else {
+      opt.utterance.decode.sample = req_.sample;
+      opt.utterance.decode.temperature = req_.temperature;
+      opt.utterance.decode.seed = req_.seed;
+    }
     opt.utterance.centre.rad = req_.rotation_centre;
     opt.drop_speech = req_.drop_speech;
     opt.drop_text = req_.drop_text;
@@ -60,6 +83,8 @@ void InferenceJob::run() {
     InferenceResult r;
     r.curves = predict_curves(model, req_.audio, req_.words, emb, opt, progress, &r.probabilities);
     r.curves.source = "model:" + req_.model.filename().string();
+    r.name = prediction_base_name(req_, opt);
+    r.decoding = decoding_record(req_, opt);
     std::lock_guard lk(mu_);
     result_ = std::move(r);
   } catch (const Interrupted&) {

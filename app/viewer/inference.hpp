@@ -9,12 +9,17 @@
 
 #include "upperface/base/types.hpp"
 #include "upperface/model/bin_probabilities.hpp"
+#include "upperface/model/predict.hpp"
 
 namespace upperface::viewer {
 
 struct InferenceRequest {
   std::filesystem::path model;   // checkpoint (.safetensors, ../shared/spec/MODEL.md)
   std::filesystem::path assets;  // folder of the built-in word embeddings
+  // model_default: the checkpoint's own decoding (demo_predict_options(Predictor): the expectation for
+  // a model that scores every frame at once, the mean of 8 draws for the autoregressive transformer),
+  // what `say` shows; otherwise greedy, or sampled when `sample`.
+  bool model_default = false;
   bool sample = false;           // false: greedy
   float temperature = 1.0f;
   unsigned long seed = 0;
@@ -27,11 +32,16 @@ struct InferenceRequest {
 struct InferenceResult {
   Curves curves;
   BinProbabilities probabilities;  // the model's distribution over bins per channel and frame
+  std::string name;                // prediction_base_name, resolved once the checkpoint is known
+  nlohmann::json decoding;         // the session's record of how it was decoded
 };
 
 // The name a prediction gets in the session from how it was made: "greedy", "sampled-t0.80-s3",
-// with "-no-text" / "-no-speech" when an input was dropped.
-std::string prediction_base_name(const InferenceRequest& r);
+// "expected", "sampled-mean-8" (the last two: a checkpoint's own decoding, `opt`), with "-no-text" /
+// "-no-speech" when an input was dropped.
+std::string prediction_base_name(const InferenceRequest& r, const PredictOptions& opt);
+// The session's decoding record of a prediction made with `opt`.
+nlohmann::json decoding_record(const InferenceRequest& r, const PredictOptions& opt);
 
 class InferenceJob {
  public:

@@ -215,15 +215,17 @@ void op_recover_autosave(Frame& f) {
   f.next();
 }
 
-// predict MODEL [TEMPERATURE SEED] [no-text] [no-speech]: greedy, or sampled; inputs dropped;
-// waits (UI frames keep running).
+// predict MODEL [default | TEMPERATURE SEED] [no-text] [no-speech]: greedy, the checkpoint's own
+// decoding (what `say` shows), or sampled; inputs dropped; waits (UI frames keep running).
 void op_predict(Frame& f) {
   if (!f.need_session()) return;
   if (f.sub() > 0) return f.wait_for(f.v.predicting(), "the prediction");
   std::vector<size_t> nums;
-  bool no_text = false, no_speech = false;
+  bool no_text = false, no_speech = false, model_default = false;
   for (size_t i = 2; i < f.w.size(); ++i) {
-    if (f.w[i] == "no-text")
+    if (f.w[i] == "default")
+      model_default = true;
+    else if (f.w[i] == "no-text")
       no_text = true;
     else if (f.w[i] == "no-speech")
       no_speech = true;
@@ -232,7 +234,10 @@ void op_predict(Frame& f) {
   }
   if (nums.size() == 1 || nums.size() > 2) return f.fail("sampling needs a temperature and a seed");
   const bool sampled = nums.size() == 2;
-  f.v.start_prediction(f.w[1], sampled, sampled ? float(f.num(nums[0])) : 1.0f,
+  if (sampled && model_default) return f.fail("'default' takes no temperature and seed");
+  using D = Viewer::Decoding;
+  f.v.start_prediction(f.w[1], model_default ? D::kModelDefault : sampled ? D::kSampled : D::kGreedy,
+                       sampled ? float(f.num(nums[0])) : 1.0f,
                        sampled ? (unsigned long)f.num(nums[1]) : 0UL, no_speech, no_text);
   ++f.sub();
 }

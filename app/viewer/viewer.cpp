@@ -147,8 +147,9 @@ void Viewer::run_deferred() {
   }
 }
 
-void Viewer::start_prediction(const std::filesystem::path& model, bool sample, float temperature,
+void Viewer::start_prediction(const std::filesystem::path& model, Decoding decoding, float temperature,
                               unsigned long seed, bool drop_speech, bool drop_text) {
+  const bool sample = decoding == Decoding::kSampled;
   if (!editor_) throw Error("open a session first");
   if (job_) throw Error("a prediction is already running");
   if (!std::filesystem::exists(model)) throw FileError(model, "no such model checkpoint");
@@ -156,6 +157,7 @@ void Viewer::start_prediction(const std::filesystem::path& model, bool sample, f
   InferenceRequest r;
   r.model = model;
   r.assets = UPPERFACE_ASSETS_DIR;
+  r.model_default = decoding == Decoding::kModelDefault;
   r.sample = sample;
   r.temperature = temperature;
   r.seed = seed;
@@ -184,7 +186,7 @@ void Viewer::poll_prediction() {
     return;
   }
   const InferenceRequest& r = job->request();
-  const std::string base = prediction_base_name(r);
+  const std::string base = result->name;
   std::string name = base;
   for (int k = 2; data_->session.prediction(name); ++k) name = base + "-" + std::to_string(k);
   std::filesystem::path csv = data_->path;
@@ -200,13 +202,7 @@ void Viewer::poll_prediction() {
   p.name = name;
   p.path = csv;
   p.model = r.model.string();
-  p.decoding = r.sample ? nlohmann::json{{"mode", "sample"}, {"temperature", r.temperature}, {"seed", r.seed}}
-                        : nlohmann::json{{"mode", "greedy"}};
-  if (r.drop_speech || r.drop_text) {
-    p.decoding["dropped"] = nlohmann::json::array();
-    if (r.drop_speech) p.decoding["dropped"].push_back("speech");
-    if (r.drop_text) p.decoding["dropped"].push_back("text");
-  }
+  p.decoding = result->decoding;
   p.created = now_utc_iso8601();
   data_->session.predictions.push_back(p);
   data_->prediction_name = name;
@@ -890,10 +886,12 @@ void Viewer::draw_dialogs() {
     ImGui::TextUnformatted("Runs the model on this session's audio and words in the background.");
     ImGui::SetNextItemWidth(480);
     ImGui::InputTextWithHint("checkpoint", "model .safetensors", &model_buf_);
-    ImGui::RadioButton("greedy", &decode_mode_, 0);
+    ImGui::RadioButton("the model's own (as say)", &decode_mode_, 0);
     ImGui::SameLine();
-    ImGui::RadioButton("sampled", &decode_mode_, 1);
-    if (decode_mode_ == 1) {
+    ImGui::RadioButton("greedy", &decode_mode_, 1);
+    ImGui::SameLine();
+    ImGui::RadioButton("sampled", &decode_mode_, 2);
+    if (decode_mode_ == 2) {
       ImGui::SetNextItemWidth(120);
       ImGui::SliderFloat("temperature", &temperature_, 0.1f, 2.0f, "%.2f");
       ImGui::SetNextItemWidth(120);
@@ -910,8 +908,8 @@ void Viewer::draw_dialogs() {
     if (ImGui::Button("Run")) {
       const std::string m = model_buf_;
       defer([this, m] {
-        start_prediction(m, decode_mode_ == 1, temperature_, (unsigned long)std::max(0, seed_), drop_speech_,
-                         drop_text_);
+        start_prediction(m, Decoding(decode_mode_), temperature_, (unsigned long)std::max(0, seed_),
+                         drop_speech_, drop_text_);
       });
       ImGui::CloseCurrentPopup();
     }

@@ -128,7 +128,9 @@ class Viewer {
   // Starts a prediction with a checkpoint on a worker thread (the UI keeps running); the result
   // becomes the session's newest prediction and the shown prediction (one undoable step).
   // drop_speech / drop_text: the F0 / the word embeddings zeroed (PredictOptions, as --ablate).
-  void start_prediction(const std::filesystem::path& model, bool sample, float temperature,
+  // decoding: the checkpoint's own (what `say` shows), greedy, or sampled at temperature / seed.
+  enum class Decoding { kModelDefault, kGreedy, kSampled };
+  void start_prediction(const std::filesystem::path& model, Decoding decoding, float temperature,
                         unsigned long seed, bool drop_speech = false, bool drop_text = false);
   bool predicting() const { return job_ != nullptr; }
   // A second prediction drawn with the shown one (read-only, never saved): the shown prediction
@@ -255,7 +257,7 @@ class Viewer {
   bool drop_speech_ = false, drop_text_ = false;
   bool predict_open_ = false;
   std::string model_buf_;
-  int decode_mode_ = 0;  // 0 greedy, 1 sampled
+  int decode_mode_ = 0;  // Decoding: 0 the checkpoint's own, 1 greedy, 2 sampled
   float temperature_ = 1.0f;
   int seed_ = 1;
 };

@@ -320,6 +320,11 @@ TEST_CASE("viewer: predict in the background, keep and compare, drop text, span 
   auto r = test::run(std::string(UPPERFACE_CLI) + " init-model -o " + model.string() + " --config " +
                      (dir / "tiny.json").string());
   REQUIRE(r.code == 0);
+  // The same size with the frame_decoder extension: a model that scores every frame at once.
+  const fs::path frame_model = dir / "tiny-frames.safetensors";
+  r = test::run(std::string(UPPERFACE_CLI) + " init-model -o " + frame_model.string() + " --config " +
+                (dir / "tiny.json").string() + " --extension frame_decoder");
+  REQUIRE(r.code == 0);
   // The span 2.02..3.98 s holds the 24 fps frames 49..95.
   const Expected e = expected_au01(49, 95);
   r = run_script(dir, "open " + session.string() + R"(
@@ -354,6 +359,12 @@ expect comparison greedy
 heads pred-compared
 screenshot no-text-vs-greedy head
 predict )" + model.string() +
+                          R"( default
+expect prediction-name sampled-mean-8
+predict )" + frame_model.string() +
+                          R"( default
+expect prediction-name expected
+predict )" + model.string() +
                           R"( 0.8 3
 expect prediction-name sampled-t0.80-s3
 key ctrl+s
@@ -380,6 +391,9 @@ screenshot reopened-with-heat-strip
   const std::string sj = test::slurp(session.string());
   CHECK(sj.find("greedy-no-text") != std::string::npos);
   CHECK(sj.find("\"dropped\"") != std::string::npos);
+  // The checkpoints' own decodings, recorded as such.
+  CHECK(sj.find("\"sampled-mean\"") != std::string::npos);
+  CHECK(sj.find("\"mode\": \"expected\"") != std::string::npos);
   for (const char* shot : {"metrics", "heat-strip-AU01", "three-heads", "no-text-vs-greedy"}) {
     const auto [w, h] = png_size(dir / "shots" / (std::string(shot) + ".png"));
     CHECK_MESSAGE(w > 100, shot);
