@@ -156,12 +156,20 @@ PredictOptions condition_predict_options(const study::Plan& plan, size_t ci) {
       d.seed = uint64_t(number(key, 0, 9.0e15));
     } else if (key == "rest_ramp_s") {
       p.utterance.rest_ramp_s = number(key, 0, 10);
+    } else if (key == "expected") {
+      if (!v.is_boolean()) throw FileError(plan.file, where + ".expected: must be true or false");
+      p.utterance.expected = v.get<bool>();
+    } else if (key == "draws") {
+      p.draws = int(number(key, 1, 1000));
     } else {
       throw FileError(plan.file, where + ": unknown option '" + key +
-                                     "' (known: sample, temperature, top_p, seed, rest_ramp_s)");
+                                     "' (known: sample, temperature, top_p, seed, rest_ramp_s, expected, draws)");
     }
   }
-  if (!sample_given && (c.options.contains("temperature") || c.options.contains("top_p"))) d.sample = true;
+  if (!sample_given && (c.options.contains("temperature") || c.options.contains("top_p") || p.draws > 1))
+    d.sample = true;
+  if (p.utterance.expected && (d.sample || p.draws > 1))
+    throw FileError(plan.file, where + ": expected is the distribution's own mean: no sampling, no draws");
   return p;
 }
 

@@ -376,6 +376,13 @@ TEST_CASE("stimuli in process: M, BASE, E and a sampling variant rendered with t
   CHECK(r.code == 1);
   CHECK(r.err.find("bad.json: conditions[3].options: unknown option 'temprature'") != std::string::npos);
   CHECK_FALSE(fs::exists(dir / "bad"));
+  // expected is the distribution's own mean: with sampling it is refused the same way.
+  plan["conditions"][3]["options"] = {{"expected", true}, {"draws", 4}};
+  write(dir / "bad.json", plan.dump(2));
+  r = test::run(cli() + " stimuli " + (dir / "bad.json").string() + " -o " + (dir / "bad").string());
+  CHECK(r.code == 1);
+  CHECK(r.err.find("bad.json: conditions[3].options: expected is the distribution's own mean") !=
+        std::string::npos);
 }
 
 TEST_CASE("study plan: a plan over sessions in one command, then stimuli renders it") {
