@@ -18,7 +18,8 @@ namespace {
 
 constexpr const char* kUsage =
     "usage: upperface corpus build --list recordings.json --out DIR [options]\n"
-    "       upperface corpus demo -o DIR [--voices N] [--prompts N] [--jobs N] [--seed N] [--force]\n"
+    "       upperface corpus demo -o DIR [--voices N | --speakers ID,...] [--speaker-seed-offset N]\n"
+    "                             [--prompts N] [--prompts-file F] [--jobs N] [--seed N] [--force]\n"
     "       upperface corpus info DIR\n"
     "  build: extracts per-word F0, embeddings and target tokens of every IPU of every listed\n"
     "  recording into DIR (recordings/<id>.safetensors + manifest.json with the SD and SI splits).\n"
@@ -50,7 +51,10 @@ constexpr const char* kUsage =
     "  (built-in GloVe embeddings; SI: the last two speakers are the test set, the one before them\n"
     "  validation). Sources go to DIR/source/. Re-running skips what exists; Ctrl-C stops, the\n"
     "  next run continues.\n"
-    "  --voices N           speakers, 1..12 (default 8)\n"
+    "  --voices N           speakers, 1..12 (default 8): the first N of the table s01..s12\n"
+    "  --speakers ID,...    these speakers of the table instead (e.g. s09-us-m2,s10-rp-f3,s11-sc-f1,\n"
+    "                       s12-029-m4: voices the default 8 do not have, for a check corpus)\n"
+    "  --speaker-seed-offset N  added to every gesture speaker seed: new gesture speakers (default 0)\n"
     "  --prompts N          the first N prompts (default 0: all 1,132)\n"
     "  --prompts-file FILE  prompts in cmuarctic.data syntax (default: the bundled ARCTIC list)\n"
     "  --jobs N             worker threads (default 2; espeak-ng itself runs one at a time)\n"
@@ -119,10 +123,15 @@ int run_corpus(Args& args) {
   const long voices = args.integer({"--voices"}, -1);  // -1: not given
   const long prompts = args.integer({"--prompts"}, 0), jobs = args.integer({"--jobs"}, 2);
   const auto prompts_file = args.value({"--prompts-file"});
+  const auto speaker_ids = args.value({"--speakers"});
+  const long seed_offset = args.integer({"--speaker-seed-offset"}, 0);
   const auto pos = args.positionals(1, 2);
   const std::string& sub = pos[0];
-  if (sub != "demo" && (voices != -1 || prompts_file || prompts != 0 || jobs != 2))
-    throw UsageError("--voices, --prompts, --prompts-file and --jobs apply only to 'corpus demo'");
+  if (sub != "demo" &&
+      (voices != -1 || prompts_file || prompts != 0 || jobs != 2 || speaker_ids || seed_offset != 0))
+    throw UsageError(
+        "--voices, --speakers, --speaker-seed-offset, --prompts, --prompts-file and --jobs apply only to "
+        "'corpus demo'");
 
   if (sub == "info") {
     if (pos.size() != 2) throw UsageError("corpus info needs the corpus folder");
@@ -172,6 +181,23 @@ int run_corpus(Args& args) {
     if (prompts < 0 || prompts > 100000) throw UsageError("--prompts must be 0..100000");
     if (jobs < 1 || jobs > 64) throw UsageError("--jobs must be 1..64");
     d.speakers = int(n);
+    if (speaker_ids) {
+      if (voices != -1) throw UsageError("give --voices or --speakers, not both");
+      std::string rest = *speaker_ids;
+      for (size_t b = 0; b <= rest.size();) {
+        const size_t e = std::min(rest.find(',', b), rest.size());
+        if (e > b) d.speaker_ids.push_back(rest.substr(b, e - b));
+        b = e + 1;
+      }
+      if (d.speaker_ids.empty()) throw UsageError("--speakers needs at least one speaker id");
+      try {
+        d.speakers = int(demo_speakers(d.speaker_ids).size());  // unknown or repeated ids: a usage error
+      } catch (const Error& e) {
+        throw UsageError(std::string("--speakers: ") + e.what());
+      }
+    }
+    if (seed_offset < 0) throw UsageError("--speaker-seed-offset must be non-negative");
+    d.speaker_seed_offset = uint64_t(seed_offset);
     d.prompts = int(prompts);
     d.jobs = int(jobs);
     d.seed = uint64_t(seed);

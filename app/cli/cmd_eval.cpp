@@ -130,10 +130,10 @@ int run_eval(Args& args) {
   const std::string split = args.value_or({"--split"}, "both");
   if (split == "both")
     opt.splits = {"sd", "si"};
-  else if (split == "sd" || split == "si")
+  else if (split == "sd" || split == "si" || split == "all")
     opt.splits = {split};
   else
-    throw UsageError("--split must be sd, si or both, got '" + split + "'");
+    throw UsageError("--split must be sd, si, both or all, got '" + split + "'");
   const long seed = args.integer({"--seed"}, 1);
   if (seed < 0) throw UsageError("--seed must be non-negative");
   opt.seed = uint64_t(seed);
@@ -149,6 +149,14 @@ int run_eval(Args& args) {
     throw UsageError("--sample must be a temperature in (0, 10] (0: no sampled mode)");
   if (!(opt.sample_top_p > 0 && opt.sample_top_p <= 1)) throw UsageError("--top-p must be in (0, 1]");
   if (auto p = args.value({"--plot-ipus"})) opt.plot_ipus = split_list(*p);
+  opt.expected = args.flag({"--expected"});
+  opt.draws = int(args.integer({"--draws"}, 0));
+  if (opt.draws < 0 || opt.draws > 1000) throw UsageError("--draws must be 0..1000 (0: no draws mode)");
+  opt.as_say = !args.flag({"--no-as-say"});
+  opt.drop_inputs = !args.flag({"--no-drop-inputs"});
+  opt.ceiling_draws = int(args.integer({"--ceiling-draws"}, 6));
+  if (opt.ceiling_draws < 1 || opt.ceiling_draws > 1000) throw UsageError("--ceiling-draws must be 1..1000");
+  if (args.flag({"--no-ceiling"})) opt.ceiling_draws = 0;
   const std::filesystem::path out = args.value_or({"-o", "--output"}, "eval");
   const bool no_plots = args.flag({"--no-plots"});
   args.positionals(0, 0);
@@ -180,10 +188,11 @@ int run_eval(Args& args) {
 
 const Registration reg{
     {"eval", "objective evaluation of models on a corpus's SD/SI test sets (Table I style)",
-     "usage: upperface eval --corpus DIR [--model NAME=M.safetensors ...] [--split sd|si|both]\n"
+     "usage: upperface eval --corpus DIR [--model NAME=M.safetensors ...] [--split sd|si|both|all]\n"
      "                      [--seed S] [--bootstrap N] [--threshold I] [--median-kernel K]\n"
      "                      [--plot-ipus REC:IDX,...] [--batch N] [--threads N] [--sample T [--top-p P]]\n"
-     "                      [--no-plots] [-o DIR]\n"
+     "                      [--expected] [--draws N] [--no-as-say] [--no-drop-inputs]\n"
+     "                      [--ceiling-draws K | --no-ceiling] [--no-plots] [-o DIR]\n"
      "  Evaluates each checkpoint (transformer or LSTM baseline, told apart by the checkpoint's format)\n"
      "  teacher-forced and free-running on the test IPUs of the corpus's SD and/or SI split, with two\n"
      "  references: 'train-mean' (each channel's training mean) and 'other-ipu' (the ground truth of\n"
@@ -193,6 +202,17 @@ const Registration reg{
      "  (--bootstrap resamples, default 1000) and paired tests between every two systems.\n"
      "  --sample T adds a third mode, 'sampled': free-running with tokens drawn at temperature T\n"
      "  (nucleus mass --top-p, default 1); the draws depend on --seed and the IPU only.\n"
+     "  Decodings as users get them: 'as-say' (the headline rows; --no-as-say leaves them out): each\n"
+     "  model decoded as `say` decodes it (the expectation of its per-frame distribution for a model\n"
+     "  that scores every frame at once, the mean of 8 draws for an autoregressive transformer);\n"
+     "  --expected adds 'expected' (the expectation, greedy tokens fed back) and --draws N 'draws' (the\n"
+     "  mean of N sampled decodes, seeds S..S+N-1, at --sample T or 1).\n"
+     "  Beside every model, in the headline mode, the same model with its inputs dropped (NAME:no-inputs,\n"
+     "  NAME:no-text, NAME:no-speech; --no-drop-inputs leaves them out), and 'inputs matter': the PCC\n"
+     "  differences. On a synthetic corpus that keeps its sources (the demo corpus), the 'ceiling'\n"
+     "  reference: the mean of K re-draws of the generator for the same words, F0 and speaker\n"
+     "  (--ceiling-draws K, default 6), and each PCC as a share of the ceiling's; otherwise the report\n"
+     "  says why there is none. --split all evaluates every IPU of the corpus (a check corpus).\n"
      "  Writes DIR/eval.md, eval.csv, eval.json and DIR/plots/*.png (default DIR: eval).\n"
      "  Same models, corpus and seed give identical numbers.\n",
      &run_eval}};

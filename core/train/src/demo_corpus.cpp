@@ -1,6 +1,7 @@
 // The demo corpus: espeak-ng speakers x ARCTIC prompts -> source files -> corpus (train/demo_corpus.hpp).
 #include "upperface/train/demo_corpus.hpp"
 
+#include <algorithm>
 #include <atomic>
 #include <mutex>
 
@@ -149,6 +150,26 @@ std::vector<DemoSpeaker> demo_speakers(int n) {
   return out;
 }
 
+std::vector<DemoSpeaker> demo_speakers(const std::vector<std::string>& ids, uint64_t speaker_seed_offset) {
+  const auto table = demo_speakers(kMaxDemoSpeakers);
+  std::vector<DemoSpeaker> out;
+  for (const auto& id : ids) {
+    const auto it =
+        std::find_if(table.begin(), table.end(), [&](const DemoSpeaker& s) { return s.id == id; });
+    if (it == table.end()) {
+      std::string known;
+      for (const auto& s : table) known += (known.empty() ? "" : ", ") + s.id;
+      throw Error("the demo speaker table has no speaker '" + id + "' (" + known + ")");
+    }
+    if (std::any_of(out.begin(), out.end(), [&](const DemoSpeaker& s) { return s.id == id; }))
+      throw Error("demo speaker '" + id + "' is listed twice");
+    out.push_back(*it);
+    out.back().speaker_seed += speaker_seed_offset;
+  }
+  if (out.empty()) throw Error("no demo speaker listed");
+  return out;
+}
+
 namespace {
 
 // Source folders: a speaker whose parameters changed (or --force) starts from an empty folder,
@@ -188,7 +209,8 @@ DemoCorpusReport build_demo_corpus(const std::vector<Prompt>& all_prompts, const
   if (opt.jobs < 1 || opt.jobs > 64) throw UsageError("--jobs must be 1..64");
   if (opt.prompts < 0) throw UsageError("--prompts must be non-negative");
   if (all_prompts.empty()) throw Error("demo corpus: no prompts");
-  const auto speakers = demo_speakers(opt.speakers);
+  auto speakers = opt.speaker_ids.empty() ? demo_speakers(opt.speakers) : demo_speakers(opt.speaker_ids, 0);
+  for (auto& s : speakers) s.speaker_seed += opt.speaker_seed_offset;
   const size_t np =
       opt.prompts == 0 ? all_prompts.size() : std::min<size_t>(size_t(opt.prompts), all_prompts.size());
   const std::vector<Prompt> prompts(all_prompts.begin(), all_prompts.begin() + long(np));

@@ -43,10 +43,18 @@ inline constexpr int kMaxDemoSpeakers = 12;
 // The first `n` (1..kMaxDemoSpeakers) speakers of the fixed table: languages, gender variants,
 // pitch and rate all differ. Throws Error for n outside 1..12.
 std::vector<DemoSpeaker> demo_speakers(int n);
+// The speakers of the table with these ids, in this order (a check corpus of voices the default
+// corpus does not have, e.g. s09..s12), their gesture speaker seeds moved by `speaker_seed_offset`
+// (0: the table's own, so a speaker is the same gesture speaker in every corpus; N: new gesture
+// speakers with the same voices). Throws Error for an unknown or repeated id.
+std::vector<DemoSpeaker> demo_speakers(const std::vector<std::string>& ids, uint64_t speaker_seed_offset = 0);
 
 struct DemoCorpusOptions {
   int speakers = 8;
-  int prompts = 0;     // the first N prompts; 0: all of them
+  // When not empty: these speakers of the table instead of the first `speakers`.
+  std::vector<std::string> speaker_ids;
+  uint64_t speaker_seed_offset = 0;  // added to every gesture speaker seed (demo_speakers)
+  int prompts = 0;                   // the first N prompts; 0: all of them
   int jobs = 2;        // worker threads; each synthesises in a child process of its own (synth.hpp)
   uint64_t seed = 1;   // per-recording gesture seeds and the splits
   bool force = false;  // regenerate every source file and rebuild every corpus recording

@@ -1,0 +1,95 @@
+// The ceiling reference: the generator's expectation re-created from a recording's sources (ceiling.hpp).
+#include "upperface/eval/ceiling.hpp"
+
+#include <algorithm>
+#include <cmath>
+
+#include "upperface/base/error.hpp"
+#include "upperface/base/normalise.hpp"
+#include "upperface/formats/curves.hpp"
+#include "upperface/formats/textgrid.hpp"
+#include "upperface/prosody/generator_truth.hpp"
+#include "upperface/prosody/prosody_gen.hpp"
+#include "upperface/speech/audio.hpp"
+#include "upperface/train/corpus_build.hpp"
+
+namespace upperface::eval {
+
+namespace fs = std::filesystem;
+
+const GeneratorSource& GeneratorSources::at(const std::string& id) const {
+  const auto it = recordings.find(id);
+  if (it == recordings.end()) throw Error("ceiling: recording '" + id + "' is not in the sources list");
+  return it->second;
+}
+
+GeneratorSources find_generator_sources(const train::Corpus& corpus) {
+  GeneratorSources out;
+  if (!corpus.synthetic()) {
+    out.why_not =
+        "the corpus's ground truth is measured, not made by the generator: there is no ceiling to re-draw";
+    return out;
+  }
+  const fs::path list = corpus.dir() / "source" / "recordings.json";
+  if (!fs::exists(list)) {
+    out.why_not = "the corpus keeps no generator inputs (" + list.string() +
+                  " is absent), so the generator cannot be re-run on its recordings";
+    return out;
+  }
+  for (const auto& r : train::read_recordings_list(list)) {
+    GeneratorSource s;
+    s.audio = r.audio, s.words = r.words, s.truth = r.openface;
+    out.recordings[r.id] = s;
+  }
+  for (const auto& rec : corpus.recordings())
+    if (!out.recordings.count(rec.id)) {
+      out.recordings.clear();
+      out.why_not = "recording '" + rec.id + "' is not in " + list.string();
+      return out;
+    }
+  out.available = true;
+  return out;
+}
+
+std::vector<std::vector<float>> ceiling_values(const train::CorpusConfig& cfg,
+                                               const train::RecordingFeatures& rec,
+                                               const GeneratorSource& src, int draws, uint64_t seed_offset) {
+  const Curves truth = read_curves_csv(src.truth);
+  auto gen = parse_generator_source(truth.source);
+  if (!gen)
+    throw FileError(src.truth, "its source '" + truth.source + "' does not name the generator (" +
+                                   kProsodyGeneratorName + ") with its style, speaker and seed");
+  gen->seed += seed_offset;
+  gen->draws = draws;
+  const Tier words = read_words(src.words, src.tier);
+  const Audio audio = read_audio(src.audio);
+  Curves c;
+  try {
+    c = generator_truth(audio, words.items, *gen);
+  } catch (const FileError&) {
+    throw;
+  } catch (const Error& e) {
+    throw FileError(src.audio, e.what());
+  }
+  if (c.fps != cfg.fps)
+    throw FileError(src.truth, "the generator runs at 24 fps; the corpus uses another rate");
+  // As the corpus reads its ground truth (read_openface): rotations centred by the recording's median.
+  const auto centre = rotation_centres(c);
+  for (int i = 0; i < 3; ++i) c.values.col(index(Channel::RX) + i).array() -= float(centre[size_t(i)]);
+  const NormParams np{cfg.f0_min_hz, cfg.f0_max_hz, cfg.au_max, cfg.rot_range_rad};
+  std::vector<std::vector<float>> out;
+  for (const auto& f : rec.ipus) {
+    const int T = f.num_frames();
+    std::vector<float> v(size_t(T) * kNumChannels);
+    for (int t = 0; t < T; ++t) {  // the frame mapping of extract_recording
+      const long k =
+          std::clamp<long>(std::lround((f.start_s + double(t) / cfg.fps) * cfg.fps), 0, c.frames() - 1);
+      for (int ch = 0; ch < kNumChannels; ++ch)
+        v[size_t(t) * kNumChannels + size_t(ch)] = float(normalise(channel_at(ch), c.values(k, ch), 0.0, np));
+    }
+    out.push_back(std::move(v));
+  }
+  return out;
+}
+
+}  // namespace upperface::eval
