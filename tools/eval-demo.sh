@@ -2,7 +2,8 @@
 # The full objective study on the demo corpus (SYNTHETIC ground truth), one command:
 # builds the corpus if absent, trains the four ablations and the full model at one equal budget
 # (one epoch of the default model's recipe, seed 1), then evaluates them with the two committed
-# models and both references, greedy and sampled, and writes OUT/eval.{md,csv,json} and OUT/plots/.
+# models and both references, greedy and sampled, with the as-say, dropped-input and ceiling rows
+# (docs/evaluation.md, "What it costs"), and writes OUT/eval.{md,csv,json} and OUT/plots/.
 #
 #   tools/eval-demo.sh [CORPUS_DIR [RUNS_DIR [OUT_DIR]]]      (defaults: demo-corpus runs eval-demo)
 #
