@@ -58,7 +58,7 @@ Contrast au01_contrast(const Predictor& p, const Reference& ref, const Embedding
   const Curves& gen_curves = ref.gen;
   const std::vector<double>& peaks = ref.peaks;
   const Tier words{"words", false, sp.words};
-  PredictOptions opt = demo_predict_options();  // what `say` shows
+  PredictOptions opt = demo_predict_options(p);  // what `say` shows
   const Curves c = predict_curves(p, sp.audio, words, table, opt);
   opt.drop_speech = opt.drop_text = true;
   const Curves d = predict_curves(p, sp.audio, words, table, opt);
