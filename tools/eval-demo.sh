@@ -20,7 +20,7 @@ out="${3:-eval-demo}"
 [ -f "$corpus/manifest.json" ] || "$bin" corpus demo -o "$corpus" --jobs 2
 mkdir -p "$runs"
 
-# The default model's recipe (assets/model.train.json) at a budget of one epoch for every variant
+# The autoregressive transformer's recipe (assets/transformer-ar.train.json) at a budget of one epoch for every variant
 # (one thread each: docs/results/eval-demo.md's numbers were made so, two trainings at a time on two cores).
 recipe=(--arch transformer --corpus "$corpus" --split si --batch 32 --warmup 300 --lr-scale 0.5 --clip 1
         --threads 1 --epochs 1 --patience 3 --seed 1)
@@ -39,7 +39,7 @@ for part in speech text cmam aur; do train "no-$part-1ep" --ablate "$part"; done
 
 "$bin" eval --corpus "$corpus" --split si --seed 1 --sample 0.8 -o "$out" \
   --plot-ipus s07-nyc-m7_arctic_a0001:0,s08-gb-f5_arctic_a0067:0 \
-  --model transformer="$here/assets/model.safetensors" \
+  --model transformer="$here/assets/transformer-ar.safetensors" \
   --model lstm="$here/assets/baseline-lstm.safetensors" \
   --model full-1ep="$runs/full-1ep.safetensors" \
   --model no-speech-1ep="$runs/no-speech-1ep.safetensors" \

@@ -1,4 +1,5 @@
-// The bundled checkpoints follow the speech, judged on what `say` shows (the mean of 8 draws): on the
+// The bundled checkpoints follow the speech, judged on what `say` shows for each (its own decoding,
+// demo_predict_options(Predictor): the expectation, or the mean of 8 draws): on the
 // bundled sentence the predicted AU01 is higher around the accented content words than elsewhere,
 // over four sentences it correlates with the rule-based AU01, and it does so because of the speech
 // and the words (dropping both loses the correlation); random models of the same shapes do not pass.
@@ -174,6 +175,10 @@ TEST_CASE("default model: random weights of its shape do not meet the criterion"
   const fs::path path = kAssets / "model.safetensors";
   REQUIRE(fs::exists(path));
   check_random_fails(Predictor::load(path), load_builtin_embeddings(kAssets));
+}
+
+TEST_CASE("autoregressive transformer: what say shows (the mean of 8 draws) follows the accents and the speech") {
+  check_follows_accents(kAssets / "transformer-ar.safetensors");
 }
 
 TEST_CASE("baseline: what say shows follows the accents and the speech") {

@@ -31,7 +31,7 @@ struct PredictOptions {
 // and spreads the rest (a brow raise starting now, of any height) over many bins, so the argmax never
 // leaves the first bin it picks even where the model expects a raise; one draw moves, but where and how
 // high is a coin flip; the mean of several draws follows what the model expects (docs/results/
-// default-transformer.md).
+// transformer-ar.md).
 PredictOptions demo_predict_options();
 
 // opt.draws decodes of one utterance, averaged (one when draws is 1): `decode` runs one with the given
