@@ -14,7 +14,7 @@
 
 #include "bench.hpp"
 #include "upperface/model/model.hpp"
-#include "upperface/model/utterance.hpp"
+#include "upperface/model/predictor.hpp"
 #include "upperface/nn/kernels.hpp"
 
 namespace upperface::cli {
@@ -126,7 +126,8 @@ std::vector<PlacedIpu> synthetic_utterance(const ModelConfig& cfg, double second
 void run_model_bench(const BenchOptions& opt, nlohmann::json& out) {
   Eigen::setNbThreads(1);  // parallelism is over IPUs, never inside one
   ModelConfig cfg;         // the default (paper-sized) model
-  const Model model = Model::random(cfg, 1);
+  const Predictor predictor(Model::random(cfg, 1));  // utterances go through the prediction entry point
+  const Model& model = *predictor.transformer();     // one IPU's forward and decode: the model layer
   std::mt19937 rng(7);
   const int reps = opt.quick ? 2 : 9;
 
@@ -142,7 +143,7 @@ void run_model_bench(const BenchOptions& opt, nlohmann::json& out) {
     auto ipus = synthetic_utterance(cfg, seconds, r10, frames);
     UtteranceOptions uo;
     uo.threads = opt.threads;
-    const Curves c = decode_utterance(model, ipus, frames, uo);
+    const Curves c = decode_utterance(predictor, ipus, frames, uo);
     const double s = std::chrono::duration<double>(clk::now() - t0).count();
     const long hwm = status_kb("VmHWM:");
     out["model_long_utterance_s"] = seconds;
@@ -217,7 +218,7 @@ void run_model_bench(const BenchOptions& opt, nlohmann::json& out) {
     UtteranceOptions uo;
     uo.threads = opt.threads;
     uo.batch = batch;
-    const Timing t = best_of(opt.quick ? 1 : 3, true, [&] { decode_utterance(model, ipus, frames, uo); });
+    const Timing t = best_of(opt.quick ? 1 : 3, true, [&] { decode_utterance(predictor, ipus, frames, uo); });
     const double rtf = 60.0 / (t.wall_ms / 1000.0);
     // CPU-bound figure: speech seconds per second of the threads' CPU time, as if each had a core.
     const double rtf_cpu = 60.0 / (t.cpu_ms / 1000.0 / opt.threads);

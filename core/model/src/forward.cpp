@@ -144,15 +144,20 @@ RowMat forward_logits(const Model& m, const IpuInputs& in, const RowMat& memory,
   return logits;
 }
 
-Curves tokens_to_curves(const ModelConfig& cfg, const Tokens& tokens, const RotationCentre& centre) {
-  Curves out;
-  out.fps = cfg.fps;
-  out.values.resize(tokens.cols(), kNumChannels);
-  NormParams np;  // MODEL.md's formulas (normalise.hpp) with this checkpoint's constants
+NormParams norm_params(const ModelConfig& cfg) {
+  NormParams np;
   np.f0_min_hz = cfg.f0_min_hz;
   np.f0_max_hz = cfg.f0_max_hz;
   np.au_max = cfg.au_max;
   np.rot_range_rad = cfg.rot_range_rad;
+  return np;
+}
+
+Curves tokens_to_curves(const ModelConfig& cfg, const Tokens& tokens, const RotationCentre& centre) {
+  Curves out;
+  out.fps = cfg.fps;
+  out.values.resize(tokens.cols(), kNumChannels);
+  const NormParams np = norm_params(cfg);
   for (int c = 0; c < kNumChannels; ++c) {
     const Channel ch = channel_at(c);
     const double ctr = is_au(ch) ? 0.0 : centre.rad[size_t(c - kNumAUs)];

@@ -450,13 +450,17 @@ Model Model::random(const ModelConfig& cfg, uint64_t seed) {
   return m;
 }
 
-void Model::check_embeddings(const WordEmbeddings& emb, const std::string& model_name) const {
-  if (!cfg_.text_embedding.empty() && emb.name() != cfg_.text_embedding)
-    throw Error(model_name + " was trained with word embeddings \"" + cfg_.text_embedding + "\", not \"" +
+void check_embeddings(const ModelConfig& cfg, const WordEmbeddings& emb, const std::string& model_name) {
+  if (!cfg.text_embedding.empty() && emb.name() != cfg.text_embedding)
+    throw Error(model_name + " was trained with word embeddings \"" + cfg.text_embedding + "\", not \"" +
                 emb.name() + "\": pass the matching embedding source");
-  if (emb.dim() != cfg_.text_dim)
-    throw Error(model_name + " expects text_dim " + std::to_string(cfg_.text_dim) +
+  if (emb.dim() != cfg.text_dim)
+    throw Error(model_name + " expects text_dim " + std::to_string(cfg.text_dim) +
                 " word embeddings, but \"" + emb.name() + "\" gives " + std::to_string(emb.dim()));
+}
+
+void Model::check_embeddings(const WordEmbeddings& emb, const std::string& model_name) const {
+  upperface::check_embeddings(cfg_, emb, model_name);
 }
 
 void IpuInputs::check(const ModelConfig& cfg) const {

@@ -1,4 +1,4 @@
-// From audio and a word tier to model inputs per IPU, and to joined curves.
+// From audio and a word tier to model inputs per IPU; the mean of several draws.
 #include "upperface/model/predict.hpp"
 
 #include <cmath>
@@ -9,13 +9,6 @@
 #include "upperface/text/ipu.hpp"
 
 namespace upperface {
-
-std::vector<PlacedIpu> prepare_ipus(const Model& m, const Audio& audio, const Tier& words,
-                                    const WordEmbeddings& emb, const PredictOptions& opt,
-                                    const Progress& progress) {
-  m.check_embeddings(emb);
-  return prepare_ipus(m.config(), audio, words, emb, opt, progress);
-}
 
 std::vector<PlacedIpu> prepare_ipus(const ModelConfig& cfg, const Audio& audio, const Tier& words,
                                     const WordEmbeddings& emb, const PredictOptions& opt,
@@ -75,16 +68,6 @@ std::vector<PlacedIpu> prepare_ipus(const ModelConfig& cfg, const Audio& audio, 
     out.push_back(std::move(p));
   }
   return out;
-}
-
-Curves predict_curves(const Model& m, const Audio& audio, const Tier& words, const WordEmbeddings& emb,
-                      const PredictOptions& opt, const Progress& progress, BinProbabilities* probs) {
-  const auto ipus = prepare_ipus(m, audio, words, emb, opt, {nullptr, progress.stop});
-  long total = long(std::ceil(audio.duration_s() * m.config().fps - 1e-9));
-  for (const auto& p : ipus) total = std::max(total, p.start_frame + p.inputs.frames);
-  return mean_of_draws(opt, probs, [&](const UtteranceOptions& u, BinProbabilities* pr) {
-    return decode_utterance(m, ipus, total, u, progress, pr);
-  });
 }
 
 Curves mean_of_draws(const PredictOptions& opt, BinProbabilities* probs,

@@ -61,6 +61,38 @@ Batch lstm_batch(const ModelConfig& cfg, const std::vector<const IpuInputs*>& in
   return b;
 }
 
+// One lockstep batch of IPUs through the LSTM: all frames at once, tokens chosen per frame from the
+// logits (random stream streams[j] for IPU j); probs (optional): per IPU its (C*T, V) softmax at
+// temperature 1.
+std::vector<Tokens> lstm_decode_batch(Lstm& lstm, const ModelConfig& cfg,
+                                      const std::vector<const IpuInputs*>& in, const DecodeOptions& opt,
+                                      const std::vector<uint64_t>& streams, std::vector<nn::RowMat>* probs) {
+  const int V = cfg.bins;
+  const Batch b = lstm_batch(cfg, in);
+  const std::vector<float> logits = lstm.logits(b);  // [B,C,T,V]
+  std::vector<Tokens> tokens(in.size());
+  if (probs) probs->assign(in.size(), nn::RowMat());
+  for (size_t j = 0; j < in.size(); ++j) {
+    // IPU j's [C,T,V] block re-strided to its own T (the batch is padded to b.T).
+    const int T = in[j]->frames;
+    std::vector<float> own(size_t(kNumChannels) * size_t(T) * size_t(V));
+    for (int c = 0; c < kNumChannels; ++c)
+      std::copy_n(logits.data() + ((j * kNumChannels + size_t(c)) * size_t(b.T)) * size_t(V), size_t(T) * V,
+                  own.data() + size_t(c) * size_t(T) * size_t(V));
+    tokens[j] = choose_tokens(own.data(), T, V, opt, streams[j]);
+    if (probs) {
+      nn::RowMat& pr = (*probs)[j];
+      pr = Eigen::Map<const nn::RowMat>(own.data(), long(kNumChannels) * T, V);
+      for (long r = 0; r < pr.rows(); ++r) {  // softmax at temperature 1
+        pr.row(r).array() -= pr.row(r).maxCoeff();
+        pr.row(r) = pr.row(r).array().exp().matrix();
+        pr.row(r) /= pr.row(r).sum();
+      }
+    }
+  }
+  return tokens;
+}
+
 }  // namespace
 
 Predictor::Predictor(Model transformer)
@@ -105,22 +137,14 @@ Predictor Predictor::load(const std::filesystem::path& path) {
 std::string Predictor::arch() const { return lstm_ ? "lstm" : "transformer"; }
 
 void Predictor::check_embeddings(const WordEmbeddings& emb, const std::string& model_name) const {
-  if (transformer_) return transformer_->check_embeddings(emb, model_name);
-  if (!cfg_.text_embedding.empty() && emb.name() != cfg_.text_embedding)
-    throw Error(model_name + " was trained with word embeddings \"" + cfg_.text_embedding + "\", not \"" +
-                emb.name() + "\": pass the matching embedding source");
-  if (emb.dim() != cfg_.text_dim)
-    throw Error(model_name + " expects text_dim " + std::to_string(cfg_.text_dim) +
-                " word embeddings, but \"" + emb.name() + "\" gives " + std::to_string(emb.dim()));
+  upperface::check_embeddings(cfg_, emb, model_name);  // the transformer's own config or the LSTM's keys
 }
 
 Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, long total_frames,
                         const UtteranceOptions& opt, const Progress& progress, BinProbabilities* probs) {
-  if (p.transformer()) return decode_utterance(*p.transformer(), ipus, total_frames, opt, progress, probs);
   if (opt.threads < 1) throw Error("decode_utterance: threads must be >= 1");
   if (total_frames < 0) throw Error("decode_utterance: negative length");
-  const ModelConfig& cfg = p.config();
-  const int n = int(ipus.size()), V = cfg.bins;
+  const int n = int(ipus.size());
   const std::vector<std::vector<int>> tasks = lockstep_batches(ipus, opt);
 
   const bool want_probs = probs || opt.expected;
@@ -128,39 +152,31 @@ Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, 
   std::vector<nn::RowMat> ipu_probs(want_probs ? size_t(n) : 0);  // per IPU (C*T, V)
   std::atomic<long> done{0};
   std::mutex mu;
-  std::vector<std::unique_ptr<Lstm>> models(size_t(std::max(1, opt.threads)));  // per worker: activations
+  std::vector<std::unique_ptr<Lstm>> lstms(size_t(std::max(1, opt.threads)));  // per worker: activations
   parallel_for(tasks.size(), opt.threads, [&](size_t ti, int worker) {
     if (progress.stop_requested()) throw Interrupted{};
-    std::unique_ptr<Lstm>& model = models[size_t(worker)];
-    if (!model) model = p.lstm()->clone();
     std::vector<const IpuInputs*> in;
-    for (int i : tasks[ti]) in.push_back(&ipus[size_t(i)].inputs);
-    const Batch b = lstm_batch(cfg, in);
-    const std::vector<float> logits = model->logits(b);  // [B,C,T,V]
-    for (size_t j = 0; j < in.size(); ++j) {
-      // IPU j's [C,T,V] block re-strided to its own T (the batch is padded to b.T).
-      const int T = in[j]->frames;
-      std::vector<float> own(size_t(kNumChannels) * size_t(T) * size_t(V));
-      for (int c = 0; c < kNumChannels; ++c)
-        std::copy_n(logits.data() + ((j * kNumChannels + size_t(c)) * size_t(b.T)) * size_t(V), size_t(T) * V,
-                    own.data() + size_t(c) * size_t(T) * size_t(V));
-      const int i = tasks[ti][j];
-      tokens[size_t(i)] = choose_tokens(own.data(), T, V, opt.decode, uint64_t(i));
-      if (want_probs) {
-        nn::RowMat& pr = ipu_probs[size_t(i)];
-        pr = Eigen::Map<const nn::RowMat>(own.data(), long(kNumChannels) * T, V);
-        for (long r = 0; r < pr.rows(); ++r) {  // softmax at temperature 1
-          pr.row(r).array() -= pr.row(r).maxCoeff();
-          pr.row(r) = pr.row(r).array().exp().matrix();
-          pr.row(r) /= pr.row(r).sum();
-        }
-      }
+    std::vector<uint64_t> streams;
+    for (int i : tasks[ti]) {
+      in.push_back(&ipus[size_t(i)].inputs);
+      streams.push_back(uint64_t(i));
     }
-    const long d = done.fetch_add(long(in.size())) + long(in.size());
+    std::vector<nn::RowMat> pr;
+    std::vector<Tokens> out;
+    if (p.transformer()) {
+      out = decode_batch(*p.transformer(), in, opt.decode, streams, want_probs ? &pr : nullptr);
+    } else {
+      std::unique_ptr<Lstm>& lstm = lstms[size_t(worker)];
+      if (!lstm) lstm = p.lstm()->clone();
+      out = lstm_decode_batch(*lstm, p.config(), in, opt.decode, streams, want_probs ? &pr : nullptr);
+    }
+    for (size_t j = 0; j < out.size(); ++j) tokens[size_t(tasks[ti][j])] = std::move(out[j]);
+    for (size_t j = 0; j < pr.size(); ++j) ipu_probs[size_t(tasks[ti][j])] = std::move(pr[j]);
+    const long d = done.fetch_add(long(out.size())) + long(out.size());
     std::lock_guard<std::mutex> lk(mu);
     progress(d, n, "IPUs");
   });
-  return join_ipus(cfg, ipus, tokens, total_frames, opt, want_probs ? &ipu_probs : nullptr, probs);
+  return join_ipus(p.config(), ipus, tokens, total_frames, opt, want_probs ? &ipu_probs : nullptr, probs);
 }
 
 PredictOptions demo_predict_options(const Predictor& p) {

@@ -1,14 +1,11 @@
-// Whole-utterance decoding: lockstep batches of IPUs on a small thread pool, joined with rest gaps.
+// Whole utterances: lockstep batches of IPUs, their curves joined with rest gaps.
 #include "upperface/model/utterance.hpp"
 
 #include <algorithm>
-#include <atomic>
 #include <cmath>
-#include <mutex>
 #include <numeric>
 
 #include "upperface/base/error.hpp"
-#include "upperface/base/parallel.hpp"
 #include "upperface/base/normalise.hpp"
 
 namespace upperface {
@@ -66,39 +63,6 @@ std::vector<std::vector<int>> lockstep_batches(const std::vector<PlacedIpu>& ipu
   return tasks;
 }
 
-Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long total_frames,
-                        const UtteranceOptions& opt, const Progress& progress, BinProbabilities* probs) {
-  const auto& cfg = m.config();
-  if (opt.threads < 1) throw Error("decode_utterance: threads must be >= 1");
-  if (total_frames < 0) throw Error("decode_utterance: negative length");
-  const int n = int(ipus.size());
-  const std::vector<std::vector<int>> tasks = lockstep_batches(ipus, opt);
-
-  const bool want_probs = probs || opt.expected;
-  std::vector<Tokens> tokens(static_cast<size_t>(n));
-  std::vector<nn::RowMat> ipu_probs(want_probs ? size_t(n) : 0);  // per IPU (C*T, V)
-  std::atomic<long> done{0};
-  std::mutex mu;
-  parallel_for(tasks.size(), opt.threads, [&](size_t ti) {
-    if (progress.stop_requested()) throw Interrupted{};
-    std::vector<const IpuInputs*> in;
-    std::vector<uint64_t> streams;
-    for (int i : tasks[ti]) {
-      in.push_back(&ipus[size_t(i)].inputs);
-      streams.push_back(uint64_t(i));
-    }
-    std::vector<nn::RowMat> pr;
-    auto out = decode_batch(m, in, opt.decode, streams, want_probs ? &pr : nullptr);
-    for (size_t j = 0; j < out.size(); ++j) tokens[size_t(tasks[ti][j])] = std::move(out[j]);
-    for (size_t j = 0; j < pr.size(); ++j) ipu_probs[size_t(tasks[ti][j])] = std::move(pr[j]);
-    const long d = done.fetch_add(long(out.size())) + long(out.size());
-    std::lock_guard<std::mutex> lk(mu);
-    progress(d, n, "IPUs");
-  });
-
-  return join_ipus(cfg, ipus, tokens, total_frames, opt, want_probs ? &ipu_probs : nullptr, probs);
-}
-
 Curves expected_curves(const ModelConfig& cfg, const nn::RowMat& probs, long T, const RotationCentre& centre) {
   const int V = cfg.bins;
   if (probs.rows() != long(kNumChannels) * T || probs.cols() != V)
@@ -106,11 +70,7 @@ Curves expected_curves(const ModelConfig& cfg, const nn::RowMat& probs, long T, 
   Curves out;
   out.fps = cfg.fps;
   out.values.resize(T, kNumChannels);
-  NormParams np;
-  np.f0_min_hz = cfg.f0_min_hz;
-  np.f0_max_hz = cfg.f0_max_hz;
-  np.au_max = cfg.au_max;
-  np.rot_range_rad = cfg.rot_range_rad;
+  const NormParams np = norm_params(cfg);
   for (int c = 0; c < kNumChannels; ++c) {
     const Channel ch = channel_at(c);
     const double ctr = is_au(ch) ? 0.0 : centre.rad[size_t(c - kNumAUs)];

@@ -5,31 +5,20 @@
 #include <fstream>
 #include <sstream>
 
+#include "core/small_model.hpp"
 #include "shared_data.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/formats/safetensors.hpp"
 #include "upperface/formats/textgrid.hpp"
 #include "upperface/model/bin_probabilities.hpp"
-#include "upperface/model/predict.hpp"
+#include "upperface/model/predictor.hpp"
 #include "upperface/speech/audio.hpp"
 #include "upperface/text/embedding_table.hpp"
 
 using namespace upperface;
 
 namespace {
-ModelConfig small_config() {
-  ModelConfig c;
-  c.d_model = 32;
-  c.n_heads = 2;
-  c.d_ff = 48;
-  c.enc_layers = 1;
-  c.cmam_layers = 1;
-  c.dec_layers = 1;
-  c.text_dim = 100;
-  c.bins = 16;
-  c.text_embedding = kBuiltinEmbeddingName;
-  return c;
-}
+ModelConfig small_config() { return test::small_builtin_model_config(32, 48, 16); }
 
 std::string slurp(const std::filesystem::path& p) {
   std::ifstream f(p, std::ios::binary);
@@ -93,7 +82,7 @@ TEST_CASE("bin probabilities: a prediction's distribution explains its curves, z
   const Tier words = read_words(test::shared("data/speech/mfa/acoustic_corpus.TextGrid"));
   const auto table =
       EmbeddingTable::load(std::filesystem::path(UPPERFACE_SOURCE_DIR) / "assets" / kBuiltinEmbeddingFile);
-  const Model m = Model::random(small_config(), 4);
+  const Predictor m(Model::random(small_config(), 4));
   PredictOptions opt;
   opt.utterance.centre.rad = {0.1, 0.0, -0.1};
   BinProbabilities p;
@@ -105,7 +94,7 @@ TEST_CASE("bin probabilities: a prediction's distribution explains its curves, z
   CHECK(p.hi[0] == 5.0f);
   CHECK(p.lo[size_t(index(Channel::RX))] == doctest::Approx(0.1 - 0.5));
   CHECK(p.hi[size_t(index(Channel::RZ))] == doctest::Approx(-0.1 + 0.5));
-  const auto placed = prepare_ipus(m, audio, words, table, opt);
+  const auto placed = prepare_ipus(m.config(), audio, words, table, opt);
   std::vector<char> covered(size_t(c.frames()), 0);
   for (const auto& ipu : placed)
     for (long f = 0; f < ipu.inputs.frames; ++f) covered[size_t(ipu.start_frame + f)] = 1;

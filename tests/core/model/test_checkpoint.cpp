@@ -2,6 +2,7 @@
 // is refused with a message that says what was expected.
 #include <doctest/doctest.h>
 
+#include "core/small_model.hpp"
 #include "shared_data.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/model/model.hpp"
@@ -11,15 +12,8 @@ using namespace upperface;
 
 namespace {
 ModelConfig small_config() {
-  ModelConfig c;
-  c.d_model = 32;
-  c.n_heads = 2;
-  c.d_ff = 40;
-  c.enc_layers = 1;
+  ModelConfig c = test::small_model_config(32, 40, 64, 12);
   c.cmam_layers = 2;
-  c.dec_layers = 1;
-  c.bins = 64;
-  c.text_dim = 12;
   c.f0_frames_per_word = 10;
   return c;
 }

@@ -4,8 +4,8 @@
 #include "shared_data.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/model/model.hpp"
+#include "upperface/model/predictor.hpp"
 #include "upperface/model/tensor_io.hpp"
-#include "upperface/model/utterance.hpp"
 
 using namespace upperface;
 
@@ -97,6 +97,8 @@ TEST_CASE("rest gaps: the face eases from the last value to rest and from rest i
 TEST_CASE("utterance decoding does not depend on threads or batching, and joins IPUs at their frames") {
   REQUIRE_SHARED("fixtures/parity/small/model.safetensors");
   auto f = fixture();
+  const Predictor p(std::move(f.model));
+  const Model& m = *p.transformer();
   std::vector<PlacedIpu> ipus;
   long start = 3;
   for (int r = 0; r < 2; ++r)
@@ -111,16 +113,15 @@ TEST_CASE("utterance decoding does not depend on threads or batching, and joins 
     o.decode = {sample, 1.0f, 0.9f, 17};
     o.threads = 1;
     o.batch = 1;
-    const Curves ref = decode_utterance(f.model, ipus, total, o);
+    const Curves ref = decode_utterance(p, ipus, total, o);
     CHECK(ref.frames() == total);
     for (auto [threads, batch] : {std::pair{2, 0}, std::pair{2, 1}, std::pair{3, 2}, std::pair{1, 0}}) {
       o.threads = threads;
       o.batch = batch;
-      CHECK(decode_utterance(f.model, ipus, total, o).values == ref.values);
+      CHECK(decode_utterance(p, ipus, total, o).values == ref.values);
     }
     // IPU 2's curves are its own decoding, placed at its start frame.
-    const Curves own =
-        tokens_to_curves(f.model.config(), decode(f.model, ipus[2].inputs, o.decode, 2), o.centre);
+    const Curves own = tokens_to_curves(m.config(), decode(m, ipus[2].inputs, o.decode, 2), o.centre);
     CHECK(ref.values.middleRows(ipus[2].start_frame, own.frames()) == own.values);
     for (int c = 0; c < kNumAUs; ++c) {  // before the first IPU: easing in from rest (AU 0)
       CHECK(ref.values(0, c) >= 0.0f);
@@ -128,5 +129,5 @@ TEST_CASE("utterance decoding does not depend on threads or batching, and joins 
     }
   }
   ipus[1].start_frame = ipus[0].start_frame + 2;
-  CHECK_THROWS_WITH_AS(decode_utterance(f.model, ipus, total, {}), doctest::Contains("overlaps"), Error);
+  CHECK_THROWS_WITH_AS(decode_utterance(p, ipus, total, {}), doctest::Contains("overlaps"), Error);
 }

@@ -4,10 +4,11 @@
 
 #include <cmath>
 
+#include "core/small_model.hpp"
 #include "shared_data.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/formats/textgrid.hpp"
-#include "upperface/model/predict.hpp"
+#include "upperface/model/predictor.hpp"
 #include "upperface/speech/audio.hpp"
 #include "upperface/speech/f0.hpp"
 #include "upperface/text/embedding_table.hpp"
@@ -16,18 +17,7 @@
 using namespace upperface;
 
 namespace {
-ModelConfig small_builtin_config() {
-  ModelConfig c;  // default F0 / segmentation keys; small layers for a quick test
-  c.d_model = 32;
-  c.n_heads = 2;
-  c.d_ff = 48;
-  c.enc_layers = 1;
-  c.cmam_layers = 1;
-  c.dec_layers = 1;
-  c.text_dim = 100;
-  c.text_embedding = kBuiltinEmbeddingName;
-  return c;
-}
+ModelConfig small_builtin_config() { return test::small_builtin_model_config(32, 48, 64); }
 std::filesystem::path table_path() {
   return std::filesystem::path(UPPERFACE_SOURCE_DIR) / "assets" / kBuiltinEmbeddingFile;
 }
@@ -38,9 +28,9 @@ TEST_CASE("predict: IPU inputs from the MFA recording follow MODEL.md") {
   const Audio audio = read_audio(test::shared("data/speech/mfa/acoustic_corpus.wav"));
   const Tier words = read_words(test::shared("data/speech/mfa/acoustic_corpus.TextGrid"));
   const auto table = EmbeddingTable::load(table_path());
-  const Model m = Model::random(small_builtin_config(), 4);
+  const Predictor m(Model::random(small_builtin_config(), 4));
   const auto& cfg = m.config();
-  const auto placed = prepare_ipus(m, audio, words, table, {});
+  const auto placed = prepare_ipus(m.config(), audio, words, table, {});
   const auto ipus = segment_ipus(words);
   REQUIRE(placed.size() == ipus.size());
   REQUIRE(placed.size() >= 2);
@@ -80,7 +70,7 @@ TEST_CASE("predict: curves cover the recording, in OpenFace units, at rest betwe
   const Audio audio = read_audio(test::shared("data/speech/mfa/acoustic_corpus.wav"));
   const Tier words = read_words(test::shared("data/speech/mfa/acoustic_corpus.TextGrid"));
   const auto table = EmbeddingTable::load(table_path());
-  const Model m = Model::random(small_builtin_config(), 4);
+  const Predictor m(Model::random(small_builtin_config(), 4));
   PredictOptions opt;
   opt.utterance.centre.rad = {0.1, 0.0, -0.1};
   opt.utterance.rest_ramp_s = 0.125;  // 3-frame ramps: the recording's pauses are short
@@ -94,7 +84,7 @@ TEST_CASE("predict: curves cover the recording, in OpenFace units, at rest betwe
   CHECK(c.values.col(index(Channel::RX)).maxCoeff() <= 0.6f + 1e-6f);
   CHECK(c.values.col(index(Channel::RX)).minCoeff() >= -0.4f - 1e-6f);
   // In the middle of a gap longer than two ramps plus a margin, every channel is at rest.
-  const auto placed = prepare_ipus(m, audio, words, table, opt);
+  const auto placed = prepare_ipus(m.config(), audio, words, table, opt);
   bool checked = false;
   for (size_t i = 0; i + 1 < placed.size(); ++i) {
     const long end = placed[i].start_frame + placed[i].inputs.frames, next = placed[i + 1].start_frame;
@@ -116,10 +106,10 @@ TEST_CASE("predict: an embedding source of another name or size is refused") {
   auto cfg = small_builtin_config();
   cfg.text_dim = 768;
   cfg.text_embedding.clear();
-  CHECK_THROWS_WITH_AS(prepare_ipus(Model::random(cfg, 1), audio, words, table, {}),
+  CHECK_THROWS_WITH_AS(predict_curves(Predictor(Model::random(cfg, 1)), audio, words, table, {}),
                        doctest::Contains("expects text_dim 768"), Error);
   cfg = small_builtin_config();
   cfg.text_embedding = "precomputed";
-  CHECK_THROWS_WITH_AS(prepare_ipus(Model::random(cfg, 1), audio, words, table, {}),
+  CHECK_THROWS_WITH_AS(predict_curves(Predictor(Model::random(cfg, 1)), audio, words, table, {}),
                        doctest::Contains("trained with word embeddings \"precomputed\""), Error);
 }

@@ -4,6 +4,7 @@
 
 #include <cmath>
 
+#include "core/small_model.hpp"
 #include "shared_data.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/formats/safetensors.hpp"
@@ -163,24 +164,16 @@ TEST_CASE("predictor: draws = N is the mean of N seeded draws; the demo decoding
   CHECK(demo.utterance.decode.temperature == 1.0f);
 }
 
-TEST_CASE("predictor: a transformer checkpoint gives what predict_curves(Model) gives") {
-  ModelConfig cfg;
-  cfg.d_model = 16;
-  cfg.n_heads = 2;
-  cfg.d_ff = 24;
-  cfg.enc_layers = cfg.cmam_layers = cfg.dec_layers = 1;
-  cfg.bins = 16;
-  cfg.text_dim = 100;
-  cfg.text_embedding = kBuiltinEmbeddingName;
+TEST_CASE("predictor: a transformer checkpoint gives what the same Model in memory gives") {
+  const ModelConfig cfg = test::small_builtin_model_config(16, 24, 16);
   const auto path = test::scratch("predictor_tf") / "tf.safetensors";
   Model::random(cfg, 2).save(path, DType::F16);
   const Predictor p = Predictor::load(path);
   CHECK(p.arch() == "transformer");
   REQUIRE(p.transformer() != nullptr);
   const auto& s = speech();
-  const Model m = Model::load(path);
   CHECK(predict_curves(p, s.audio, s.words, table(), {}).values ==
-        predict_curves(m, s.audio, s.words, table(), {}).values);
+        predict_curves(Predictor(Model::load(path)), s.audio, s.words, table(), {}).values);
 }
 
 TEST_CASE("predictor: unknown formats, missing configs and wrong embeddings are clear errors") {

@@ -4,26 +4,21 @@
 
 #include <cmath>
 
+#include "core/small_model.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/model/frame_decoder.hpp"
 #include "upperface/model/model.hpp"
+#include "upperface/model/predictor.hpp"
 #include "upperface/train/transformer_model.hpp"
-#include "upperface/model/utterance.hpp"
 
 using namespace upperface;
 
 namespace {
 
 ModelConfig frame_config() {
-  ModelConfig c;
-  c.d_model = 8;
-  c.n_heads = 2;
-  c.d_ff = 12;
-  c.enc_layers = c.cmam_layers = 1;
+  ModelConfig c = test::small_model_config(8, 12, 6, 4);
   c.dec_layers = 0;
-  c.bins = 6;
   c.f0_frames_per_word = 12;
-  c.text_dim = 4;
   c.dropout = 0.0;
   c.extensions = {kExtFrameDecoder};
   c.frame_channels = 5;
@@ -268,7 +263,8 @@ TEST_CASE("frame_decoder training: every tensor's gradient matches central diffe
 
 TEST_CASE("frame_decoder decoding: greedy is the argmax of every frame; expected curves the mean of the bins") {
   const ModelConfig c = frame_config();
-  const Model m = Model::random(c, 9);
+  const Predictor pm(Model::random(c, 9));
+  const Model& m = *pm.transformer();
   const train::Batch b = frame_batch(c, 4);
   const IpuInputs in = ipu_of(b, 0);
   const nn::RowMat lg = forward_frame_logits(m, in, forward_memory(m, in));
@@ -293,11 +289,11 @@ TEST_CASE("frame_decoder decoding: greedy is the argmax of every frame; expected
   UtteranceOptions u;
   u.expected = true;
   u.threads = 1;
-  const Curves cv = decode_utterance(m, {p}, 3 + T + 2, u);
+  const Curves cv = decode_utterance(pm, {p}, 3 + T + 2, u);
   double mean = 0;
   for (int k = 0; k < V; ++k) mean += probs[0](2, k) * (k + 0.5) / V;
   CHECK(cv.values(3 + 2, 0) == doctest::Approx(mean * c.au_max).epsilon(1e-5));
   u.expected = false;
-  const Curves gv = decode_utterance(m, {p}, 3 + T + 2, u);
+  const Curves gv = decode_utterance(pm, {p}, 3 + T + 2, u);
   CHECK(gv.values(3 + 2, 0) == doctest::Approx((tok(0, 2) + 0.5) / V * c.au_max).epsilon(1e-5));
 }

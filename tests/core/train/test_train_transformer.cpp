@@ -5,6 +5,7 @@
 #include <cmath>
 #include <functional>
 
+#include "core/small_model.hpp"
 #include "shared_data.hpp"
 #include "upperface/model/model.hpp"
 #include "upperface/model/tensor_io.hpp"
@@ -175,14 +176,8 @@ TEST_CASE("transformer training: chunked batches give the same loss and gradient
 
 namespace {
 ModelConfig tiny_config() {
-  ModelConfig c;
-  c.d_model = 16;
-  c.n_heads = 2;
-  c.d_ff = 24;
-  c.enc_layers = c.cmam_layers = c.dec_layers = 1;
-  c.bins = 8;
+  ModelConfig c = test::small_model_config(16, 24, 8, 5);
   c.f0_frames_per_word = 6;
-  c.text_dim = 5;
   return c;
 }
 // Two IPUs of different lengths with random inputs and targets.

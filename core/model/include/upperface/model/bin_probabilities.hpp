@@ -1,7 +1,7 @@
 // The model's probability over value bins per channel and frame (its uncertainty), and its side file.
 //
 //   upperface::BinProbabilities p;
-//   upperface::Curves c = upperface::predict_curves(model, audio, words, emb, {}, {}, &p);
+//   upperface::Curves c = upperface::predict_curves(predictor, audio, words, emb, {}, {}, &p);
 //   upperface::write_bin_probabilities(p, upperface::bin_probabilities_path("a.greedy.csv"));
 #pragma once
 #include <array>

@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "upperface/base/channels.hpp"
+#include "upperface/base/normalise.hpp"
 #include "upperface/base/types.hpp"
 #include "upperface/formats/safetensors.hpp"
 #include "upperface/model/frame_decoder.hpp"
@@ -92,6 +93,12 @@ struct ModelWeights {
 };
 ModelWeights bind_weights(const ModelConfig& cfg, float* base);
 
+// Refuses an embedding source whose name or dim differs from the checkpoint's text_embedding /
+// text_dim (a checkpoint without text_embedding accepts any name of the right dim); the message
+// starts with model_name.
+void check_embeddings(const ModelConfig& cfg, const WordEmbeddings& emb,
+                      const std::string& model_name = "model");
+
 class Model {
  public:
   // Reads a checkpoint; refuses an unknown format/version, a missing or extra tensor, or a shape
@@ -113,8 +120,7 @@ class Model {
   const std::vector<float>& params() const { return params_; }
   std::vector<float>& params() { return params_; }
   const ModelWeights& weights() const { return w_; }
-  // Refuses an embedding source whose name or dim differs from the checkpoint's text_embedding /
-  // text_dim (a checkpoint without text_embedding accepts any name of the right dim).
+  // check_embeddings(config(), emb, model_name).
   void check_embeddings(const WordEmbeddings& emb, const std::string& model_name = "model") const;
 
  private:
@@ -183,5 +189,7 @@ struct RotationCentre {
 // Tokens (9, T) -> curves at the model's fps in OpenFace units: value (k+0.5)/V denormalised
 // (AU: x * au_max; R: (x - 0.5) * 2 * rot_range_rad + centre).
 Curves tokens_to_curves(const ModelConfig& cfg, const Tokens& tokens, const RotationCentre& centre);
+// MODEL.md's normalisation constants (normalise.hpp) of this checkpoint: F0 bounds, au_max, rot_range_rad.
+NormParams norm_params(const ModelConfig& cfg);
 
 }  // namespace upperface

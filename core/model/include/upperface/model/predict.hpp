@@ -1,8 +1,9 @@
-// Speech + words in, the nine curves out: F0, IPU segmentation, word embeddings, decoding, joining.
+// The options of a prediction and its first step, speech + words to the model's inputs per IPU (F0,
+// IPU segmentation, word embeddings). The prediction itself goes through Predictor (predictor.hpp):
 //
-//   auto model = upperface::Model::load("m.safetensors");
+//   auto p = upperface::Predictor::load("m.safetensors");
 //   auto emb = upperface::EmbeddingTable::load("assets/wink-glove-100d-50k.ufemb");
-//   upperface::Curves c = upperface::predict_curves(model, upperface::read_audio("a.wav"),
+//   upperface::Curves c = upperface::predict_curves(p, upperface::read_audio("a.wav"),
 //                                                   upperface::read_words("a.TextGrid"), emb, {});
 #pragma once
 #include <functional>
@@ -35,27 +36,17 @@ struct PredictOptions {
 PredictOptions demo_predict_options();
 
 // opt.draws decodes of one utterance, averaged (one when draws is 1): `decode` runs one with the given
-// options (seed, seed+1, ...); only the first gets `probs`. Both predict_curves go through it.
+// options (seed, seed+1, ...); only the first gets `probs`. predict_curves goes through it.
 Curves mean_of_draws(const PredictOptions& opt, BinProbabilities* probs,
                      const std::function<Curves(const UtteranceOptions&, BinProbabilities*)>& decode);
 
-// The model's inputs for every IPU of an utterance, placed on its frame axis at the model's fps:
-// F0 tracked at f0_hop_s, interpolated and normalised with the config's bounds; per word the F0
-// frames from its start (at most f0_frames_per_word, at least one); embeddings from `emb`
-// (checked against the checkpoint); word_pos = (word start - IPU start) * fps.
-std::vector<PlacedIpu> prepare_ipus(const Model& m, const Audio& audio, const Tier& words,
-                                    const WordEmbeddings& emb, const PredictOptions& opt,
-                                    const Progress& progress = {});
-
-// The same from a checkpoint's data keys alone (any architecture; `emb` is not checked against them).
+// The model's inputs for every IPU of an utterance, placed on its frame axis at the model's fps,
+// from a checkpoint's data keys alone (any architecture, Predictor::config()): F0 tracked at
+// f0_hop_s, interpolated and normalised with the config's bounds; per word the F0 frames from its
+// start (at most f0_frames_per_word, at least one); embeddings from `emb` (not checked against the
+// checkpoint here: predict_curves checks them); word_pos = (word start - IPU start) * fps.
 std::vector<PlacedIpu> prepare_ipus(const ModelConfig& cfg, const Audio& audio, const Tier& words,
                                     const WordEmbeddings& emb, const PredictOptions& opt,
                                     const Progress& progress = {});
-
-// prepare_ipus + decode_utterance over the whole audio: ceil(duration * fps) frames. probs
-// (optional): the model's per-frame distribution over bins (decode_utterance).
-Curves predict_curves(const Model& m, const Audio& audio, const Tier& words, const WordEmbeddings& emb,
-                      const PredictOptions& opt, const Progress& progress = {},
-                      BinProbabilities* probs = nullptr);
 
 }  // namespace upperface

@@ -1,4 +1,4 @@
-// Every checkpoint that predicts curves behind one entry point: the transformer
+// The one prediction entry point, for every checkpoint that predicts curves: the transformer
 // ("upperface-transformer") or the LSTM baseline ("upperface-lstm"), told apart by
 // `__metadata__.config.format`.
 //
@@ -60,15 +60,21 @@ class Predictor {
 // draws (demo_predict_options() in predict.hpp).
 PredictOptions demo_predict_options(const Predictor& p);
 
-// decode_utterance (utterance.hpp) for either architecture. LSTM: all frames of an IPU at once,
-// greedy = argmax per frame, sampling = the transformer's sampler (temperature, top-p, the IPU's
-// random stream); IPUs run in batches of up to kMaxLockstepBatch on opt.threads threads. probs: as
-// for the transformer, softmax of the logits at temperature 1 at every frame an IPU covers.
+// Decodes every IPU and writes `total_frames` frames of curves (join_ipus, utterance.hpp). IPU i uses
+// random stream i, so results do not depend on threads or batching; IPUs run in lockstep_batches on
+// opt.threads threads. Transformer: decode_batch (autoregressive, one step for all IPUs of a batch).
+// LSTM: all frames of an IPU at once, greedy = argmax per frame, sampling = the transformer's sampler
+// (temperature, top-p, the IPU's random stream). Progress counts decoded IPUs; a stop request throws
+// Interrupted. IPUs must not overlap. probs (optional) receives the model's distribution over bins at
+// every frame an IPU covers (softmax of the logits at temperature 1; zeros elsewhere), with each
+// channel's value range (AU: 0..au_max; rotations: centre -+ rot_range_rad).
 Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, long total_frames,
                         const UtteranceOptions& opt, const Progress& progress = {},
                         BinProbabilities* probs = nullptr);
 
-// predict_curves (predict.hpp) for either architecture.
+// Speech + words in, the nine curves out: check_embeddings, prepare_ipus (predict.hpp), then the mean
+// of opt.draws decode_utterance runs over the whole audio: ceil(duration * fps) frames. probs
+// (optional): the model's per-frame distribution over bins (decode_utterance).
 Curves predict_curves(const Predictor& p, const Audio& audio, const Tier& words, const WordEmbeddings& emb,
                       const PredictOptions& opt, const Progress& progress = {},
                       BinProbabilities* probs = nullptr);

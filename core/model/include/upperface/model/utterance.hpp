@@ -1,5 +1,6 @@
-// Whole utterances: IPUs decoded in parallel (lockstep batches on a thread pool) and joined into one
-// set of curves, the face easing back to rest between IPUs.
+// Whole utterances, the model layer's part: IPUs placed on the utterance's frames, cut into lockstep
+// batches, and joined into one set of curves, the face easing back to rest between IPUs. The decoding
+// that runs the batches on a thread pool is decode_utterance (predictor.hpp).
 #pragma once
 #include <vector>
 
@@ -34,20 +35,11 @@ struct UtteranceOptions {
   bool expected = false;
 };
 
-// Decodes every IPU (IPU i uses random stream i, so results do not depend on threads or batching)
-// and writes `total_frames` frames of curves. Progress counts decoded IPUs; a stop request throws
-// Interrupted. IPUs must not overlap. probs (optional) receives the model's distribution over bins at
-// every frame an IPU covers (decode_batch's probs, placed on the utterance's frames; zeros elsewhere),
-// with each channel's value range (AU: 0..au_max; rotations: centre -+ rot_range_rad).
-// The batches decode_utterance runs: IPU indices ordered by length (longest first, so a lockstep
-// batch has similar lengths and little padding), cut into batches of opt.batch, or by default the
-// IPUs split evenly over opt.threads, at most kMaxLockstepBatch each (bounded KV-cache memory).
+// The batches decode_utterance (predictor.hpp) runs: IPU indices ordered by length (longest first, so
+// a lockstep batch has similar lengths and little padding), cut into batches of opt.batch, or by default
+// the IPUs split evenly over opt.threads, at most kMaxLockstepBatch each (bounded KV-cache memory).
 std::vector<std::vector<int>> lockstep_batches(const std::vector<PlacedIpu>& ipus,
                                                const UtteranceOptions& opt);
-
-Curves decode_utterance(const Model& m, const std::vector<PlacedIpu>& ipus, long total_frames,
-                        const UtteranceOptions& opt, const Progress& progress = {},
-                        BinProbabilities* probs = nullptr);
 
 // The joining step of decode_utterance: each IPU's tokens [C,T] to curves (tokens_to_curves with
 // opt.centre) at its start frame, then the rest rule in the gaps. With `probs`, ipu_probs holds per
@@ -58,13 +50,13 @@ Curves join_ipus(const ModelConfig& cfg, const std::vector<PlacedIpu>& ipus,
                  const std::vector<Tokens>& tokens, long total_frames, const UtteranceOptions& opt,
                  const std::vector<nn::RowMat>* ipu_probs = nullptr, BinProbabilities* probs = nullptr);
 
-// The rest-return rule alone: fills the frames of `curves` outside every [start, start+frames) span
-// (flags 0 in `covered`) by easing from the previous span's last value to rest and from rest to the
-// next span's first value. Exposed for tests.
 // Curves (T frames) from per-frame distributions (C*T, V), row c*T + t: the expected normalised value
 // sum_k p_k (k + 0.5) / V, denormalised as tokens_to_curves does.
 Curves expected_curves(const ModelConfig& cfg, const nn::RowMat& probs, long T, const RotationCentre& centre);
 
+// The rest-return rule alone: fills the frames of `curves` outside every [start, start+frames) span
+// (flags 0 in `covered`) by easing from the previous span's last value to rest and from rest to the
+// next span's first value. Exposed for tests.
 void fill_rest_gaps(Curves& curves, const std::vector<uint8_t>& covered, const RotationCentre& centre,
                     double rest_ramp_s);
 
