@@ -27,7 +27,7 @@ if(UPPERFACE_RENDER_TESTS)
   doctest_discover_tests(upperface_render_tests TEST_PREFIX "render: " PROPERTIES TIMEOUT 600)
 endif()
 
-# App: runs the real `upperface` binary (and the viewer under xvfb-run) as a user would.
+# App: runs the real `upperface` binary (and the viewer on a private Xvfb, tests/app/xvfb.hpp) as a user would.
 file(GLOB UPPERFACE_APP_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/app/*.cpp)
 add_executable(upperface_app_tests doctest_main.cpp ${UPPERFACE_APP_TESTS})
 target_link_libraries(upperface_app_tests PRIVATE upperface_warnings upperface_core doctest::doctest)

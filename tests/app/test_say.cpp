@@ -4,6 +4,7 @@
 #include <fstream>
 
 #include "app/run.hpp"
+#include "app/xvfb.hpp"
 #include "shared_data.hpp"
 #include "upperface/formats/curves.hpp"
 #include "upperface/formats/session.hpp"
@@ -79,10 +80,13 @@ TEST_CASE("embeddings lookup shows the fallback used") {
 
 TEST_CASE("a say session opens in the viewer, its ground truth shown as synthetic") {
   const std::string viewer = UPPERFACE_VIEWER;
-  if (viewer.empty() || test::run("command -v xvfb-run").code != 0) {
-    MESSAGE("skipped: no viewer binary or no xvfb-run");
+  if (viewer.empty()) {
+    MESSAGE("skipped: no viewer binary");
     return;
   }
+  std::string why;
+  const test::Xvfb* display = test::Xvfb::get(&why);
+  if (!display) FAIL("no X display for the viewer: " << why);
   auto dir = test::scratch("say_view");
   auto r = test::run(std::string(UPPERFACE_CLI) + " say \"Never say it, Tom.\" -o " + (dir / "s").string());
   REQUIRE(r.code == 0);
@@ -91,8 +95,8 @@ TEST_CASE("a say session opens in the viewer, its ground truth shown as syntheti
     f << "open " << (dir / "s" / "session.json").string() << "\nwait 3\nexpect session-open 1\n"
       << "expect synthetic 1\nexpect no-error\nquit\n";
   }
-  auto v = test::run("xvfb-run -a -s '-screen 0 1280x800x24' " + viewer + " --script " +
-                     (dir / "script.txt").string() + " --screenshots " + dir.string());
+  auto v = test::run(display->env() + viewer + " --script " + (dir / "script.txt").string() +
+                     " --screenshots " + dir.string());
   INFO(v.err);
   CHECK(v.code == 0);
 }

@@ -1,5 +1,5 @@
-// upperface-view under xvfb-run: a scripted session (open, play, scrub, drag, undo, edit, save,
-// reopen) through the real UI loop with synthetic mouse and keys; screenshots of every panel.
+// upperface-view on a private Xvfb (xvfb.hpp): a scripted session (open, play, scrub, drag, undo,
+// edit, save, reopen) through the real UI loop with synthetic mouse and keys; screenshots of every panel.
 #include <doctest/doctest.h>
 
 #include <cmath>
@@ -7,6 +7,7 @@
 #include <string>
 
 #include "app/run.hpp"
+#include "app/xvfb.hpp"
 #include "shared_data.hpp"
 
 namespace fs = std::filesystem;
@@ -15,14 +16,18 @@ namespace {
 
 std::string viewer() { return UPPERFACE_VIEWER; }
 
-bool have_xvfb() { return test::run("command -v xvfb-run").code == 0; }
+// The display's environment for a viewer command ("DISPLAY=:N XAUTHORITY=FILE ").
+std::string on_display() { return test::Xvfb::get()->env(); }
 
+// Skips when the viewer was not built (no GL libraries); fails when it was but no display starts.
 #define REQUIRE_VIEWER()                                                      \
   do {                                                                        \
-    if (viewer().empty() || !have_xvfb()) {                                   \
-      MESSAGE("skipped: upperface-view was not built or xvfb-run is absent"); \
+    if (viewer().empty()) {                                                   \
+      MESSAGE("skipped: upperface-view was not built");                       \
       return;                                                                 \
     }                                                                         \
+    std::string why;                                                          \
+    if (!test::Xvfb::get(&why)) FAIL("no X display for the viewer: " << why); \
   } while (0)
 
 // Curves CSV in the project's layout, written here independently of the code under test:
@@ -59,7 +64,7 @@ fs::path make_session(const fs::path& dir) {
 test::RunResult run_script(const fs::path& dir, const std::string& script, const std::string& extra = "") {
   std::ofstream(dir / "script.txt") << script;
   // HOME points into the scratch folder so the recent-sessions list is the test's own.
-  return test::run("HOME=" + dir.string() + " xvfb-run -a " + viewer() + " --script " +
+  return test::run("HOME=" + dir.string() + " " + on_display() + viewer() + " --script " +
                    (dir / "script.txt").string() + " --screenshots " + (dir / "shots").string() + " " +
                    extra);
 }
@@ -243,7 +248,7 @@ expect label words 4 acoustic
 TEST_CASE("viewer: bad input gets one clear error and the right exit code") {
   REQUIRE_VIEWER();
   const fs::path dir = test::scratch("viewer_errors");
-  auto r = test::run("xvfb-run -a " + viewer() + " " + (dir / "missing.session.json").string() +
+  auto r = test::run(on_display() + viewer() + " " + (dir / "missing.session.json").string() +
                      " --bench-frames 1");
   CHECK(r.code == 1);
   CHECK(r.err.find("missing.session.json") != std::string::npos);
