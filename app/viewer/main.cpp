@@ -126,30 +126,157 @@ void on_close(GLFWwindow* w) {
   if (g_viewer && !g_viewer->request_close()) glfwSetWindowShouldClose(w, GLFW_FALSE);
 }
 
-int run(const Options& o) {
+// GLFW and an OpenGL 3.3 core window of o.width x o.height (fixed size and no vsync for a script or
+// the benchmark). The caller terminates GLFW.
+GLFWwindow* open_window(const Options& o, bool headless_run) {
   glfwSetErrorCallback(
       [](int code, const char* msg) { std::fprintf(stderr, "upperface-view: GLFW %d: %s\n", code, msg); });
   if (!glfwInit()) throw upperface::Error("cannot initialise GLFW (no display? run under xvfb-run -a)");
-  struct GlfwGuard {
-    ~GlfwGuard() { glfwTerminate(); }
-  } glfw_guard;
   glfwWindowHint(GLFW_CONTEXT_VERSION_MAJOR, 3);
   glfwWindowHint(GLFW_CONTEXT_VERSION_MINOR, 3);
   glfwWindowHint(GLFW_OPENGL_PROFILE, GLFW_OPENGL_CORE_PROFILE);
   glfwWindowHint(GLFW_OPENGL_FORWARD_COMPAT, GLFW_TRUE);
-  const bool headless_run = !o.script.empty() || o.bench_frames > 0;
   if (headless_run) glfwWindowHint(GLFW_RESIZABLE, GLFW_FALSE);
   GLFWwindow* win = glfwCreateWindow(o.width, o.height, "upperface-view", nullptr, nullptr);
-  if (!win) throw upperface::Error("cannot create a " + o.size + " OpenGL 3.3 core window");
+  if (!win) {
+    glfwTerminate();
+    throw upperface::Error("cannot create a " + o.size + " OpenGL 3.3 core window");
+  }
   glfwMakeContextCurrent(win);
   glfwSwapInterval(headless_run ? 0 : 1);
+  return win;
+}
 
+void init_imgui(GLFWwindow* win) {
   IMGUI_CHECKVERSION();
   ImGui::CreateContext();
   ImGui::GetIO().IniFilename = nullptr;  // no imgui.ini in the user's folder: the layout is fixed
   ImGui::StyleColorsDark();
   ImGui_ImplGlfw_InitForOpenGL(win, true);
   ImGui_ImplOpenGL3_Init("#version 330 core");
+}
+
+// --bench-frames: phases of N frames each, after 10 warm-up frames: the window with no session (the
+// baseline of this machine's GL and X server), the session playing (the timeline reused from its
+// texture), and the session while the view zooms every frame (everything redrawn).
+class Bench {
+ public:
+  explicit Bench(const Options& o) : o_(o) {}
+
+  // Before the UI: play through the session by the frame clock (1/30 s of playback per frame); in the
+  // last phase, zoom every frame.
+  void drive(upperface::viewer::Viewer& viewer) const {
+    if (phase_ == 0) return;
+    viewer.playback().step(1.0 / 30.0);
+    if (!viewer.playback().playing()) {
+      viewer.set_playhead(0);
+      viewer.playback().play();
+    }
+    if (phase_ == 2) {
+      const double d = viewer.data()->audio.duration_s();
+      const double w = d * (0.5 + 0.5 * std::abs(std::sin(double(phase_frame_) * 0.05)));
+      viewer.axis().t0 = 0;
+      viewer.axis().t1 = w;
+    }
+  }
+
+  // After the draw calls: the frame's UI time (t_ui0..t_ui1) and GL time.
+  void time_frame(double t_ui0, double t_ui1) {
+    glFinish();  // so the draw time is the GL work, not just its submission
+    const double t_gl = upperface::viewer::wall_seconds();
+    if (phase_frame_ >= 10) {
+      ui_s_ += t_ui1 - t_ui0;
+      gl_s_ += t_gl - t_ui1;
+      vertices_ += ImGui::GetDrawData()->TotalVtxCount;
+    }
+  }
+
+  // After the swap: the phase's bookkeeping; true once the last phase has printed the JSON.
+  bool end_frame(upperface::viewer::Viewer& viewer, int fw, int fh) {
+    ++phase_frame_;
+    if (phase_frame_ == 10) {
+      t0_ = upperface::viewer::wall_seconds();  // after warm-up
+      cpu0_ = process_cpu_s();
+      ui_s_ = gl_s_ = 0;
+      vertices_ = 0;
+      viewer.profile() = {};
+    }
+    if (phase_frame_ != 10 + o_.bench_frames) return false;
+    glFinish();
+    record_phase(viewer);
+    phase_frame_ = 0;
+    if (++phase_ == 3) {
+      print(viewer, fw, fh);
+      return true;
+    }
+    if (phase_ == 1) {
+      viewer.open(o_.session);
+      viewer.playback().play();
+    }
+    return false;
+  }
+
+ private:
+  void record_phase(upperface::viewer::Viewer& viewer) {
+    const double n = double(o_.bench_frames);
+    const double s = upperface::viewer::wall_seconds() - t0_;
+    nlohmann::json j;
+    j["fps"] = n / s;
+    j["cpu_ms_per_frame"] = 1000 * (process_cpu_s() - cpu0_) / n;
+    j["ui_ms_per_frame"] = 1000 * ui_s_ / n;
+    j["gl_ms_per_frame"] = 1000 * gl_s_ / n;
+    j["vertices_per_frame"] = vertices_ / o_.bench_frames;
+    if (o_.bench_profile) {
+      const auto& pr = viewer.profile();
+      j["head_ms_per_frame"] = 1000 * pr.head_s / n;
+      j["head_redraws"] = pr.head_draws;
+      j["timeline_ms_per_frame"] = 1000 * pr.timeline_s / n;
+      j["timeline_redraws"] = pr.timeline_draws;
+    }
+    bench_[kPhases[phase_]] = j;
+  }
+
+  void print(upperface::viewer::Viewer& viewer, int fw, int fh) {
+    bench_["frames_per_phase"] = o_.bench_frames;
+    bench_["width"] = fw;
+    bench_["height"] = fh;
+    bench_["session_duration_s"] = viewer.data()->audio.duration_s();
+    bench_["gl_renderer"] = reinterpret_cast<const char*>(glGetString(GL_RENDERER));
+    const double base = bench_["baseline_empty_window"]["fps"].get<double>();
+    bench_["playing_vs_baseline"] = bench_["playing"]["fps"].get<double>() / base;
+    bench_["zooming_vs_baseline"] = bench_["zooming"]["fps"].get<double>() / base;
+    std::cout << bench_.dump() << "\n";
+  }
+
+  static constexpr const char* kPhases[] = {"baseline_empty_window", "playing", "zooming"};
+  const Options& o_;
+  int phase_ = 0;
+  long phase_frame_ = 0;
+  double t0_ = 0, cpu0_ = 0, ui_s_ = 0, gl_s_ = 0;
+  long vertices_ = 0;
+  nlohmann::json bench_;
+};
+
+// After a frame's render: the script's checks; true once it is done (rc 1 when a step failed).
+bool script_done(upperface::viewer::Script& script, upperface::viewer::Viewer& viewer, int fw, int fh,
+                 int& rc) {
+  script.after_render(viewer, fw, fh);
+  if (!script.done()) return false;
+  for (const auto& l : script.log()) std::fprintf(stderr, "%s\n", l.c_str());
+  if (script.failed()) {
+    std::fprintf(stderr, "upperface-view: %s\n", script.error().c_str());
+    rc = 1;
+  }
+  return true;
+}
+
+int run(const Options& o) {
+  const bool headless_run = !o.script.empty() || o.bench_frames > 0;
+  GLFWwindow* win = open_window(o, headless_run);
+  struct GlfwGuard {
+    ~GlfwGuard() { glfwTerminate(); }
+  } glfw_guard;
+  init_imgui(win);
   struct ImGuiGuard {
     ~ImGuiGuard() {
       ImGui_ImplOpenGL3_Shutdown();
@@ -174,18 +301,10 @@ int run(const Options& o) {
 
   std::optional<upperface::viewer::Script> script;
   if (!o.script.empty()) script.emplace(o.script, o.shots);
+  std::optional<Bench> bench;
+  if (o.bench_frames > 0) bench.emplace(o);
 
   std::string title;
-  long frame = 0;
-  // Benchmark phases of N frames each, after 10 warm-up frames: the window with no session (the
-  // baseline of this machine's GL and X server), the session playing (the timeline reused from
-  // its texture), and the session while the view zooms every frame (everything redrawn).
-  const char* phases[] = {"baseline_empty_window", "playing", "zooming"};
-  int phase = 0;
-  long phase_frame = 0;
-  double bench_t0 = 0, bench_cpu0 = 0, ui_s = 0, gl_s = 0;
-  long vertices = 0;
-  nlohmann::json bench;
   int rc = 0;
   while (!glfwWindowShouldClose(win) && !viewer->wants_quit()) {
     if (headless_run || viewer->playback().playing())
@@ -195,20 +314,7 @@ int run(const Options& o) {
     ImGui_ImplOpenGL3_NewFrame();
     ImGui_ImplGlfw_NewFrame();
     if (script) script->before_frame(*viewer, ImGui::GetIO());
-    if (o.bench_frames > 0 && phase > 0) {
-      // Play through the session by the frame clock (1/30 s of playback per frame).
-      viewer->playback().step(1.0 / 30.0);
-      if (!viewer->playback().playing()) {
-        viewer->set_playhead(0);
-        viewer->playback().play();
-      }
-      if (phase == 2) {
-        const double d = viewer->data()->audio.duration_s();
-        const double w = d * (0.5 + 0.5 * std::abs(std::sin(double(phase_frame) * 0.05)));
-        viewer->axis().t0 = 0;
-        viewer->axis().t1 = w;
-      }
-    }
+    if (bench) bench->drive(*viewer);
     const double t_ui0 = upperface::viewer::wall_seconds();
     ImGui::NewFrame();
     viewer->frame();
@@ -223,75 +329,11 @@ int run(const Options& o) {
     glClearColor(bg.x, bg.y, bg.z, 1);
     glClear(GL_COLOR_BUFFER_BIT);
     ImGui_ImplOpenGL3_RenderDrawData(ImGui::GetDrawData());
-    if (o.bench_frames > 0) {
-      glFinish();  // so the draw time is the GL work, not just its submission
-      const double t_gl = upperface::viewer::wall_seconds();
-      if (phase_frame >= 10) {
-        ui_s += t_ui1 - t_ui0;
-        gl_s += t_gl - t_ui1;
-        vertices += ImGui::GetDrawData()->TotalVtxCount;
-      }
-    }
-    if (script) {
-      script->after_render(*viewer, fw, fh);
-      if (script->done()) {
-        for (const auto& l : script->log()) std::fprintf(stderr, "%s\n", l.c_str());
-        if (script->failed()) {
-          std::fprintf(stderr, "upperface-view: %s\n", script->error().c_str());
-          rc = 1;
-        }
-        break;
-      }
-    }
+    if (bench) bench->time_frame(t_ui0, t_ui1);
+    if (script && script_done(*script, *viewer, fw, fh, rc)) break;
     glfwSwapBuffers(win);
     if (const std::string t = viewer->title(); t != title) glfwSetWindowTitle(win, (title = t).c_str());
-    ++frame;
-    if (o.bench_frames > 0) {
-      ++phase_frame;
-      if (phase_frame == 10) {
-        bench_t0 = upperface::viewer::wall_seconds();  // after warm-up
-        bench_cpu0 = process_cpu_s();
-        ui_s = gl_s = 0;
-        vertices = 0;
-        viewer->profile() = {};
-      }
-      if (phase_frame == 10 + o.bench_frames) {
-        glFinish();
-        const double s = upperface::viewer::wall_seconds() - bench_t0;
-        nlohmann::json j;
-        j["fps"] = double(o.bench_frames) / s;
-        j["cpu_ms_per_frame"] = 1000 * (process_cpu_s() - bench_cpu0) / double(o.bench_frames);
-        j["ui_ms_per_frame"] = 1000 * ui_s / double(o.bench_frames);
-        j["gl_ms_per_frame"] = 1000 * gl_s / double(o.bench_frames);
-        j["vertices_per_frame"] = vertices / o.bench_frames;
-        if (o.bench_profile) {
-          const auto& pr = viewer->profile();
-          j["head_ms_per_frame"] = 1000 * pr.head_s / double(o.bench_frames);
-          j["head_redraws"] = pr.head_draws;
-          j["timeline_ms_per_frame"] = 1000 * pr.timeline_s / double(o.bench_frames);
-          j["timeline_redraws"] = pr.timeline_draws;
-        }
-        bench[phases[phase]] = j;
-        phase_frame = 0;
-        if (++phase == 3) {
-          bench["frames_per_phase"] = o.bench_frames;
-          bench["width"] = fw;
-          bench["height"] = fh;
-          bench["session_duration_s"] = viewer->data()->audio.duration_s();
-          bench["gl_renderer"] = reinterpret_cast<const char*>(glGetString(GL_RENDERER));
-          bench["playing_vs_baseline"] =
-              bench["playing"]["fps"].get<double>() / bench["baseline_empty_window"]["fps"].get<double>();
-          bench["zooming_vs_baseline"] =
-              bench["zooming"]["fps"].get<double>() / bench["baseline_empty_window"]["fps"].get<double>();
-          std::cout << bench.dump() << "\n";
-          break;
-        }
-        if (phase == 1) {
-          viewer->open(o.session);
-          viewer->playback().play();
-        }
-      }
-    }
+    if (bench && bench->end_frame(*viewer, fw, fh)) break;
   }
   g_viewer = nullptr;
   viewer.reset();

@@ -290,40 +290,13 @@ void Viewer::release_cache() {
 
 // [SECTION] mouse: scrub, select, drag boundaries, draw strokes, place keys, zoom and scroll
 
-void Viewer::handle_timeline_mouse() {
-  ImGuiIO& io = ImGui::GetIO();
-  const ImVec2 m = io.MousePos;
-  const ImVec4 tl = rects_.timeline;
-  const bool over =
-      m.x >= axis_.x0 && m.x <= axis_.x1 && m.y >= tl.y && m.y <= tl.w && ImGui::IsWindowHovered();
-  hover_t_ = over ? float(std::clamp(axis_.t(m.x), 0.0, data_->audio.duration_s())) : -1.0f;
-  const double dur = data_->audio.duration_s();
-  const double t_m = std::clamp(axis_.t(m.x), 0.0, dur);
-
-  // Wheel: zoom around the mouse; Shift+wheel (or a horizontal wheel) scrolls.
-  if (over && (io.MouseWheel != 0 || io.MouseWheelH != 0)) {
-    double w = axis_.t1 - axis_.t0;
-    if (io.KeyShift || io.MouseWheelH != 0) {
-      const double d = -(io.MouseWheelH != 0 ? io.MouseWheelH : io.MouseWheel) * 0.1 * w;
-      axis_.t0 += d;
-      axis_.t1 += d;
-    } else {
-      const double f = std::pow(0.85, double(io.MouseWheel));
-      const double nw = std::clamp(w * f, 0.05, std::max(1.0, dur * 1.05));
-      axis_.t0 = t_m - (t_m - axis_.t0) * nw / w;
-      axis_.t1 = axis_.t0 + nw;
-    }
-    w = axis_.t1 - axis_.t0;
-    if (axis_.t0 < 0) axis_.t0 = 0, axis_.t1 = w;
-    if (axis_.t1 > std::max(dur, w)) axis_.t1 = std::max(dur, w), axis_.t0 = axis_.t1 - w;
-  }
-
-  auto in = [&](const ImVec4& r) {
-    return r.z > r.x && inside(m, {r.x, r.y}, {r.z, r.w}) && m.x >= axis_.x0;
-  };
-  const bool popup = ImGui::IsPopupOpen(nullptr, ImGuiPopupFlags_AnyPopupId);
-
-  // Which tier boundary is under the mouse (tier lanes only).
+struct Viewer::TimelineMouse {
+  ImVec2 m;
+  bool over = false;   // inside the timeline's axis and lanes, the window hovered
+  bool popup = false;  // a popup is open: clicks and tooltips are its own
+  double t_m = 0;      // the time under the mouse, clamped to the recording
+  float x0 = 0;        // the axis' left edge (the lanes' labels lie left of it)
+  // Which tier boundary is under the mouse (tier lanes only), and which item it is inside.
   struct Hit {
     edit::TierId tier;
     long item;
@@ -331,8 +304,61 @@ void Viewer::handle_timeline_mouse() {
   };
   std::optional<Hit> near;
   std::optional<std::pair<edit::TierId, long>> inside_item;
+
+  bool in(const ImVec4& r) const { return r.z > r.x && inside(m, {r.x, r.y}, {r.z, r.w}) && m.x >= x0; }
+};
+
+Viewer::TimelineMouse Viewer::timeline_mouse() const {
+  TimelineMouse ms;
+  ms.m = ImGui::GetIO().MousePos;
+  const ImVec4 tl = rects_.timeline;
+  ms.over = ms.m.x >= axis_.x0 && ms.m.x <= axis_.x1 && ms.m.y >= tl.y && ms.m.y <= tl.w &&
+            ImGui::IsWindowHovered();
+  ms.t_m = std::clamp(axis_.t(ms.m.x), 0.0, data_->audio.duration_s());
+  ms.x0 = axis_.x0;
+  ms.popup = ImGui::IsPopupOpen(nullptr, ImGuiPopupFlags_AnyPopupId);
+  return ms;
+}
+
+void Viewer::handle_timeline_mouse() {
+  TimelineMouse ms = timeline_mouse();
+  hover_t_ = ms.over ? float(ms.t_m) : -1.0f;
+  zoom_timeline(ms);
+  hit_test_tiers(ms);  // on the zoomed axis
+  if (ms.near || drag_.kind == Drag::Kind::kBoundary) ImGui::SetMouseCursor(ImGuiMouseCursor_ResizeEW);
+  if (!ms.popup && ImGui::IsMouseClicked(ImGuiMouseButton_Left) && ms.over) start_timeline_drag(ms);
+  if (drag_.kind != Drag::Kind::kNone && ImGui::IsMouseDown(ImGuiMouseButton_Left))
+    continue_timeline_drag(ms);
+  if (drag_.kind != Drag::Kind::kNone && ImGui::IsMouseReleased(ImGuiMouseButton_Left))
+    finish_timeline_drag();
+  if (ms.over && !ms.popup && drag_.kind == Drag::Kind::kNone) show_timeline_tooltip(ms);
+}
+
+// Wheel: zoom around the mouse; Shift+wheel (or a horizontal wheel) scrolls.
+void Viewer::zoom_timeline(const TimelineMouse& ms) {
+  const ImGuiIO& io = ImGui::GetIO();
+  if (!ms.over || (io.MouseWheel == 0 && io.MouseWheelH == 0)) return;
+  const double dur = data_->audio.duration_s(), t_m = ms.t_m;
+  double w = axis_.t1 - axis_.t0;
+  if (io.KeyShift || io.MouseWheelH != 0) {
+    const double d = -(io.MouseWheelH != 0 ? io.MouseWheelH : io.MouseWheel) * 0.1 * w;
+    axis_.t0 += d;
+    axis_.t1 += d;
+  } else {
+    const double f = std::pow(0.85, double(io.MouseWheel));
+    const double nw = std::clamp(w * f, 0.05, std::max(1.0, dur * 1.05));
+    axis_.t0 = t_m - (t_m - axis_.t0) * nw / w;
+    axis_.t1 = axis_.t0 + nw;
+  }
+  w = axis_.t1 - axis_.t0;
+  if (axis_.t0 < 0) axis_.t0 = 0, axis_.t1 = w;
+  if (axis_.t1 > std::max(dur, w)) axis_.t1 = std::max(dur, w), axis_.t0 = axis_.t1 - w;
+}
+
+void Viewer::hit_test_tiers(TimelineMouse& ms) const {
+  const ImVec2 m = ms.m;
   for (int ti = 0; ti < edit::kNumTiers; ++ti) {
-    if (!in(rects_.tiers[size_t(ti)])) continue;
+    if (!ms.in(rects_.tiers[size_t(ti)])) continue;
     const auto tier = edit::TierId(ti);
     const auto& items = editor_->doc().tier(tier).items;
     float best = kBoundaryGrab;
@@ -342,161 +368,169 @@ void Viewer::handle_timeline_mouse() {
       const bool shared_start =
           i > 0 && std::abs(items[size_t(i - 1)].end_s - items[size_t(i)].start_s) < 1e-6;
       if (!shared_start && std::abs(m.x - xs) < best)
-        best = std::abs(m.x - xs), near = Hit{tier, i, edit::Side::kStart};
-      if (std::abs(m.x - xe) < best) best = std::abs(m.x - xe), near = Hit{tier, i, edit::Side::kEnd};
+        best = std::abs(m.x - xs), ms.near = TimelineMouse::Hit{tier, i, edit::Side::kStart};
+      if (std::abs(m.x - xe) < best)
+        best = std::abs(m.x - xe), ms.near = TimelineMouse::Hit{tier, i, edit::Side::kEnd};
     }
-    if (auto k = editor_->item_at(tier, t_m)) inside_item = {{tier, *k}};
+    if (auto k = editor_->item_at(tier, ms.t_m)) ms.inside_item = {{tier, *k}};
   }
-  if (near || drag_.kind == Drag::Kind::kBoundary) ImGui::SetMouseCursor(ImGuiMouseCursor_ResizeEW);
+}
 
-  if (!popup && ImGui::IsMouseClicked(ImGuiMouseButton_Left) && over) {
-    drag_ = {};
-    drag_.t = drag_.t_start = t_m;
-    if (in(rects_.ruler)) {
-      drag_.kind = Drag::Kind::kScrub;
-      playback_->pause();
-    } else if (near) {
-      drag_.kind = Drag::Kind::kBoundary;
-      drag_.tier = near->tier;
-      drag_.item = near->item;
-      drag_.side = near->side;
-      selected_.reset();
-    } else if (in(rects_.tiers[size_t(edit::TierId::kAnnotations)]) && !inside_item) {
-      drag_.kind = Drag::Kind::kNewInterval;
-    } else if (inside_item) {
-      selected_ = inside_item;
-      if (ImGui::IsMouseDoubleClicked(ImGuiMouseButton_Left)) {
-        rename_buf_ = editor_->doc().tier(inside_item->first).items[size_t(inside_item->second)].label;
-        rename_open_ = true;
-      }
-    } else if (in(rects_.waveform) || in(rects_.f0)) {
-      drag_.kind = Drag::Kind::kSelection;
-    } else {
-      for (int c = 0; c < kNumChannels; ++c) {
-        if (!in(rects_.curves[size_t(c)])) continue;
-        const auto [vlo, vhi] = lane_range(channel_at(c));
-        const ImVec4 r = rects_.curves[size_t(c)];
-        const float v = vhi - (m.y - r.y) / (r.w - r.y) * (vhi - vlo);
-        if (tool_ == Tool::kDraw) {
-          drag_.kind = Drag::Kind::kStroke;
-          drag_.ch = channel_at(c);
-          drag_.stroke = {{t_m, v}};
-        } else if (tool_ == Tool::kKeyframe) {
-          if (key_channel_ != c) keys_.clear();
-          key_channel_ = c;
-          keys_.push_back({t_m, v});
-        } else {
-          set_playhead(t_m);
-        }
-      }
+// A press: what it starts depends on the lane under it (scrub, boundary, new interval, selection,
+// stroke, keyframe) or selects the item under it.
+void Viewer::start_timeline_drag(const TimelineMouse& ms) {
+  const double t_m = ms.t_m;
+  drag_ = {};
+  drag_.t = drag_.t_start = t_m;
+  if (ms.in(rects_.ruler)) {
+    drag_.kind = Drag::Kind::kScrub;
+    playback_->pause();
+  } else if (ms.near) {
+    drag_.kind = Drag::Kind::kBoundary;
+    drag_.tier = ms.near->tier;
+    drag_.item = ms.near->item;
+    drag_.side = ms.near->side;
+    selected_.reset();
+  } else if (ms.in(rects_.tiers[size_t(edit::TierId::kAnnotations)]) && !ms.inside_item) {
+    drag_.kind = Drag::Kind::kNewInterval;
+  } else if (ms.inside_item) {
+    selected_ = ms.inside_item;
+    if (ImGui::IsMouseDoubleClicked(ImGuiMouseButton_Left)) {
+      rename_buf_ = editor_->doc().tier(ms.inside_item->first).items[size_t(ms.inside_item->second)].label;
+      rename_open_ = true;
     }
-  }
-
-  if (drag_.kind != Drag::Kind::kNone && ImGui::IsMouseDown(ImGuiMouseButton_Left)) {
-    drag_.t = t_m;
-    if (drag_.kind == Drag::Kind::kScrub) set_playhead(t_m);
-    if (drag_.kind == Drag::Kind::kStroke) {
-      const ImVec4 r = rects_.curves[size_t(index(drag_.ch))];
-      const auto [vlo, vhi] = lane_range(drag_.ch);
-      const float v = vhi - (std::clamp(m.y, r.y, r.w) - r.y) / (r.w - r.y) * (vhi - vlo);
-      if (std::abs(drag_.stroke.back().t_s - t_m) > 0.25 * axis_.seconds_per_pixel())
-        drag_.stroke.push_back({t_m, v});
-    }
-  }
-  if (drag_.kind != Drag::Kind::kNone && ImGui::IsMouseReleased(ImGuiMouseButton_Left)) {
-    const Drag d = drag_;
-    drag_ = {};
-    switch (d.kind) {
-      case Drag::Kind::kBoundary:
-        if (std::abs(d.t - d.t_start) > 1e-9)
-          defer([this, d] { editor_->move_boundary(d.tier, d.item, d.side, d.t); });
-        break;
-      case Drag::Kind::kStroke: {
-        const edit::CurveSet target = edit_target_;
-        defer([this, d, target] { editor_->draw_stroke(target, d.ch, d.stroke); });
-        break;
-      }
-      case Drag::Kind::kSelection:
-        if (std::abs(axis_.x(d.t) - axis_.x(d.t_start)) < 3) {
-          sel_a_ = sel_b_ = 0;
-          set_playhead(d.t);
-        } else {
-          sel_a_ = std::min(d.t, d.t_start);
-          sel_b_ = std::max(d.t, d.t_start);
-        }
-        break;
-      case Drag::Kind::kNewInterval:
-        if (std::abs(axis_.x(d.t) - axis_.x(d.t_start)) >= 3) {
-          defer([this, d] {
-            const long k = editor_->add_interval(edit::TierId::kAnnotations, std::min(d.t, d.t_start),
-                                                 std::max(d.t, d.t_start), "");
-            selected_ = {edit::TierId::kAnnotations, k};
-            rename_buf_.clear();
-            rename_open_ = true;
-          });
-        }
-        break;
-      default:
-        break;
-    }
-  }
-
-  // Values under the mouse.
-  if (over && !popup && drag_.kind == Drag::Kind::kNone) {
-    std::string tip;
-    char buf[200];
-    std::snprintf(buf, sizeof buf, "t = %.3f s", t_m);
-    tip = buf;
-    if (in(rects_.waveform)) {
-      const auto& au = data_->audio;
-      const size_t k = std::min(au.samples.size() - 1, size_t(t_m * au.sample_rate));
-      std::snprintf(buf, sizeof buf, "\namplitude %.3f", au.samples[k]);
-      tip += buf;
-    } else if (in(rects_.f0) && data_->f0.size() > 0) {
-      const size_t k = std::min(data_->f0.size() - 1, size_t(std::llround(t_m / data_->f0.hop_s)));
-      std::snprintf(
-          buf, sizeof buf, "\nF0 raw %s, interpolated %.1f Hz",
-          data_->f0.voiced[k] ? (std::to_string(int(data_->f0.f0_hz[k])) + " Hz").c_str() : "unvoiced",
-          data_->f0_interp.empty() ? 0.0f : data_->f0_interp[k]);
-      tip += buf;
-    } else if (inside_item) {
-      const auto& it = editor_->doc().tier(inside_item->first).items[size_t(inside_item->second)];
-      std::snprintf(buf, sizeof buf, "\n%s \"%s\" [%.3f, %.3f] s",
-                    std::string(edit::tier_name(inside_item->first)).c_str(), it.label.c_str(), it.start_s,
-                    it.end_s);
-      tip += buf;
-    }
+  } else if (ms.in(rects_.waveform) || ms.in(rects_.f0)) {
+    drag_.kind = Drag::Kind::kSelection;
+  } else {
     for (int c = 0; c < kNumChannels; ++c) {
-      if (!in(rects_.curves[size_t(c)])) continue;
-      const auto ch = channel_at(c);
-      const auto& gt = editor_->doc().curve_set(edit::CurveSet::kGroundTruth);
-      const auto& pr = editor_->doc().curve_set(edit::CurveSet::kPrediction);
-      tip += "\n" + std::string(name(ch)) + " (" + std::string(info(ch).description) + ")";
-      if (gt.frames()) {
-        std::snprintf(buf, sizeof buf, "\n  truth%s %.3f", gt.synthetic ? " (synthetic)" : "",
-                      sample(gt, ch, t_m));
-        tip += buf;
-      }
-      if (pr.frames()) {
-        std::snprintf(buf, sizeof buf, "\n  prediction %.3f", sample(pr, ch, t_m));
-        tip += buf;
-      }
-      if (compare_ && compare_->curves.frames()) {
-        std::snprintf(buf, sizeof buf, "\n  compared (%s) %.3f", compare_->name.c_str(),
-                      sample(compare_->curves, ch, t_m));
-        tip += buf;
-      }
-      if (probs_ && probs_->frames > 0) {
-        const long f = std::clamp(long(std::llround(t_m * probs_->fps)), 0L, probs_->frames - 1);
-        int best = 0;
-        for (int b = 1; b < probs_->bins; ++b)
-          if (probs_->at(ch, f, b) > probs_->at(ch, f, best)) best = b;
-        std::snprintf(buf, sizeof buf, "\n  most probable bin %d (p = %.2f)", best, probs_->at(ch, f, best));
-        tip += buf;
+      if (!ms.in(rects_.curves[size_t(c)])) continue;
+      const auto [vlo, vhi] = lane_range(channel_at(c));
+      const ImVec4 r = rects_.curves[size_t(c)];
+      const float v = vhi - (ms.m.y - r.y) / (r.w - r.y) * (vhi - vlo);
+      if (tool_ == Tool::kDraw) {
+        drag_.kind = Drag::Kind::kStroke;
+        drag_.ch = channel_at(c);
+        drag_.stroke = {{t_m, v}};
+      } else if (tool_ == Tool::kKeyframe) {
+        if (key_channel_ != c) keys_.clear();
+        key_channel_ = c;
+        keys_.push_back({t_m, v});
+      } else {
+        set_playhead(t_m);
       }
     }
-    ImGui::SetTooltip("%s", tip.c_str());
   }
+}
+
+void Viewer::continue_timeline_drag(const TimelineMouse& ms) {
+  const double t_m = ms.t_m;
+  drag_.t = t_m;
+  if (drag_.kind == Drag::Kind::kScrub) set_playhead(t_m);
+  if (drag_.kind == Drag::Kind::kStroke) {
+    const ImVec4 r = rects_.curves[size_t(index(drag_.ch))];
+    const auto [vlo, vhi] = lane_range(drag_.ch);
+    const float v = vhi - (std::clamp(ms.m.y, r.y, r.w) - r.y) / (r.w - r.y) * (vhi - vlo);
+    if (std::abs(drag_.stroke.back().t_s - t_m) > 0.25 * axis_.seconds_per_pixel())
+      drag_.stroke.push_back({t_m, v});
+  }
+}
+
+// A release: the drag's edit, queued for the end of the frame.
+void Viewer::finish_timeline_drag() {
+  const Drag d = drag_;
+  drag_ = {};
+  switch (d.kind) {
+    case Drag::Kind::kBoundary:
+      if (std::abs(d.t - d.t_start) > 1e-9)
+        defer([this, d] { editor_->move_boundary(d.tier, d.item, d.side, d.t); });
+      break;
+    case Drag::Kind::kStroke: {
+      const edit::CurveSet target = edit_target_;
+      defer([this, d, target] { editor_->draw_stroke(target, d.ch, d.stroke); });
+      break;
+    }
+    case Drag::Kind::kSelection:
+      if (std::abs(axis_.x(d.t) - axis_.x(d.t_start)) < 3) {
+        sel_a_ = sel_b_ = 0;
+        set_playhead(d.t);
+      } else {
+        sel_a_ = std::min(d.t, d.t_start);
+        sel_b_ = std::max(d.t, d.t_start);
+      }
+      break;
+    case Drag::Kind::kNewInterval:
+      if (std::abs(axis_.x(d.t) - axis_.x(d.t_start)) >= 3) {
+        defer([this, d] {
+          const long k = editor_->add_interval(edit::TierId::kAnnotations, std::min(d.t, d.t_start),
+                                               std::max(d.t, d.t_start), "");
+          selected_ = {edit::TierId::kAnnotations, k};
+          rename_buf_.clear();
+          rename_open_ = true;
+        });
+      }
+      break;
+    default:
+      break;
+  }
+}
+
+// Values under the mouse.
+void Viewer::show_timeline_tooltip(const TimelineMouse& ms) {
+  const double t_m = ms.t_m;
+  const auto& inside_item = ms.inside_item;
+  std::string tip;
+  char buf[200];
+  std::snprintf(buf, sizeof buf, "t = %.3f s", t_m);
+  tip = buf;
+  if (ms.in(rects_.waveform)) {
+    const auto& au = data_->audio;
+    const size_t k = std::min(au.samples.size() - 1, size_t(t_m * au.sample_rate));
+    std::snprintf(buf, sizeof buf, "\namplitude %.3f", au.samples[k]);
+    tip += buf;
+  } else if (ms.in(rects_.f0) && data_->f0.size() > 0) {
+    const size_t k = std::min(data_->f0.size() - 1, size_t(std::llround(t_m / data_->f0.hop_s)));
+    std::snprintf(
+        buf, sizeof buf, "\nF0 raw %s, interpolated %.1f Hz",
+        data_->f0.voiced[k] ? (std::to_string(int(data_->f0.f0_hz[k])) + " Hz").c_str() : "unvoiced",
+        data_->f0_interp.empty() ? 0.0f : data_->f0_interp[k]);
+    tip += buf;
+  } else if (inside_item) {
+    const auto& it = editor_->doc().tier(inside_item->first).items[size_t(inside_item->second)];
+    std::snprintf(buf, sizeof buf, "\n%s \"%s\" [%.3f, %.3f] s",
+                  std::string(edit::tier_name(inside_item->first)).c_str(), it.label.c_str(), it.start_s,
+                  it.end_s);
+    tip += buf;
+  }
+  for (int c = 0; c < kNumChannels; ++c) {
+    if (!ms.in(rects_.curves[size_t(c)])) continue;
+    const auto ch = channel_at(c);
+    const auto& gt = editor_->doc().curve_set(edit::CurveSet::kGroundTruth);
+    const auto& pr = editor_->doc().curve_set(edit::CurveSet::kPrediction);
+    tip += "\n" + std::string(name(ch)) + " (" + std::string(info(ch).description) + ")";
+    if (gt.frames()) {
+      std::snprintf(buf, sizeof buf, "\n  truth%s %.3f", gt.synthetic ? " (synthetic)" : "",
+                    sample(gt, ch, t_m));
+      tip += buf;
+    }
+    if (pr.frames()) {
+      std::snprintf(buf, sizeof buf, "\n  prediction %.3f", sample(pr, ch, t_m));
+      tip += buf;
+    }
+    if (compare_ && compare_->curves.frames()) {
+      std::snprintf(buf, sizeof buf, "\n  compared (%s) %.3f", compare_->name.c_str(),
+                    sample(compare_->curves, ch, t_m));
+      tip += buf;
+    }
+    if (probs_ && probs_->frames > 0) {
+      const long f = std::clamp(long(std::llround(t_m * probs_->fps)), 0L, probs_->frames - 1);
+      int best = 0;
+      for (int b = 1; b < probs_->bins; ++b)
+        if (probs_->at(ch, f, b) > probs_->at(ch, f, best)) best = b;
+      std::snprintf(buf, sizeof buf, "\n  most probable bin %d (p = %.2f)", best, probs_->at(ch, f, best));
+      tip += buf;
+    }
+  }
+  ImGui::SetTooltip("%s", tip.c_str());
 }
 
 // [SECTION] panels

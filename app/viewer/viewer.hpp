@@ -183,6 +183,14 @@ class Viewer {
   void draw_dialogs();
   void handle_shortcuts();
   void handle_timeline_mouse();
+  struct TimelineMouse;  // timeline.cpp: the mouse over the timeline this frame, and what is under it
+  TimelineMouse timeline_mouse() const;
+  void zoom_timeline(const TimelineMouse& ms);
+  void hit_test_tiers(TimelineMouse& ms) const;
+  void start_timeline_drag(const TimelineMouse& ms);
+  void continue_timeline_drag(const TimelineMouse& ms);
+  void finish_timeline_drag();
+  void show_timeline_tooltip(const TimelineMouse& ms);
   void upload_heat_textures();
   void render_to_cache(const std::function<void(ImDrawList*)>& draw);
   void release_cache();
