@@ -506,7 +506,7 @@ void Viewer::show_timeline_tooltip(const TimelineMouse& ms) {
     const auto ch = channel_at(c);
     const auto& gt = editor_->doc().curve_set(edit::CurveSet::kGroundTruth);
     const auto& pr = editor_->doc().curve_set(edit::CurveSet::kPrediction);
-    tip += "\n" + std::string(name(ch)) + " (" + std::string(info(ch).description) + ")";
+    tip.append("\n").append(name(ch)).append(" (").append(info(ch).description).append(")");
     if (gt.frames()) {
       std::snprintf(buf, sizeof buf, "\n  truth%s %.3f", gt.synthetic ? " (synthetic)" : "",
                     sample(gt, ch, t_m));
