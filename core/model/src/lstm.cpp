@@ -7,12 +7,19 @@
 
 #include "upperface/base/error.hpp"
 #include "upperface/formats/safetensors.hpp"
+#include "upperface/model/model.hpp"
 #include "upperface/nn/layers.hpp"
 #include "upperface/nn/linear.hpp"
 
 namespace upperface {
 
 // ---- config ----
+
+std::vector<std::string> lstm_known_extensions() { return {kExtF0Relative}; }
+
+bool LstmConfig::f0_relative() const {
+  return std::find(extensions.begin(), extensions.end(), kExtF0Relative) != extensions.end();
+}
 
 nlohmann::json LstmConfig::to_json() const {
   nlohmann::json channels = nlohmann::json::array();
@@ -41,6 +48,7 @@ nlohmann::json LstmConfig::to_json() const {
                       {"dropout", dropout},
                       {"ablate", ablate}};
   if (!text_embedding.empty()) j["text_embedding"] = text_embedding;
+  if (!extensions.empty()) j["extensions"] = extensions;
   return j;
 }
 
@@ -79,6 +87,22 @@ LstmConfig LstmConfig::from_json(const nlohmann::json& j, const std::filesystem:
         throw FileError(src, "config ablate '" + s + "' is not one of speech, text");
     }
     c.text_embedding = j.value("text_embedding", std::string());
+    if (j.contains("extensions")) {
+      if (!j["extensions"].is_array())
+        throw FileError(src, "config extensions " + j["extensions"].dump() + " is not a list of names");
+      const auto known = lstm_known_extensions();
+      for (const auto& e : j["extensions"]) {
+        const std::string s = e.is_string() ? e.get<std::string>() : e.dump();
+        if (std::find(known.begin(), known.end(), s) == known.end()) {
+          std::string list;
+          for (const auto& k : known) list += (list.empty() ? "" : ", ") + k;
+          throw FileError(src, "config extension " + e.dump() + " is not one this program knows for the LSTM (" +
+                                   list + "): a newer upperface wrote this checkpoint");
+        }
+        if (std::find(c.extensions.begin(), c.extensions.end(), s) == c.extensions.end())
+          c.extensions.push_back(s);
+      }
+    }
     const auto ch = j.at("channels").get<std::vector<std::string>>();
     if (ch.size() != size_t(kNumChannels)) throw FileError(src, "config channels must list the 9 channels");
     for (int i = 0; i < kNumChannels; ++i)

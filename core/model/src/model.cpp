@@ -165,7 +165,7 @@ ModelConfig ModelConfig::from_json(const nlohmann::json& j) {
   return c;
 }
 
-std::vector<std::string> known_extensions() { return {kExtFrameDecoder}; }
+std::vector<std::string> known_extensions() { return {kExtFrameDecoder, kExtF0Relative}; }
 
 bool ModelConfig::has_extension(const std::string& n) const {
   return std::find(extensions.begin(), extensions.end(), n) != extensions.end();

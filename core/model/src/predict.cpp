@@ -10,17 +10,52 @@
 
 namespace upperface {
 
+F0Reference choose_f0_reference(const ModelConfig& cfg, const F0Track& track, const PredictOptions& opt) {
+  F0Reference r;
+  if (!cfg.f0_relative()) return r;
+  r.relative = true;
+  if (opt.f0_ref_hz != 0.0) {
+    if (!(opt.f0_ref_hz > 0.0) || std::isinf(opt.f0_ref_hz))
+      throw Error("predict: the F0 reference must be a positive number of Hz, got " +
+                  std::to_string(opt.f0_ref_hz));
+    r.hz = opt.f0_ref_hz;
+    r.source = "given";
+    return r;
+  }
+  const std::vector<float> voiced = voiced_f0_hz(track);
+  r.hz = f0_reference_hz(voiced);
+  r.source = voiced.empty() ? "fallback" : "recording";
+  return r;
+}
+
+void record_f0_reference(nlohmann::json& decoding, const F0Reference& ref) {
+  if (!ref.relative) return;
+  decoding["f0_ref_hz"] = ref.hz;
+  decoding["f0_ref"] = ref.source;
+}
+
+std::string f0_reference_label(const F0Reference& ref) {
+  if (!ref.relative) return "absolute F0";
+  if (ref.source == "given") return "given";
+  if (ref.source == "fallback") return "no voiced frame: " + std::to_string(int(kF0RefFallbackHz)) + " Hz";
+  return "the recording's median voiced F0";
+}
+
 std::vector<PlacedIpu> prepare_ipus(const ModelConfig& cfg, const Audio& audio, const Tier& words,
                                     const WordEmbeddings& emb, const PredictOptions& opt,
-                                    const Progress& progress) {
+                                    const Progress& progress, F0Reference* f0_ref) {
   if (audio.samples.empty() || audio.sample_rate <= 0) throw Error("predict: empty audio");
   F0Options fo;
   fo.hop_s = cfg.f0_hop_s;
   const F0Track track = track_f0(audio, fo, progress);
   const std::vector<float> hz = interpolate_f0(track, cfg.f0_min_hz, cfg.f0_max_hz);
+  const F0Reference ref = choose_f0_reference(cfg, track, opt);
+  if (f0_ref) *f0_ref = ref;
   NormParams np;
   np.f0_min_hz = cfg.f0_min_hz;
   np.f0_max_hz = cfg.f0_max_hz;
+  np.f0_relative = ref.relative;
+  if (ref.relative) np.f0_ref_hz = ref.hz;
 
   IpuOptions io;
   io.min_pause_s = opt.min_pause_s;

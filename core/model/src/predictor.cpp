@@ -32,6 +32,7 @@ ModelConfig data_keys(const LstmConfig& l) {
   c.rot_range_rad = l.rot_range_rad;
   c.dropout = l.dropout;
   c.text_embedding = l.text_embedding;
+  c.extensions = l.extensions;  // input extensions only (LstmConfig refuses any other)
   return c;
 }
 
@@ -187,9 +188,10 @@ PredictOptions demo_predict_options(const Predictor& p) {
 }
 
 Curves predict_curves(const Predictor& p, const Audio& audio, const Tier& words, const WordEmbeddings& emb,
-                      const PredictOptions& opt, const Progress& progress, BinProbabilities* probs) {
+                      const PredictOptions& opt, const Progress& progress, BinProbabilities* probs,
+                      F0Reference* f0_ref) {
   p.check_embeddings(emb);
-  const auto ipus = prepare_ipus(p.config(), audio, words, emb, opt, {nullptr, progress.stop});
+  const auto ipus = prepare_ipus(p.config(), audio, words, emb, opt, {nullptr, progress.stop}, f0_ref);
   long total = long(std::ceil(audio.duration_s() * p.config().fps - 1e-9));
   for (const auto& q : ipus) total = std::max(total, q.start_frame + q.inputs.frames);
   return mean_of_draws(opt, probs, [&](const UtteranceOptions& u, BinProbabilities* pr) {

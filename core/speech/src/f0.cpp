@@ -13,6 +13,7 @@
 #include <unsupported/Eigen/FFT>
 
 #include "upperface/base/error.hpp"
+#include "upperface/base/normalise.hpp"
 #include "upperface/speech/audio.hpp"
 
 namespace upperface {
@@ -389,11 +390,22 @@ std::vector<float> interpolate_f0(const F0Track& track, double min_hz, double ma
 }
 
 std::vector<float> normalise_f0(const std::vector<float>& hz) {
+  NormParams p;
+  p.f0_min_hz = kF0MinHz;
+  p.f0_max_hz = kF0MaxHz;
   std::vector<float> out(hz.size());
-  for (size_t i = 0; i < hz.size(); ++i)
-    out[i] = float(std::clamp((hz[i] - kF0MinHz) / (kF0MaxHz - kF0MinHz), 0.0, 1.0));
+  for (size_t i = 0; i < hz.size(); ++i) out[i] = float(normalise_f0(hz[i], p));
   return out;
 }
+
+std::vector<float> voiced_f0_hz(const F0Track& track) {
+  std::vector<float> out;
+  for (size_t i = 0; i < track.size(); ++i)
+    if (track.voiced[i] && track.f0_hz[i] > 0) out.push_back(track.f0_hz[i]);
+  return out;
+}
+
+double f0_reference_hz(const F0Track& track) { return f0_reference_hz(voiced_f0_hz(track)); }
 
 std::vector<float> read_f0_reference(const std::filesystem::path& path) {
   std::ifstream in(path);

@@ -29,7 +29,9 @@
 // D = 2·enc_units.back().
 // Config keys: format, version, arch ("lstm"), enc_units, dec_units, leaky_alpha, channels, bins,
 // f0_frames_per_word, max_words, max_frames, text_dim, fps, f0_hop_s, f0_min_hz, f0_max_hz, au_max,
-// rot_range_rad, dropout, ablate (list of "speech"/"text"), optional text_embedding.
+// rot_range_rad, dropout, ablate (list of "speech"/"text"), optional text_embedding, optional
+// extensions (lstm_known_extensions(): the input extensions the baseline shares with the
+// transformer, docs/model.md "Extensions"; a reader refuses any other name).
 //
 // This header is the inference half (config, weights, load, forward and logits); the training half,
 // with the backward and the random initialisation, is train::LstmModel (upperface/train/lstm_model.hpp).
@@ -51,6 +53,9 @@
 
 namespace upperface {
 
+// The extensions an LSTM checkpoint may name: those that change the inputs, not the architecture.
+std::vector<std::string> lstm_known_extensions();
+
 struct LstmConfig {
   std::vector<int> enc_units{200, 100};
   std::vector<int> dec_units{200, 100};
@@ -70,7 +75,9 @@ struct LstmConfig {
   bool ablate_speech = false;
   bool ablate_text = false;
   std::string text_embedding;  // empty: not recorded
+  std::vector<std::string> extensions;  // optional key "extensions" (lstm_known_extensions())
 
+  bool f0_relative() const;
   nlohmann::json to_json() const;
   // Throws FileError(source, ...) on a wrong format/version or a missing/invalid key.
   static LstmConfig from_json(const nlohmann::json& j, const std::filesystem::path& source);

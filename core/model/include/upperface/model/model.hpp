@@ -32,6 +32,9 @@ inline constexpr int kAurFilters = 64;  // AU/R decoder conv filters
 // The extensions this reader knows (MODEL.md, "Extensions"; docs/model.md). A checkpoint whose
 // config.extensions names any other is refused.
 inline constexpr const char* kExtFrameDecoder = "frame_decoder";  // frame_decoder.hpp
+// F0 read as semitones from a speaker's or recording's reference (normalise.hpp's
+// normalise_f0_relative; docs/model.md, "Extensions"). No tensor changes.
+inline constexpr const char* kExtF0Relative = "f0_relative";
 std::vector<std::string> known_extensions();
 
 // Every config key of the contract; defaults are the paper-sized model.
@@ -56,6 +59,7 @@ struct ModelConfig {
   int bos() const { return bins; }
   bool has_extension(const std::string& name) const;
   bool frame_decoder() const { return has_extension(kExtFrameDecoder); }
+  bool f0_relative() const { return has_extension(kExtF0Relative); }
   std::vector<std::string> ablations() const;  // in the order speech, text, cmam, aur
   // Parses and checks every key (types, ranges, d_model % n_heads, the channel list).
   // Throws Error("config: ...") naming the key.

@@ -38,8 +38,8 @@ class Predictor {
   const std::string& format() const { return format_; }  // kModelFormat or kLstmFormat
   std::string arch() const;                              // "transformer" or "lstm"
   // The data keys every reader needs (bins, fps, F0 bounds and frames per word, text_dim,
-  // text_embedding, max_words, max_frames, au_max, rot_range_rad). For the LSTM the transformer's
-  // layer sizes in it are meaningless.
+  // text_embedding, max_words, max_frames, au_max, rot_range_rad, the input extensions such as
+  // f0_relative). For the LSTM the transformer's layer sizes in it are meaningless.
   const ModelConfig& config() const { return cfg_; }
   // Throws Error when `emb` is not the source the checkpoint was trained with (name, dim).
   void check_embeddings(const WordEmbeddings& emb, const std::string& model_name = "model") const;
@@ -74,9 +74,10 @@ Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, 
 
 // Speech + words in, the nine curves out: check_embeddings, prepare_ipus (predict.hpp), then the mean
 // of opt.draws decode_utterance runs over the whole audio: ceil(duration * fps) frames. probs
-// (optional): the model's per-frame distribution over bins (decode_utterance).
+// (optional): the model's per-frame distribution over bins (decode_utterance); f0_ref (optional):
+// the F0 reference the inputs were computed with (f0_relative models).
 Curves predict_curves(const Predictor& p, const Audio& audio, const Tier& words, const WordEmbeddings& emb,
                       const PredictOptions& opt, const Progress& progress = {},
-                      BinProbabilities* probs = nullptr);
+                      BinProbabilities* probs = nullptr, F0Reference* f0_ref = nullptr);
 
 }  // namespace upperface

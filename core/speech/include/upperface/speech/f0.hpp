@@ -50,8 +50,15 @@ F0Track track_f0(const Audio& audio, const F0Options& options = {}, const Progre
 std::vector<float> interpolate_f0(const F0Track& track, double min_hz = kF0MinHz, double max_hz = kF0MaxHz);
 
 // (hz - kF0MinHz) / (kF0MaxHz - kF0MinHz), as MODEL.md specifies: [50, 550] Hz -> [0, 1], clipped
-// (as the scalar normalise_f0 of normalise.hpp).
+// (the scalar normalise_f0 of normalise.hpp at its defaults).
 std::vector<float> normalise_f0(const std::vector<float>& hz);
+
+// The raw F0 (Hz) of the voiced frames, in frame order (what the f0_relative reference is the
+// median of).
+std::vector<float> voiced_f0_hz(const F0Track& track);
+// The f0_relative extension's reference for one recording: the median raw F0 over its voiced
+// frames; kF0RefFallbackHz (150 Hz) when none is voiced (normalise.hpp's f0_reference_hz).
+double f0_reference_hz(const F0Track& track);
 
 // ---- Accuracy against a reference track (benchmark and tests) ----
 
