@@ -82,7 +82,9 @@ struct InputDrop {
 const std::array<InputDrop, 3> kDrops{InputDrop{true, true, "no-inputs"}, InputDrop{false, true, "no-text"},
                                       InputDrop{true, false, "no-speech"}};
 
-IpuInputs to_inputs(const IpuFeatures& f, int L, int E, const InputDrop& drop = {}) {
+// f0: the IPU's F0 [W,L] in the form the model reads (Corpus::ipu_f0: relative to the speaker's
+// reference for an f0_relative model).
+IpuInputs to_inputs(const IpuFeatures& f, const std::vector<float>& f0, int L, int E, const InputDrop& drop = {}) {
   const int W = f.num_words();
   IpuInputs in;
   in.f0 = nn::RowMat::Zero(W, L);
@@ -91,7 +93,7 @@ IpuInputs to_inputs(const IpuFeatures& f, int L, int E, const InputDrop& drop = 
   in.word_pos = Eigen::VectorXf::Zero(W);
   in.word_mask = Eigen::VectorXf::Ones(W);
   for (int w = 0; w < W; ++w) {
-    for (int i = 0; i < L; ++i) in.f0(w, i) = f.f0[size_t(w * L + i)];
+    for (int i = 0; i < L; ++i) in.f0(w, i) = f0[size_t(w * L + i)];
     for (int i = 0; i < f.f0_len[size_t(w)]; ++i) in.f0_mask(w, i) = 1.f;
     for (int i = 0; i < E; ++i) in.text(w, i) = f.text[size_t(w * E + i)];
     in.word_pos(w) = f.word_pos[size_t(w)];
@@ -514,6 +516,7 @@ void describe_run(const Ctx& ctx, Report& rep) {
   meta["models"] = nlohmann::json::array();
   for (const auto& m : ctx.models) {
     nlohmann::json mj = {{"name", m.spec.name}, {"path", m.spec.path.string()}, {"kind", m.kind}};
+    mj["f0"] = m.p.config().f0_relative() ? "relative to the speaker's reference (manifest)" : "absolute";
     for (const auto& d : user_decodings(opt, m)) mj["decodings"][d.mode] = decoding_json(d);
     meta["models"].push_back(mj);
   }
@@ -571,7 +574,8 @@ void transformer_passes(Ctx& ctx, SplitRun& sr, const LoadedModel& m, double* ma
     const size_t b = k * size_t(ctx.opt.batch), e = std::min(n, b + size_t(ctx.opt.batch));
     std::vector<IpuInputs> ins;
     for (size_t i = b; i < e; ++i) {
-      ins.push_back(to_inputs(ctx.corpus.ipu(test[i]), ctx.cc.f0_frames_per_word, ctx.cc.text_dim));
+      ins.push_back(to_inputs(ctx.corpus.ipu(test[i]), ctx.corpus.ipu_f0(test[i], m.p.config().f0_relative()),
+                                ctx.cc.f0_frames_per_word, ctx.cc.text_dim));
       try {
         ins.back().check(mc);
       } catch (const Error& err) {
@@ -670,7 +674,7 @@ void lstm_passes(Ctx& ctx, SplitRun& sr, const LoadedModel& m) {
     const size_t e = std::min(test.size(), b + size_t(ctx.opt.batch));
     const std::vector<IpuRef> refs(test.begin() + long(b), test.begin() + long(e));
     for (const auto& r : refs) check_lstm_fits(ctx, m, r);
-    const Batch batch = ctx.corpus.make_batch(refs);
+    const Batch batch = ctx.corpus.make_batch(refs, m.p.config().f0_relative());
     const std::vector<float> lg = lstm->logits(batch);  // [B,C,T,V]
     for (int bi = 0; bi < batch.B; ++bi) {
       const int T = batch.frames(bi);
@@ -709,7 +713,8 @@ std::vector<Curves9> transformer_decoding(Ctx& ctx, const SplitRun& sr, const Lo
     std::vector<IpuInputs> ins;
     std::vector<uint64_t> streams;  // the IPU's index in its recording, as predict numbers them
     for (size_t i = b; i < e; ++i) {
-      ins.push_back(to_inputs(ctx.corpus.ipu(test[i]), ctx.cc.f0_frames_per_word, ctx.cc.text_dim, drop));
+      ins.push_back(to_inputs(ctx.corpus.ipu(test[i]), ctx.corpus.ipu_f0(test[i], m.p.config().f0_relative()),
+                                ctx.cc.f0_frames_per_word, ctx.cc.text_dim, drop));
       streams.push_back(uint64_t(test[i].ipu));
       try {
         ins.back().check(model.config());
@@ -751,7 +756,7 @@ std::vector<Curves9> lstm_decoding(Ctx& ctx, const SplitRun& sr, const LoadedMod
     const size_t b = k * size_t(ctx.opt.batch), e = std::min(n, b + size_t(ctx.opt.batch));
     const std::vector<IpuRef> refs(test.begin() + long(b), test.begin() + long(e));
     for (const auto& r : refs) check_lstm_fits(ctx, m, r);
-    Batch batch = ctx.corpus.make_batch(refs);
+    Batch batch = ctx.corpus.make_batch(refs, m.p.config().f0_relative());
     if (drop.speech) std::fill(batch.f0.begin(), batch.f0.end(), 0.f);  // masks kept
     if (drop.text) std::fill(batch.text.begin(), batch.text.end(), 0.f);
     const std::vector<float> lg = lstm->logits(batch);  // [B,C,T,V]
@@ -1078,7 +1083,16 @@ Report run(const Options& opt, const Progress& progress) {
   Ctx ctx{
       opt, corpus, corpus.config(), Units{corpus.config().au_max, corpus.config().rot_range_rad}, {}, {}, {},
       {},  {},     nullptr};
-  for (const auto& spec : opt.models) ctx.models.push_back(load_model(spec, ctx.cc));
+  for (const auto& spec : opt.models) {
+    ctx.models.push_back(load_model(spec, ctx.cc));
+    if (ctx.models.back().p.config().f0_relative()) {
+      try {
+        corpus.require_f0_refs();
+      } catch (const FileError& e) {
+        throw FileError(spec.path, std::string("reads f0_relative inputs, but ") + e.what());
+      }
+    }
+  }
 
   // Every IPU of the corpus, for the other-IPU pairing; plot ids resolved up front.
   for (int r = 0; r < int(corpus.recordings().size()); ++r)

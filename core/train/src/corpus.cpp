@@ -9,7 +9,9 @@
 
 #include "train_safetensors.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/base/normalise.hpp"
 #include "upperface/base/rng.hpp"
+#include "upperface/model/model.hpp"
 
 namespace upperface::train {
 
@@ -60,6 +62,46 @@ CorpusConfig CorpusConfig::from_json(const nlohmann::json& j, const fs::path& sr
   return c;
 }
 
+// ---- F0 references (the f0_relative extension) ----
+
+void RecordingFeatures::set_voiced_f0(std::vector<float> voiced_hz) {
+  voiced_f0_hz = std::move(voiced_hz);
+  f0_ref_hz = f0_reference_hz(voiced_f0_hz);
+  has_f0_ref = true;
+}
+
+std::map<std::string, SpeakerF0Ref> speaker_f0_refs(const std::vector<RecordingFeatures>& recs) {
+  std::map<std::string, std::vector<float>> pooled;
+  std::map<std::string, SpeakerF0Ref> out;
+  for (const auto& r : recs) {
+    if (!r.has_f0_ref) return {};
+    auto& v = pooled[r.speaker];
+    v.insert(v.end(), r.voiced_f0_hz.begin(), r.voiced_f0_hz.end());
+    out[r.speaker].recordings++;
+  }
+  for (auto& [spk, v] : pooled) {
+    out[spk].voiced_frames = long(v.size());
+    out[spk].f0_ref_hz = f0_reference_hz(std::move(v));
+  }
+  return out;
+}
+
+nlohmann::json speaker_f0_refs_json(const std::map<std::string, SpeakerF0Ref>& refs) {
+  nlohmann::json j = nlohmann::json::object();
+  for (const auto& [spk, r] : refs)
+    j[spk] = {{"f0_ref_hz", r.f0_ref_hz}, {"voiced_frames", r.voiced_frames}, {"recordings", r.recordings}};
+  return j;
+}
+
+bool reads_f0_relative(const nlohmann::json& model_config) {
+  if (!model_config.is_object() || !model_config.contains("extensions") ||
+      !model_config["extensions"].is_array())
+    return false;
+  for (const auto& e : model_config["extensions"])
+    if (e.is_string() && e.get<std::string>() == kExtF0Relative) return true;
+  return false;
+}
+
 // ---- recording files ----
 
 void write_recording(const fs::path& path, const CorpusConfig& cfg, const RecordingFeatures& rec) {
@@ -104,6 +146,12 @@ void write_recording(const fs::path& path, const CorpusConfig& cfg, const Record
   w.add("word_pos", {Wt}, word_pos.data());
   w.add("targets", {C, Ft}, targets_all.data());
   w.add("values", {Ft, C}, values.data());
+  if (rec.has_f0_ref) {
+    const int64_t Nv = int64_t(rec.voiced_f0_hz.size());
+    w.set_metadata("f0_ref_hz", nlohmann::json(rec.f0_ref_hz).dump());
+    w.set_metadata("f0_voiced_frames", std::to_string(Nv));
+    if (Nv > 0) w.add("f0_voiced_hz", {Nv}, rec.voiced_f0_hz.data());
+  }
   w.write(path);
 }
 
@@ -199,6 +247,22 @@ RecordingFeatures read_recording(const fs::path& path, const CorpusConfig& cfg) 
     fo += T;
     rec.ipus.push_back(std::move(ip));
   }
+  if (md.count("f0_voiced_frames")) {  // written with the f0_relative references
+    long nv = -1;
+    try {
+      nv = std::stol(md.at("f0_voiced_frames"));
+    } catch (const std::exception&) {
+    }
+    if (nv < 0) throw FileError(path, "__metadata__.f0_voiced_frames is not a count");
+    std::vector<float> voiced;
+    if (nv > 0) {
+      shape("f0_voiced_hz", {int64_t(nv)});
+      voiced = st.floats("f0_voiced_hz");
+      for (float v : voiced)
+        if (!(v > 0.f) || std::isinf(v)) throw FileError(path, "tensor 'f0_voiced_hz' holds a value that is not a positive F0");
+    }
+    rec.set_voiced_f0(std::move(voiced));
+  }
   return rec;
 }
 
@@ -289,6 +353,7 @@ void write_manifest(const fs::path& dir, const CorpusConfig& cfg, const std::vec
                     {"frames", e.frames},
                     {"synthetic", e.synthetic},
                     {"inputs", e.inputs}});
+    if (e.has_f0_ref) recs.back()["f0_ref_hz"] = e.f0_ref_hz, recs.back()["voiced_frames"] = e.voiced_frames;
     synthetic = synthetic || e.synthetic;
   }
   nlohmann::json sp = nlohmann::json::object();
@@ -324,9 +389,14 @@ void write_corpus(const fs::path& dir, const CorpusConfig& cfg, const std::vecto
     e.ipus = int(recs[i].ipus.size());
     e.frames = 0;
     for (const auto& ip : recs[i].ipus) e.frames += ip.num_frames();
+    e.has_f0_ref = recs[i].has_f0_ref;
+    e.f0_ref_hz = recs[i].f0_ref_hz;
+    e.voiced_frames = long(recs[i].voiced_f0_hz.size());
     write_recording(dir / e.file, cfg, recs[i]);
   }
-  write_manifest(dir, cfg, entries, make_splits(recs, split_opt), split_opt);
+  nlohmann::json extra = nlohmann::json::object();
+  if (const auto refs = speaker_f0_refs(recs); !refs.empty()) extra["speakers"] = speaker_f0_refs_json(refs);
+  write_manifest(dir, cfg, entries, make_splits(recs, split_opt), split_opt, extra);
 }
 
 Corpus Corpus::open(const fs::path& dir) {
@@ -362,6 +432,11 @@ Corpus Corpus::open(const fs::path& dir) {
       e.frames = r.value("frames", 0L);
       e.synthetic = r.value("synthetic", false);
       e.inputs = r.value("inputs", nlohmann::json::object());
+      if (r.contains("f0_ref_hz")) {
+        e.has_f0_ref = true;
+        e.f0_ref_hz = r.at("f0_ref_hz").get<double>();
+        e.voiced_frames = r.value("voiced_frames", 0L);
+      }
       if (index.count(e.id)) throw FileError(mp, "recording id '" + e.id + "' appears twice");
       index[e.id] = int(c.entries_.size());
       c.entries_.push_back(std::move(e));
@@ -381,6 +456,28 @@ Corpus Corpus::open(const fs::path& dir) {
       throw FileError(dir / e.file, "has " + std::to_string(rec.ipus.size()) + " IPUs, the manifest says " +
                                         std::to_string(e.ipus));
     c.recs_.push_back(std::move(rec));
+  }
+  if (m.contains("speakers")) {
+    try {
+      for (auto it = m["speakers"].begin(); it != m["speakers"].end(); ++it) {
+        SpeakerF0Ref r;
+        r.f0_ref_hz = it->at("f0_ref_hz").get<double>();
+        r.voiced_frames = it->value("voiced_frames", 0L);
+        r.recordings = it->value("recordings", 0);
+        if (!(r.f0_ref_hz > 0) || std::isinf(r.f0_ref_hz))
+          throw FileError(mp, "speaker '" + it.key() + "' has F0 reference " + it->at("f0_ref_hz").dump() +
+                                  ", expected a positive number of Hz");
+        c.speaker_refs_[it.key()] = r;
+      }
+    } catch (const FileError&) {
+      throw;
+    } catch (const std::exception& e) {
+      throw FileError(mp, std::string("malformed 'speakers': ") + e.what());
+    }
+    for (const auto& e : c.entries_)
+      if (!c.speaker_refs_.count(e.speaker))
+        throw FileError(mp, "'speakers' has no F0 reference for speaker '" + e.speaker +
+                                "' of recording '" + e.id + "'");
   }
   try {
     for (auto it = m.at("splits").begin(); it != m.at("splits").end(); ++it) {
@@ -435,7 +532,41 @@ const IpuFeatures& Corpus::ipu(const IpuRef& r) const {
   return recs_.at(size_t(r.recording)).ipus.at(size_t(r.ipu));
 }
 
-Batch Corpus::make_batch(std::span<const IpuRef> refs) const {
+double Corpus::speaker_f0_ref_hz(const std::string& speaker) const {
+  const auto it = speaker_refs_.find(speaker);
+  if (it == speaker_refs_.end()) {
+    require_f0_refs();
+    throw FileError(dir_ / "manifest.json", "has no F0 reference for speaker '" + speaker + "'");
+  }
+  return it->second.f0_ref_hz;
+}
+
+void Corpus::require_f0_refs() const {
+  if (speaker_refs_.empty())
+    throw FileError(dir_ / "manifest.json",
+                    "has no per-speaker F0 references, which an f0_relative model reads: rebuild with corpus "
+                    "build (an incremental build adds them without recomputing the other features)");
+}
+
+std::vector<float> Corpus::ipu_f0(const IpuRef& r, bool f0_relative) const {
+  const IpuFeatures& ip = ipu(r);
+  if (!f0_relative) return ip.f0;
+  NormParams p;
+  p.f0_min_hz = cfg_.f0_min_hz;
+  p.f0_max_hz = cfg_.f0_max_hz;
+  p.f0_relative = true;
+  p.f0_ref_hz = speaker_f0_ref_hz(recs_.at(size_t(r.recording)).speaker);
+  const int L = cfg_.f0_frames_per_word;
+  std::vector<float> out(ip.f0.size(), 0.f);
+  for (int w = 0; w < ip.num_words(); ++w)
+    for (int l = 0; l < ip.f0_len[size_t(w)]; ++l) {
+      const size_t k = size_t(w) * L + size_t(l);
+      out[k] = float(normalise_f0(denormalise_f0_absolute(ip.f0[k], p), p));
+    }
+  return out;
+}
+
+Batch Corpus::make_batch(std::span<const IpuRef> refs, bool f0_relative) const {
   int W = 1, T = 1;
   for (const auto& r : refs) W = std::max(W, ipu(r).num_words()), T = std::max(T, ipu(r).num_frames());
   const int L = cfg_.f0_frames_per_word, E = cfg_.text_dim, C = kNumChannels;
@@ -443,13 +574,14 @@ Batch Corpus::make_batch(std::span<const IpuRef> refs) const {
   b.resize(int(refs.size()), W, L, E, T, C);
   for (size_t i = 0; i < refs.size(); ++i) {
     const auto& ip = ipu(refs[i]);
+    const std::vector<float> f0 = ipu_f0(refs[i], f0_relative);
     const int nw = ip.num_words(), nt = ip.num_frames();
     for (int w = 0; w < nw; ++w) {
       const size_t bw = i * size_t(W) + size_t(w);
       b.word_mask[bw] = 1.f;
       b.word_pos[bw] = ip.word_pos[size_t(w)];
       for (int l = 0; l < ip.f0_len[size_t(w)]; ++l) {
-        b.f0[bw * L + size_t(l)] = ip.f0[size_t(w) * L + size_t(l)];
+        b.f0[bw * L + size_t(l)] = f0[size_t(w) * L + size_t(l)];
         b.f0_mask[bw * L + size_t(l)] = 1.f;
       }
       std::copy_n(ip.text.begin() + long(w) * E, E, b.text.begin() + long(bw) * E);
@@ -523,6 +655,15 @@ std::vector<RecordingFeatures> synthetic_recordings(const CorpusConfig& cfg, int
         t0 = ip.end_s + 0.5;
         rec.ipus.push_back(std::move(ip));
       }
+      // Every real F0 frame counts as voiced (the contours have no unvoiced gaps).
+      std::vector<float> voiced;
+      NormParams np;
+      np.f0_min_hz = cfg.f0_min_hz, np.f0_max_hz = cfg.f0_max_hz;
+      for (const auto& ip : rec.ipus)
+        for (int w = 0; w < ip.num_words(); ++w)
+          for (int l = 0; l < ip.f0_len[size_t(w)]; ++l)
+            voiced.push_back(float(denormalise_f0_absolute(ip.f0[size_t(w) * L + size_t(l)], np)));
+      rec.set_voiced_f0(std::move(voiced));
       out.push_back(std::move(rec));
     }
   return out;

@@ -89,6 +89,27 @@ long npy_columns(const fs::path& path) { return read_npy_matrix(path).cols; }
 
 // ---- features of one recording ----
 
+namespace {
+F0Options corpus_f0_options(const CorpusConfig& cfg) {
+  F0Options fo;
+  fo.hop_s = cfg.f0_hop_s;
+  fo.min_hz = cfg.f0_min_hz;
+  fo.max_hz = cfg.f0_max_hz;
+  return fo;
+}
+}  // namespace
+
+void add_f0_reference(RecordingFeatures& rec, const RecordingSource& src, const CorpusConfig& cfg) {
+  const Audio audio = read_audio(src.audio);
+  try {
+    rec.set_voiced_f0(voiced_f0_hz(track_f0(audio, corpus_f0_options(cfg))));
+  } catch (const FileError&) {
+    throw;
+  } catch (const std::exception& e) {
+    throw FileError(src.audio, e.what());
+  }
+}
+
 RecordingFeatures extract_recording(const RecordingSource& src, const BuildOptions& opt, long* skipped) {
   const CorpusConfig& cfg = opt.cfg;
   const int L = cfg.f0_frames_per_word, E = cfg.text_dim, C = kNumChannels, V = cfg.bins;
@@ -113,16 +134,14 @@ RecordingFeatures extract_recording(const RecordingSource& src, const BuildOptio
   }
   if (ipus.empty()) throw FileError(src.words, "has no words in tier '" + opt.words_tier + "'");
 
-  F0Options fo;
-  fo.hop_s = cfg.f0_hop_s;
-  fo.min_hz = cfg.f0_min_hz;
-  fo.max_hz = cfg.f0_max_hz;
   std::vector<float> f0;
   {
     const Audio audio = read_audio(src.audio);
     try {
-      const auto hz = interpolate_f0(track_f0(audio, fo), cfg.f0_min_hz, cfg.f0_max_hz);
-      NormParams np{cfg.f0_min_hz, cfg.f0_max_hz, cfg.au_max, cfg.rot_range_rad};
+      const F0Track track = track_f0(audio, corpus_f0_options(cfg));
+      rec.set_voiced_f0(voiced_f0_hz(track));
+      const auto hz = interpolate_f0(track, cfg.f0_min_hz, cfg.f0_max_hz);
+      NormParams np{cfg.f0_min_hz, cfg.f0_max_hz, cfg.au_max, cfg.rot_range_rad};  // absolute form
       f0.resize(hz.size());
       for (size_t i = 0; i < hz.size(); ++i) f0[i] = float(normalise_f0(hz[i], np));
     } catch (const FileError&) {
@@ -239,7 +258,7 @@ BuildReport build_corpus(const std::vector<RecordingSource>& list, const fs::pat
   std::vector<RecordingFeatures> recs(n);
   std::vector<RecordingEntry> entries(n);
   std::vector<std::string> errors(n);
-  std::vector<int> reused(n, 0);
+  std::vector<int> reused(n, 0), refs_added(n, 0);
   std::vector<long> skipped(n, 0);
   std::atomic<long> done{0};
   std::mutex report_mutex;
@@ -268,6 +287,11 @@ BuildReport build_corpus(const std::vector<RecordingSource>& list, const fs::pat
         } catch (const std::exception&) {
           ok = false;  // a damaged cache file is rebuilt
         }
+        if (ok && !recs[i].has_f0_ref) {  // cached before the F0 references: track F0 only
+          add_f0_reference(recs[i], src, opt.cfg);
+          write_recording(out / e.file, opt.cfg, recs[i]);
+          refs_added[i] = 1;
+        }
       }
       if (!ok) {
         recs[i] = extract_recording(src, opt, &skipped[i]);
@@ -276,6 +300,9 @@ BuildReport build_corpus(const std::vector<RecordingSource>& list, const fs::pat
       e.ipus = int(recs[i].ipus.size());
       e.frames = 0;
       for (const auto& ip : recs[i].ipus) e.frames += ip.num_frames();
+      e.has_f0_ref = recs[i].has_f0_ref;
+      e.f0_ref_hz = recs[i].f0_ref_hz;
+      e.voiced_frames = long(recs[i].voiced_f0_hz.size());
     } catch (const std::exception& ex) {
       errors[i] = describe(ex);
     }
@@ -296,6 +323,7 @@ BuildReport build_corpus(const std::vector<RecordingSource>& list, const fs::pat
       continue;
     }
     (reused[i] ? rep.reused : rep.built)++;
+    rep.f0_refs_added += refs_added[i];
     rep.ipus += long(recs[i].ipus.size());
     rep.skipped_ipus += skipped[i];
     good.push_back(std::move(recs[i]));
@@ -304,7 +332,7 @@ BuildReport build_corpus(const std::vector<RecordingSource>& list, const fs::pat
   if (good.empty())
     throw Error("corpus build: every recording failed; the first: " + failed[0]["id"].get<std::string>() +
                 ": " + failed[0]["error"].get<std::string>());
-  nlohmann::json extra = {{"failed", failed}};
+  nlohmann::json extra = {{"failed", failed}, {"speakers", speaker_f0_refs_json(speaker_f0_refs(good))}};
   // The skipped-IPU count per recording (reused by the next incremental build).
   write_manifest(out, opt.cfg, good_entries, make_splits(good, opt.split), opt.split, extra);
   {

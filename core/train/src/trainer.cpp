@@ -107,9 +107,13 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
       throw UsageError(
           "--token-dropout applies to the transformer only (the LSTM baseline does not feed "
           "its previous tokens)");
-    if (!opt.extensions.empty())
-      throw UsageError("--extension applies to the transformer only");
+    const auto lstm_ext = lstm_known_extensions();
+    for (const auto& e : opt.extensions)
+      if (std::find(lstm_ext.begin(), lstm_ext.end(), e) == lstm_ext.end())
+        throw UsageError("--extension " + e + " applies to the transformer only (the LSTM baseline takes " +
+                         kExtF0Relative + ")");
     LstmConfig c;
+    c.extensions = opt.extensions;
     c.enc_units = opt.enc_units;
     c.dec_units = opt.dec_units;
     copy_corpus_keys(c, cc);
@@ -455,6 +459,9 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
                 " split has no validation IPUs (early stopping needs them; add recordings)");
 
   auto model = make_model(opt, corpus.config());
+  // The f0_relative extension: the batches carry F0 relative to each speaker's reference.
+  const bool f0_relative = reads_f0_relative(model->config());
+  if (f0_relative) corpus.require_f0_refs();
   if (!opt.init.empty() && !opt.resume) model->load_params(opt.init);
   auto optim = make_optimizer(opt, *model);
   RunState rs;
@@ -496,7 +503,7 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
       if (progress.stop_requested()) return finish(false, "interrupted");
       if (opt.max_steps > 0 && rs.step >= opt.max_steps) return finish(false, "max steps");
       const long b0 = rs.step_in_epoch * opt.batch, b1 = std::min(n_train, b0 + opt.batch);
-      const Batch batch = corpus.make_batch(std::span<const IpuRef>(order.data() + b0, size_t(b1 - b0)));
+      const Batch batch = corpus.make_batch(std::span<const IpuRef>(order.data() + b0, size_t(b1 - b0)), f0_relative);
       const double loss =
           parallel_forward_backward(*model, replicas, batch, true, opt.seed, uint64_t(rs.step));
       if (!std::isfinite(loss))
@@ -525,7 +532,7 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
     double vsum = 0, vterms = 0;
     for (size_t b0 = 0; b0 < split.val.size(); b0 += size_t(opt.batch)) {
       const size_t b1 = std::min(split.val.size(), b0 + size_t(opt.batch));
-      const Batch vb = corpus.make_batch(std::span<const IpuRef>(split.val.data() + b0, b1 - b0));
+      const Batch vb = corpus.make_batch(std::span<const IpuRef>(split.val.data() + b0, b1 - b0), f0_relative);
       vsum += parallel_forward_backward(*model, replicas, vb, false, opt.seed, 0) * vb.loss_terms();
       vterms += vb.loss_terms();
     }

@@ -9,6 +9,8 @@
 #include "shared_data.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/formats/textgrid.hpp"
+#include "upperface/speech/audio.hpp"
+#include "upperface/speech/f0.hpp"
 #include "upperface/text/ipu.hpp"
 #include "upperface/train/corpus_build.hpp"
 
@@ -146,6 +148,40 @@ TEST_CASE("corpus build: real recordings to features - a broken recording is ski
   auto rep3 = build_corpus(src, dir / "corpus", opt);
   CHECK(rep3.reused == 1);
   CHECK(rep3.built == 1);
+
+  // F0 references: each recording's is the median raw F0 over its voiced frames (tracked as the
+  // build tracks it), each speaker's the same over its recordings (one each here).
+  const auto with_refs = Corpus::open(dir / "corpus");
+  REQUIRE(with_refs.has_f0_refs());
+  F0Options fo;
+  const double own = f0_reference_hz(track_f0(read_audio(mfa / "acoustic_corpus.wav"), fo));
+  CHECK(with_refs.recordings()[0].f0_ref_hz == doctest::Approx(own));
+  CHECK(with_refs.speaker_f0_ref_hz("spkA") == doctest::Approx(own));
+  CHECK(with_refs.entries()[0].f0_ref_hz == doctest::Approx(own));
+  CHECK(with_refs.entries()[0].voiced_frames > 100);
+  // A corpus cached without them (recording files and manifest as older builds wrote them): the
+  // incremental build reuses every recording and only adds the references, the same as before.
+  for (const auto& e : with_refs.entries()) {
+    auto rec = read_recording(dir / "corpus" / e.file, with_refs.config());
+    rec.has_f0_ref = false;
+    rec.voiced_f0_hz.clear();
+    write_recording(dir / "corpus" / e.file, with_refs.config(), rec);
+  }
+  auto m = nlohmann::json::parse(std::ifstream(dir / "corpus" / "manifest.json"));
+  m.erase("speakers");
+  for (auto& r : m["recordings"]) r.erase("f0_ref_hz"), r.erase("voiced_frames");
+  std::ofstream(dir / "corpus" / "manifest.json") << m.dump();
+  CHECK_FALSE(Corpus::open(dir / "corpus").has_f0_refs());
+  auto rep4 = build_corpus(src, dir / "corpus", opt);
+  CHECK(rep4.reused == 2);
+  CHECK(rep4.built == 0);
+  CHECK(rep4.f0_refs_added == 2);
+  const auto again = Corpus::open(dir / "corpus");
+  REQUIRE(again.has_f0_refs());
+  CHECK(again.speaker_f0_ref_hz("spkA") == doctest::Approx(own));
+  CHECK(again.speaker_f0_ref_hz("spkB") == doctest::Approx(with_refs.speaker_f0_ref_hz("spkB")));
+  CHECK(again.recordings()[0].ipus[0].f0 == with_refs.recordings()[0].ipus[0].f0);
+  CHECK(build_corpus(src, dir / "corpus", opt).f0_refs_added == 0);
 }
 
 TEST_CASE("corpus build inputs: bad lists and embedding files are refused clearly") {

@@ -1,7 +1,8 @@
 // The on-disk training corpus: cached per-IPU features (per-word F0, embeddings, target tokens),
 // a JSON manifest with speaker and recording ids, and the SD / SI splits.
 //
-//   DIR/manifest.json                 format "upperface-corpus", version 1 (docs/formats/corpus.md)
+//   DIR/manifest.json                 format "upperface-corpus", version 1 (docs/formats/corpus.md),
+//                                     with every recording's and speaker's F0 reference
 //   DIR/recordings/<id>.safetensors   one file per recording, every IPU of it concatenated
 //
 //   auto corpus = upperface::train::Corpus::open("corpus/");
@@ -9,6 +10,7 @@
 //   Batch b = corpus.make_batch({split.train.begin(), split.train.begin() + 32});
 #pragma once
 #include <filesystem>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <span>
 #include <string>
@@ -55,6 +57,13 @@ struct RecordingFeatures {
   std::string id, speaker;
   bool synthetic = false;  // ground truth made by a generator, not measured
   std::vector<IpuFeatures> ipus;
+  // The f0_relative references' data: the raw F0 (Hz) of every voiced frame of the recording, and
+  // their median (kF0RefFallbackHz with none). has_f0_ref is false for a recording file written
+  // without them (an incremental `corpus build` adds them).
+  bool has_f0_ref = false;
+  double f0_ref_hz = 0.0;
+  std::vector<float> voiced_f0_hz;
+  void set_voiced_f0(std::vector<float> voiced_hz);  // sets all three
 };
 
 // Writes/reads recordings/<id>.safetensors; every shape is checked against `cfg` on read.
@@ -92,7 +101,23 @@ struct RecordingEntry {
   long frames = 0;
   bool synthetic = false;
   nlohmann::json inputs = nlohmann::json::object();  // input files with size and mtime
+  bool has_f0_ref = false;  // f0_ref_hz: the recording's median voiced F0 (Hz)
+  double f0_ref_hz = 0.0;
+  long voiced_frames = 0;
 };
+
+// A speaker's f0_relative reference: the median raw F0 over the voiced frames of all its recordings.
+struct SpeakerF0Ref {
+  double f0_ref_hz = 0.0;
+  long voiced_frames = 0;
+  int recordings = 0;
+};
+// Per speaker, from recordings that all have their references (has_f0_ref); empty when one lacks it.
+std::map<std::string, SpeakerF0Ref> speaker_f0_refs(const std::vector<RecordingFeatures>& recs);
+nlohmann::json speaker_f0_refs_json(const std::map<std::string, SpeakerF0Ref>& refs);
+
+// Whether a model config (`__metadata__.config` of either architecture) reads the relative F0 form.
+bool reads_f0_relative(const nlohmann::json& model_config);
 
 class Corpus {
  public:
@@ -109,8 +134,20 @@ class Corpus {
   long num_ipus() const;
   const IpuFeatures& ipu(const IpuRef& r) const;
 
-  // The IPUs as one batch padded to the longest (tokens_in = BOS, then targets shifted right).
-  Batch make_batch(std::span<const IpuRef> refs) const;
+  // The IPUs as one batch padded to the longest (tokens_in = BOS, then targets shifted right). With
+  // f0_relative, the F0 is in the relative form computed with the speaker's reference (ipu_f0).
+  Batch make_batch(std::span<const IpuRef> refs, bool f0_relative = false) const;
+
+  // f0_relative: whether the manifest holds every speaker's reference; a speaker's reference (Hz).
+  // speaker_f0_ref_hz throws FileError naming the manifest ("rebuild with corpus build") when absent.
+  bool has_f0_refs() const { return !speaker_refs_.empty(); }
+  const std::map<std::string, SpeakerF0Ref>& speaker_refs() const { return speaker_refs_; }
+  double speaker_f0_ref_hz(const std::string& speaker) const;
+  // Throws that FileError unless every speaker has a reference (what an f0_relative model checks first).
+  void require_f0_refs() const;
+  // An IPU's F0 [W,L] in the form a model reads: as cached (absolute), or relative to its speaker's
+  // reference, recomputed from the Hz the absolute form holds exactly. Padding stays 0.
+  std::vector<float> ipu_f0(const IpuRef& r, bool f0_relative) const;
 
  private:
   std::filesystem::path dir_;
@@ -118,6 +155,7 @@ class Corpus {
   std::vector<RecordingEntry> entries_;
   std::vector<RecordingFeatures> recs_;
   std::vector<Split> splits_;
+  std::map<std::string, SpeakerF0Ref> speaker_refs_;
 };
 
 // Writes recording files and the manifest (atomically, manifest last). `entries` parallels `recs`
@@ -125,7 +163,8 @@ class Corpus {
 void write_corpus(const std::filesystem::path& dir, const CorpusConfig& cfg,
                   const std::vector<RecordingFeatures>& recs, std::vector<RecordingEntry> entries,
                   const SplitOptions& split_opt);
-// The manifest alone (the recording files already written); `extra` keys are added to it.
+// The manifest alone (the recording files already written); `extra` keys are added to it (a
+// "speakers" key from speaker_f0_refs_json holds the per-speaker F0 references).
 void write_manifest(const std::filesystem::path& dir, const CorpusConfig& cfg,
                     const std::vector<RecordingEntry>& entries, const std::vector<Split>& splits,
                     const SplitOptions& split_opt, const nlohmann::json& extra = nlohmann::json::object());

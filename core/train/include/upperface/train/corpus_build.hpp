@@ -48,6 +48,7 @@ struct BuildOptions {
 
 struct BuildReport {
   int built = 0, reused = 0;
+  int f0_refs_added = 0;  // reused recordings cached without F0 references: F0 tracked again for them
   long ipus = 0;
   long skipped_ipus = 0;  // IPUs beyond the end of the OpenFace ground truth
   std::vector<std::pair<std::string, std::string>> failed;  // recording id, error
@@ -57,8 +58,13 @@ struct BuildReport {
 RecordingFeatures extract_recording(const RecordingSource& src, const BuildOptions& opt,
                                     long* skipped_ipus = nullptr);
 
+// The f0_relative references of a recording cached without them: F0 tracked again from its audio
+// (nothing else recomputed). Throws FileError naming the audio.
+void add_f0_reference(RecordingFeatures& rec, const RecordingSource& src, const CorpusConfig& cfg);
+
 // Builds or updates the corpus in `out`: recordings whose input files (size and mtime) and build
-// config are unchanged since the last build are reused; a recording that fails is reported in the
+// config are unchanged since the last build are reused (their F0 references added when the cache
+// predates them); the manifest gets every recording's and speaker's F0 reference; a recording that fails is reported in the
 // result and in the manifest's "failed" list and skipped. Throws Error when none succeeds.
 // Progress: one unit per recording; Interrupted when progress.stop is set (finished recordings
 // are kept and reused by the next build).
