@@ -24,7 +24,10 @@ constexpr const char* kUsage =
     "  build: extracts per-word F0, embeddings and target tokens of every IPU of every listed\n"
     "  recording into DIR (recordings/<id>.safetensors + manifest.json with the SD and SI splits).\n"
     "  Recordings whose inputs are unchanged since the last build are reused; a recording that\n"
-    "  fails is reported and skipped. The list (JSON):\n"
+    "  fails is reported and skipped. The manifest keeps each recording's and each speaker's F0\n"
+    "  reference (median voiced F0, Hz) for f0_relative models; a corpus cached without them gets\n"
+    "  them from an incremental build, which tracks F0 again and recomputes nothing else.\n"
+    "  The list (JSON):\n"
     "    {\"recordings\": [{\"speaker\": \"s1\", \"id\": \"s1_a\", \"audio\": \"a.wav\",\n"
     "      \"words\": \"a.TextGrid\", \"openface\": \"a.csv\", \"embeddings\": \"a.npy\"}]}\n"
     "  paths relative to the list's folder; embeddings optional (.npy [words, dim], one row per\n"
@@ -99,6 +102,8 @@ int run_demo(const std::filesystem::path& out, train::DemoCorpusOptions opt,
       "SI val:%s; %.1f s\n",
       out.c_str(), opt.speakers, rep.generated, rep.reused, rep.failed.size(), rep.speech_s, rep.build.built,
       rep.build.reused, rep.build.failed.size(), rep.build.ipus, test.c_str(), val.c_str(), secs);
+  if (rep.build.f0_refs_added > 0)
+    std::printf("%s: F0 references added to %d reused recordings\n", out.c_str(), rep.build.f0_refs_added);
   return 0;
 }
 
@@ -146,6 +151,7 @@ int run_corpus(Args& args) {
       if (std::find(speakers.begin(), speakers.end(), r.speaker) == speakers.end())
         speakers.push_back(r.speaker);
     j["speakers"] = speakers;
+    if (c.has_f0_refs()) j["speaker_f0_ref_hz"] = speaker_f0_refs_json(c.speaker_refs());
     for (const auto& s : c.splits()) {
       j["splits"][s.name] = {{"train", s.train.size()}, {"val", s.val.size()}, {"test", s.test.size()}};
       if (s.name == "si") {
@@ -256,6 +262,8 @@ int run_corpus(Args& args) {
   std::printf(
       "%s: %d recordings built, %d reused, %zu failed; %ld IPUs (%ld beyond the ground truth skipped)\n",
       out->c_str(), rep.built, rep.reused, rep.failed.size(), rep.ipus, rep.skipped_ipus);
+  if (rep.f0_refs_added > 0)
+    std::printf("%s: F0 references added to %d reused recordings\n", out->c_str(), rep.f0_refs_added);
   return 0;
 }
 

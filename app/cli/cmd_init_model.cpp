@@ -82,8 +82,9 @@ const Registration reg{
      "  reproducible from --seed). CONFIG.json holds config keys overriding the default model\n"
      "  (d_model 64, 4 heads, d_ff 400, 4/4/4 layers, 64 bins, text_dim 768).\n"
      "  --text-embedding NAME  the word-embedding source the model expects (checked by predict)\n"
-     "  --extension NAME       a named extension beyond the paper's model (repeatable): frame_decoder\n"
-     "                         (docs/model.md, \"Extensions\"); without it, the paper's model\n",
+     "  --extension NAME       a named extension beyond the paper's model (repeatable): f0_relative,\n"
+     "                         frame_decoder (docs/model.md, \"Extensions\"); without it, the paper's\n"
+     "                         model\n",
      &run_init_model}};
 }  // namespace
 

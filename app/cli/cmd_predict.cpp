@@ -1,5 +1,6 @@
 // `upperface predict`: speech + words -> the nine curves (OpenFace columns), recorded in a session.
 #include <Eigen/Core>
+#include <cmath>
 #include <cstdio>
 #include <memory>
 #include <sstream>
@@ -80,6 +81,9 @@ int run_predict(Args& args) {
   opt.utterance.expected = args.flag({"--expected"});
   if (opt.utterance.expected && (d.sample || draws > 1))
     throw UsageError("--expected takes neither --sample nor --draws (it is the mean of the distribution itself)");
+  opt.f0_ref_hz = args.number({"--f0-ref"}, 0.0);
+  if (!(opt.f0_ref_hz >= 0) || std::isinf(opt.f0_ref_hz))
+    throw UsageError("--f0-ref must be a positive number of Hz (the speaker's F0 reference)");
   opt.utterance.threads = int(args.integer({"--threads"}, 2));
   opt.utterance.rest_ramp_s = args.number({"--rest-ramp"}, 0.5);
   const auto pos = args.positionals(0, 1);
@@ -124,13 +128,16 @@ int run_predict(Args& args) {
   install_stop_handler();
   ProgressLine line("predict");
   BinProbabilities probs;
-  Curves c = predict_curves(model, audio, words, *emb, opt, line.sink(), &probs);
+  F0Reference f0_ref;
+  Curves c = predict_curves(model, audio, words, *emb, opt, line.sink(), &probs, &f0_ref);
   c.source = "model:" + fs::path(model_path).filename().string();
   c.synthetic = false;
   write_curves_csv(c, *out_path);
   write_bin_probabilities(probs, bin_probabilities_path(*out_path));
   std::fprintf(stderr, "%s: %ld frames at %g fps (%.2f s)\n", out_path->c_str(), c.frames(), c.fps,
                c.duration_s());
+  if (f0_ref.relative)
+    std::fprintf(stderr, "F0 relative to %.1f Hz (%s)\n", f0_ref.hz, f0_reference_label(f0_ref).c_str());
 
   if (session_path) {
     SessionPrediction p;
@@ -145,6 +152,7 @@ int run_predict(Args& args) {
     if (opt.draws > 1) p.decoding["mode"] = "sampled-mean", p.decoding["draws"] = opt.draws;
     if (opt.utterance.expected) p.decoding = {{"mode", "expected"}};
     p.decoding["embeddings"] = emb->name();
+    record_f0_reference(p.decoding, f0_ref);
     if (opt.drop_speech || opt.drop_text) {
       p.decoding["dropped"] = nlohmann::json::array();
       if (opt.drop_speech) p.decoding["dropped"].push_back("speech");
@@ -189,6 +197,10 @@ const Registration reg{
      "  --centre RX,RY,RZ    rotation centre added back, radians (default 0,0,0)\n"
      "  --drop speech|text   zero the F0 values (speech) or the word embeddings (text), as training's\n"
      "                       --ablate does; repeatable\n"
+     "  --f0-ref HZ          models with the f0_relative extension: the speaker's F0 reference (e.g. the\n"
+     "                       corpus manifest's value for that speaker); default the recording's own\n"
+     "                       median voiced F0 (150 Hz when nothing is voiced). The session records the\n"
+     "                       reference used (decoding.f0_ref_hz, decoding.f0_ref)\n"
      "  The model's probability over bins per channel and frame goes beside the CSV as\n"
      "  PRED.probs.safetensors (the viewer's heat strip).\n"
      "  --rest-ramp S        longest ease to/from rest between IPUs, seconds (default 0.5)\n"

@@ -43,6 +43,8 @@ const char* kUsage =
     "  --expected     the expectation of the model's distribution over bins at every frame\n"
     "  --draws N      the mean of N sampled decodes (seeds 0..N-1) at --temperature T (default 1)\n"
     "  --greedy       greedy decoding (argmax per frame)\n"
+    "  --f0-ref HZ    models with the f0_relative extension: the speaker's F0 reference; default the\n"
+    "                 utterance's own median voiced F0 (recorded in session.json as f0_ref_hz)\n"
     "  --list-voices  print the English voices and the variants, then exit\n";
 
 namespace fs = std::filesystem;
@@ -96,6 +98,9 @@ int run(Args& args) {
   const float temperature = temp_arg ? float(temp_v) : 1.0f;
   if (draws < 1 || draws > 1000) throw UsageError("--draws must be 1..1000");
   if (!(temperature > 0) || temperature > 100) throw UsageError("--temperature must be in (0, 100]");
+  const double f0_ref_hz = args.number({"--f0-ref"}, 0.0);
+  if (!(f0_ref_hz >= 0) || std::isinf(f0_ref_hz))
+    throw UsageError("--f0-ref must be a positive number of Hz (the speaker's F0 reference)");
   auto text = args.positionals(1, 1);
   if (pitch < 0 || pitch > 100) throw UsageError("--pitch must be 0..100");
   if (range < 0 || range > 100) throw UsageError("--range must be 0..100");
@@ -130,13 +135,15 @@ int run(Args& args) {
     popt.draws = int(draws);
     popt.utterance.decode.temperature = temperature;
   }
+  popt.f0_ref_hz = f0_ref_hz;
 
   ProgressLine line("say");
   SayResult r = say_to_folder(text[0], out, opt, line.sink());
   if (model) {
     Eigen::setNbThreads(1);  // parallel over IPUs, never inside one
     const Tier words{"words", false, r.utterance.speech.words};
-    Curves c = predict_curves(*model, r.utterance.speech.audio, words, *table, popt);
+    F0Reference f0_ref;
+    Curves c = predict_curves(*model, r.utterance.speech.audio, words, *table, popt, {}, nullptr, &f0_ref);
     c.source = "model:" + model_path.filename().string();
     c.synthetic = false;
     nlohmann::json meta = {{"mode", popt.utterance.expected           ? "expected"
@@ -149,6 +156,7 @@ int run(Args& args) {
       meta["temperature"] = popt.utterance.decode.temperature;
       meta["seed"] = popt.utterance.decode.seed;
     }
+    record_f0_reference(meta, f0_ref);
     attach_prediction(r, model_path.stem().string(), c, model_path.string(), meta);
     std::printf("%s: prediction of %s (%s)\n", r.session.predictions.back().path.string().c_str(),
                 model_path.string().c_str(), model->arch().c_str());

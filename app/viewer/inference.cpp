@@ -81,10 +81,12 @@ void InferenceJob::run() {
     };
     set_stage("decoding");
     InferenceResult r;
-    r.curves = predict_curves(model, req_.audio, req_.words, emb, opt, progress, &r.probabilities);
+    F0Reference f0_ref;  // f0_relative models: the recording's own median voiced F0
+    r.curves = predict_curves(model, req_.audio, req_.words, emb, opt, progress, &r.probabilities, &f0_ref);
     r.curves.source = "model:" + req_.model.filename().string();
     r.name = prediction_base_name(req_, opt);
     r.decoding = decoding_record(req_, opt);
+    record_f0_reference(r.decoding, f0_ref);
     std::lock_guard lk(mu_);
     result_ = std::move(r);
   } catch (const Interrupted&) {
