@@ -212,13 +212,13 @@ TEST_CASE("predict with an f0_relative model: the recording's median by default,
   REQUIRE(r.code == 0);
   CHECK(upperface::Model::load(model).config().f0_relative());
   const auto session = dir / "cold.session.json";
-  std::ofstream(session) << nlohmann::json{{"format", "upperface-session"},
-                                           {"version", 1},
-                                           {"audio", test::shared("data/speech/mfa/cold_corpus.wav").string()},
-                                           {"words",
-                                            {{"path", test::shared("data/speech/mfa/cold_corpus.TextGrid").string()},
-                                             {"tier", "words"}}}}
-                                .dump();
+  std::ofstream(session) << nlohmann::json{
+      {"format", "upperface-session"},
+      {"version", 1},
+      {"audio", test::shared("data/speech/mfa/cold_corpus.wav").string()},
+      {"words",
+       {{"path", test::shared("data/speech/mfa/cold_corpus.TextGrid").string()},
+        {"tier", "words"}}}}.dump();
   r = test::run(cli() + " predict " + session.string() + " --model " + model.string() + " --name own");
   INFO(r.err);
   REQUIRE(r.code == 0);
@@ -230,22 +230,28 @@ TEST_CASE("predict with an f0_relative model: the recording's median by default,
   CHECK(own < 400);
   // The speaker's reference an octave below the recording's own: every relative input moves up by
   // 12 semitones (half the range), so the curves differ.
-  r = test::run(cli() + " predict " + session.string() + " --model " + model.string() + " --name spk --f0-ref " +
-                std::to_string(own / 2));
+  r = test::run(cli() + " predict " + session.string() + " --model " + model.string() +
+                " --name spk --f0-ref " + std::to_string(own / 2));
   INFO(r.err);
   REQUIRE(r.code == 0);
   js = nlohmann::json::parse(test::slurp(session.string()));
-  CHECK(js["predictions"][1]["decoding"]["f0_ref_hz"].get<double>() == doctest::Approx(own / 2).epsilon(1e-4));
+  CHECK(js["predictions"][1]["decoding"]["f0_ref_hz"].get<double>() ==
+        doctest::Approx(own / 2).epsilon(1e-4));
   CHECK(js["predictions"][1]["decoding"]["f0_ref"] == "given");
-  CHECK(test::slurp((dir / "cold.session.spk.csv").string()) != test::slurp((dir / "cold.session.own.csv").string()));
+  CHECK(test::slurp((dir / "cold.session.spk.csv").string()) !=
+        test::slurp((dir / "cold.session.own.csv").string()));
   // An absolute model records no reference; a bad reference is a usage error.
   const auto plain = dir / "abs.safetensors";
   REQUIRE(test::run(cli() + " init-model -o " + plain.string() +
                     " --text-dim 100 --text-embedding wink-glove-100d-50k --seed 3")
               .code == 0);
-  REQUIRE(test::run(cli() + " predict " + session.string() + " --model " + plain.string() + " --name abs").code == 0);
+  REQUIRE(
+      test::run(cli() + " predict " + session.string() + " --model " + plain.string() + " --name abs").code ==
+      0);
   js = nlohmann::json::parse(test::slurp(session.string()));
   CHECK_FALSE(js["predictions"][2]["decoding"].contains("f0_ref_hz"));
-  CHECK(test::run(cli() + " predict " + session.string() + " --model " + model.string() + " --f0-ref -3").code == 2);
-  CHECK(test::run(cli() + " predict " + session.string() + " --model " + model.string() + " --f0-ref abc").code == 2);
+  CHECK(test::run(cli() + " predict " + session.string() + " --model " + model.string() + " --f0-ref -3")
+            .code == 2);
+  CHECK(test::run(cli() + " predict " + session.string() + " --model " + model.string() + " --f0-ref abc")
+            .code == 2);
 }

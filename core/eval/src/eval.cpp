@@ -84,7 +84,8 @@ const std::array<InputDrop, 3> kDrops{InputDrop{true, true, "no-inputs"}, InputD
 
 // f0: the IPU's F0 [W,L] in the form the model reads (Corpus::ipu_f0: relative to the speaker's
 // reference for an f0_relative model).
-IpuInputs to_inputs(const IpuFeatures& f, const std::vector<float>& f0, int L, int E, const InputDrop& drop = {}) {
+IpuInputs to_inputs(const IpuFeatures& f, const std::vector<float>& f0, int L, int E,
+                    const InputDrop& drop = {}) {
   const int W = f.num_words();
   IpuInputs in;
   in.f0 = nn::RowMat::Zero(W, L);
@@ -575,7 +576,7 @@ void transformer_passes(Ctx& ctx, SplitRun& sr, const LoadedModel& m, double* ma
     std::vector<IpuInputs> ins;
     for (size_t i = b; i < e; ++i) {
       ins.push_back(to_inputs(ctx.corpus.ipu(test[i]), ctx.corpus.ipu_f0(test[i], m.p.config().f0_relative()),
-                                ctx.cc.f0_frames_per_word, ctx.cc.text_dim));
+                              ctx.cc.f0_frames_per_word, ctx.cc.text_dim));
       try {
         ins.back().check(mc);
       } catch (const Error& err) {
@@ -714,7 +715,7 @@ std::vector<Curves9> transformer_decoding(Ctx& ctx, const SplitRun& sr, const Lo
     std::vector<uint64_t> streams;  // the IPU's index in its recording, as predict numbers them
     for (size_t i = b; i < e; ++i) {
       ins.push_back(to_inputs(ctx.corpus.ipu(test[i]), ctx.corpus.ipu_f0(test[i], m.p.config().f0_relative()),
-                                ctx.cc.f0_frames_per_word, ctx.cc.text_dim, drop));
+                              ctx.cc.f0_frames_per_word, ctx.cc.text_dim, drop));
       streams.push_back(uint64_t(test[i].ipu));
       try {
         ins.back().check(model.config());

@@ -96,8 +96,9 @@ LstmConfig LstmConfig::from_json(const nlohmann::json& j, const std::filesystem:
         if (std::find(known.begin(), known.end(), s) == known.end()) {
           std::string list;
           for (const auto& k : known) list += (list.empty() ? "" : ", ") + k;
-          throw FileError(src, "config extension " + e.dump() + " is not one this program knows for the LSTM (" +
-                                   list + "): a newer upperface wrote this checkpoint");
+          throw FileError(src, "config extension " + e.dump() +
+                                   " is not one this program knows for the LSTM (" + list +
+                                   "): a newer upperface wrote this checkpoint");
         }
         if (std::find(c.extensions.begin(), c.extensions.end(), s) == c.extensions.end())
           c.extensions.push_back(s);

@@ -259,7 +259,8 @@ RecordingFeatures read_recording(const fs::path& path, const CorpusConfig& cfg) 
       shape("f0_voiced_hz", {int64_t(nv)});
       voiced = st.floats("f0_voiced_hz");
       for (float v : voiced)
-        if (!(v > 0.f) || std::isinf(v)) throw FileError(path, "tensor 'f0_voiced_hz' holds a value that is not a positive F0");
+        if (!(v > 0.f) || std::isinf(v))
+          throw FileError(path, "tensor 'f0_voiced_hz' holds a value that is not a positive F0");
     }
     rec.set_voiced_f0(std::move(voiced));
   }
@@ -476,8 +477,8 @@ Corpus Corpus::open(const fs::path& dir) {
     }
     for (const auto& e : c.entries_)
       if (!c.speaker_refs_.count(e.speaker))
-        throw FileError(mp, "'speakers' has no F0 reference for speaker '" + e.speaker +
-                                "' of recording '" + e.id + "'");
+        throw FileError(
+            mp, "'speakers' has no F0 reference for speaker '" + e.speaker + "' of recording '" + e.id + "'");
   }
   try {
     for (auto it = m.at("splits").begin(); it != m.at("splits").end(); ++it) {

@@ -503,7 +503,8 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
       if (progress.stop_requested()) return finish(false, "interrupted");
       if (opt.max_steps > 0 && rs.step >= opt.max_steps) return finish(false, "max steps");
       const long b0 = rs.step_in_epoch * opt.batch, b1 = std::min(n_train, b0 + opt.batch);
-      const Batch batch = corpus.make_batch(std::span<const IpuRef>(order.data() + b0, size_t(b1 - b0)), f0_relative);
+      const Batch batch =
+          corpus.make_batch(std::span<const IpuRef>(order.data() + b0, size_t(b1 - b0)), f0_relative);
       const double loss =
           parallel_forward_backward(*model, replicas, batch, true, opt.seed, uint64_t(rs.step));
       if (!std::isfinite(loss))
@@ -532,7 +533,8 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
     double vsum = 0, vterms = 0;
     for (size_t b0 = 0; b0 < split.val.size(); b0 += size_t(opt.batch)) {
       const size_t b1 = std::min(split.val.size(), b0 + size_t(opt.batch));
-      const Batch vb = corpus.make_batch(std::span<const IpuRef>(split.val.data() + b0, b1 - b0), f0_relative);
+      const Batch vb =
+          corpus.make_batch(std::span<const IpuRef>(split.val.data() + b0, b1 - b0), f0_relative);
       vsum += parallel_forward_backward(*model, replicas, vb, false, opt.seed, 0) * vb.loss_terms();
       vterms += vb.loss_terms();
     }

@@ -62,8 +62,8 @@ std::string read_safetensors_config(const std::filesystem::path& p) {
 
 Tier four_words() {
   Tier t{"words", false, {}};
-  t.items = {{0.0, 0.2, ""}, {0.2, 0.6, "one"}, {0.6, 1.0, "two"}, {1.0, 1.4, "three"}, {1.4, 1.8, "four"},
-             {1.8, 2.0, ""}};
+  t.items = {{0.0, 0.2, ""},      {0.2, 0.6, "one"},  {0.6, 1.0, "two"},
+             {1.0, 1.4, "three"}, {1.4, 1.8, "four"}, {1.8, 2.0, ""}};
   return t;
 }
 
@@ -108,9 +108,9 @@ IpuFeatures ipu_with_f0(const CorpusConfig& cfg, const std::vector<double>& hz) 
 
 TEST_CASE("f0_relative: semitones from the reference, one octave either side, clipped in Hz first") {
   NormParams p;
-  CHECK(normalise_f0_relative(200, 100, p) == doctest::Approx(1.0));  // +12 st
-  CHECK(normalise_f0_relative(150, 150, p) == doctest::Approx(0.5));  // 0 st
-  CHECK(normalise_f0_relative(100, 200, p) == doctest::Approx(0.0));  // -12 st
+  CHECK(normalise_f0_relative(200, 100, p) == doctest::Approx(1.0));                    // +12 st
+  CHECK(normalise_f0_relative(150, 150, p) == doctest::Approx(0.5));                    // 0 st
+  CHECK(normalise_f0_relative(100, 200, p) == doctest::Approx(0.0));                    // -12 st
   CHECK(normalise_f0_relative(100 * std::sqrt(2.0), 100, p) == doctest::Approx(0.75));  // +6 st
   CHECK(normalise_f0_relative(400, 100, p) == 1.0);                                     // +24 st clips
   // 30 Hz clips to f0_min_hz (50) before the log: 50 Hz against 100 Hz is -12 st.
@@ -122,7 +122,8 @@ TEST_CASE("f0_relative: semitones from the reference, one octave either side, cl
   p.f0_relative = true;
   p.f0_ref_hz = 100;
   CHECK(normalise_f0(200, p) == doctest::Approx(1.0));
-  CHECK_THROWS_WITH_AS(normalise_f0_relative(100, 0, p), doctest::Contains("is not a positive number"), Error);
+  CHECK_THROWS_WITH_AS(normalise_f0_relative(100, 0, p), doctest::Contains("is not a positive number"),
+                       Error);
   CHECK_THROWS_WITH_AS(normalise_f0_relative(std::nan(""), 100, p), "F0 is NaN", Error);
   // The absolute form gives back the Hz it clipped to.
   CHECK(denormalise_f0_absolute(normalise_f0_absolute(123.4)) == doctest::Approx(123.4));
@@ -158,7 +159,8 @@ TEST_CASE("f0_relative: the reference is the median over voiced frames only; 150
   CHECK_FALSE(choose_f0_reference(ModelConfig{}, track_of({100}), opt).relative);  // absolute model
 }
 
-TEST_CASE("f0_relative: the corpus keeps per-recording and per-speaker references; batches use the speaker's") {
+TEST_CASE(
+    "f0_relative: the corpus keeps per-recording and per-speaker references; batches use the speaker's") {
   auto dir = test::scratch("f0rel_corpus");
   CorpusConfig cfg;
   cfg.bins = 8;
@@ -214,7 +216,8 @@ TEST_CASE("f0_relative: the corpus keeps per-recording and per-speaker reference
   auto m3 = m;
   m3["speakers"].erase("B");
   std::ofstream(dir / "c" / "manifest.json") << m3.dump();
-  CHECK_THROWS_WITH_AS(Corpus::open(dir / "c"), doctest::Contains("no F0 reference for speaker 'B'"), FileError);
+  CHECK_THROWS_WITH_AS(Corpus::open(dir / "c"), doctest::Contains("no F0 reference for speaker 'B'"),
+                       FileError);
 }
 
 TEST_CASE("f0_relative: a transformer and the LSTM train a few steps on relative batches") {
@@ -289,7 +292,8 @@ TEST_CASE("f0_relative: a transformer and the LSTM train a few steps on relative
   o.arch = "lstm";
   o.enc_units = o.dec_units = {4};
   o.extensions = {kExtF0Relative};
-  CHECK_THROWS_WITH_AS(run_training(o, Progress{}), doctest::Contains("rebuild with corpus build"), FileError);
+  CHECK_THROWS_WITH_AS(run_training(o, Progress{}), doctest::Contains("rebuild with corpus build"),
+                       FileError);
   // The LSTM takes only the input extensions.
   o.extensions = {kExtFrameDecoder};
   CHECK_THROWS_WITH_AS(make_model(o, CorpusConfig{}), doctest::Contains("applies to the transformer only"),
@@ -305,11 +309,13 @@ TEST_CASE("f0_relative: an LSTM checkpoint naming an unknown extension is refuse
   CHECK(LstmConfig::from_json(j, "m.safetensors").f0_relative());
   j["extensions"] = {kExtF0Relative, "time_travel"};
   CHECK_THROWS_WITH_AS(LstmConfig::from_json(j, "m.safetensors"),
-                       doctest::Contains("extension \"time_travel\" is not one this program knows"), FileError);
+                       doctest::Contains("extension \"time_travel\" is not one this program knows"),
+                       FileError);
   j["extensions"] = {kExtFrameDecoder};  // a transformer extension means nothing to the LSTM
   CHECK_THROWS_AS(LstmConfig::from_json(j, "m.safetensors"), FileError);
   j["extensions"] = "f0_relative";
-  CHECK_THROWS_WITH_AS(LstmConfig::from_json(j, "m.safetensors"), doctest::Contains("is not a list"), FileError);
+  CHECK_THROWS_WITH_AS(LstmConfig::from_json(j, "m.safetensors"), doctest::Contains("is not a list"),
+                       FileError);
   // The transformer knows it now; an unknown name is still refused.
   ModelConfig mc;
   auto k = mc.to_json();

@@ -101,7 +101,8 @@ struct RecordingEntry {
   long frames = 0;
   bool synthetic = false;
   nlohmann::json inputs = nlohmann::json::object();  // input files with size and mtime
-  bool has_f0_ref = false;  // f0_ref_hz: the recording's median voiced F0 (Hz)
+  // f0_ref_hz: the recording's median voiced F0 (Hz), when has_f0_ref.
+  bool has_f0_ref = false;
   double f0_ref_hz = 0.0;
   long voiced_frames = 0;
 };

@@ -64,8 +64,9 @@ void add_f0_reference(RecordingFeatures& rec, const RecordingSource& src, const 
 
 // Builds or updates the corpus in `out`: recordings whose input files (size and mtime) and build
 // config are unchanged since the last build are reused (their F0 references added when the cache
-// predates them); the manifest gets every recording's and speaker's F0 reference; a recording that fails is reported in the
-// result and in the manifest's "failed" list and skipped. Throws Error when none succeeds.
+// predates them); the manifest gets every recording's and speaker's F0 reference; a recording
+// that fails is reported in the result and in the manifest's "failed" list and skipped. Throws
+// Error when none succeeds.
 // Progress: one unit per recording; Interrupted when progress.stop is set (finished recordings
 // are kept and reused by the next build).
 BuildReport build_corpus(const std::vector<RecordingSource>& list, const std::filesystem::path& out,
