@@ -34,6 +34,7 @@ set_target_properties(espeak_ng::espeak_ng PROPERTIES IMPORTED_LOCATION ${ESPEAK
 find_package(Boost 1.74 REQUIRED)  # header-only Boost.Math for the study statistics
 find_package(glm REQUIRED)
 find_package(TinyGLTF REQUIRED)
+find_package(pugixml REQUIRED)  # ELAN .eaf (XML)
 # OpenCV from the per-module -dev packages (libopencv-dev would pull in VTK and the rest).
 find_path(OpenCV_INCLUDE_DIR opencv2/core.hpp PATH_SUFFIXES opencv4 REQUIRED)
 set(OpenCV_LIBS "")

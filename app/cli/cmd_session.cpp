@@ -6,6 +6,7 @@
 
 #include "command.hpp"
 #include "upperface/formats/curves.hpp"
+#include "upperface/formats/openface.hpp"
 #include "upperface/formats/session.hpp"
 #include "upperface/formats/textgrid.hpp"
 #include "upperface/text/ipu.hpp"
@@ -16,7 +17,7 @@ namespace {
 namespace fs = std::filesystem;
 
 struct Opts {
-  std::optional<std::string> audio, words, tier, gt, annotations, name, output, path, model, decoding;
+  std::optional<std::string> audio, words, tier, gt, openface, annotations, name, output, path, model, decoding;
   bool synthetic = false, replace = false, json = false;
 };
 
@@ -31,6 +32,7 @@ void only(const std::string& sub, const Opts& o, std::initializer_list<const cha
   check(bool(o.words), "--words");
   check(bool(o.tier), "--tier");
   check(bool(o.gt), "--gt");
+  check(bool(o.openface), "--openface");
   check(bool(o.annotations), "--annotations");
   check(bool(o.name), "--name");
   check(bool(o.output), "--output");
@@ -50,6 +52,9 @@ int session_new(const Opts& o) {
   if (!o.audio) throw UsageError("session new needs --audio FILE");
   if (!o.words) throw UsageError("session new needs --words FILE");
   if (!o.output) throw UsageError("session new needs -o SESSION.json");
+  if (o.gt && o.openface) throw UsageError("--gt and --openface both give the ground truth: use one");
+  if (o.openface && o.synthetic)
+    throw UsageError("--synthetic does not apply to --openface (OpenFace measures a video)");
   Session s;
   s.name = o.name.value_or(fs::path(*o.audio).stem().string());
   s.audio = arg_path(*o.audio);
@@ -61,8 +66,19 @@ int session_new(const Opts& o) {
     s.ground_truth =
         SessionGroundTruth{arg_path(*o.gt), gt.synthetic || o.synthetic, nlohmann::json::object()};
   }
-  if (o.annotations) s.annotations = SessionAnnotations{arg_path(*o.annotations), nlohmann::json::object()};
   const fs::path out = arg_path(*o.output);
+  if (o.openface) {
+    // The curves at the model's rate beside the session, as `upperface openface` writes them.
+    const OpenFaceData d = read_openface(arg_path(*o.openface));
+    fs::path gt_path = out;
+    gt_path.replace_extension(".gt.csv");
+    write_curves_csv(d.curves, gt_path);
+    s.ground_truth = SessionGroundTruth{gt_path, false, nlohmann::json::object()};
+    std::printf("%s: %ld OpenFace frames (%ld flagged and interpolated) -> %ld frames at %g fps in %s\n",
+                o.openface->c_str(), d.source_frames, d.flagged_frames, d.curves.frames(), d.curves.fps,
+                gt_path.string().c_str());
+  }
+  if (o.annotations) s.annotations = SessionAnnotations{arg_path(*o.annotations), nlohmann::json::object()};
   validate_session_files(s, out);
   save_session(s, out);
   std::printf("wrote %s\n", out.string().c_str());
@@ -162,6 +178,7 @@ int run_session(Args& args) {
   o.words = args.value({"--words"});
   o.tier = args.value({"--tier"});
   o.gt = args.value({"--gt"});
+  o.openface = args.value({"--openface"});
   o.annotations = args.value({"--annotations"});
   o.name = args.value({"--name"});
   o.output = args.value({"-o", "--output"});
@@ -176,7 +193,7 @@ int run_session(Args& args) {
   if (sub == "new") {
     if (pos.size() != 1) throw UsageError("session new takes no positional argument (use -o SESSION.json)");
     only(sub, o,
-         {"--audio", "--words", "--tier", "--gt", "--synthetic", "--annotations", "--name", "--output"});
+         {"--audio", "--words", "--tier", "--gt", "--openface", "--synthetic", "--annotations", "--name", "--output"});
     return session_new(o);
   }
   if (sub == "show" || sub == "add-prediction") {
@@ -193,7 +210,8 @@ int run_session(Args& args) {
 
 const Registration reg{
     {"session", "create, check and extend session files (audio + words + truth + predictions)",
-     "usage: upperface session new --audio WAV --words WORDS [--tier NAME] [--gt CURVES.csv [--synthetic]]\n"
+     "usage: upperface session new --audio WAV --words WORDS [--tier NAME]\n"
+     "                             [--gt CURVES.csv [--synthetic] | --openface OPENFACE.csv]\n"
      "                             [--annotations NOTES.TextGrid] [--name NAME] -o SESSION.json\n"
      "       upperface session show SESSION.json [--json]\n"
      "       upperface session add-prediction SESSION.json --name NAME --path CURVES.csv [--model M]\n"
@@ -202,9 +220,12 @@ const Registration reg{
      "  tier, ground-truth curves, predictions and annotation TextGrid by paths relative to itself.\n"
      "  new             checks every file (the words are parsed and the tier looked up, the ground\n"
      "                  truth read as curves) and writes the session atomically\n"
-     "    --tier NAME   word tier of the TextGrid (default: words)\n"
+     "    --words FILE  a TextGrid, an ELAN .eaf (its time-aligned tiers) or a words CSV\n"
+     "    --tier NAME   word tier of the TextGrid or .eaf (default: words)\n"
      "    --gt CSV      ground-truth curves; --synthetic labels them synthetic (also taken from the\n"
      "                  CSV's synthetic column)\n"
+     "    --openface F  ground truth from an OpenFace CSV, converted as `upperface openface` does (24\n"
+     "                  fps, rotations centred) into SESSION.gt.csv beside the session\n"
      "    --annotations the annotation TextGrid (may not exist yet: the viewer creates it)\n"
      "  show            loads the session and reads every file it names; prints a summary (--json: the\n"
      "                  session with a summary). Exit 1 with the first problem found.\n"

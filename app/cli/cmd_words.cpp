@@ -1,4 +1,5 @@
-// `upperface words`: lists the tiers of a word file and converts between TextGrid and words CSV.
+// `upperface words`: lists the tiers of a word file and converts between TextGrid, ELAN .eaf and
+// words CSV.
 #include <algorithm>
 #include <cctype>
 #include <cstdio>
@@ -6,6 +7,7 @@
 #include <nlohmann/json.hpp>
 
 #include "command.hpp"
+#include "upperface/formats/eaf.hpp"
 #include "upperface/formats/textgrid.hpp"
 #include "upperface/text/ipu.hpp"
 
@@ -34,7 +36,7 @@ int run_words(Args& args) {
     for (const auto& iv : t.items) g.xmax = std::max(g.xmax, iv.end_s);
     g.tiers.push_back(std::move(t));
   } else {
-    g = read_textgrid(in);
+    g = read_tiers(in);  // TextGrid or .eaf
   }
 
   if (out) {
@@ -50,16 +52,28 @@ int run_words(Args& args) {
       write_words_csv(words, o);
       std::printf("wrote %zu words of tier \"%s\" to %s\n", words.items.size(), t.name.c_str(),
                   o.string().c_str());
-    } else if (ext == ".textgrid") {
+    } else if (ext == ".textgrid" || ext == ".eaf") {
       if (tier_opt) {
         const Tier t = find_tier(g, *tier_opt, in);
         g.tiers = {t};
       }
-      write_textgrid(g, o);
-      std::printf("wrote %zu tier(s) to %s (Praat long text format, UTF-8)\n", g.tiers.size(),
-                  o.string().c_str());
+      if (ext == ".eaf") {
+        std::vector<Tier> intervals;
+        for (const Tier& t : g.tiers)
+          if (!t.is_point) intervals.push_back(t);
+        if (intervals.empty()) throw FileError(in, "no interval tier to write as ELAN .eaf (ELAN has no point tiers)");
+        const size_t skipped = g.tiers.size() - intervals.size();
+        g.tiers = std::move(intervals);
+        write_eaf(g, o);
+        std::printf("wrote %zu tier(s) to %s (ELAN EAF 3.0)%s\n", g.tiers.size(), o.string().c_str(),
+                    skipped ? (", " + std::to_string(skipped) + " point tier(s) left out").c_str() : "");
+      } else {
+        write_textgrid(g, o);
+        std::printf("wrote %zu tier(s) to %s (Praat long text format, UTF-8)\n", g.tiers.size(),
+                    o.string().c_str());
+      }
     } else {
-      throw UsageError("-o must end in .csv (words CSV) or .TextGrid");
+      throw UsageError("-o must end in .csv (words CSV), .TextGrid or .eaf (ELAN)");
     }
     return 0;
   }
@@ -92,13 +106,16 @@ int run_words(Args& args) {
 }
 
 const Registration reg{
-    {"words", "list the tiers of a word file; convert TextGrid <-> words CSV",
-     "usage: upperface words FILE [--tier NAME] [-o OUT.csv|OUT.TextGrid] [--json]\n"
-     "  FILE is a Praat TextGrid (short or long text, UTF-8 or UTF-16) or a start_s,end_s,word CSV.\n"
+    {"words", "list the tiers of a word file; convert TextGrid <-> ELAN .eaf <-> words CSV",
+     "usage: upperface words FILE [--tier NAME] [-o OUT.csv|OUT.TextGrid|OUT.eaf] [--json]\n"
+     "  FILE is a Praat TextGrid (short or long text, UTF-8 or UTF-16), an ELAN .eaf (its time-aligned\n"
+     "  tiers) or a start_s,end_s,word CSV.\n"
      "  Without -o: lists the tiers (kind, items, non-silence items); --json prints them as JSON.\n"
      "  -o OUT.csv        writes the word tier (--tier, default words) as start_s,end_s,word, without\n"
      "                    silence intervals (the IPUs are the same: a gap is a silence)\n"
-     "  -o OUT.TextGrid   writes Praat's long text format in UTF-8 (all tiers, or only --tier)\n",
+     "  -o OUT.TextGrid   writes Praat's long text format in UTF-8 (all tiers, or only --tier)\n"
+     "  -o OUT.eaf        writes ELAN's EAF 3.0 (all interval tiers, or only --tier; labelled intervals,\n"
+     "                    times in whole milliseconds)\n",
      &run_words}};
 
 }  // namespace

@@ -9,6 +9,7 @@
 #include "upperface/base/atomic_write.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/formats/curves.hpp"
+#include "upperface/formats/eaf.hpp"
 #include "upperface/formats/textgrid.hpp"
 #include "upperface/speech/audio.hpp"
 #include "upperface/speech/f0.hpp"
@@ -78,7 +79,7 @@ std::pair<SessionData, edit::Document> load_for_viewing(const fs::path& session_
 
   Tier ipus{kIpuTier, false, {}}, notes{kAnnotationTier, false, {}};
   if (d.session.annotations && fs::exists(d.session.annotations->path)) {
-    const TextGrid g = read_textgrid(d.session.annotations->path);
+    const TextGrid g = read_tiers(d.session.annotations->path);  // TextGrid or ELAN .eaf
     if (const Tier* t = tier_named(g, kIpuTier)) {
       ipus.items = t->items;
       d.ipus_from_file = true;
@@ -151,6 +152,11 @@ void save_document(SessionData& data, const edit::Document& doc) {
   if (!same_tier(words, data.loaded.tier(edit::TierId::kWords))) {
     if (s.words.path.extension() == ".csv") {
       write_words_csv(without_empty(words), s.words.path);
+    } else if (is_eaf_path(s.words.path)) {
+      // Only this tier's annotations change; the rest of the ELAN document is kept.
+      Tier t = without_empty(words);
+      t.name = find_tier(read_eaf(s.words.path), s.words.tier, s.words.path).name;
+      update_eaf_tier(s.words.path, t);
     } else {
       TextGrid g;
       if (fs::exists(s.words.path)) g = read_textgrid(s.words.path);
@@ -176,7 +182,11 @@ void save_document(SessionData& data, const edit::Document& doc) {
     ipus.name = kIpuTier;
     notes.name = kAnnotationTier;
     g.tiers = {ipus, notes};
-    write_textgrid(g, s.annotations->path);
+    if (is_eaf_path(s.annotations->path) && fs::exists(s.annotations->path)) {
+      for (const Tier& t : g.tiers) update_eaf_tier(s.annotations->path, without_empty(t));
+    } else {
+      write_tiers(g, s.annotations->path);
+    }
   }
   // Curves: only the sets that changed (the files may be shared, read-only sources otherwise).
   const Curves& gt = doc.curve_set(edit::CurveSet::kGroundTruth);
@@ -225,9 +235,9 @@ void export_textgrid(const edit::Document& doc, const fs::path& path) {
   for (int t = 0; t < edit::kNumTiers; ++t) {
     Tier tier = doc.tiers[size_t(t)];
     tier.name = names[t];
-    g.tiers.push_back(std::move(tier));
+    g.tiers.push_back(is_eaf_path(path) ? without_empty(tier) : std::move(tier));
   }
-  write_textgrid(g, path);
+  write_tiers(g, path);  // .eaf: ELAN EAF 3.0, else a TextGrid
 }
 
 void export_curves(const edit::Document& doc, edit::CurveSet set, const fs::path& path) {

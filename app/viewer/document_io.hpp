@@ -58,7 +58,8 @@ void write_autosave(const std::filesystem::path& session_path, const edit::Docum
 // The autosaved document if the side file exists and is newer than the session file.
 std::optional<edit::Document> read_autosave(const std::filesystem::path& session_path);
 
-// Exports: all three tiers as one TextGrid; a curve set as CSV.
+// Exports: all three tiers as one TextGrid (or ELAN EAF 3.0 when `path` ends in .eaf); a curve set
+// as CSV.
 void export_textgrid(const edit::Document& doc, const std::filesystem::path& path);
 void export_curves(const edit::Document& doc, edit::CurveSet set, const std::filesystem::path& path);
 

@@ -967,14 +967,15 @@ void Viewer::draw_dialogs() {
   }
   if (ImGui::BeginPopupModal("Export", nullptr, ImGuiWindowFlags_AlwaysAutoResize)) {
     ImGui::TextUnformatted(
-        "Writes PREFIX.TextGrid (words, ipus, annotations) and PREFIX.truth.csv /\n"
-        "PREFIX.prediction.csv (the curves, OpenFace column names).");
+        "Writes PREFIX.TextGrid and PREFIX.eaf (ELAN; tiers words, ipus, annotations) and\n"
+        "PREFIX.truth.csv / PREFIX.prediction.csv (the curves, OpenFace column names).");
     ImGui::SetNextItemWidth(480);
     ImGui::InputText("prefix", &export_buf_);
     if (ImGui::Button("Export")) {
       const std::string prefix = export_buf_;
       defer([this, prefix] {
         export_textgrid(editor_->doc(), prefix + ".TextGrid");
+        export_textgrid(editor_->doc(), prefix + ".eaf");
         for (int s = 0; s < edit::kNumCurveSets; ++s)
           if (editor_->doc().curves[size_t(s)].frames() > 0)
             export_curves(editor_->doc(), edit::CurveSet(s),

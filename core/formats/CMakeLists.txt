@@ -1,3 +1,3 @@
-# upperface_formats: TextGrid, curves CSV, OpenFace CSV, session JSON, safetensors.
+# upperface_formats: TextGrid, ELAN .eaf (pugixml), curves CSV, OpenFace CSV, session JSON, safetensors.
 upperface_core_library(formats)
-target_link_libraries(upperface_formats PUBLIC upperface_base)
+target_link_libraries(upperface_formats PUBLIC upperface_base PRIVATE pugixml::pugixml)

@@ -1,6 +1,7 @@
 // `upperface ipus`, `session` and `openface` as a user runs them on the real data, and their errors.
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <fstream>
 #include <nlohmann/json.hpp>
 
@@ -171,4 +172,51 @@ TEST_CASE("upperface words lists tiers and converts TextGrid <-> CSV without cha
                          " --tier 'syllable nuclei' -o " + q(dir / "p.csv")));
   CHECK(p.code == 1);
   CHECK(p.err.find("is a point tier") != std::string::npos);
+}
+
+TEST_CASE("ELAN .eaf: words lists and converts it, session new reads a tier of it and an OpenFace CSV") {
+  REQUIRE_SHARED(kMfa);
+  REQUIRE_SHARED(kGreta);
+  auto dir = test::scratch("cli_eaf");
+  const fs::path fixture = fs::path(UPPERFACE_SOURCE_DIR) / "tests/fixtures/eaf/two_speakers.eaf";
+  auto l = test::run(cli("words " + q(fixture)));
+  REQUIRE_MESSAGE(l.code == 0, l.err);
+  CHECK(l.out.find("\"words\"") != std::string::npos);
+  CHECK(l.out.find("\"brows\"") != std::string::npos);
+  CHECK(l.out.find("\"gloss\"") == std::string::npos);  // symbolic: no times of its own
+
+  // TextGrid -> .eaf -> TextGrid keeps the words and therefore the IPUs.
+  auto w = test::run(cli("words " + q(test::shared(kMfa)) + " -o " + q(dir / "mfa.eaf")));
+  REQUIRE_MESSAGE(w.code == 0, w.err);
+  CHECK(w.out.find("(ELAN EAF 3.0)") != std::string::npos);
+  auto i2 = test::run(cli("ipus " + q(dir / "mfa.eaf")));
+  REQUIRE_MESSAGE(i2.code == 0, i2.err);
+  CHECK(i2.out.find("10 IPUs, 58 words") != std::string::npos);
+
+  auto n = test::run(cli("session new --audio " + q(test::shared(kWav)) + " --words " + q(dir / "mfa.eaf") +
+                         " --tier words --openface " + q(test::shared(kGreta)) + " -o " + q(dir / "s.json")));
+  REQUIRE_MESSAGE(n.code == 0, n.err);
+  CHECK(n.out.find("71 frames at 24 fps") != std::string::npos);
+  CHECK(fs::exists(dir / "s.gt.csv"));
+  auto s = test::run(cli("session show " + q(dir / "s.json")));
+  REQUIRE_MESSAGE(s.code == 0, s.err);
+  CHECK(s.out.find("58 words, 10 IPUs") != std::string::npos);
+  CHECK(s.out.find("s.gt.csv: 71 frames") != std::string::npos);
+
+  // A missing tier lists the .eaf's tiers; --gt with --openface is a usage error.
+  auto t = test::run(cli("session new --audio " + q(test::shared(kWav)) + " --words " + q(fixture) +
+                         " --tier phones -o " + q(dir / "t.json")));
+  CHECK(t.code == 1);
+  CHECK(t.err.find("two_speakers.eaf") != std::string::npos);
+  CHECK(t.err.find("\"brows\" (interval tier)") != std::string::npos);
+  CHECK(test::run(cli("session new --audio " + q(test::shared(kWav)) + " --words " + q(fixture) + " --gt x.csv" +
+                      " --openface " + q(test::shared(kGreta)) + " -o " + q(dir / "u.json")))
+            .code == 2);
+  // Broken .eaf files: one error each, naming the file.
+  for (const char* bad : {"unknown_slot.eaf", "overlap.eaf"}) {
+    auto b = test::run(cli("words " + q(fs::path(UPPERFACE_SOURCE_DIR) / "tests/fixtures/eaf" / bad)));
+    CHECK(b.code == 1);
+    CHECK(b.err.find(bad) != std::string::npos);
+    CHECK(std::count(b.err.begin(), b.err.end(), '\n') == 1);
+  }
 }

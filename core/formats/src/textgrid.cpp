@@ -10,6 +10,7 @@
 #include "upperface/base/atomic_write.hpp"
 #include "upperface/base/csv.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/formats/eaf.hpp"
 
 namespace upperface {
 
@@ -495,7 +496,7 @@ void write_words_csv(const Tier& t, const fs::path& path) { write_file_atomic(pa
 
 Tier read_words(const fs::path& path, const std::string& tier) {
   if (lower(path.extension().string()) == ".csv") return read_words_csv(path);
-  TextGrid g = read_textgrid(path);
+  TextGrid g = is_eaf_path(path) ? read_eaf(path) : read_textgrid(path);
   return find_tier(g, tier, path);
 }
 
