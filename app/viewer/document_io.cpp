@@ -69,6 +69,7 @@ std::pair<SessionData, edit::Document> load_for_viewing(const fs::path& session_
   progress(1, 4, "F0");
   d.f0 = track_f0(d.audio);
   d.f0_interp = interpolate_f0(d.f0);
+  if (d.audio.duration_s() > 6.4 / IntensityOptions{}.min_pitch_hz) d.intensity = compute_intensity(d.audio);
 
   edit::Document doc;
   progress(2, 4, "words");

@@ -11,6 +11,7 @@
 #include "upperface/edit/edit.hpp"
 #include "upperface/formats/session.hpp"
 #include "upperface/model/bin_probabilities.hpp"
+#include "upperface/speech/spectrogram.hpp"
 
 namespace upperface::viewer {
 
@@ -34,6 +35,7 @@ struct SessionData {
   Audio audio;
   F0Track f0;
   std::vector<float> f0_interp;  // Hz, interpolated across unvoiced frames (model input form)
+  IntensityTrack intensity;      // Praat's To Intensity (100 Hz); empty for a recording under 64 ms
   std::string prediction_name;   // the session prediction loaded as CurveSet::kPrediction ("" none)
   std::optional<BinProbabilities> probabilities;  // of the shown prediction
   std::string probabilities_note;                 // why they are missing, when a side file is broken

@@ -272,6 +272,25 @@ void op_heads(Frame& f) {
   f.next();
 }
 
+// spectrogram off|wide|narrow [RANGE_DB [MAX_HZ]]: Praat's defaults 50 dB and 5000 Hz.
+void op_spectrogram(Frame& f) {
+  const std::string& a = f.w[1];
+  SpectrogramBand b = SpectrogramBand::kOff;
+  if (a == "wide")
+    b = SpectrogramBand::kWide;
+  else if (a == "narrow")
+    b = SpectrogramBand::kNarrow;
+  else if (a != "off")
+    return f.fail("spectrogram takes off, wide or narrow");
+  f.v.set_spectrogram(b, f.w.size() > 2 ? float(f.num(2)) : 50.0f, f.w.size() > 3 ? float(f.num(3)) : 5000.0f);
+  f.next();
+}
+
+// wait-spectrogram: until every visible spectrogram tile is computed and drawn.
+void op_wait_spectrogram(Frame& f) {
+  f.wait_for(f.sub() < 3 || f.v.spectrogram().missing() > 0, "the spectrogram");
+}
+
 // export-video OUT.mp4 [pred-vs-gt|single] [WxH]: through `upperface render`; waits.
 void op_export_video(Frame& f) {
   if (!f.need_session()) return;
@@ -589,6 +608,8 @@ const Op kOps[] = {
     {"compare", 1, 1, &op_compare},
     {"clear-comparison", 0, 0, &op_clear_comparison},
     {"heads", 1, 1, &op_heads},
+    {"spectrogram", 1, 3, &op_spectrogram},
+    {"wait-spectrogram", 0, 0, &op_wait_spectrogram},
     {"export-video", 1, 3, &op_export_video},
     {"draw-stroke", 5, 5, &op_draw_stroke},
     {"screenshot", 1, 2, &op_screenshot},
@@ -604,6 +625,7 @@ struct Panel {
 const Panel kPanels[] = {{"head", &PanelRects::head},         {"toolbar", &PanelRects::toolbar},
                          {"timeline", &PanelRects::timeline}, {"ruler", &PanelRects::ruler},
                          {"waveform", &PanelRects::waveform}, {"f0", &PanelRects::f0},
+                         {"spectrogram", &PanelRects::spectrogram},
                          {"status", &PanelRects::status},     {"metrics", &PanelRects::metrics}};
 
 const Op* find_op(const std::string& name) {

@@ -117,9 +117,11 @@ void Viewer::draw_timeline() {
   if (axis_.t1 - axis_.t0 < 0.05) axis_.t1 = axis_.t0 + 0.05;
 
   const float gap = 3, ruler_h = 20, wave_h = 56, f0_h = 64, word_h = 24, tier_h = 22;
+  const bool spec = spec_->band() != SpectrogramBand::kOff;
+  const float spec_h = spec ? std::clamp(std::floor(H * 0.2f), 60.0f, 140.0f) : 0.0f;
   int lanes = 0;
   for (bool v : visible_) lanes += v;
-  const float fixed = ruler_h + wave_h + f0_h + word_h + 2 * tier_h + 6 * gap;
+  const float fixed = ruler_h + wave_h + f0_h + word_h + 2 * tier_h + 6 * gap + (spec ? spec_h + gap : 0);
   const float lane_h =
       lanes ? std::max(18.0f, std::floor((H - fixed - float(lanes) * gap) / float(lanes))) : 0;
 
@@ -134,6 +136,7 @@ void Viewer::draw_timeline() {
   };
   auto r_ruler = row(ruler_h);
   auto r_wave = row(wave_h);
+  auto r_spec = spec ? row(spec_h) : std::pair<ImVec2, ImVec2>{};
   auto r_f0 = row(f0_h);
   auto r_words = row(word_h);
   auto r_ipus = row(tier_h);
@@ -141,6 +144,7 @@ void Viewer::draw_timeline() {
   rects_.ruler = as_rect(r_ruler);
   rects_.waveform = as_rect(r_wave);
   rects_.f0 = as_rect(r_f0);
+  rects_.spectrogram = spec ? as_rect(r_spec) : ImVec4{};
   rects_.tiers[size_t(edit::TierId::kWords)] = as_rect(r_words);
   rects_.tiers[size_t(edit::TierId::kIpus)] = as_rect(r_ipus);
   rects_.tiers[size_t(edit::TierId::kAnnotations)] = as_rect(r_ann);
@@ -164,6 +168,7 @@ void Viewer::draw_timeline() {
   auto draw_static = [&](ImDrawList* d) {
     draw_ruler(d, r_ruler.first, r_ruler.second);
     draw_waveform(d, r_wave.first, r_wave.second);
+    if (spec) draw_spectrogram(d, r_spec.first, r_spec.second);
     draw_f0(d, r_f0.first, r_f0.second);
     draw_tier(d, r_words.first, r_words.second, edit::TierId::kWords);
     draw_tier(d, r_ipus.first, r_ipus.second, edit::TierId::kIpus);
@@ -184,6 +189,7 @@ void Viewer::draw_timeline() {
                   keys_.empty() ? 0.0 : double(keys_.back().value), int(heat_tex_[0]));
     std::string k = key;
     for (bool v : visible_) k += v ? '1' : '0';
+    k += " spec " + std::to_string(spec_->revision()) + spectrogram_band_name(spec_->band());
     if (compare_) k += compare_->name + std::to_string(compare_->curves.frames());
     const ImVec4 area{a.x, a.y, a.x + W, a.y + H};
     if (k != cache_key_) {
@@ -637,6 +643,38 @@ void Viewer::draw_f0(ImDrawList* dl, ImVec2 a, ImVec2 b) {
   dl->AddText({a.x + 4, b.y - 16}, IM_COL32(150, 150, 150, 255), buf);
   dl->AddText({a.x + 4, a.y + 34}, IM_COL32(255, 230, 90, 255), "raw");
   dl->AddText({a.x + 34, a.y + 34}, IM_COL32(150, 150, 160, 255), "interp");
+}
+
+// Praat's spectrogram (white to black over the dynamic range) with Praat's intensity curve in
+// yellow over it on a 50-100 dB scale.
+void Viewer::draw_spectrogram(ImDrawList* dl, ImVec2 a, ImVec2 b) {
+  dl->AddRectFilled(a, b, IM_COL32(255, 255, 255, 255));
+  dl->AddRectFilled(a, {axis_.x0, b.y}, kPanelBg);
+  spec_->draw(dl, a, b, axis_, playhead());
+  const auto& in = data_->intensity;
+  constexpr float kLoDb = 50, kHiDb = 100;
+  if (!in.db.empty()) {
+    auto Y = [&](float db) { return b.y - 1 - std::clamp((db - kLoDb) / (kHiDb - kLoDb), 0.0f, 1.0f) * (b.y - a.y - 2); };
+    const long n = long(in.db.size());
+    const long i0 = std::clamp(long((axis_.t0 - in.t0) / in.dt) - 1, 0L, n - 1);
+    const long i1 = std::clamp(long((axis_.t1 - in.t0) / in.dt) + 2, 0L, n - 1);
+    const long step = std::max(1L, long((i1 - i0) / long(2 * (axis_.x1 - axis_.x0)) + 1));
+    std::vector<ImVec2> pts;
+    for (long i = i0; i <= i1; i += step) pts.push_back({axis_.x(in.time_s(size_t(i))), Y(in.db[size_t(i)])});
+    dl->PushClipRect({axis_.x0, a.y}, {axis_.x1, b.y}, true);
+    dl->AddPolyline(pts.data(), int(pts.size()), IM_COL32(40, 30, 0, 255), ImDrawFlags_None, 3.0f);
+    dl->AddPolyline(pts.data(), int(pts.size()), IM_COL32(255, 220, 0, 255), ImDrawFlags_None, 1.5f);
+    dl->PopClipRect();
+  }
+  char buf[64];
+  dl->AddText({a.x + 4, a.y + 3}, kLabel, spec_->band() == SpectrogramBand::kWide ? "spectrum 5ms" : "spectrum 30ms");
+  std::snprintf(buf, sizeof buf, "%.0f Hz", spec_->max_hz());
+  dl->AddText({a.x + 4, a.y + 18}, IM_COL32(150, 150, 150, 255), buf);
+  std::snprintf(buf, sizeof buf, "%.0f dB rng", double(spec_->dynamic_range_db()));
+  dl->AddText({a.x + 4, a.y + 33}, IM_COL32(150, 150, 150, 255), buf);
+  if (!in.db.empty()) dl->AddText({a.x + 4, a.y + 48}, IM_COL32(255, 220, 0, 255), "intensity");
+  if (!in.db.empty()) dl->AddText({a.x + 4, a.y + 63}, IM_COL32(150, 150, 150, 255), "50-100 dB");
+  dl->AddText({a.x + 4, b.y - 16}, IM_COL32(150, 150, 150, 255), "0 Hz");
 }
 
 void Viewer::draw_tier(ImDrawList* dl, ImVec2 a, ImVec2 b, edit::TierId tier) {

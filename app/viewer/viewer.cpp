@@ -23,6 +23,7 @@ ImVec2 hi(const ImVec4& r) { return {r.z, r.w}; }
 void opaque_draw(const ImDrawList*, const ImDrawCmd*) { glDisable(GL_BLEND); }
 
 Viewer::Viewer(ViewerOptions options) : options_(options) {
+  spec_ = std::make_unique<SpectrogramView>();
   playback_ = std::make_unique<Playback>(options.manual_clock ? Playback::ClockMode::kManual
                                                               : Playback::ClockMode::kDevice);
   visible_.fill(true);
@@ -43,6 +44,7 @@ Viewer::Viewer(ViewerOptions options) : options_(options) {
 }
 
 Viewer::~Viewer() {
+  spec_->release_gl();
   set_probabilities(std::nullopt);
   release_cache();
 }
@@ -53,9 +55,11 @@ void Viewer::open(const std::filesystem::path& session_path) {
   auto [data, doc] = load_for_viewing(session_path);
   auto editor = std::make_unique<edit::Editor>(std::move(doc));
   playback_->set_audio(nullptr);
+  spec_->set_audio(nullptr);
   data_ = std::make_unique<SessionData>(std::move(data));
   editor_ = std::move(editor);
   playback_->set_audio(&data_->audio);
+  spec_->set_audio(&data_->audio);
   // Waveform envelope for zoomed-out views (a 30 s file at 16 kHz is 480k samples).
   const auto& s = data_->audio.samples;
   const size_t nb = (s.size() + kEnvBlock - 1) / kEnvBlock;
@@ -99,6 +103,7 @@ void Viewer::open(const std::filesystem::path& session_path) {
 
 void Viewer::close() {
   playback_->set_audio(nullptr);
+  spec_->set_audio(nullptr);
   compare_.reset();
   set_probabilities(std::nullopt);
   editor_.reset();
@@ -364,6 +369,8 @@ void Viewer::fit_view() {
 void Viewer::frame() {
   ImGuiIO& io = ImGui::GetIO();
   playback_->update();
+  spec_->configure(SpectrogramBand(spec_band_), spec_range_db_, spec_max_hz_);
+  spec_->poll();
   if (editor_ && loop_ipu_) {
     if (auto k = current_ipu(); k && !drag_.stroke.size()) {
       const auto& it = editor_->doc().tier(edit::TierId::kIpus).items[size_t(*k)];
@@ -490,6 +497,16 @@ void Viewer::draw_menu() {
       head_layout_ = HeadLayout::kAll;
     ImGui::MenuItem("Metrics of the selected span", nullptr, &show_metrics_);
     ImGui::MenuItem("Follow the playhead", nullptr, &follow_playhead_);
+    if (ImGui::BeginMenu("Spectrogram")) {
+      ImGui::RadioButton("off", &spec_band_, 0);
+      ImGui::RadioButton("wide-band (5 ms)", &spec_band_, 1);
+      ImGui::RadioButton("narrow-band (30 ms)", &spec_band_, 2);
+      ImGui::SetNextItemWidth(200);
+      ImGui::SliderFloat("dynamic range (dB)", &spec_range_db_, 10.0f, 100.0f, "%.0f");
+      ImGui::SetNextItemWidth(200);
+      ImGui::SliderFloat("maximum frequency (Hz)", &spec_max_hz_, 1000.0f, 10000.0f, "%.0f");
+      ImGui::EndMenu();
+    }
     ImGui::MenuItem("3D head (off: 2D schematic, faster on software GL)", nullptr, &use_3d_head_,
                     head_view_ != nullptr);
     if (ImGui::MenuItem("Fit the whole recording", "F")) fit_view();

@@ -14,6 +14,7 @@
 #include "head_view.hpp"
 #include "inference.hpp"
 #include "playback.hpp"
+#include "spectrogram_view.hpp"
 #include "upperface/edit/edit.hpp"
 #include "upperface/eval/metrics.hpp"
 #include "video_export.hpp"
@@ -55,7 +56,7 @@ void opaque_draw(const ImDrawList*, const ImDrawCmd*);
 // Screen rectangles of the panels of the last frame (scripts aim the mouse with them;
 // screenshots crop them).
 struct PanelRects {
-  ImVec4 head{}, toolbar{}, ruler{}, waveform{}, f0{}, status{}, metrics{};
+  ImVec4 head{}, toolbar{}, ruler{}, waveform{}, spectrogram{}, f0{}, status{}, metrics{};
   std::array<ImVec4, edit::kNumTiers> tiers{};
   std::array<ImVec4, kNumChannels> curves{};  // zero size when the channel is hidden
   ImVec4 timeline{};
@@ -121,6 +122,13 @@ class Viewer {
   edit::CurveSet& edit_target() { return edit_target_; }
   bool& side_by_side() { return side_by_side_; }
   const std::string& status_message() const { return status_; }
+  // The spectrogram panel (band off hides it) with the intensity curve over it.
+  SpectrogramView& spectrogram() { return *spec_; }
+  void set_spectrogram(SpectrogramBand band, float dynamic_range_db, float max_hz) {
+    spec_band_ = int(band);
+    spec_range_db_ = dynamic_range_db;
+    spec_max_hz_ = max_hz;
+  }
   void set_status(std::string s) { status_ = std::move(s); }
   // Per-channel heat strips of the model's bin probabilities ([channels][frames][bins]).
   void set_probabilities(std::optional<BinProbabilities> p);
@@ -174,6 +182,7 @@ class Viewer {
   void draw_ruler(ImDrawList* dl, ImVec2 a, ImVec2 b);
   void draw_waveform(ImDrawList* dl, ImVec2 a, ImVec2 b);
   void draw_f0(ImDrawList* dl, ImVec2 a, ImVec2 b);
+  void draw_spectrogram(ImDrawList* dl, ImVec2 a, ImVec2 b);
   void draw_tier(ImDrawList* dl, ImVec2 a, ImVec2 b, edit::TierId tier);
   void draw_curve_lane(ImDrawList* dl, ImVec2 a, ImVec2 b, Channel ch);
   void draw_status();
@@ -209,6 +218,9 @@ class Viewer {
   std::unique_ptr<SessionData> data_;
   std::unique_ptr<edit::Editor> editor_;
   std::vector<float> env_min_, env_max_;  // waveform envelope, kEnvBlock samples per entry
+  std::unique_ptr<SpectrogramView> spec_;
+  int spec_band_ = 1;  // the View menu's choice: 0 off, 1 wide-band, 2 narrow-band
+  float spec_range_db_ = 50.0f, spec_max_hz_ = 5000.0f;
   std::optional<BinProbabilities> probs_;
   std::array<unsigned, kNumChannels> heat_tex_{};  // GL textures, bins x frames
   bool heat_dirty_ = false;

@@ -41,8 +41,8 @@ std::string at_line(std::string_view bytes, const pugi::xml_node& n) {
 pugi::xml_document parse_xml(std::string_view bytes, const fs::path& path) {
   if (bytes.empty()) throw FileError(path, "empty file (not an ELAN .eaf document)");
   pugi::xml_document doc;
-  const pugi::xml_parse_result r = doc.load_buffer(bytes.data(), bytes.size(), pugi::parse_default,
-                                                   pugi::encoding_auto);
+  const pugi::xml_parse_result r =
+      doc.load_buffer(bytes.data(), bytes.size(), pugi::parse_default, pugi::encoding_auto);
   if (!r)
     throw FileError(path, "line " + std::to_string(line_of(bytes, r.offset)) + ": not well-formed XML (" +
                               r.description() + ")");
@@ -54,7 +54,7 @@ pugi::xml_document parse_xml(std::string_view bytes, const fs::path& path) {
 
 // TIME_SLOT_ID -> milliseconds.
 std::unordered_map<std::string, long long> time_slots(const pugi::xml_node& root, std::string_view bytes,
-                                                       const fs::path& path) {
+                                                      const fs::path& path) {
   std::unordered_map<std::string, long long> slots;
   for (pugi::xml_node ts : root.child("TIME_ORDER").children("TIME_SLOT")) {
     const std::string id = ts.attribute("TIME_SLOT_ID").value();
@@ -137,11 +137,13 @@ void add_constraints(pugi::xml_node root) {
   static const std::pair<const char*, const char*> kConstraints[] = {
       {"Time_Subdivision",
        "Time subdivision of parent annotation's time interval, no time gaps allowed within this interval"},
-      {"Symbolic_Subdivision", "Symbolic subdivision of a parent annotation. Annotations refering to the "
-                               "same parent are ordered"},
+      {"Symbolic_Subdivision",
+       "Symbolic subdivision of a parent annotation. Annotations refering to the "
+       "same parent are ordered"},
       {"Symbolic_Association", "1-1 association with a parent annotation"},
-      {"Included_In", "Time alignable annotations within the parent annotation's time interval, gaps are "
-                      "allowed"}};
+      {"Included_In",
+       "Time alignable annotations within the parent annotation's time interval, gaps are "
+       "allowed"}};
   for (const auto& [stereotype, description] : kConstraints) {
     pugi::xml_node c = root.append_child("CONSTRAINT");
     c.append_attribute("DESCRIPTION") = description;
@@ -150,8 +152,8 @@ void add_constraints(pugi::xml_node root) {
 }
 
 void add_default_type(pugi::xml_node root, pugi::xml_node before) {
-  pugi::xml_node lt = before ? root.insert_child_before("LINGUISTIC_TYPE", before)
-                             : root.append_child("LINGUISTIC_TYPE");
+  pugi::xml_node lt =
+      before ? root.insert_child_before("LINGUISTIC_TYPE", before) : root.append_child("LINGUISTIC_TYPE");
   lt.append_attribute("GRAPHIC_REFERENCES") = "false";
   lt.append_attribute("LINGUISTIC_TYPE_ID") = kDefaultType;
   lt.append_attribute("TIME_ALIGNABLE") = "true";
@@ -207,10 +209,10 @@ TextGrid parse_eaf(std::string_view bytes, const fs::path& path) {
         ms[k] = it->second;
       }
       if (ms[1] < ms[0])
-        throw FileError(path, at_line(bytes, al) + what + " ends (" + ms_text(ms[1]) + ") before it starts (" +
-                                  ms_text(ms[0]) + ")");
-      t.items.push_back({double(ms[0]) / 1000.0, double(ms[1]) / 1000.0,
-                         al.child("ANNOTATION_VALUE").text().as_string()});
+        throw FileError(path, at_line(bytes, al) + what + " ends (" + ms_text(ms[1]) +
+                                  ") before it starts (" + ms_text(ms[0]) + ")");
+      t.items.push_back(
+          {double(ms[0]) / 1000.0, double(ms[1]) / 1000.0, al.child("ANNOTATION_VALUE").text().as_string()});
     }
     if (symbolic && t.items.empty()) continue;  // a tier without times of its own
     std::stable_sort(t.items.begin(), t.items.end(),
@@ -218,9 +220,9 @@ TextGrid parse_eaf(std::string_view bytes, const fs::path& path) {
     for (size_t i = 1; i < t.items.size(); ++i)
       if (t.items[i].start_s < t.items[i - 1].end_s)
         throw FileError(path, "tier \"" + name + "\": annotation \"" + t.items[i].label + "\" (" +
-                                  ms_text(to_ms(t.items[i].start_s)) + " .. " + ms_text(to_ms(t.items[i].end_s)) +
-                                  ") overlaps \"" + t.items[i - 1].label + "\" (" +
-                                  ms_text(to_ms(t.items[i - 1].start_s)) + " .. " +
+                                  ms_text(to_ms(t.items[i].start_s)) + " .. " +
+                                  ms_text(to_ms(t.items[i].end_s)) + ") overlaps \"" + t.items[i - 1].label +
+                                  "\" (" + ms_text(to_ms(t.items[i - 1].start_s)) + " .. " +
                                   ms_text(to_ms(t.items[i - 1].end_s)) + ")");
     for (const Interval& iv : t.items) g.xmax = std::max(g.xmax, iv.end_s);
     g.tiers.push_back(std::move(t));
@@ -250,7 +252,8 @@ std::string eaf_text(const TextGrid& g, const EafWriteOptions& opt, const fs::pa
     pugi::xml_node md = header.append_child("MEDIA_DESCRIPTOR");
     md.append_attribute("MEDIA_URL") = file_url(opt.media).c_str();
     std::string ext = opt.media.extension().string();
-    std::transform(ext.begin(), ext.end(), ext.begin(), [](unsigned char c) { return char(std::tolower(c)); });
+    std::transform(ext.begin(), ext.end(), ext.begin(),
+                   [](unsigned char c) { return char(std::tolower(c)); });
     const char* mime = ext == ".wav" ? "audio/x-wav" : ext == ".mp4" ? "video/mp4" : "unknown";
     md.append_attribute("MIME_TYPE") = mime;
     if (!dir.empty())
@@ -334,14 +337,16 @@ void update_eaf_tier(const fs::path& path, const Tier& tier) {
   if (!target) {
     pugi::xml_node after;
     for (pugi::xml_node t : root.children("TIER")) after = t;
-    target = after ? root.insert_child_after("TIER", after) : root.insert_child_after("TIER", root.child("TIME_ORDER"));
+    target = after ? root.insert_child_after("TIER", after)
+                   : root.insert_child_after("TIER", root.child("TIME_ORDER"));
     target.append_attribute("LINGUISTIC_TYPE_REF") = kDefaultType;
     target.append_attribute("TIER_ID") = tier.name.c_str();
     bool has_type = false;
     for (pugi::xml_node lt : root.children("LINGUISTIC_TYPE"))
       has_type = has_type || std::string_view(lt.attribute("LINGUISTIC_TYPE_ID").value()) == kDefaultType;
-    if (!has_type) add_default_type(root, root.child("LINGUISTIC_TYPE") ? root.child("LINGUISTIC_TYPE")
-                                                                        : target.next_sibling());
+    if (!has_type)
+      add_default_type(root,
+                       root.child("LINGUISTIC_TYPE") ? root.child("LINGUISTIC_TYPE") : target.next_sibling());
   }
   while (pugi::xml_node a = target.child("ANNOTATION")) target.remove_child(a);
 

@@ -32,25 +32,34 @@ SpectrogramAnalyzer::SpectrogramAnalyzer(const Audio& audio, const SpectrogramOp
     throw Error("spectrogram: the window length must be 1 ms .. 1 s");
   if (!(opt_.max_hz > 0) || !(opt_.freq_step_hz > 0) || opt_.freq_step_hz > opt_.max_hz)
     throw Error("spectrogram: max_hz must be > 0 and the frequency step in (0, max_hz]");
-  const double fs = audio.sample_rate;
+  // Praat's Sound_to_Spectrogram, step by step: the Gaussian's physical width is twice the
+  // effective one; an even number of window samples; the FFT long enough for the window and the
+  // requested bins; bands of whole FFT bins (the frequency step becomes a multiple of fs / nfft).
+  const double fs = audio.sample_rate, dx = 1.0 / fs;
   const double nyquist = fs / 2;
-  const double top = std::min(opt_.max_hz, nyquist);
-  bin_hz_ = opt_.freq_step_hz;
-  bins_ = int(std::floor(top / bin_hz_ + 1e-9)) + 1;
-  // Praat's Gaussian: physical length twice the effective one; edges at exp(-12), lifted to zero.
-  const int n = std::max(3, int(std::lround(2.0 * opt_.window_s * fs)) | 1);
+  const double fmax = std::min(opt_.max_hz, nyquist);
+  const double physical = 2.0 * opt_.window_s;
+  const int half = std::max(1, int(std::floor(physical / dx)) / 2 - 1);
+  const int n = 2 * half;
+  half_window_ = half;
   window_.resize(size_t(n));
   double sumsq = 0;
-  const double edge = std::exp(-12.0), mid = 0.5 * (n - 1);
-  for (int i = 0; i < n; ++i) {
-    const double x = (i - mid) / (n + 1);
-    window_[size_t(i)] = float((std::exp(-48.0 * x * x) - edge) / (1.0 - edge));
-    sumsq += double(window_[size_t(i)]) * window_[size_t(i)];
+  const double edge = std::exp(-12.0), imid = 0.5 * (n + 1), per_window = physical / dx;
+  for (int i = 1; i <= n; ++i) {
+    const double phase = (i - imid) / per_window;
+    const double v = (std::exp(-48.0 * phase * phase) - edge) / (1.0 - edge);
+    window_[size_t(i - 1)] = float(v);
+    sumsq += v * v;
   }
+  const int wanted = std::max(1, int(std::floor(fmax / opt_.freq_step_hz)));
   nfft_ = 1;
-  while (nfft_ < n || nfft_ < int(std::ceil(fs / bin_hz_))) nfft_ *= 2;
+  while (nfft_ < n || nfft_ < 2.0 * wanted * (nyquist / fmax)) nfft_ *= 2;
   half_ = nfft_ / 2 + 1;
-  psd_scale_ = 2.0 / (fs * sumsq);
+  band_ = std::max(1, int(std::floor(opt_.freq_step_hz * dx * nfft_)));
+  bin_hz_ = band_ * fs / nfft_;
+  bins_ = std::max(1, int(std::floor(fmax / bin_hz_)));
+  first_hz_ = 0.5 * (bin_hz_ - fs / nfft_);
+  psd_scale_ = 1.0 / (sumsq * band_);
   frame_.assign(size_t(nfft_), 0.0f);
   power_.resize(size_t(half_));
   acc_.resize(size_t(bins_));
@@ -69,33 +78,25 @@ void SpectrogramAnalyzer::column_mean(double t, double span, int n, float* db) {
   const int w = int(window_.size());
   for (int k = 0; k < n; ++k) {
     const double tk = n == 1 ? t : t - 0.5 * span + (k + 0.5) * span / n;
-    // Sample j sits at t = (j + 0.5) / fs (as in Praat); the window is centred on the sample nearest tk.
-    const long first = long(std::lround(tk * fs - 0.5)) - w / 2;
-    std::fill(frame_.begin(), frame_.end(), 0.0f);
-    double mean = 0;
-    int inside = 0;
+    // Sample j (0-based) sits at (j + 0.5) / fs, as in Praat; the frame is the window's samples
+    // around the two samples on either side of tk.
+    const long left = long(std::floor(tk * fs - 0.5));
+    const long first = left + 1 - half_window_;
+    bool any = false;
     for (int i = 0; i < w; ++i) {
       const long j = first + i;
-      if (j >= 0 && j < total) {
-        mean += audio_.samples[size_t(j)];
-        ++inside;
-      }
+      const bool in = j >= 0 && j < total;
+      frame_[size_t(i)] = in ? audio_.samples[size_t(j)] * window_[size_t(i)] : 0.0f;
+      any = any || in;
     }
-    if (inside == 0) continue;
-    mean /= inside;  // Praat analyses without the DC of the frame
-    for (int i = 0; i < w; ++i) {
-      const long j = first + i;
-      if (j >= 0 && j < total) frame_[size_t(i)] = float((audio_.samples[size_t(j)] - mean) * window_[size_t(i)]);
-    }
+    if (!any) continue;
+    std::fill(frame_.begin() + w, frame_.end(), 0.0f);
     fft_->fft.fwd(fft_->out.data(), frame_.data(), nfft_);
-    for (int b = 0; b < half_; ++b) power_[size_t(b)] = double(std::norm(fft_->out[size_t(b)])) * psd_scale_;
-    // Output bin f = b * bin_hz: the FFT's power linearly interpolated at f.
-    const double per_bin = double(nfft_) / fs;
+    for (int b = 0; b < half_; ++b) power_[size_t(b)] = double(std::norm(fft_->out[size_t(b)]));
     for (int b = 0; b < bins_; ++b) {
-      const double x = b * bin_hz_ * per_bin;
-      const int i0 = std::min(int(x), half_ - 1), i1 = std::min(i0 + 1, half_ - 1);
-      const double f = x - i0;
-      acc_[size_t(b)] += (1 - f) * power_[size_t(i0)] + f * power_[size_t(i1)];
+      double p = 0;
+      for (int i = b * band_; i < (b + 1) * band_ && i < half_; ++i) p += power_[size_t(i)];
+      acc_[size_t(b)] += p * psd_scale_;
     }
   }
   for (int b = 0; b < bins_; ++b) db[b] = to_db(acc_[size_t(b)] / n);
@@ -210,7 +211,7 @@ float spectrogram_max_db(SpectrogramAnalyzer& a, double duration_s, float preemp
   for (int k = 0; k < probes; ++k) {
     a.column((k + 0.5) * duration_s / probes, col.data());
     for (int b = 1; b < a.bins(); ++b) {
-      const double pre = preemphasis_db_per_octave * std::log2(b * a.bin_hz() / 1000.0);
+      const double pre = preemphasis_db_per_octave * std::log2(a.bin_centre_hz(b) / 1000.0);
       best = std::max(best, float(col[size_t(b)] + pre));
     }
   }

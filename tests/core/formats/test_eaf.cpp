@@ -66,7 +66,8 @@ TEST_CASE("eaf: write_eaf then read_eaf gives the same tiers, in whole milliseco
   const fs::path dir = test::scratch("eaf_roundtrip");
   TextGrid g;
   g.xmax = 3;
-  g.tiers.push_back(Tier{"words", false, {{0.0, 0.25, ""}, {0.25, 0.6004, "héllo"}, {0.7, 1.5, "<wörld> & co"}}});
+  g.tiers.push_back(
+      Tier{"words", false, {{0.0, 0.25, ""}, {0.25, 0.6004, "héllo"}, {0.7, 1.5, "<wörld> & co"}}});
   g.tiers.push_back(Tier{"annotations", false, {{1.0, 2.5, "brow raise"}}});
   EafWriteOptions opt;
   opt.media = dir / "rec.wav";
@@ -132,7 +133,9 @@ TEST_CASE("eaf: update_eaf_tier replaces one tier and keeps the rest of the docu
   CHECK(tier(read_eaf(dir / "a.eaf"), "notes").items.size() == 1);
   CHECK(test::slurp((dir / "a.eaf").string()).find("LINGUISTIC_TYPE_ID=\"default-lt\"") != std::string::npos);
   const std::string before = test::slurp((dir / "b.eaf").string());
-  const std::string e = error_of([&] { update_eaf_tier(dir / "b.eaf", Tier{"words", false, {{0, 1, "x"}}}); });
+  const std::string e = error_of([&] {
+    update_eaf_tier(dir / "b.eaf", Tier{"words", false, {{0, 1, "x"}}});
+  });
   CHECK(e.find("dependent tier \"gloss\"") != std::string::npos);
   CHECK(test::slurp((dir / "b.eaf").string()) == before);
 }
@@ -146,7 +149,8 @@ TEST_CASE("eaf: broken files give one error naming the file and the problem") {
 
   e = error_of([] { read_eaf(fixture("overlap.eaf")); });
   CHECK(e.find("overlap.eaf") != std::string::npos);
-  CHECK(e.find("tier \"words\": annotation \"world\" (0.4 s .. 0.9 s) overlaps \"hello\"") != std::string::npos);
+  CHECK(e.find("tier \"words\": annotation \"world\" (0.4 s .. 0.9 s) overlaps \"hello\"") !=
+        std::string::npos);
 
   auto write = [&](const std::string& name, const std::string& s) {
     std::ofstream(dir / name, std::ios::binary) << s;

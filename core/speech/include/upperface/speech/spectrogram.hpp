@@ -8,12 +8,14 @@
 //   auto tile = tiles.get(tiles.level_for(seconds_per_pixel), 3);      // computed once, then cached
 //   upperface::IntensityTrack in = upperface::compute_intensity(audio); // dB, Praat's To Intensity
 //
-// The analysis follows Praat's Sound: To Spectrogram with a Gaussian window: the window length L
-// is the Gaussian's effective length and the physical window is 2L long; the power spectral density
-// is one-sided, 2 |X(f)|^2 / (fs * sum w^2), in dB re (2e-5 Pa)^2 / Hz with the samples taken as
-// Pa. Drawing follows Praat's Spectrogram: Paint: 6 dB/octave pre-emphasis about 1000 Hz, and a
-// grey scale from white at (maximum - dynamic range) to black at the maximum.
-// Wide-band (5 ms) shows formants and glottal pulses, narrow-band (30 ms) the harmonics.
+// The analysis is Praat's Sound: To Spectrogram with a Gaussian window, step by step: the window
+// length L is the Gaussian's effective length and the physical window is 2L long; the FFT is long
+// enough for the window and the bins; a bin (band) is a whole number of FFT bins (at 16 kHz and a
+// 20 Hz step, one FFT bin of 15.625 Hz); its value is the band's |X|^2 / (sum w^2 * FFT bins per
+// band), Praat's power spectral density, in dB re (2e-5 Pa)^2 / Hz with the samples taken as Pa
+// (the same numbers as Praat's Get power at). Drawing follows Praat's Spectrogram: Paint: 6 dB/octave
+// pre-emphasis about 1000 Hz, and a grey scale from white at (maximum - dynamic range) to black at the
+// maximum. Wide-band (5 ms) shows formants and glottal pulses, narrow-band (30 ms) the harmonics.
 #pragma once
 #include <cstdint>
 #include <list>
@@ -29,7 +31,7 @@ namespace upperface {
 struct SpectrogramOptions {
   double window_s = 0.005;     // effective Gaussian length (Praat's "window length")
   double max_hz = 5000.0;      // highest frequency analysed (clipped to the Nyquist frequency)
-  double freq_step_hz = 20.0;  // spacing of the frequency bins
+  double freq_step_hz = 20.0;  // spacing of the frequency bins, rounded down to whole FFT bins
 };
 inline constexpr SpectrogramOptions kWideBand{0.005, 5000.0, 20.0};
 inline constexpr SpectrogramOptions kNarrowBand{0.030, 5000.0, 20.0};
@@ -47,9 +49,10 @@ class SpectrogramAnalyzer {
   SpectrogramAnalyzer(const SpectrogramAnalyzer&) = delete;
   SpectrogramAnalyzer& operator=(const SpectrogramAnalyzer&) = delete;
 
-  int bins() const { return bins_; }            // bin b is centred at b * bin_hz()
+  int bins() const { return bins_; }  // bin b covers [first + b * bin_hz, first + (b + 1) * bin_hz)
   double bin_hz() const { return bin_hz_; }
-  double max_hz() const { return (bins_ - 1) * bin_hz_; }
+  double bin_centre_hz(int b) const { return first_hz_ + b * bin_hz_; }
+  double max_hz() const { return bins_ * bin_hz_; }
   const SpectrogramOptions& options() const { return opt_; }
   // Power spectral density (dB/Hz) of the frame centred at t, bins() values into `db`; samples
   // outside the recording count as zero.
@@ -62,8 +65,8 @@ class SpectrogramAnalyzer {
   struct Fft;
   const Audio& audio_;
   SpectrogramOptions opt_;
-  int bins_ = 0, nfft_ = 0, half_ = 0;
-  double bin_hz_ = 0, psd_scale_ = 0;
+  int bins_ = 0, nfft_ = 0, half_ = 0, band_ = 1, half_window_ = 0;
+  double bin_hz_ = 0, first_hz_ = 0, psd_scale_ = 0;
   std::vector<float> window_, frame_;
   std::vector<double> power_, acc_;
   std::unique_ptr<Fft> fft_;
@@ -96,6 +99,7 @@ class SpectrogramTiles {
   const SpectrogramOptions& options() const { return opt_; }
   int bins() const { return bins_; }
   double bin_hz() const { return bin_hz_; }
+  double bin_centre_hz(int b) const { return analyzer_->bin_centre_hz(b); }
   double duration_s() const { return duration_; }
   // The tile, computing it if needed (each column the mean of up to 8 frames over its span).
   std::shared_ptr<const SpectrogramTile> get(int level, long index);
