@@ -116,9 +116,11 @@ void Viewer::draw_timeline() {
   axis_.x1 = a.x + W - 2;
   if (axis_.t1 - axis_.t0 < 0.05) axis_.t1 = axis_.t0 + 0.05;
 
-  const float gap = 3, ruler_h = 20, wave_h = 56, f0_h = 64, word_h = 24, tier_h = 22;
+  // With the spectrogram the waveform and F0 give up some height, so the curve lanes stay tall
+  // enough to draw on.
   const bool spec = spec_->band() != SpectrogramBand::kOff;
-  const float spec_h = spec ? std::clamp(std::floor(H * 0.2f), 60.0f, 140.0f) : 0.0f;
+  const float gap = 3, ruler_h = 20, wave_h = spec ? 40 : 56, f0_h = spec ? 50 : 64, word_h = 24, tier_h = 22;
+  const float spec_h = spec ? std::clamp(std::floor(H * 0.12f), 40.0f, 140.0f) : 0.0f;
   int lanes = 0;
   for (bool v : visible_) lanes += v;
   const float fixed = ruler_h + wave_h + f0_h + word_h + 2 * tier_h + 6 * gap + (spec ? spec_h + gap : 0);
@@ -641,8 +643,10 @@ void Viewer::draw_f0(ImDrawList* dl, ImVec2 a, ImVec2 b) {
   dl->AddText({a.x + 4, a.y + 18}, IM_COL32(150, 150, 150, 255), buf);
   std::snprintf(buf, sizeof buf, "%.0f", lo);
   dl->AddText({a.x + 4, b.y - 16}, IM_COL32(150, 150, 150, 255), buf);
-  dl->AddText({a.x + 4, a.y + 34}, IM_COL32(255, 230, 90, 255), "raw");
-  dl->AddText({a.x + 34, a.y + 34}, IM_COL32(150, 150, 160, 255), "interp");
+  if (b.y - a.y >= 64) {  // the legend, when it fits between the two scale labels
+    dl->AddText({a.x + 4, a.y + 34}, IM_COL32(255, 230, 90, 255), "raw");
+    dl->AddText({a.x + 34, a.y + 34}, IM_COL32(150, 150, 160, 255), "interp");
+  }
 }
 
 // Praat's spectrogram (white to black over the dynamic range) with Praat's intensity curve in
@@ -654,7 +658,9 @@ void Viewer::draw_spectrogram(ImDrawList* dl, ImVec2 a, ImVec2 b) {
   const auto& in = data_->intensity;
   constexpr float kLoDb = 50, kHiDb = 100;
   if (!in.db.empty()) {
-    auto Y = [&](float db) { return b.y - 1 - std::clamp((db - kLoDb) / (kHiDb - kLoDb), 0.0f, 1.0f) * (b.y - a.y - 2); };
+    auto Y = [&](float db) {
+      return b.y - 1 - std::clamp((db - kLoDb) / (kHiDb - kLoDb), 0.0f, 1.0f) * (b.y - a.y - 2);
+    };
     const long n = long(in.db.size());
     const long i0 = std::clamp(long((axis_.t0 - in.t0) / in.dt) - 1, 0L, n - 1);
     const long i1 = std::clamp(long((axis_.t1 - in.t0) / in.dt) + 2, 0L, n - 1);
@@ -666,15 +672,19 @@ void Viewer::draw_spectrogram(ImDrawList* dl, ImVec2 a, ImVec2 b) {
     dl->AddPolyline(pts.data(), int(pts.size()), IM_COL32(255, 220, 0, 255), ImDrawFlags_None, 1.5f);
     dl->PopClipRect();
   }
+  // Labels as the height allows: band and top frequency, 0 Hz at the bottom, then the legend.
   char buf[64];
-  dl->AddText({a.x + 4, a.y + 3}, kLabel, spec_->band() == SpectrogramBand::kWide ? "spectrum 5ms" : "spectrum 30ms");
+  const float h = b.y - a.y;
+  dl->AddText({a.x + 4, a.y + 3}, kLabel,
+              spec_->band() == SpectrogramBand::kWide ? "spectrum 5ms" : "spectrum 30ms");
   std::snprintf(buf, sizeof buf, "%.0f Hz", spec_->max_hz());
   dl->AddText({a.x + 4, a.y + 18}, IM_COL32(150, 150, 150, 255), buf);
-  std::snprintf(buf, sizeof buf, "%.0f dB rng", double(spec_->dynamic_range_db()));
-  dl->AddText({a.x + 4, a.y + 33}, IM_COL32(150, 150, 150, 255), buf);
-  if (!in.db.empty()) dl->AddText({a.x + 4, a.y + 48}, IM_COL32(255, 220, 0, 255), "intensity");
-  if (!in.db.empty()) dl->AddText({a.x + 4, a.y + 63}, IM_COL32(150, 150, 150, 255), "50-100 dB");
   dl->AddText({a.x + 4, b.y - 16}, IM_COL32(150, 150, 150, 255), "0 Hz");
+  if (h >= 76 && !in.db.empty()) dl->AddText({a.x + 4, a.y + 33}, IM_COL32(255, 220, 0, 255), "intensity");
+  if (h >= 92) {
+    std::snprintf(buf, sizeof buf, "%.0f dB rng", double(spec_->dynamic_range_db()));
+    dl->AddText({a.x + 4, a.y + 48}, IM_COL32(150, 150, 150, 255), buf);
+  }
 }
 
 void Viewer::draw_tier(ImDrawList* dl, ImVec2 a, ImVec2 b, edit::TierId tier) {
