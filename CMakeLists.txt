@@ -31,6 +31,7 @@ find_path(ESPEAK_NG_INCLUDE_DIR espeak-ng/speak_lib.h REQUIRED)
 add_library(espeak_ng::espeak_ng UNKNOWN IMPORTED)
 set_target_properties(espeak_ng::espeak_ng PROPERTIES IMPORTED_LOCATION ${ESPEAK_NG_LIBRARY}
                       INTERFACE_INCLUDE_DIRECTORIES ${ESPEAK_NG_INCLUDE_DIR})
+find_package(MPI REQUIRED COMPONENTS C)  # Open MPI: train, corpus build and eval across ranks (app/ only)
 find_package(Boost 1.74 REQUIRED)  # header-only Boost.Math for the study statistics
 find_package(glm REQUIRED)
 find_package(TinyGLTF REQUIRED)

@@ -25,6 +25,7 @@ PACKAGES=(
   libopencv-core-dev libopencv-imgproc-dev libopencv-imgcodecs-dev libopencv-videoio-dev
   doctest-dev libboost-math-dev libsdl2-dev libpugixml-dev
   ffmpeg praat xvfb xauth
+  libopenmpi-dev openmpi-bin
 )
 missing=()
 for p in "${PACKAGES[@]}"; do

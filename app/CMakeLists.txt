@@ -6,7 +6,7 @@ file(GLOB UPPERFACE_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cl
 file(GLOB UPPERFACE_BENCH_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench/*.cpp)
 add_executable(upperface ${UPPERFACE_CLI_SOURCES} ${UPPERFACE_BENCH_SOURCES})
 target_link_libraries(upperface PRIVATE upperface_warnings upperface_core upperface_render
-                      PkgConfig::OSMESA ${OpenCV_LIBS})
+                      PkgConfig::OSMESA ${OpenCV_LIBS} MPI::MPI_C)
 target_include_directories(upperface PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/cli ${CMAKE_CURRENT_SOURCE_DIR}/bench)
 target_compile_definitions(upperface PRIVATE
   UPPERFACE_ASSETS_DIR="${UPPERFACE_SOURCE_DIR}/assets" UPPERFACE_VERSION="${PROJECT_VERSION}")
