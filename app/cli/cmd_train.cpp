@@ -1,9 +1,11 @@
 // `upperface train`: trains the transformer or the LSTM baseline on a corpus, with a progress line,
 // per-epoch log, best checkpoint and exact resume.
 #include <cstdio>
+#include <limits>
 #include <sstream>
 
 #include "command.hpp"
+#include "mpi_run.hpp"
 #include "progress_line.hpp"
 #include "upperface/train/trainer.hpp"
 
@@ -21,7 +23,8 @@ constexpr const char* kUsage =
     "  --arch A            transformer (MODEL.md) | lstm (the paper's LSTM baseline) (default lstm)\n"
     "  --split S           sd (IPUs shuffled 80/10/10) | si (speakers held out) (default sd)\n"
     "  --batch N           IPUs per mini-batch (default 128)\n"
-    "  --threads N         worker threads; the batch is split into N shards (default 2)\n"
+    "  --threads N         worker threads per process; the batch is split into N shards, N x ranks\n"
+    "                      under mpirun (default 2)\n"
     "  --epochs N          most epochs (default 100)\n"
     "  --patience N        stop after N epochs without a better validation loss (default 10)\n"
     "  --seed N            initialisation, shuffling and dropout (default 1)\n"
@@ -65,6 +68,9 @@ constexpr const char* kUsage =
     "  --log FILE          the JSON log of every epoch (default OUT.log.json)\n"
     "  --resume            continue the run saved in the state file; its options are reused and\n"
     "                      only --epochs, --patience, --max-steps, --checkpoint-every may change\n"
+    "  Under `mpirun -np R` (or srun) the ranks share every batch: R ranks with --threads N take the\n"
+    "  steps of one process with --threads R*N, bit for bit; rank 0 alone writes the files, and the\n"
+    "  corpus and the output folder must be readable by every rank (docs/cluster.md).\n"
     "  Exit: 0 finished (or --max-steps reached), 1 error or interrupted (resumable), 2 usage.\n";
 
 std::vector<int> parse_units(const std::string& s, const char* opt) {
@@ -87,6 +93,8 @@ std::vector<int> parse_units(const std::string& s, const char* opt) {
 
 int run_train(Args& args) {
   using namespace upperface::train;
+  MpiRun mpi;
+  const int ranks = mpi.comm().size();
   const bool resume = args.flag({"--resume"});
   const std::string out = args.required({"--out", "-o"});
   const auto state = args.value({"--state"});
@@ -108,7 +116,13 @@ int run_train(Args& args) {
   o.split = args.value_or({"--split"}, o.split);
   if (o.split != "sd" && o.split != "si") throw UsageError("--split must be sd or si");
   o.batch = int(args.integer({"--batch"}, o.batch));
-  o.threads = int(args.integer({"--threads"}, o.threads));
+  // --threads is per process; the run's shard count (what the state records) is that times the ranks.
+  constexpr long kUnset = std::numeric_limits<long>::min();
+  if (const long t = args.integer({"--threads"}, kUnset); t != kUnset || !resume) {
+    const long per_process = t == kUnset ? 2 : t;
+    if (per_process < 1 || per_process > 256) throw UsageError("--threads must be 1..256");
+    o.threads = int(per_process) * ranks;
+  }
   o.epochs = int(args.integer({"--epochs"}, o.epochs));
   o.patience = int(args.integer({"--patience"}, o.patience));
   const long seed = args.integer({"--seed"}, long(o.seed));
@@ -152,13 +166,16 @@ int run_train(Args& args) {
 
   install_stop_handler();
   ProgressLine line("train");
-  Progress sink = line.sink();
+  // Rank 0 reports; every rank watches its own stop flag (the trainer stops them all together).
+  Progress sink = mpi.root() ? line.sink() : Progress{{}, &stop_flag()};
   auto on_epoch = [&](const EpochLog& e) {
+    if (!mpi.root()) return;
     std::fprintf(stderr,
                  "\r\x1b[Kepoch %d  step %ld  train loss %.4f  val loss %.4f%s  %.1f s  %.1f IPUs/s\n",
                  e.epoch, e.step, e.train_loss, e.val_loss, e.best ? " (best)" : "", e.seconds, e.ipus_per_s);
   };
-  const TrainResult r = run_training(o, sink, on_epoch);
+  const TrainResult r = run_training(o, sink, on_epoch, mpi.comm());
+  if (!mpi.root()) return r.finished || r.stop_reason != "interrupted" ? 0 : 1;
   std::fprintf(stderr, "\n");
   const bool synthetic = [&] {
     try {

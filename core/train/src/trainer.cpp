@@ -8,6 +8,7 @@
 #include <fstream>
 
 #include "train_safetensors.hpp"
+#include "upperface/base/comm.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/base/parallel.hpp"
 #include "upperface/train/lstm_model.hpp"
@@ -214,6 +215,91 @@ double parallel_forward_backward(TrainableModel& master,
   return mean;
 }
 
+double sharded_forward_backward(TrainableModel& master, std::vector<std::unique_ptr<TrainableModel>>& replicas,
+                                const Corpus& corpus, std::span<const IpuRef> refs, bool f0_relative,
+                                int shards, bool train, uint64_t seed, uint64_t step, const Comm& comm) {
+  if (comm.size() == 1) {
+    const Batch batch = corpus.make_batch(refs, f0_relative);
+    return parallel_forward_backward(master, replicas, batch, train, seed, step);
+  }
+  // parallel_forward_backward's shards of the whole batch, shard s run by rank floor(s·N/S).
+  const int B = int(refs.size()), N = comm.size(), r = comm.rank();
+  const int S = std::max(1, std::min(shards, B));
+  auto first_shard = [&](int rank) { return int((long(rank) * S + N - 1) / N); };
+  const int s0 = first_shard(r), k = first_shard(r + 1) - s0;
+  if (k > int(replicas.size()))
+    throw Error("sharded_forward_backward: " + std::to_string(k) + " shards for " +
+                std::to_string(replicas.size()) + " replicas");
+  auto row = [&](int s) { return long(B) * s / S; };  // the batch row where shard s starts
+  std::vector<Batch> mine(static_cast<size_t>(k));
+  std::vector<double> stats(2 * static_cast<size_t>(k), 0.0);  // loss, loss terms per shard
+  if (k > 0) {
+    const long lo = row(s0), hi = row(s0 + k);
+    const Batch part = corpus.make_batch(refs.subspan(size_t(lo), size_t(hi - lo)), f0_relative);
+    for (int j = 0; j < k; ++j) {
+      mine[size_t(j)] = part.slice(int(row(s0 + j) - lo), int(row(s0 + j + 1) - lo));
+      stats[2 * size_t(j) + 1] = mine[size_t(j)].loss_terms();
+    }
+    parallel_for(size_t(k), k, [&](size_t j) {
+      auto& m = *replicas[j];
+      m.params() = master.params();
+      if (train) m.zero_grads();
+      Rng rng(seed, step, uint64_t(s0) + j);
+      stats[2 * j] = m.forward_backward(mine[j], train, rng);
+    });
+  }
+  // Every shard's loss and terms, in shard order (the ranks' shards are contiguous, in rank order).
+  std::vector<double> loss, terms;
+  for (const auto& blob : comm.allgather(
+           std::string(reinterpret_cast<const char*>(stats.data()), stats.size() * sizeof(double)))) {
+    std::vector<double> v(blob.size() / sizeof(double));
+    std::memcpy(v.data(), blob.data(), v.size() * sizeof(double));
+    for (size_t i = 0; i + 1 < v.size(); i += 2) loss.push_back(v[i]), terms.push_back(v[i + 1]);
+  }
+  if (int(loss.size()) != S) throw Error("sharded_forward_backward: the ranks returned another shard count");
+  double total = 0;
+  for (double t : terms) total += t;
+  if (total <= 0) return 0.0;
+  double mean = 0;
+  for (int s = 0; s < S; ++s) mean += loss[size_t(s)] * terms[size_t(s)] / total;
+  if (!train) return mean;
+  // Rank d sums the gradient elements of its slice over all S shards in shard order (the single
+  // process's order, element by element), then every rank gathers the summed slices.
+  auto& g = master.grads();
+  const long P = long(g.size());
+  std::vector<int> slice_len(static_cast<size_t>(N)), send_counts(static_cast<size_t>(N)),
+      recv_counts(static_cast<size_t>(N));
+  for (int d = 0; d < N; ++d) {
+    const auto sh = share_of(P, d, N);
+    slice_len[size_t(d)] = int(sh.end - sh.begin);
+  }
+  const int my_len = slice_len[size_t(r)];
+  for (int d = 0; d < N; ++d) {
+    send_counts[size_t(d)] = k * slice_len[size_t(d)];
+    recv_counts[size_t(d)] = (first_shard(d + 1) - first_shard(d)) * my_len;
+  }
+  std::vector<float> send(size_t(k) * size_t(P)), recv(size_t(S) * size_t(my_len));
+  size_t o = 0;
+  for (int d = 0; d < N; ++d) {
+    const auto sh = share_of(P, d, N);
+    for (int j = 0; j < k; ++j) {
+      const auto& gs = replicas[size_t(j)]->grads();
+      std::copy(gs.begin() + sh.begin, gs.begin() + sh.end, send.begin() + long(o));
+      o += size_t(sh.end - sh.begin);
+    }
+  }
+  comm.alltoallv(send, send_counts, recv, recv_counts);
+  const size_t n = size_t(my_len);
+  std::vector<float> summed(n, 0.f);
+  for (int s = 0; s < S; ++s) {
+    const float w = float(terms[size_t(s)] / total);
+    const float* gs = recv.data() + size_t(s) * n;
+    for (size_t i = 0; i < n; ++i) summed[i] += w * gs[i];
+  }
+  comm.allgatherv(summed, g, slice_len);
+  return mean;
+}
+
 namespace {
 
 struct RunState {
@@ -347,6 +433,13 @@ void write_log(const TrainOptions& opt, const RunState& rs, const std::string& s
   detail::write_file_atomic(opt.log_path(), j.dump(1) + "\n");
 }
 
+// The batch's loss terms (Batch::loss_terms) without building it: the channels times the real frames.
+double corpus_loss_terms(const Corpus& corpus, std::span<const IpuRef> refs) {
+  double n = 0;
+  for (const auto& r : refs) n += corpus.ipu(r).num_frames();
+  return n * kNumChannels;
+}
+
 std::vector<IpuRef> epoch_order(const std::vector<IpuRef>& train, uint64_t seed, int epoch) {
   auto v = train;
   Rng rng(seed, 0xe0c, uint64_t(epoch));
@@ -440,9 +533,14 @@ std::unique_ptr<TrainableModel> load_state_model(const fs::path& state) {
 }
 
 TrainResult run_training(const TrainOptions& opt, const Progress& progress,
-                         const std::function<void(const EpochLog&)>& on_epoch) {
+                         const std::function<void(const EpochLog&)>& on_epoch, const Comm& comm) {
   if (opt.batch < 1 || opt.batch > 100000) throw UsageError("--batch must be 1..100000");
-  if (opt.threads < 1 || opt.threads > 256) throw UsageError("--threads must be 1..256");
+  if (opt.threads < 1 || opt.threads > 4096) throw UsageError("--threads must be 1..4096 in total");
+  if (opt.threads % comm.size() != 0)
+    throw UsageError("the run splits each batch into " + std::to_string(opt.threads) + " shards, which " +
+                     std::to_string(comm.size()) + " ranks cannot share evenly (use a rank count that divides it)");
+  const int local_threads = opt.threads / comm.size();
+  const bool writer = comm.rank() == 0;  // rank 0 alone writes the state, the log and the checkpoint
   if (opt.epochs < 1) throw UsageError("--epochs must be at least 1");
   if (opt.patience < 1) throw UsageError("--patience must be at least 1");
   if (!(opt.dropout >= 0 && opt.dropout < 1)) throw UsageError("--dropout must be in [0, 1)");
@@ -470,7 +568,7 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
     load_state(opt, *model, *optim, rs);
   }
   std::vector<std::unique_ptr<TrainableModel>> replicas;
-  for (int i = 0; i < opt.threads; ++i) replicas.push_back(model->clone());
+  for (int i = 0; i < local_threads; ++i) replicas.push_back(model->clone());
 
   TrainResult res;
   auto finish = [&](bool finished, const std::string& reason) {
@@ -480,9 +578,11 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
     res.steps = rs.step;
     res.best_val_loss = rs.best_val;
     res.best_epoch = rs.best_epoch;
-    save_state(opt, *model, *optim, rs);
-    write_log(opt, rs, finished ? "finished: " + reason : "stopped: " + reason + " (resume with --resume)",
-              corpus.synthetic());
+    if (writer) {
+      save_state(opt, *model, *optim, rs);
+      write_log(opt, rs, finished ? "finished: " + reason : "stopped: " + reason + " (resume with --resume)",
+                corpus.synthetic());
+    }
     return res;
   };
   if (rs.epoch >= opt.epochs) return finish(true, "epochs");
@@ -500,21 +600,21 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
     const auto t0 = std::chrono::steady_clock::now();
     long ipus_this_session = 0;
     for (; rs.step_in_epoch < batches; ++rs.step_in_epoch) {
-      if (progress.stop_requested()) return finish(false, "interrupted");
+      if (comm.any(progress.stop_requested())) return finish(false, "interrupted");  // all ranks at once
       if (opt.max_steps > 0 && rs.step >= opt.max_steps) return finish(false, "max steps");
       const long b0 = rs.step_in_epoch * opt.batch, b1 = std::min(n_train, b0 + opt.batch);
-      const Batch batch =
-          corpus.make_batch(std::span<const IpuRef>(order.data() + b0, size_t(b1 - b0)), f0_relative);
-      const double loss =
-          parallel_forward_backward(*model, replicas, batch, true, opt.seed, uint64_t(rs.step));
+      const std::span<const IpuRef> refs(order.data() + b0, size_t(b1 - b0));
+      const double loss = sharded_forward_backward(*model, replicas, corpus, refs, f0_relative, opt.threads,
+                                                   true, opt.seed, uint64_t(rs.step), comm);
       if (!std::isfinite(loss))
         throw Error("training diverged: the loss is " + std::to_string(loss) + " at step " +
                     std::to_string(rs.step));
       clip_global_norm(model->grads(), opt.clip);
       last_lr = optim->step(model->params(), model->grads());
       ++rs.step;
-      rs.train_loss_sum += loss * batch.loss_terms();
-      rs.train_terms += batch.loss_terms();
+      const double terms = corpus_loss_terms(corpus, refs);
+      rs.train_loss_sum += loss * terms;
+      rs.train_terms += terms;
       session_done += b1 - b0;
       ipus_this_session += b1 - b0;
       std::snprintf(
@@ -522,7 +622,8 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
           std::isfinite(rs.best_val) ? ("  best val " + std::to_string(rs.best_val).substr(0, 6)).c_str()
                                      : "");
       progress(session_done, std::max(session_done, session_total), what);
-      if (opt.checkpoint_every > 0 && rs.step % opt.checkpoint_every == 0 && rs.step_in_epoch + 1 < batches) {
+      if (writer && opt.checkpoint_every > 0 && rs.step % opt.checkpoint_every == 0 &&
+          rs.step_in_epoch + 1 < batches) {
         ++rs.step_in_epoch;  // the state records the batch as done
         save_state(opt, *model, *optim, rs);
         --rs.step_in_epoch;
@@ -533,10 +634,12 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
     double vsum = 0, vterms = 0;
     for (size_t b0 = 0; b0 < split.val.size(); b0 += size_t(opt.batch)) {
       const size_t b1 = std::min(split.val.size(), b0 + size_t(opt.batch));
-      const Batch vb =
-          corpus.make_batch(std::span<const IpuRef>(split.val.data() + b0, b1 - b0), f0_relative);
-      vsum += parallel_forward_backward(*model, replicas, vb, false, opt.seed, 0) * vb.loss_terms();
-      vterms += vb.loss_terms();
+      const std::span<const IpuRef> refs(split.val.data() + b0, b1 - b0);
+      const double terms = corpus_loss_terms(corpus, refs);
+      vsum += sharded_forward_backward(*model, replicas, corpus, refs, f0_relative, opt.threads, false, opt.seed,
+                                       0, comm) *
+              terms;
+      vterms += terms;
     }
     EpochLog e;
     e.epoch = rs.epoch + 1;
@@ -551,7 +654,8 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
       rs.best_val = e.val_loss;
       rs.best_epoch = e.epoch;
       rs.bad_epochs = 0;
-      model->save(opt.out, {{"trained", nlohmann::json({{"epoch", e.epoch},
+      if (writer)
+        model->save(opt.out, {{"trained", nlohmann::json({{"epoch", e.epoch},
                                                         {"step", e.step},
                                                         {"val_loss", e.val_loss},
                                                         {"split", opt.split},
@@ -564,8 +668,10 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
     ++rs.epoch;
     rs.step_in_epoch = 0;
     rs.train_loss_sum = rs.train_terms = 0;
-    save_state(opt, *model, *optim, rs);
-    write_log(opt, rs, "running", corpus.synthetic());
+    if (writer) {
+      save_state(opt, *model, *optim, rs);
+      write_log(opt, rs, "running", corpus.synthetic());
+    }
     if (on_epoch) on_epoch(e);
     if (rs.bad_epochs >= opt.patience) return finish(true, "early stopping");
   }

@@ -20,6 +20,7 @@
 #include <string>
 #include <vector>
 
+#include "upperface/base/comm.hpp"
 #include "upperface/base/progress.hpp"
 #include "upperface/train/corpus.hpp"
 #include "upperface/train/trainable.hpp"
@@ -107,7 +108,23 @@ double parallel_forward_backward(TrainableModel& master,
                                  std::vector<std::unique_ptr<TrainableModel>>& replicas, const Batch& batch,
                                  bool train, uint64_t seed, uint64_t step);
 
+// The batch of `refs` split into `shards` shards as parallel_forward_backward splits it, the shards
+// shared by the ranks of `comm` (rank r runs the shards s with floor(s·ranks/shards) == r, one
+// replica each, and builds only their IPUs). The loss and master.grads() are those of
+// parallel_forward_backward with `shards` replicas on one process, bit for bit: every rank sums
+// its slice of the gradient over the shards in shard order, then the slices are gathered. With
+// one rank it is parallel_forward_backward itself.
+double sharded_forward_backward(TrainableModel& master, std::vector<std::unique_ptr<TrainableModel>>& replicas,
+                                const Corpus& corpus, std::span<const IpuRef> refs, bool f0_relative,
+                                int shards, bool train, uint64_t seed, uint64_t step,
+                                const Comm& comm = single_process());
+
+// Trains as the options say. Under MPI (`comm` of several ranks) `opt.threads` is the total shard
+// count: each rank runs opt.threads / comm.size() of them on as many threads, every rank keeps the
+// same parameters and optimiser state, and rank 0 alone writes the state, the log and the best
+// checkpoint. The trajectory is that of one process with opt.threads threads.
 TrainResult run_training(const TrainOptions& opt, const Progress& progress,
-                         const std::function<void(const EpochLog&)>& on_epoch = {});
+                         const std::function<void(const EpochLog&)>& on_epoch = {},
+                         const Comm& comm = single_process());
 
 }  // namespace upperface::train
