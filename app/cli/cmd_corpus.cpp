@@ -6,6 +6,7 @@
 #include <optional>
 
 #include "command.hpp"
+#include "mpi_run.hpp"
 #include "progress_line.hpp"
 #include "upperface/text/arctic.hpp"
 #include "upperface/text/embedding_table.hpp"
@@ -46,7 +47,8 @@ constexpr const char* kUsage =
     "  --seed N             the SD shuffle and the SI speaker draw (default 1)\n"
     "  --si-val SPK         a validation speaker of the SI split (repeatable; default drawn)\n"
     "  --si-test SPK        a test speaker of the SI split (repeatable; default drawn)\n"
-    "  --threads N          recordings processed in parallel (default 2)\n"
+    "  --threads N          recordings processed in parallel (default 2); under mpirun/srun each rank\n"
+    "                       builds its share of the list on N threads, into one --out every rank sees\n"
     "  --force              rebuild every recording\n"
     "  demo: the SYNTHETIC demo corpus in one command: the CMU ARCTIC prompts spoken by N espeak-ng\n"
     "  voices (speakers with their own language, gender variant, pitch, rate and gesture style),\n"
@@ -246,17 +248,20 @@ int run_corpus(Args& args) {
     throw UsageError("--text must be auto, builtin, precomputed or none");
   }
 
+  MpiRun mpi;  // under mpirun/srun the ranks share the recordings; rank 0 writes the manifest
   install_stop_handler();
   ProgressLine line("corpus");
   BuildReport rep;
   try {
-    rep = build_corpus(recs, *out, opt, line.sink());
+    rep = build_corpus(recs, *out, opt, mpi.root() ? line.sink() : Progress{{}, &stop_flag()}, mpi.comm());
   } catch (const Interrupted&) {
+    if (!mpi.root()) return 1;
     std::fprintf(
         stderr,
         "\nupperface corpus build: interrupted; finished recordings are kept, run again to continue\n");
     return 1;
   }
+  if (!mpi.root()) return 0;
   for (const auto& [id, err] : rep.failed)
     std::fprintf(stderr, "skipped recording %s: %s\n", id.c_str(), err.c_str());
   std::printf(

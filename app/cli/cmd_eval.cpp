@@ -4,6 +4,7 @@
 #include <opencv2/core.hpp>
 
 #include "command.hpp"
+#include "mpi_run.hpp"
 #include "plot.hpp"
 #include "progress_line.hpp"
 #include "upperface/eval/eval.hpp"
@@ -164,15 +165,17 @@ int run_eval(Args& args) {
   if (!(opt.metric.au_threshold >= 0 && opt.metric.au_threshold <= 5))
     throw UsageError("--threshold must be in [0, 5]");
 
+  MpiRun mpi;  // under mpirun/srun the ranks share the batches; rank 0 writes the reports
   install_stop_handler();
   ProgressLine line("eval");
   eval::Report rep;
   try {
-    rep = eval::run(opt, line.sink());
+    rep = eval::run(opt, mpi.root() ? line.sink() : Progress{{}, &stop_flag()}, mpi.comm());
   } catch (const Interrupted&) {
-    std::fprintf(stderr, "\neval: stopped; nothing written (run it again to start over)\n");
+    if (mpi.root()) std::fprintf(stderr, "\neval: stopped; nothing written (run it again to start over)\n");
     return 1;
   }
+  if (!mpi.root()) return 0;
   eval::write_reports(rep, out);
   if (!no_plots) {
     const std::filesystem::path pd = out / "plots";
@@ -214,7 +217,8 @@ const Registration reg{
      "  (--ceiling-draws K, default 6), and each PCC as a share of the ceiling's; otherwise the report\n"
      "  says why there is none. --split all evaluates every IPU of the corpus (a check corpus).\n"
      "  Writes DIR/eval.md, eval.csv, eval.json and DIR/plots/*.png (default DIR: eval).\n"
-     "  Same models, corpus and seed give identical numbers.\n",
+     "  Same models, corpus and seed give identical numbers, also under `mpirun -np R` (or srun), where\n"
+     "  the ranks share the batches (--threads each) and rank 0 writes the reports.\n",
      &run_eval}};
 }  // namespace
 

@@ -9,6 +9,7 @@
 #include <cctype>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <limits>
 #include <memory>
 #include <mutex>
@@ -18,6 +19,7 @@
 #include <tuple>
 
 #include "upperface/base/atomic_write.hpp"
+#include "upperface/base/comm.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/base/parallel.hpp"
 #include "upperface/eval/ceiling.hpp"
@@ -354,11 +356,12 @@ struct Decoding {
 struct Counter {
   const Progress& progress;
   long total = 0, done = 0;
+  long scale = 1;  // under MPI: the ranks, since each counts its own share of the units
   std::mutex mu;
   void add(long n, const std::string& what) {
     const std::lock_guard<std::mutex> lock(mu);
-    done += n;
-    progress(done, total, what);
+    done += n * scale;
+    progress(std::min(done, total), total, what);
   }
   void check_stop() const {
     if (progress.stop_requested()) throw Interrupted{};
@@ -376,7 +379,101 @@ struct Ctx {
   DecodeOptions sample_opt;        // the kSampled mode's sampler
   GeneratorSources sources;        // for the ceiling
   Counter* count = nullptr;
+  const Comm* comm = &single_process();
 };
+
+// Per-item results in bytes, for the ranks to exchange.
+class Packer {
+ public:
+  void put(uint64_t v) { raw(&v, sizeof v); }
+  void put(double v) { raw(&v, sizeof v); }
+  void put(const std::string& v) { put(uint64_t(v.size())), raw(v.data(), v.size()); }
+  template <class T>
+  void put(const std::vector<T>& v) {
+    put(uint64_t(v.size())), raw(v.data(), v.size() * sizeof(T));
+  }
+  void put(const Curves9& c) {
+    for (const auto& ch : c) put(ch);
+  }
+  const std::string& bytes() const { return s_; }
+
+ private:
+  void raw(const void* p, size_t n) { s_.append(static_cast<const char*>(p), n); }
+  std::string s_;
+};
+
+class Unpacker {
+ public:
+  explicit Unpacker(const std::string& s) : s_(s) {}
+  void get(uint64_t& v) { raw(&v, sizeof v); }
+  void get(double& v) { raw(&v, sizeof v); }
+  void get(std::string& v) {
+    uint64_t n = 0;
+    get(n);
+    v.resize(size_t(n));
+    raw(v.data(), v.size());
+  }
+  template <class T>
+  void get(std::vector<T>& v) {
+    uint64_t n = 0;
+    get(n);
+    v.resize(size_t(n));
+    raw(v.data(), v.size() * sizeof(T));
+  }
+  void get(Curves9& c) {
+    for (auto& ch : c) get(ch);
+  }
+
+ private:
+  void raw(void* p, size_t n) {
+    if (pos_ + n > s_.size()) throw Error("eval: a rank sent fewer results than expected");
+    std::memcpy(p, s_.data() + pos_, n);
+    pos_ += n;
+  }
+  const std::string& s_;
+  size_t pos_ = 0;
+};
+
+// run(k, worker) for every k in [0, n) on `threads` workers, as parallel_for does. Under MPI each
+// rank runs only its contiguous share of [0, n); then pack(k, Packer&) writes item k's results on
+// the rank that made them and unpack(k, Unpacker&) reads them on every other rank, so that every
+// rank ends with every item's results, as one process would. An Error on any rank is thrown on
+// every rank (the first in rank order), with its message.
+template <class Run, class Pack, class Unpack>
+void shared_for(const Ctx& ctx, size_t n, int threads, Run&& run, Pack&& pack, Unpack&& unpack) {
+  const Comm& comm = *ctx.comm;
+  if (comm.size() == 1) {
+    parallel_for(n, threads, run);
+    return;
+  }
+  const Share mine = share_of(long(n), comm.rank(), comm.size());
+  std::string error;
+  try {
+    parallel_for(size_t(mine.end - mine.begin), threads,
+                 [&](size_t j, int worker) { run(size_t(mine.begin) + j, worker); });
+  } catch (const Error& e) {
+    error = describe(e);
+  }
+  Packer p;
+  p.put(error);
+  if (error.empty())
+    for (long k = mine.begin; k < mine.end; ++k) pack(size_t(k), p);
+  const auto all = comm.allgather(p.bytes());
+  for (const auto& blob : all) {
+    Unpacker u(blob);
+    std::string e;
+    u.get(e);
+    if (!e.empty()) throw Error(e);
+  }
+  for (int r = 0; r < comm.size(); ++r) {
+    if (r == comm.rank()) continue;
+    Unpacker u(all[size_t(r)]);
+    std::string e;
+    u.get(e);
+    const Share theirs = share_of(long(n), r, comm.size());
+    for (long k = theirs.begin; k < theirs.end; ++k) unpack(size_t(k), u);
+  }
+}
 
 // One split being evaluated.
 struct SplitRun {
@@ -571,8 +668,30 @@ void transformer_passes(Ctx& ctx, SplitRun& sr, const LoadedModel& m, double* ma
   std::vector<std::array<double, 4>> ce(n);  // as given, text zeroed, F0 zeroed, BOS inputs
   std::vector<double> spread(n, kNaN);
   ctx.count->check_stop();
-  parallel_for(nb, ctx.opt.threads, [&](size_t k) {
-    const size_t b = k * size_t(ctx.opt.batch), e = std::min(n, b + size_t(ctx.opt.batch));
+  auto batch_range = [&](size_t k) {
+    const size_t b = k * size_t(ctx.opt.batch);
+    return std::pair<size_t, size_t>{b, std::min(n, b + size_t(ctx.opt.batch))};
+  };
+  auto pack = [&](size_t k, Packer& p) {
+    const auto [b, e] = batch_range(k);
+    for (size_t i = b; i < e; ++i) {
+      p.put(tf.pred[i]), p.put(fr.pred[i]);
+      if (sampled) p.put(sm.pred[i]);
+      for (double x : ce[i]) p.put(x);
+      p.put(spread[i]);
+    }
+  };
+  auto unpack = [&](size_t k, Unpacker& u) {
+    const auto [b, e] = batch_range(k);
+    for (size_t i = b; i < e; ++i) {
+      u.get(tf.pred[i]), u.get(fr.pred[i]);
+      if (sampled) u.get(sm.pred[i]);
+      for (double& x : ce[i]) u.get(x);
+      u.get(spread[i]);
+    }
+  };
+  shared_for(ctx, nb, ctx.opt.threads, [&](size_t k, int) {
+    const auto [b, e] = batch_range(k);
     std::vector<IpuInputs> ins;
     for (size_t i = b; i < e; ++i) {
       ins.push_back(to_inputs(ctx.corpus.ipu(test[i]), ctx.corpus.ipu_f0(test[i], m.p.config().f0_relative()),
@@ -623,7 +742,7 @@ void transformer_passes(Ctx& ctx, SplitRun& sr, const LoadedModel& m, double* ma
     }
     ctx.count->add(long(e - b) * (sampled ? 3 : 2), m.spec.name);
     ctx.count->check_stop();
-  });
+  }, pack, unpack);
   Reliance rel;
   rel.split = sr.name, rel.system = m.spec.name, rel.ipus = long(n);
   double terms = 0, spread_sum = 0;
@@ -670,9 +789,31 @@ void lstm_passes(Ctx& ctx, SplitRun& sr, const LoadedModel& m) {
   SystemPreds sm{m.spec.name, m.kind, kSampled, {}};
   const std::unique_ptr<Lstm> lstm = m.p.lstm()->clone();
   const int V = lstm->cfg().bins;
-  for (size_t b = 0; b < test.size(); b += size_t(ctx.opt.batch)) {
+  const size_t n = test.size(), nb = (n + size_t(ctx.opt.batch) - 1) / size_t(ctx.opt.batch);
+  tf.pred.resize(n);
+  if (sampled) sm.pred.resize(n);
+  auto batch_range = [&](size_t k) {
+    const size_t b = k * size_t(ctx.opt.batch);
+    return std::pair<size_t, size_t>{b, std::min(n, b + size_t(ctx.opt.batch))};
+  };
+  auto pack = [&](size_t k, Packer& p) {
+    const auto [b, e] = batch_range(k);
+    for (size_t i = b; i < e; ++i) {
+      p.put(tf.pred[i]);
+      if (sampled) p.put(sm.pred[i]);
+    }
+  };
+  auto unpack = [&](size_t k, Unpacker& u) {
+    const auto [b, e] = batch_range(k);
+    for (size_t i = b; i < e; ++i) {
+      u.get(tf.pred[i]);
+      if (sampled) u.get(sm.pred[i]);
+    }
+  };
+  // One batch at a time (one network's activations), in batch order.
+  shared_for(ctx, nb, 1, [&](size_t k, int) {
     ctx.count->check_stop();
-    const size_t e = std::min(test.size(), b + size_t(ctx.opt.batch));
+    const auto [b, e] = batch_range(k);
     const std::vector<IpuRef> refs(test.begin() + long(b), test.begin() + long(e));
     for (const auto& r : refs) check_lstm_fits(ctx, m, r);
     const Batch batch = ctx.corpus.make_batch(refs, m.p.config().f0_relative());
@@ -684,15 +825,15 @@ void lstm_passes(Ctx& ctx, SplitRun& sr, const LoadedModel& m) {
       for (int c = 0; c < kNumChannels; ++c)
         for (int t = 0; t < T; ++t)
           tok(c, t) = argmax(&own[(size_t(c) * size_t(T) + size_t(t)) * size_t(V)], V);
-      tf.pred.push_back(tokens_to_raw(tok, V, ctx.units));
+      tf.pred[b + size_t(bi)] = tokens_to_raw(tok, V, ctx.units);
       if (sampled) {
         const Tokens st =
             choose_tokens(own.data(), T, V, ctx.sample_opt, sample_stream(sr.split_no, b + size_t(bi)));
-        sm.pred.push_back(tokens_to_raw(st, V, ctx.units));
+        sm.pred[b + size_t(bi)] = tokens_to_raw(st, V, ctx.units);
       }
     }
     ctx.count->add(long(e - b) * (sampled ? 2 : 1), m.spec.name);
-  }
+  }, pack, unpack);
   fr.pred = tf.pred;
   sr.systems.push_back(std::move(tf));
   sr.systems.push_back(std::move(fr));
@@ -708,9 +849,21 @@ std::vector<Curves9> transformer_decoding(Ctx& ctx, const SplitRun& sr, const Lo
   const int V = model.config().bins;
   const size_t n = test.size(), nb = (n + size_t(ctx.opt.batch) - 1) / size_t(ctx.opt.batch);
   std::vector<Curves9> out(n);
-  parallel_for(nb, ctx.opt.threads, [&](size_t k) {
+  auto batch_range = [&](size_t k) {
+    const size_t b = k * size_t(ctx.opt.batch);
+    return std::pair<size_t, size_t>{b, std::min(n, b + size_t(ctx.opt.batch))};
+  };
+  auto pack = [&](size_t k, Packer& p) {
+    const auto [b, e] = batch_range(k);
+    for (size_t i = b; i < e; ++i) p.put(out[i]);
+  };
+  auto unpack = [&](size_t k, Unpacker& u) {
+    const auto [b, e] = batch_range(k);
+    for (size_t i = b; i < e; ++i) u.get(out[i]);
+  };
+  shared_for(ctx, nb, ctx.opt.threads, [&](size_t k, int) {
     ctx.count->check_stop();
-    const size_t b = k * size_t(ctx.opt.batch), e = std::min(n, b + size_t(ctx.opt.batch));
+    const auto [b, e] = batch_range(k);
     std::vector<IpuInputs> ins;
     std::vector<uint64_t> streams;  // the IPU's index in its recording, as predict numbers them
     for (size_t i = b; i < e; ++i) {
@@ -739,7 +892,7 @@ std::vector<Curves9> transformer_decoding(Ctx& ctx, const SplitRun& sr, const Lo
       for (auto& ch : out[i])
         for (auto& v : ch) v /= draws;
     ctx.count->add(long(e - b) * draws, m.spec.name);
-  });
+  }, pack, unpack);
   return out;
 }
 
@@ -750,11 +903,23 @@ std::vector<Curves9> lstm_decoding(Ctx& ctx, const SplitRun& sr, const LoadedMod
   const size_t n = test.size(), nb = (n + size_t(ctx.opt.batch) - 1) / size_t(ctx.opt.batch);
   std::vector<Curves9> out(n);
   std::vector<std::unique_ptr<Lstm>> clones(size_t(std::max(1, ctx.opt.threads)));  // per worker: activations
-  parallel_for(nb, ctx.opt.threads, [&](size_t k, int worker) {
+  auto batch_range = [&](size_t k) {
+    const size_t b = k * size_t(ctx.opt.batch);
+    return std::pair<size_t, size_t>{b, std::min(n, b + size_t(ctx.opt.batch))};
+  };
+  auto pack = [&](size_t k, Packer& p) {
+    const auto [b, e] = batch_range(k);
+    for (size_t i = b; i < e; ++i) p.put(out[i]);
+  };
+  auto unpack = [&](size_t k, Unpacker& u) {
+    const auto [b, e] = batch_range(k);
+    for (size_t i = b; i < e; ++i) u.get(out[i]);
+  };
+  shared_for(ctx, nb, ctx.opt.threads, [&](size_t k, int worker) {
     ctx.count->check_stop();
     auto& lstm = clones[size_t(worker)];
     if (!lstm) lstm = m.p.lstm()->clone();
-    const size_t b = k * size_t(ctx.opt.batch), e = std::min(n, b + size_t(ctx.opt.batch));
+    const auto [b, e] = batch_range(k);
     const std::vector<IpuRef> refs(test.begin() + long(b), test.begin() + long(e));
     for (const auto& r : refs) check_lstm_fits(ctx, m, r);
     Batch batch = ctx.corpus.make_batch(refs, m.p.config().f0_relative());
@@ -780,7 +945,7 @@ std::vector<Curves9> lstm_decoding(Ctx& ctx, const SplitRun& sr, const LoadedMod
         for (auto& v : ch) v /= draws;
     }
     ctx.count->add(long(e - b) * draws, m.spec.name);
-  });
+  }, pack, unpack);
   return out;
 }
 
@@ -875,14 +1040,26 @@ void ceiling_pass(Ctx& ctx, SplitRun& sr) {
   recs.erase(std::unique(recs.begin(), recs.end()), recs.end());
   std::vector<std::vector<std::vector<float>>> vals(recs.size());  // [recording slot][ipu][T*C]
   try {
-    parallel_for(recs.size(), ctx.opt.threads, [&](size_t k) {
-      ctx.count->check_stop();
-      const auto& rec = ctx.corpus.recordings()[size_t(recs[k])];
-      vals[k] = ceiling_values(ctx.cc, rec, ctx.sources.at(rec.id), ctx.opt.ceiling_draws);
-      long ipus = 0;
-      for (const auto& r : test) ipus += r.recording == recs[k] ? 1 : 0;
-      ctx.count->add(ipus, kCeiling);
-    });
+    shared_for(
+        ctx, recs.size(), ctx.opt.threads,
+        [&](size_t k, int) {
+          ctx.count->check_stop();
+          const auto& rec = ctx.corpus.recordings()[size_t(recs[k])];
+          vals[k] = ceiling_values(ctx.cc, rec, ctx.sources.at(rec.id), ctx.opt.ceiling_draws);
+          long ipus = 0;
+          for (const auto& r : test) ipus += r.recording == recs[k] ? 1 : 0;
+          ctx.count->add(ipus, kCeiling);
+        },
+        [&](size_t k, Packer& p) {
+          p.put(uint64_t(vals[k].size()));
+          for (const auto& v : vals[k]) p.put(v);
+        },
+        [&](size_t k, Unpacker& u) {
+          uint64_t m = 0;
+          u.get(m);
+          vals[k].resize(size_t(m));
+          for (auto& v : vals[k]) u.get(v);
+        });
   } catch (const Error& e) {
     sr.sj["ceiling"] = {{"available", false}, {"why_not", describe(e)}};
     return;
@@ -1078,7 +1255,7 @@ const char* headline_mode(const Options& opt) {
   return kFreeRunning;
 }
 
-Report run(const Options& opt, const Progress& progress) {
+Report run(const Options& opt, const Progress& progress, const Comm& comm) {
   check_options(opt);
   const Corpus corpus = Corpus::open(opt.corpus);
   Ctx ctx{
@@ -1116,7 +1293,9 @@ Report run(const Options& opt, const Progress& progress) {
   Report rep;
   rep.synthetic = corpus.synthetic();
   describe_run(ctx, rep);
+  ctx.comm = &comm;
   Counter count{progress, count_units(ctx)};
+  count.scale = comm.size();
   ctx.count = &count;
   for (size_t split_no = 0; split_no < opt.splits.size(); ++split_no) evaluate_split(ctx, split_no, rep);
   progress(count.total, count.total, "done");

@@ -11,6 +11,7 @@
 #include <mutex>
 
 #include "upperface/base/atomic_write.hpp"
+#include "upperface/base/comm.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/base/normalise.hpp"
 #include "upperface/base/parallel.hpp"
@@ -239,7 +240,7 @@ nlohmann::json file_stamp(const fs::path& p) {
 }  // namespace
 
 BuildReport build_corpus(const std::vector<RecordingSource>& list, const fs::path& out,
-                         const BuildOptions& opt, const Progress& progress) {
+                         const BuildOptions& opt, const Progress& progress, const Comm& comm) {
   if (opt.threads < 1 || opt.threads > 256) throw UsageError("--threads must be 1..256");
   fs::create_directories(out / "recordings");
   const nlohmann::json cfg_json = opt.cfg.to_json();
@@ -260,11 +261,7 @@ BuildReport build_corpus(const std::vector<RecordingSource>& list, const fs::pat
   std::vector<std::string> errors(n);
   std::vector<int> reused(n, 0), refs_added(n, 0);
   std::vector<long> skipped(n, 0);
-  std::atomic<long> done{0};
-  std::mutex report_mutex;
-  // A recording's failure is recorded in errors[i], not thrown: the others still build.
-  parallel_for(n, opt.threads, [&](size_t i) {
-    if (progress.stop_requested()) return;
+  for (size_t i = 0; i < n; ++i) {
     const auto& src = list[i];
     auto& e = entries[i];
     e.id = src.id;
@@ -274,6 +271,28 @@ BuildReport build_corpus(const std::vector<RecordingSource>& list, const fs::pat
     e.inputs = {{"audio", file_stamp(src.audio)},       {"words", file_stamp(src.words)},
                 {"openface", file_stamp(src.openface)}, {"embeddings", file_stamp(src.embeddings)},
                 {"words_tier", opt.words_tier},         {"synthetic", src.synthetic}};
+  }
+  // What the manifest records of a recording's features.
+  auto describe_features = [&](size_t i) {
+    auto& e = entries[i];
+    e.ipus = int(recs[i].ipus.size());
+    e.frames = 0;
+    for (const auto& ip : recs[i].ipus) e.frames += ip.num_frames();
+    e.has_f0_ref = recs[i].has_f0_ref;
+    e.f0_ref_hz = recs[i].f0_ref_hz;
+    e.voiced_frames = long(recs[i].voiced_f0_hz.size());
+  };
+  // Under MPI each rank builds its contiguous share of the list (all of it alone).
+  const Share mine = share_of(long(n), comm.rank(), comm.size());
+  const long my_count = mine.end - mine.begin;
+  std::atomic<long> done{0};
+  std::mutex report_mutex;
+  // A recording's failure is recorded in errors[i], not thrown: the others still build.
+  parallel_for(size_t(my_count), opt.threads, [&](size_t k) {
+    if (progress.stop_requested()) return;
+    const size_t i = size_t(mine.begin) + k;
+    const auto& src = list[i];
+    const auto& e = entries[i];
     try {
       auto prev = previous.find(src.id);
       bool ok = false;
@@ -297,20 +316,40 @@ BuildReport build_corpus(const std::vector<RecordingSource>& list, const fs::pat
         recs[i] = extract_recording(src, opt, &skipped[i]);
         write_recording(out / e.file, opt.cfg, recs[i]);
       }
-      e.ipus = int(recs[i].ipus.size());
-      e.frames = 0;
-      for (const auto& ip : recs[i].ipus) e.frames += ip.num_frames();
-      e.has_f0_ref = recs[i].has_f0_ref;
-      e.f0_ref_hz = recs[i].f0_ref_hz;
-      e.voiced_frames = long(recs[i].voiced_f0_hz.size());
+      describe_features(i);
     } catch (const std::exception& ex) {
       errors[i] = describe(ex);
     }
     const long d = ++done;
     std::lock_guard<std::mutex> lock(report_mutex);
-    progress(d, long(n), src.id);
+    progress(d, my_count, src.id);
   });
-  if (progress.stop_requested() && done.load() < long(n)) throw Interrupted{};
+  // Every rank stops when one was asked to (the same Interrupted everywhere).
+  if (comm.any(progress.stop_requested() && done.load() < my_count)) throw Interrupted{};
+  if (comm.size() > 1) {
+    // Every rank learns every recording's outcome; rank 0 reads the others' recording files back
+    // (the corpus folder is shared), so its manifest is the one a single process writes.
+    nlohmann::json outcome = nlohmann::json::array();
+    for (long i = mine.begin; i < mine.end; ++i)
+      outcome.push_back({errors[size_t(i)], reused[size_t(i)], refs_added[size_t(i)], skipped[size_t(i)]});
+    size_t i = 0;
+    for (const auto& blob : comm.allgather(outcome.dump()))
+      for (const auto& o : nlohmann::json::parse(blob)) {
+        errors[i] = o[0].get<std::string>();
+        reused[i] = o[1].get<int>();
+        refs_added[i] = o[2].get<int>();
+        skipped[i] = o[3].get<long>();
+        ++i;
+      }
+    if (i != n) throw Error("corpus build: the ranks reported " + std::to_string(i) + " of " + std::to_string(n) +
+                            " recordings");
+    if (comm.rank() == 0)
+      for (size_t j = 0; j < n; ++j)
+        if (errors[j].empty() && (long(j) < mine.begin || long(j) >= mine.end)) {
+          recs[j] = read_recording(out / entries[j].file, opt.cfg);
+          describe_features(j);
+        }
+  }
 
   BuildReport rep;
   std::vector<RecordingFeatures> good;
@@ -332,6 +371,7 @@ BuildReport build_corpus(const std::vector<RecordingSource>& list, const fs::pat
   if (good.empty())
     throw Error("corpus build: every recording failed; the first: " + failed[0]["id"].get<std::string>() +
                 ": " + failed[0]["error"].get<std::string>());
+  if (comm.rank() != 0) return rep;  // rank 0 writes the manifest
   nlohmann::json extra = {{"failed", failed}, {"speakers", speaker_f0_refs_json(speaker_f0_refs(good))}};
   // The skipped-IPU count per recording (reused by the next incremental build).
   write_manifest(out, opt.cfg, good_entries, make_splits(good, opt.split), opt.split, extra);

@@ -22,6 +22,7 @@
 #include <vector>
 
 #include "upperface/base/channels.hpp"
+#include "upperface/base/comm.hpp"
 #include "upperface/base/progress.hpp"
 #include "upperface/base/stats.hpp"
 #include "upperface/eval/metrics.hpp"
@@ -156,7 +157,10 @@ struct Report {
 // Runs everything. Throws FileError for an unreadable corpus or checkpoint, Error when a
 // checkpoint's config disagrees with the corpus (bins, fps, F0 frames per word, text_dim),
 // UsageError for an unknown split or a --plot-ipus id not in the corpus, Interrupted on stop.
-Report run(const Options& opt, const Progress& progress = {});
+// Under MPI (`comm` of several ranks) every pass shares its batches (and the ceiling its
+// recordings) between the ranks, contiguous shares in rank order, and every rank gathers every
+// result: each rank returns the Report one process returns.
+Report run(const Options& opt, const Progress& progress = {}, const Comm& comm = single_process());
 
 nlohmann::json to_json(const Report& r);
 std::string to_csv(const Report& r);

@@ -15,6 +15,7 @@
 #include <utility>
 #include <vector>
 
+#include "upperface/base/comm.hpp"
 #include "upperface/base/progress.hpp"
 #include "upperface/text/embeddings.hpp"
 #include "upperface/train/corpus.hpp"
@@ -69,7 +70,13 @@ void add_f0_reference(RecordingFeatures& rec, const RecordingSource& src, const 
 // Error when none succeeds.
 // Progress: one unit per recording; Interrupted when progress.stop is set (finished recordings
 // are kept and reused by the next build).
+// Under MPI (`comm` of several ranks) rank r builds the recordings of its contiguous share of the
+// list (share_of), every rank learns every outcome, and rank 0 reads the others' recording files
+// back from `out` (a folder every rank sees) and writes the manifest: the corpus is byte for byte
+// the one a single process builds. Every rank throws the same Error or Interrupted; the report's
+// ipus count, on ranks other than 0, is that of their own share.
 BuildReport build_corpus(const std::vector<RecordingSource>& list, const std::filesystem::path& out,
-                         const BuildOptions& opt, const Progress& progress = {});
+                         const BuildOptions& opt, const Progress& progress = {},
+                         const Comm& comm = single_process());
 
 }  // namespace upperface::train
