@@ -53,7 +53,8 @@ class MpiComm final : public Comm {
                          MPI_COMM_WORLD),
           "MPI_Allgatherv");
     std::vector<std::string> out;
-    for (int r = 0; r < size_; ++r) out.push_back(all.substr(size_t(displs[size_t(r)]), size_t(counts[size_t(r)])));
+    for (int r = 0; r < size_; ++r)
+      out.push_back(all.substr(size_t(displs[size_t(r)]), size_t(counts[size_t(r)])));
     return out;
   }
 
@@ -62,20 +63,22 @@ class MpiComm final : public Comm {
     if (send_counts.size() != size_t(size_) || recv_counts.size() != size_t(size_))
       throw Error("MPI: alltoallv needs one count per rank");
     const auto sd = displacements(send_counts), rd = displacements(recv_counts);
-    if (size_t(sd.back() + send_counts.back()) > send.size() || size_t(rd.back() + recv_counts.back()) > recv.size())
+    if (size_t(sd.back() + send_counts.back()) > send.size() ||
+        size_t(rd.back() + recv_counts.back()) > recv.size())
       throw Error("MPI: alltoallv buffers are smaller than their counts");
-    check(MPI_Alltoallv(send.data(), send_counts.data(), sd.data(), MPI_FLOAT, recv.data(), recv_counts.data(),
-                        rd.data(), MPI_FLOAT, MPI_COMM_WORLD),
+    check(MPI_Alltoallv(send.data(), send_counts.data(), sd.data(), MPI_FLOAT, recv.data(),
+                        recv_counts.data(), rd.data(), MPI_FLOAT, MPI_COMM_WORLD),
           "MPI_Alltoallv");
   }
 
-  void allgatherv(std::span<const float> mine, std::span<float> all, std::span<const int> counts) const override {
+  void allgatherv(std::span<const float> mine, std::span<float> all,
+                  std::span<const int> counts) const override {
     if (counts.size() != size_t(size_) || mine.size() != size_t(counts[size_t(rank_)]))
       throw Error("MPI: allgatherv counts do not match the ranks");
     const auto d = displacements(counts);
     if (size_t(d.back() + counts.back()) > all.size()) throw Error("MPI: allgatherv buffer too small");
-    check(MPI_Allgatherv(mine.data(), int(mine.size()), MPI_FLOAT, all.data(), counts.data(), d.data(), MPI_FLOAT,
-                         MPI_COMM_WORLD),
+    check(MPI_Allgatherv(mine.data(), int(mine.size()), MPI_FLOAT, all.data(), counts.data(), d.data(),
+                         MPI_FLOAT, MPI_COMM_WORLD),
           "MPI_Allgatherv");
   }
 

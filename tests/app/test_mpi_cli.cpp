@@ -24,7 +24,8 @@ const std::string cli = UPPERFACE_CLI;
 // mpirun as root needs Open MPI's two confirmations; vader's single-copy mechanism needs ptrace
 // rights that containers often withhold.
 std::string mpirun(int np) {
-  return "OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 OMPI_MCA_btl_vader_single_copy_mechanism=none "
+  return "OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 "
+         "OMPI_MCA_btl_vader_single_copy_mechanism=none "
          "mpirun --oversubscribe -np " +
          std::to_string(np) + " ";
 }
@@ -47,14 +48,17 @@ std::filesystem::path make_corpus(const std::string& name) {
   return dir;
 }
 
-const std::string kTransformer = " --arch transformer --d-model 16 --heads 2 --d-ff 24 --layers 1,1,1 --warmup 10";
+const std::string kTransformer =
+    " --arch transformer --d-model 16 --heads 2 --d-ff 24 --layers 1,1,1 --warmup 10";
 
 std::string train(const std::filesystem::path& dir, const std::string& out, const std::string& extra) {
   return cli + " train --corpus " + (dir / "corpus").string() + " --out " + (dir / out).string() +
          " --epochs 50 --patience 50" + extra;
 }
 
-std::vector<float> state_params(const std::filesystem::path& state) { return load_state_model(state)->params(); }
+std::vector<float> state_params(const std::filesystem::path& state) {
+  return load_state_model(state)->params();
+}
 
 // The optimiser step a state file records (its safetensors header's train_state).
 long state_step(const std::filesystem::path& state) {
@@ -84,8 +88,8 @@ TEST_CASE("mpi train: 2 ranks give the parameters, losses and checkpoint of one 
                          std::to_string(shards));
     INFO(one.err);
     REQUIRE(one.code == 0);
-    auto two = test::run(mpirun(2) + train(dir, c.name + "_2.safetensors", c.args) + " --max-steps 20 --threads " +
-                         std::to_string(c.threads_per_rank));
+    auto two = test::run(mpirun(2) + train(dir, c.name + "_2.safetensors", c.args) +
+                         " --max-steps 20 --threads " + std::to_string(c.threads_per_rank));
     INFO(two.err);
     REQUIRE(two.code == 0);
     CHECK(two.out.find("stopped after") != std::string::npos);  // rank 0's summary, printed once
@@ -107,10 +111,12 @@ TEST_CASE("mpi train: 2 ranks give the parameters, losses and checkpoint of one 
   }
 }
 
-TEST_CASE("mpi train: a run resumes under mpirun, also one begun without it, to the uninterrupted parameters") {
+TEST_CASE(
+    "mpi train: a run resumes under mpirun, also one begun without it, to the uninterrupted parameters") {
   require_mpirun();
   auto dir = make_corpus("mpi_resume");
-  auto straight = test::run(train(dir, "a.safetensors", kTransformer + " --batch 8") + " --max-steps 20 --threads 2");
+  auto straight =
+      test::run(train(dir, "a.safetensors", kTransformer + " --batch 8") + " --max-steps 20 --threads 2");
   INFO(straight.err);
   REQUIRE(straight.code == 0);
   // Begun under MPI, stopped at step 7 (mid-epoch), resumed under MPI.
@@ -124,7 +130,8 @@ TEST_CASE("mpi train: a run resumes under mpirun, also one begun without it, to 
   REQUIRE(again.code == 0);
   CHECK(state_params(dir / "a.safetensors.state") == state_params(dir / "b.safetensors.state"));
   // Begun by one process with 2 threads, resumed by 2 ranks of one thread each.
-  auto solo = test::run(train(dir, "c.safetensors", kTransformer + " --batch 8") + " --max-steps 9 --threads 2");
+  auto solo =
+      test::run(train(dir, "c.safetensors", kTransformer + " --batch 8") + " --max-steps 9 --threads 2");
   INFO(solo.err);
   REQUIRE(solo.code == 0);
   auto ranks = test::run(mpirun(2) + cli + " train --out " + (dir / "c.safetensors").string() +
@@ -142,17 +149,19 @@ TEST_CASE("mpi train: a run resumes under mpirun, also one begun without it, to 
   CHECK(uneven.err.find("2 shards, which 3 ranks cannot share evenly") != std::string::npos);
 }
 
-TEST_CASE("mpi train: a rank killed with -9 ends the run with an error; it resumes to the uninterrupted parameters") {
+TEST_CASE(
+    "mpi train: a rank killed with -9 ends the run with an error; it resumes to the uninterrupted "
+    "parameters") {
   require_mpirun();
   auto dir = make_corpus("mpi_kill");
   const auto state = dir / "b.safetensors.state";
   // A shell records mpirun's exit code; its pid is in `pid`, mpirun is its only child.
   std::ofstream(dir / "job.sh") << mpirun(2) << train(dir, "b.safetensors", kTransformer + " --batch 8")
-                                << " --max-steps 100000 --threads 1 --checkpoint-every 1 >" << (dir / "out").string()
-                                << " 2>" << (dir / "err").string() << "\necho $? > " << (dir / "rc").string()
-                                << "\n";
-  REQUIRE(test::run("(sh " + (dir / "job.sh").string() + " >/dev/null 2>&1 & echo $! > " + (dir / "pid").string() +
-                    ")")
+                                << " --max-steps 100000 --threads 1 --checkpoint-every 1 >"
+                                << (dir / "out").string() << " 2>" << (dir / "err").string() << "\necho $? > "
+                                << (dir / "rc").string() << "\n";
+  REQUIRE(test::run("(sh " + (dir / "job.sh").string() + " >/dev/null 2>&1 & echo $! > " +
+                    (dir / "pid").string() + ")")
               .code == 0);
   for (int i = 0; i < 6000 && !std::filesystem::exists(state); ++i)  // up to 60 s on a loaded machine
     std::this_thread::sleep_for(std::chrono::milliseconds(10));
@@ -160,9 +169,10 @@ TEST_CASE("mpi train: a rank killed with -9 ends the run with an error; it resum
   std::string sh_pid = test::slurp((dir / "pid").string());
   sh_pid.erase(sh_pid.find_last_not_of(" \n") + 1);
   // Rank 1: the child of mpirun whose environment says so.
-  const auto kill = test::run("for p in $(pgrep -P $(pgrep -P " + sh_pid +
-                              ")); do if tr '\\0' '\\n' < /proc/$p/environ | grep -qx OMPI_COMM_WORLD_RANK=1; "
-                              "then kill -9 $p && echo killed; fi; done");
+  const auto kill =
+      test::run("for p in $(pgrep -P $(pgrep -P " + sh_pid +
+                ")); do if tr '\\0' '\\n' < /proc/$p/environ | grep -qx OMPI_COMM_WORLD_RANK=1; "
+                "then kill -9 $p && echo killed; fi; done");
   REQUIRE(kill.out.find("killed") != std::string::npos);
   for (int i = 0; i < 6000 && !std::filesystem::exists(dir / "rc"); ++i)
     std::this_thread::sleep_for(std::chrono::milliseconds(10));
@@ -178,10 +188,12 @@ TEST_CASE("mpi train: a rank killed with -9 ends the run with an error; it resum
   const long killed_at = state_step(state);
   CHECK(killed_at >= 1);
   const std::string until = " --max-steps " + std::to_string(killed_at + 10);
-  auto resumed = test::run(mpirun(2) + cli + " train --out " + (dir / "b.safetensors").string() + " --resume" + until);
+  auto resumed =
+      test::run(mpirun(2) + cli + " train --out " + (dir / "b.safetensors").string() + " --resume" + until);
   INFO(resumed.err);
   REQUIRE(resumed.code == 0);
-  auto straight = test::run(train(dir, "a.safetensors", kTransformer + " --batch 8") + until + " --threads 2");
+  auto straight =
+      test::run(train(dir, "a.safetensors", kTransformer + " --batch 8") + until + " --threads 2");
   INFO(straight.err);
   REQUIRE(straight.code == 0);
   CHECK(state_params(dir / "a.safetensors.state") == state_params(state));
@@ -208,12 +220,14 @@ void make_demo_corpus(const std::filesystem::path& dir) {
 std::map<std::string, std::string> folder_bytes(const std::filesystem::path& dir) {
   std::map<std::string, std::string> out;
   for (const auto& f : std::filesystem::recursive_directory_iterator(dir))
-    if (f.is_regular_file()) out[std::filesystem::relative(f.path(), dir).string()] = test::slurp(f.path().string());
+    if (f.is_regular_file())
+      out[std::filesystem::relative(f.path(), dir).string()] = test::slurp(f.path().string());
   return out;
 }
 }  // namespace
 
-TEST_CASE("mpi corpus build: 2 ranks write the corpus of one process, byte for byte, a broken recording included") {
+TEST_CASE(
+    "mpi corpus build: 2 ranks write the corpus of one process, byte for byte, a broken recording included") {
   require_mpirun();
   const auto dir = test::scratch("mpi_corpus_build");
   make_demo_corpus(dir);  // its sources: speech, word timings and ground truth per recording
@@ -230,7 +244,8 @@ TEST_CASE("mpi corpus build: 2 ranks write the corpus of one process, byte for b
   list["recordings"].insert(list["recordings"].begin() + 5, broken);
   std::ofstream(dir / "list.json") << list.dump(1);
 
-  const std::string build = cli + " corpus build --list " + (dir / "list.json").string() + " --threads 1 --out ";
+  const std::string build =
+      cli + " corpus build --list " + (dir / "list.json").string() + " --threads 1 --out ";
   auto one = test::run(build + (dir / "one").string());
   INFO(one.err);
   REQUIRE(one.code == 0);
@@ -265,10 +280,17 @@ TEST_CASE("mpi eval: 2 ranks write the reports of one process, byte for byte, th
   const auto corpus = Corpus::open(dir / "demo");
   const auto& cc = corpus.config();
   {
-    nlohmann::json cfg = {{"d_model", 8},      {"n_heads", 2},    {"d_ff", 16},  {"enc_layers", 1},
-                          {"cmam_layers", 1},  {"dec_layers", 1}, {"bins", cc.bins},
-                          {"f0_frames_per_word", cc.f0_frames_per_word},        {"text_dim", cc.text_dim},
-                          {"max_frames", cc.max_frames},         {"max_words", cc.max_words}};
+    nlohmann::json cfg = {{"d_model", 8},
+                          {"n_heads", 2},
+                          {"d_ff", 16},
+                          {"enc_layers", 1},
+                          {"cmam_layers", 1},
+                          {"dec_layers", 1},
+                          {"bins", cc.bins},
+                          {"f0_frames_per_word", cc.f0_frames_per_word},
+                          {"text_dim", cc.text_dim},
+                          {"max_frames", cc.max_frames},
+                          {"max_words", cc.max_words}};
     std::ofstream(dir / "tiny.json") << cfg.dump();
   }
   auto r = test::run(cli + " init-model -o " + (dir / "tr.safetensors").string() + " --config " +
@@ -281,9 +303,10 @@ TEST_CASE("mpi eval: 2 ranks write the reports of one process, byte for byte, th
   lc.max_frames = cc.max_frames, lc.max_words = cc.max_words;
   LstmModel(lc, 3).save(dir / "lstm.safetensors");
   // Every IPU in batches of 2: the passes have several batches to share.
-  const std::string eval = cli + " eval --corpus " + (dir / "demo").string() + " --model tr=" +
-                           (dir / "tr.safetensors").string() + " --model lstm=" + (dir / "lstm.safetensors").string() +
-                           " --split all --batch 2 --threads 1 --bootstrap 20 --ceiling-draws 2 --sample 1 --no-plots -o ";
+  const std::string eval =
+      cli + " eval --corpus " + (dir / "demo").string() + " --model tr=" + (dir / "tr.safetensors").string() +
+      " --model lstm=" + (dir / "lstm.safetensors").string() +
+      " --split all --batch 2 --threads 1 --bootstrap 20 --ceiling-draws 2 --sample 1 --no-plots -o ";
   auto one = test::run(eval + (dir / "one").string());
   INFO(one.err);
   REQUIRE(one.code == 0);

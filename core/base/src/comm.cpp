@@ -20,7 +20,8 @@ class SingleProcess final : public Comm {
       throw Error("alltoallv: counts do not match one process");
     std::copy_n(send.begin(), send_counts[0], recv.begin());
   }
-  void allgatherv(std::span<const float> mine, std::span<float> all, std::span<const int> counts) const override {
+  void allgatherv(std::span<const float> mine, std::span<float> all,
+                  std::span<const int> counts) const override {
     if (counts.size() != 1 || mine.size() != size_t(counts[0]) || all.size() < mine.size())
       throw Error("allgatherv: counts do not match one process");
     std::copy(mine.begin(), mine.end(), all.begin());

@@ -690,7 +690,7 @@ void transformer_passes(Ctx& ctx, SplitRun& sr, const LoadedModel& m, double* ma
       u.get(spread[i]);
     }
   };
-  shared_for(ctx, nb, ctx.opt.threads, [&](size_t k, int) {
+  auto run = [&](size_t k, int) {
     const auto [b, e] = batch_range(k);
     std::vector<IpuInputs> ins;
     for (size_t i = b; i < e; ++i) {
@@ -742,7 +742,8 @@ void transformer_passes(Ctx& ctx, SplitRun& sr, const LoadedModel& m, double* ma
     }
     ctx.count->add(long(e - b) * (sampled ? 3 : 2), m.spec.name);
     ctx.count->check_stop();
-  }, pack, unpack);
+  };
+  shared_for(ctx, nb, ctx.opt.threads, run, pack, unpack);
   Reliance rel;
   rel.split = sr.name, rel.system = m.spec.name, rel.ipus = long(n);
   double terms = 0, spread_sum = 0;
@@ -811,7 +812,7 @@ void lstm_passes(Ctx& ctx, SplitRun& sr, const LoadedModel& m) {
     }
   };
   // One batch at a time (one network's activations), in batch order.
-  shared_for(ctx, nb, 1, [&](size_t k, int) {
+  auto run = [&](size_t k, int) {
     ctx.count->check_stop();
     const auto [b, e] = batch_range(k);
     const std::vector<IpuRef> refs(test.begin() + long(b), test.begin() + long(e));
@@ -833,7 +834,8 @@ void lstm_passes(Ctx& ctx, SplitRun& sr, const LoadedModel& m) {
       }
     }
     ctx.count->add(long(e - b) * (sampled ? 2 : 1), m.spec.name);
-  }, pack, unpack);
+  };
+  shared_for(ctx, nb, 1, run, pack, unpack);
   fr.pred = tf.pred;
   sr.systems.push_back(std::move(tf));
   sr.systems.push_back(std::move(fr));
@@ -861,7 +863,7 @@ std::vector<Curves9> transformer_decoding(Ctx& ctx, const SplitRun& sr, const Lo
     const auto [b, e] = batch_range(k);
     for (size_t i = b; i < e; ++i) u.get(out[i]);
   };
-  shared_for(ctx, nb, ctx.opt.threads, [&](size_t k, int) {
+  auto run = [&](size_t k, int) {
     ctx.count->check_stop();
     const auto [b, e] = batch_range(k);
     std::vector<IpuInputs> ins;
@@ -892,7 +894,8 @@ std::vector<Curves9> transformer_decoding(Ctx& ctx, const SplitRun& sr, const Lo
       for (auto& ch : out[i])
         for (auto& v : ch) v /= draws;
     ctx.count->add(long(e - b) * draws, m.spec.name);
-  }, pack, unpack);
+  };
+  shared_for(ctx, nb, ctx.opt.threads, run, pack, unpack);
   return out;
 }
 
@@ -915,7 +918,7 @@ std::vector<Curves9> lstm_decoding(Ctx& ctx, const SplitRun& sr, const LoadedMod
     const auto [b, e] = batch_range(k);
     for (size_t i = b; i < e; ++i) u.get(out[i]);
   };
-  shared_for(ctx, nb, ctx.opt.threads, [&](size_t k, int worker) {
+  auto run = [&](size_t k, int worker) {
     ctx.count->check_stop();
     auto& lstm = clones[size_t(worker)];
     if (!lstm) lstm = m.p.lstm()->clone();
@@ -945,7 +948,8 @@ std::vector<Curves9> lstm_decoding(Ctx& ctx, const SplitRun& sr, const LoadedMod
         for (auto& v : ch) v /= draws;
     }
     ctx.count->add(long(e - b) * draws, m.spec.name);
-  }, pack, unpack);
+  };
+  shared_for(ctx, nb, ctx.opt.threads, run, pack, unpack);
   return out;
 }
 

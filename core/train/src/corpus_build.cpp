@@ -341,8 +341,9 @@ BuildReport build_corpus(const std::vector<RecordingSource>& list, const fs::pat
         skipped[i] = o[3].get<long>();
         ++i;
       }
-    if (i != n) throw Error("corpus build: the ranks reported " + std::to_string(i) + " of " + std::to_string(n) +
-                            " recordings");
+    if (i != n)
+      throw Error("corpus build: the ranks reported " + std::to_string(i) + " of " + std::to_string(n) +
+                  " recordings");
     if (comm.rank() == 0)
       for (size_t j = 0; j < n; ++j)
         if (errors[j].empty() && (long(j) < mine.begin || long(j) >= mine.end)) {

@@ -215,9 +215,10 @@ double parallel_forward_backward(TrainableModel& master,
   return mean;
 }
 
-double sharded_forward_backward(TrainableModel& master, std::vector<std::unique_ptr<TrainableModel>>& replicas,
-                                const Corpus& corpus, std::span<const IpuRef> refs, bool f0_relative,
-                                int shards, bool train, uint64_t seed, uint64_t step, const Comm& comm) {
+double sharded_forward_backward(TrainableModel& master,
+                                std::vector<std::unique_ptr<TrainableModel>>& replicas, const Corpus& corpus,
+                                std::span<const IpuRef> refs, bool f0_relative, int shards, bool train,
+                                uint64_t seed, uint64_t step, const Comm& comm) {
   if (comm.size() == 1) {
     const Batch batch = corpus.make_batch(refs, f0_relative);
     return parallel_forward_backward(master, replicas, batch, train, seed, step);
@@ -538,7 +539,8 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
   if (opt.threads < 1 || opt.threads > 4096) throw UsageError("--threads must be 1..4096 in total");
   if (opt.threads % comm.size() != 0)
     throw UsageError("the run splits each batch into " + std::to_string(opt.threads) + " shards, which " +
-                     std::to_string(comm.size()) + " ranks cannot share evenly (use a rank count that divides it)");
+                     std::to_string(comm.size()) +
+                     " ranks cannot share evenly (use a rank count that divides it)");
   const int local_threads = opt.threads / comm.size();
   const bool writer = comm.rank() == 0;  // rank 0 alone writes the state, the log and the checkpoint
   if (opt.epochs < 1) throw UsageError("--epochs must be at least 1");
@@ -636,8 +638,8 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
       const size_t b1 = std::min(split.val.size(), b0 + size_t(opt.batch));
       const std::span<const IpuRef> refs(split.val.data() + b0, b1 - b0);
       const double terms = corpus_loss_terms(corpus, refs);
-      vsum += sharded_forward_backward(*model, replicas, corpus, refs, f0_relative, opt.threads, false, opt.seed,
-                                       0, comm) *
+      vsum += sharded_forward_backward(*model, replicas, corpus, refs, f0_relative, opt.threads, false,
+                                       opt.seed, 0, comm) *
               terms;
       vterms += terms;
     }
@@ -656,11 +658,11 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
       rs.bad_epochs = 0;
       if (writer)
         model->save(opt.out, {{"trained", nlohmann::json({{"epoch", e.epoch},
-                                                        {"step", e.step},
-                                                        {"val_loss", e.val_loss},
-                                                        {"split", opt.split},
-                                                        {"synthetic_data", corpus.synthetic()}})
-                                            .dump()}});
+                                                          {"step", e.step},
+                                                          {"val_loss", e.val_loss},
+                                                          {"split", opt.split},
+                                                          {"synthetic_data", corpus.synthetic()}})
+                                              .dump()}});
     } else {
       ++rs.bad_epochs;
     }

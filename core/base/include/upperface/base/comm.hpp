@@ -37,8 +37,6 @@ const Comm& single_process();
 struct Share {
   long begin = 0, end = 0;
 };
-inline Share share_of(long n, int rank, int ranks) {
-  return {n * rank / ranks, n * (rank + 1) / ranks};
-}
+inline Share share_of(long n, int rank, int ranks) { return {n * rank / ranks, n * (rank + 1) / ranks}; }
 
 }  // namespace upperface

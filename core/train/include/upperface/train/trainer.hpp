@@ -114,10 +114,10 @@ double parallel_forward_backward(TrainableModel& master,
 // parallel_forward_backward with `shards` replicas on one process, bit for bit: every rank sums
 // its slice of the gradient over the shards in shard order, then the slices are gathered. With
 // one rank it is parallel_forward_backward itself.
-double sharded_forward_backward(TrainableModel& master, std::vector<std::unique_ptr<TrainableModel>>& replicas,
-                                const Corpus& corpus, std::span<const IpuRef> refs, bool f0_relative,
-                                int shards, bool train, uint64_t seed, uint64_t step,
-                                const Comm& comm = single_process());
+double sharded_forward_backward(TrainableModel& master,
+                                std::vector<std::unique_ptr<TrainableModel>>& replicas, const Corpus& corpus,
+                                std::span<const IpuRef> refs, bool f0_relative, int shards, bool train,
+                                uint64_t seed, uint64_t step, const Comm& comm = single_process());
 
 // Trains as the options say. Under MPI (`comm` of several ranks) `opt.threads` is the total shard
 // count: each rank runs opt.threads / comm.size() of them on as many threads, every rank keeps the
