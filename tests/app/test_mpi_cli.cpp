@@ -200,6 +200,45 @@ TEST_CASE(
   CHECK(test::slurp((dir / "a.safetensors").string()) == test::slurp((dir / "b.safetensors").string()));
 }
 
+TEST_CASE("mpi train: SIGTERM to mpirun stops every rank at the same step; rank 0 saves and the run resumes") {
+  require_mpirun();
+  auto dir = make_corpus("mpi_term");
+  const auto state = dir / "b.safetensors.state";
+  std::ofstream(dir / "job.sh") << mpirun(2) << train(dir, "b.safetensors", kTransformer + " --batch 8")
+                                << " --epochs 100000 --patience 100000 --threads 1 --checkpoint-every 1 >"
+                                << (dir / "out").string() << " 2>" << (dir / "err").string() << "\necho $? > "
+                                << (dir / "rc").string() << "\n";
+  REQUIRE(test::run("(sh " + (dir / "job.sh").string() + " >/dev/null 2>&1 & echo $! > " + (dir / "pid").string() +
+                    ")")
+              .code == 0);
+  for (int i = 0; i < 6000 && !std::filesystem::exists(state); ++i)  // up to 60 s on a loaded machine
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  REQUIRE(std::filesystem::exists(state));
+  std::string sh_pid = test::slurp((dir / "pid").string());
+  sh_pid.erase(sh_pid.find_last_not_of(" \n") + 1);
+  test::run("kill -TERM $(pgrep -P " + sh_pid + ")");  // mpirun, the job shell's child; it forwards SIGTERM
+  for (int i = 0; i < 6000 && !std::filesystem::exists(dir / "rc"); ++i)
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  CHECK(test::slurp((dir / "rc").string()) == "1\n");
+  CHECK(test::slurp((dir / "err").string()).find("--resume") != std::string::npos);
+  CHECK(test::slurp((dir / "out").string()).find("stopped after") != std::string::npos);
+  const auto log = nlohmann::json::parse(test::slurp((dir / "b.safetensors.log.json").string()));
+  CHECK(log["status"].get<std::string>().find("interrupted") != std::string::npos);
+  // The saved state is the stop step's: 5 more steps under MPI equal one process's straight run.
+  const long stopped_at = state_step(state);
+  CHECK(log["steps"] == stopped_at);
+  const std::string until = " --max-steps " + std::to_string(stopped_at + 5);
+  auto resumed = test::run(mpirun(2) + cli + " train --out " + (dir / "b.safetensors").string() + " --resume" + until);
+  INFO(resumed.err);
+  REQUIRE(resumed.code == 0);
+  auto straight = test::run(train(dir, "a.safetensors", kTransformer + " --batch 8") + until + " --threads 2" +
+                            " --epochs 100000 --patience 100000");
+  INFO(straight.err);
+  REQUIRE(straight.code == 0);
+  CHECK(state_params(dir / "a.safetensors.state") == state_params(state));
+}
+
 namespace {
 // A SYNTHETIC demo corpus (espeak-ng speech, rule-based ground truth, its sources kept) of 3 voices
 // x 3 prompts in DIR/demo.
