@@ -78,9 +78,11 @@ TEST_CASE("mpi train: 2 ranks give the parameters, losses and checkpoint of one 
     std::string name, args;
     int threads_per_rank;
   };
-  // --batch 10: the last batch of each epoch (8 IPUs) is split unevenly; 4 shards: two per rank.
+  // --batch 10: the last batch of each epoch (8 IPUs) is split unevenly; 4 shards: two per rank;
+  // --batch 47: the last batch has one IPU, so rank 1 has no shard of it.
   for (const Case& c : {Case{"transformer", kTransformer + " --batch 10", 1},
                         Case{"transformer_4", kTransformer + " --batch 10", 2},
+                        Case{"transformer_idle", kTransformer + " --batch 47", 1},
                         Case{"lstm", " --batch 8 --enc-units 8,6 --dec-units 8,6", 1}}) {
     CAPTURE(c.name);
     const int shards = 2 * c.threads_per_rank;
@@ -200,7 +202,8 @@ TEST_CASE(
   CHECK(test::slurp((dir / "a.safetensors").string()) == test::slurp((dir / "b.safetensors").string()));
 }
 
-TEST_CASE("mpi train: SIGTERM to mpirun stops every rank at the same step; rank 0 saves and the run resumes") {
+TEST_CASE(
+    "mpi train: SIGTERM to mpirun stops every rank at the same step; rank 0 saves and the run resumes") {
   require_mpirun();
   auto dir = make_corpus("mpi_term");
   const auto state = dir / "b.safetensors.state";
@@ -208,8 +211,8 @@ TEST_CASE("mpi train: SIGTERM to mpirun stops every rank at the same step; rank 
                                 << " --epochs 100000 --patience 100000 --threads 1 --checkpoint-every 1 >"
                                 << (dir / "out").string() << " 2>" << (dir / "err").string() << "\necho $? > "
                                 << (dir / "rc").string() << "\n";
-  REQUIRE(test::run("(sh " + (dir / "job.sh").string() + " >/dev/null 2>&1 & echo $! > " + (dir / "pid").string() +
-                    ")")
+  REQUIRE(test::run("(sh " + (dir / "job.sh").string() + " >/dev/null 2>&1 & echo $! > " +
+                    (dir / "pid").string() + ")")
               .code == 0);
   for (int i = 0; i < 6000 && !std::filesystem::exists(state); ++i)  // up to 60 s on a loaded machine
     std::this_thread::sleep_for(std::chrono::milliseconds(10));
@@ -229,11 +232,12 @@ TEST_CASE("mpi train: SIGTERM to mpirun stops every rank at the same step; rank 
   const long stopped_at = state_step(state);
   CHECK(log["steps"] == stopped_at);
   const std::string until = " --max-steps " + std::to_string(stopped_at + 5);
-  auto resumed = test::run(mpirun(2) + cli + " train --out " + (dir / "b.safetensors").string() + " --resume" + until);
+  auto resumed =
+      test::run(mpirun(2) + cli + " train --out " + (dir / "b.safetensors").string() + " --resume" + until);
   INFO(resumed.err);
   REQUIRE(resumed.code == 0);
-  auto straight = test::run(train(dir, "a.safetensors", kTransformer + " --batch 8") + until + " --threads 2" +
-                            " --epochs 100000 --patience 100000");
+  auto straight = test::run(train(dir, "a.safetensors", kTransformer + " --batch 8") + until +
+                            " --threads 2" + " --epochs 100000 --patience 100000");
   INFO(straight.err);
   REQUIRE(straight.code == 0);
   CHECK(state_params(dir / "a.safetensors.state") == state_params(state));
