@@ -451,8 +451,10 @@ const Tier& find_tier(const TextGrid& g, const std::string& name, const fs::path
   throw FileError(path, "no tier named " + praat_quoted(name) + "; " + tier_list(g));
 }
 
-Tier read_words_csv(const fs::path& path) {
-  const std::string text = read_file_bytes(path);
+Tier read_words_csv(const fs::path& path) { return parse_words_csv(read_file_bytes(path), path); }
+
+Tier parse_words_csv(std::string_view bytes, const fs::path& path) {
+  const std::string text(bytes);
   const detail::CsvTable t = detail::parse_csv(path, text);
   const int cs = t.column("start_s"), ce = t.column("end_s"), cw = t.column("word");
   if (cs < 0 || ce < 0 || cw < 0)

@@ -9,7 +9,9 @@
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
+#include <cstring>
 #include <fstream>
+#include <functional>
 #include <string>
 #include <system_error>
 
@@ -43,13 +45,15 @@ uint32_t be32(const unsigned char* p) {
 }
 uint64_t le64(const unsigned char* p) { return uint64_t(le32(p)) | uint64_t(le32(p + 4)) << 32; }
 
+// Reads n bytes at offset pos into dst; false when fewer are there.
+using ByteReader = std::function<bool(uint64_t pos, unsigned char* dst, size_t n)>;
+
 // libsndfile quietly shortens a WAV whose data chunk claims more bytes than the file holds, so
 // we walk the RIFF chunks ourselves and compare the declared data size with what is there.
 // Returns an error text, or empty when the file is not RIFF/RF64 or is consistent.
-std::string riff_truncation(const fs::path& path, uint64_t file_size) {
-  std::ifstream in(path, std::ios::binary);
+std::string riff_truncation(const ByteReader& read, uint64_t file_size) {
   std::array<unsigned char, 12> head{};
-  if (!in.read(reinterpret_cast<char*>(head.data()), 12)) return {};
+  if (!read(0, head.data(), 12)) return {};
   const std::string id(reinterpret_cast<char*>(head.data()), 4);
   const std::string form(reinterpret_cast<char*>(head.data() + 8), 4);
   if (form != "WAVE" || (id != "RIFF" && id != "RIFX" && id != "RF64" && id != "BW64")) return {};
@@ -58,13 +62,12 @@ std::string riff_truncation(const fs::path& path, uint64_t file_size) {
   uint64_t pos = 12;
   while (pos + 8 <= file_size) {
     std::array<unsigned char, 8> ch{};
-    in.seekg(std::streamoff(pos));
-    if (!in.read(reinterpret_cast<char*>(ch.data()), 8)) break;
+    if (!read(pos, ch.data(), 8)) break;
     const std::string cid(reinterpret_cast<char*>(ch.data()), 4);
     uint64_t size = big ? be32(ch.data() + 4) : le32(ch.data() + 4);
     if (cid == "ds64") {
       std::array<unsigned char, 16> ds{};
-      if (in.read(reinterpret_cast<char*>(ds.data()), 16)) ds64_data = le64(ds.data() + 8);
+      if (read(pos + 8, ds.data(), 16)) ds64_data = le64(ds.data() + 8);
     }
     if (cid == "data") {
       if (size == 0xFFFFFFFFu && ds64_data > 0) size = ds64_data;
@@ -79,6 +82,75 @@ std::string riff_truncation(const fs::path& path, uint64_t file_size) {
   }
   return {};
 }
+
+// The checks and the decoding shared by files and bytes in memory: `f` is open, `name` names the
+// source in errors.
+Audio decode_open(SNDFILE* f, const SF_INFO& info, const fs::path& path, const std::string& truncation,
+                  const AudioReadOptions& options) {
+  if (info.samplerate <= 0 || info.samplerate > 1'000'000)
+    throw FileError(path, "implausible sample rate " + std::to_string(info.samplerate) + " Hz");
+  if (info.channels <= 0 || info.channels > 1024)
+    throw FileError(path, "implausible channel count " + std::to_string(info.channels));
+  if (!truncation.empty()) throw FileError(path, truncation);
+  if (info.frames == 0) throw FileError(path, "holds no audio samples (zero-length stream)");
+  // FLAC without a total in STREAMINFO reports an unknown (huge) length: read to the end then.
+  const bool length_known = info.frames > 0 && info.frames < SF_COUNT_MAX / 2;
+  const double max_frames = options.max_duration_s * info.samplerate;
+  if (length_known && double(info.frames) > max_frames)
+    throw AudioTooLong(path, "too long: " + human_duration(double(info.frames) / info.samplerate) +
+                              ", the limit is " + human_duration(options.max_duration_s));
+
+  Audio out;
+  out.sample_rate = info.samplerate;
+  if (length_known) out.samples.reserve(size_t(info.frames));
+  const int ch = info.channels;
+  const sf_count_t block = 8192;
+  std::vector<float> buf(size_t(block) * size_t(ch));
+  const float inv = 1.0f / float(ch);
+  for (;;) {
+    const sf_count_t got = sf_readf_float(f, buf.data(), block);
+    if (got <= 0) break;
+    for (sf_count_t i = 0; i < got; ++i) {
+      float s = 0;
+      for (int c = 0; c < ch; ++c) s += buf[size_t(i) * size_t(ch) + size_t(c)];
+      out.samples.push_back(s * inv);
+    }
+    if (double(out.samples.size()) > max_frames)
+      throw AudioTooLong(path, "too long: more than the limit of " + human_duration(options.max_duration_s));
+  }
+  if (sf_error(f) != SF_ERR_NO_ERROR) throw FileError(path, std::string("decoding failed: ") + sf_strerror(f));
+  if (length_known && sf_count_t(out.samples.size()) < info.frames)
+    throw FileError(path, "truncated: the header declares " + std::to_string(info.frames) +
+                              " sample frames but only " + std::to_string(out.samples.size()) +
+                              " could be read");
+  if (out.samples.empty()) throw FileError(path, "holds no audio samples (zero-length stream)");
+  for (float s : out.samples)
+    if (!std::isfinite(s)) throw FileError(path, "contains non-finite (NaN or infinite) samples");
+  return out;
+}
+
+// libsndfile's virtual I/O over a byte buffer (read only).
+struct MemFile {
+  std::string_view bytes;
+  sf_count_t pos = 0;
+};
+sf_count_t mem_length(void* u) { return sf_count_t(static_cast<MemFile*>(u)->bytes.size()); }
+sf_count_t mem_seek(sf_count_t off, int whence, void* u) {
+  auto* m = static_cast<MemFile*>(u);
+  const sf_count_t n = sf_count_t(m->bytes.size());
+  const sf_count_t base = whence == SEEK_SET ? 0 : whence == SEEK_CUR ? m->pos : n;
+  m->pos = std::clamp<sf_count_t>(base + off, 0, n);
+  return m->pos;
+}
+sf_count_t mem_read(void* dst, sf_count_t count, void* u) {
+  auto* m = static_cast<MemFile*>(u);
+  const sf_count_t n = std::clamp<sf_count_t>(count, 0, sf_count_t(m->bytes.size()) - m->pos);
+  std::memcpy(dst, m->bytes.data() + m->pos, size_t(n));
+  m->pos += n;
+  return n;
+}
+sf_count_t mem_write(const void*, sf_count_t, void*) { return 0; }
+sf_count_t mem_tell(void* u) { return static_cast<MemFile*>(u)->pos; }
 
 }  // namespace
 
@@ -95,46 +167,60 @@ Audio read_audio(const fs::path& path, const AudioReadOptions& options) {
   if (!f.f)
     throw FileError(path, std::string("unsupported or unreadable audio format (libsndfile: ") +
                               sf_strerror(nullptr) + ")");
-  if (info.samplerate <= 0 || info.samplerate > 1'000'000)
-    throw FileError(path, "implausible sample rate " + std::to_string(info.samplerate) + " Hz");
-  if (info.channels <= 0 || info.channels > 1024)
-    throw FileError(path, "implausible channel count " + std::to_string(info.channels));
-  if (const auto t = riff_truncation(path, file_size); !t.empty()) throw FileError(path, t);
-  if (info.frames == 0) throw FileError(path, "holds no audio samples (zero-length stream)");
-  // FLAC without a total in STREAMINFO reports an unknown (huge) length: read to the end then.
-  const bool length_known = info.frames > 0 && info.frames < SF_COUNT_MAX / 2;
-  const double max_frames = options.max_duration_s * info.samplerate;
-  if (length_known && double(info.frames) > max_frames)
-    throw FileError(path, "too long: " + human_duration(double(info.frames) / info.samplerate) +
-                              ", the limit is " + human_duration(options.max_duration_s));
+  std::ifstream in(path, std::ios::binary);
+  const ByteReader read = [&](uint64_t pos, unsigned char* dst, size_t n) {
+    in.clear();
+    in.seekg(std::streamoff(pos));
+    return bool(in.read(reinterpret_cast<char*>(dst), std::streamsize(n)));
+  };
+  return decode_open(f.f, info, path, riff_truncation(read, file_size), options);
+}
 
-  Audio out;
-  out.sample_rate = info.samplerate;
-  if (length_known) out.samples.reserve(size_t(info.frames));
-  const int ch = info.channels;
-  const sf_count_t block = 8192;
-  std::vector<float> buf(size_t(block) * size_t(ch));
-  const float inv = 1.0f / float(ch);
-  for (;;) {
-    const sf_count_t got = sf_readf_float(f.f, buf.data(), block);
-    if (got <= 0) break;
-    for (sf_count_t i = 0; i < got; ++i) {
-      float s = 0;
-      for (int c = 0; c < ch; ++c) s += buf[size_t(i) * size_t(ch) + size_t(c)];
-      out.samples.push_back(s * inv);
-    }
-    if (double(out.samples.size()) > max_frames)
-      throw FileError(path, "too long: more than the limit of " + human_duration(options.max_duration_s));
+Audio decode_audio(std::string_view bytes, const fs::path& name, const AudioReadOptions& options) {
+  if (bytes.empty()) throw FileError(name, "empty file (0 bytes)");
+  MemFile mem{bytes, 0};
+  SF_VIRTUAL_IO io{&mem_length, &mem_seek, &mem_read, &mem_write, &mem_tell};
+  SF_INFO info{};
+  SndCloser f{sf_open_virtual(&io, SFM_READ, &info, &mem)};
+  if (!f.f)
+    throw FileError(name, std::string("unsupported or unreadable audio format (libsndfile: ") +
+                              sf_strerror(nullptr) + ")");
+  const ByteReader read = [&](uint64_t pos, unsigned char* dst, size_t n) {
+    if (pos > bytes.size() || bytes.size() - pos < n) return false;
+    std::memcpy(dst, bytes.data() + pos, n);
+    return true;
+  };
+  return decode_open(f.f, info, name, riff_truncation(read, bytes.size()), options);
+}
+
+std::string wav_bytes(const Audio& audio) {
+  if (audio.sample_rate <= 0) throw Error("wav_bytes: the audio has no sample rate");
+  const uint32_t n = uint32_t(audio.samples.size()), data = n * 2;
+  std::string out;
+  out.reserve(44 + data);
+  auto u32 = [&](uint32_t v) {
+    for (int i = 0; i < 4; ++i) out += char((v >> (8 * i)) & 0xff);
+  };
+  auto u16 = [&](uint32_t v) {
+    out += char(v & 0xff);
+    out += char((v >> 8) & 0xff);
+  };
+  out += "RIFF";
+  u32(36 + data);
+  out += "WAVEfmt ";
+  u32(16);
+  u16(1);  // PCM
+  u16(1);  // mono
+  u32(uint32_t(audio.sample_rate));
+  u32(uint32_t(audio.sample_rate) * 2);
+  u16(2);
+  u16(16);
+  out += "data";
+  u32(data);
+  for (float s : audio.samples) {
+    const float c = std::isfinite(s) ? std::clamp(s, -1.0f, 1.0f) : 0.0f;
+    u16(uint32_t(uint16_t(int16_t(std::lround(c * 32767.0f)))));
   }
-  if (sf_error(f.f) != SF_ERR_NO_ERROR)
-    throw FileError(path, std::string("decoding failed: ") + sf_strerror(f.f));
-  if (length_known && sf_count_t(out.samples.size()) < info.frames)
-    throw FileError(path, "truncated: the header declares " + std::to_string(info.frames) +
-                              " sample frames but only " + std::to_string(out.samples.size()) +
-                              " could be read");
-  if (out.samples.empty()) throw FileError(path, "holds no audio samples (zero-length stream)");
-  for (float s : out.samples)
-    if (!std::isfinite(s)) throw FileError(path, "contains non-finite (NaN or infinite) samples");
   return out;
 }
 

@@ -27,7 +27,11 @@ std::string dict_value(const std::string& header, const std::string& key, const 
 }  // namespace
 
 NpyMatrix read_npy_matrix(const std::filesystem::path& path) {
-  const std::string data = detail::read_binary_file(path, "cannot open");
+  return parse_npy_matrix(detail::read_binary_file(path, "cannot open"), path);
+}
+
+NpyMatrix parse_npy_matrix(std::string_view bytes, const std::filesystem::path& path) {
+  const std::string data(bytes);
   if (data.size() < 10 || data.compare(0, 6, "\x93NUMPY") != 0)
     throw FileError(path, "not a NumPy .npy file (no \\x93NUMPY magic)");
   NpyMatrix m;
@@ -66,7 +70,7 @@ NpyMatrix read_npy_matrix(const std::filesystem::path& path) {
   std::vector<long long> dims;
   std::regex num("\\d+");
   for (auto it = std::sregex_iterator(shape.begin(), shape.end(), num); it != std::sregex_iterator(); ++it)
-    dims.push_back(std::stoll(it->str()));
+    dims.push_back(it->length() > 15 ? (1LL << 50) : std::stoll(it->str()));  // absurd, refused below
   if (dims.size() != 2)
     throw FileError(path, "shape " + shape + " is not 2-D: expected (words, dims), one row per word");
   if (dims[1] < 1) throw FileError(path, "shape " + shape + " has no columns");
@@ -113,7 +117,10 @@ void write_npy_matrix(const std::filesystem::path& path, const float* data, long
 }
 
 PrecomputedEmbeddings::PrecomputedEmbeddings(const std::filesystem::path& npy, long words)
-    : path_(npy), m_(read_npy_matrix(npy)), words_(words) {
+    : PrecomputedEmbeddings(read_npy_matrix(npy), npy, words) {}
+
+PrecomputedEmbeddings::PrecomputedEmbeddings(NpyMatrix m, const std::filesystem::path& npy, long words)
+    : path_(npy), m_(std::move(m)), words_(words) {
   if (m_.rows == words)
     pause_row_ = false;
   else if (m_.rows == words + 1)

@@ -40,6 +40,7 @@ const Tier& find_tier(const TextGrid& g, const std::string& name, const std::fil
 
 // Word list CSV with header `start_s,end_s,word` (words CSV-quoted when needed).
 Tier read_words_csv(const std::filesystem::path& path);
+Tier parse_words_csv(std::string_view bytes, const std::filesystem::path& path);  // `path` names it in errors
 std::string words_csv_text(const Tier& t);
 void write_words_csv(const Tier& t, const std::filesystem::path& path);  // atomic
 

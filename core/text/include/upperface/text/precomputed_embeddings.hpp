@@ -10,6 +10,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "upperface/text/embeddings.hpp"
@@ -25,6 +26,8 @@ struct NpyMatrix {
   int major = 0, minor = 0;  // format version
 };
 NpyMatrix read_npy_matrix(const std::filesystem::path& path);
+// The same from the file's bytes in memory; `path` only names the source in errors.
+NpyMatrix parse_npy_matrix(std::string_view bytes, const std::filesystem::path& path);
 // Writes '<f4' (version 1.0), through a temporary file and a rename. (rows, cols) row-major.
 void write_npy_matrix(const std::filesystem::path& path, const float* data, long rows, long cols);
 
@@ -33,6 +36,8 @@ class PrecomputedEmbeddings final : public WordEmbeddings {
   // `words`: how many non-empty word intervals the recording has; the file must have that many
   // rows, or one more (the "," row). Throws FileError otherwise.
   PrecomputedEmbeddings(const std::filesystem::path& npy, long words);
+  // From a matrix already read (an upload); `npy` names it in errors.
+  PrecomputedEmbeddings(NpyMatrix m, const std::filesystem::path& npy, long words);
 
   std::string name() const override { return "precomputed"; }
   int dim() const override { return int(m_.cols); }
