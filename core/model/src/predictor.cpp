@@ -94,6 +94,22 @@ std::vector<Tokens> lstm_decode_batch(Lstm& lstm, const ModelConfig& cfg,
   return tokens;
 }
 
+// The IPUs `which` (indices into ipus; IPU i draws from random stream i) decoded as one lockstep
+// batch; `lstm` caches a worker's LSTM activations.
+std::vector<Tokens> decode_ipus(const Predictor& p, const std::vector<PlacedIpu>& ipus,
+                                const std::vector<int>& which, const DecodeOptions& opt,
+                                std::vector<nn::RowMat>* probs, std::unique_ptr<Lstm>& lstm) {
+  std::vector<const IpuInputs*> in;
+  std::vector<uint64_t> streams;
+  for (int i : which) {
+    in.push_back(&ipus[size_t(i)].inputs);
+    streams.push_back(uint64_t(i));
+  }
+  if (p.transformer()) return decode_batch(*p.transformer(), in, opt, streams, probs);
+  if (!lstm) lstm = p.lstm()->clone();
+  return lstm_decode_batch(*lstm, p.config(), in, opt, streams, probs);
+}
+
 }  // namespace
 
 Predictor::Predictor(Model transformer)
@@ -156,21 +172,9 @@ Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, 
   std::vector<std::unique_ptr<Lstm>> lstms(size_t(std::max(1, opt.threads)));  // per worker: activations
   parallel_for(tasks.size(), opt.threads, [&](size_t ti, int worker) {
     if (progress.stop_requested()) throw Interrupted{};
-    std::vector<const IpuInputs*> in;
-    std::vector<uint64_t> streams;
-    for (int i : tasks[ti]) {
-      in.push_back(&ipus[size_t(i)].inputs);
-      streams.push_back(uint64_t(i));
-    }
     std::vector<nn::RowMat> pr;
-    std::vector<Tokens> out;
-    if (p.transformer()) {
-      out = decode_batch(*p.transformer(), in, opt.decode, streams, want_probs ? &pr : nullptr);
-    } else {
-      std::unique_ptr<Lstm>& lstm = lstms[size_t(worker)];
-      if (!lstm) lstm = p.lstm()->clone();
-      out = lstm_decode_batch(*lstm, p.config(), in, opt.decode, streams, want_probs ? &pr : nullptr);
-    }
+    std::vector<Tokens> out =
+        decode_ipus(p, ipus, tasks[ti], opt.decode, want_probs ? &pr : nullptr, lstms[size_t(worker)]);
     for (size_t j = 0; j < out.size(); ++j) tokens[size_t(tasks[ti][j])] = std::move(out[j]);
     for (size_t j = 0; j < pr.size(); ++j) ipu_probs[size_t(tasks[ti][j])] = std::move(pr[j]);
     const long d = done.fetch_add(long(out.size())) + long(out.size());
@@ -197,6 +201,81 @@ Curves predict_curves(const Predictor& p, const Audio& audio, const Tier& words,
   return mean_of_draws(opt, probs, [&](const UtteranceOptions& u, BinProbabilities* pr) {
     return decode_utterance(p, ipus, total, u, progress, pr);
   });
+}
+
+}  // namespace upperface
+
+namespace upperface {
+
+Curves predict_curves_streamed(const Predictor& p, const Audio& audio, const Tier& words,
+                               const WordEmbeddings& emb, const PredictOptions& opt, const FrameSink& sink,
+                               const Progress& progress, F0Reference* f0_ref) {
+  if (opt.draws < 1 || opt.draws > 1000) throw Error("predict: draws must be 1..1000");
+  if (opt.draws > 1 && !opt.utterance.decode.sample) throw Error("predict: several draws need sampling");
+  p.check_embeddings(emb);
+  const ModelConfig& cfg = p.config();
+  const auto ipus = prepare_ipus(cfg, audio, words, emb, opt, {nullptr, progress.stop}, f0_ref);
+  long total = long(std::ceil(audio.duration_s() * cfg.fps - 1e-9));
+  for (const auto& q : ipus) total = std::max(total, q.start_frame + q.inputs.frames);
+  const int n = int(ipus.size());
+  std::vector<int> order(static_cast<size_t>(n));
+  std::iota(order.begin(), order.end(), 0);
+  std::stable_sort(order.begin(), order.end(),
+                   [&](int a, int b) { return ipus[size_t(a)].start_frame < ipus[size_t(b)].start_frame; });
+
+  const UtteranceOptions& u = opt.utterance;
+  const bool want_probs = u.expected;
+  Curves out;
+  out.fps = cfg.fps;
+  out.values = decltype(out.values)::Zero(total, kNumChannels);
+  out.source = "model";
+  std::vector<uint8_t> covered(size_t(total), 0);
+  std::unique_ptr<Lstm> lstm;
+  long sent = 0;
+  auto emit = [&](long upto) {
+    if (upto <= sent) return;
+    fill_rest_gaps(out, covered, u.centre, u.rest_ramp_s);  // final for frames before the last IPU's end
+    Curves chunk;
+    chunk.fps = out.fps;
+    chunk.source = out.source;
+    chunk.values = out.values.middleRows(sent, upto - sent);
+    if (sink) sink(sent, chunk);
+    sent = upto;
+  };
+  for (int k = 0; k < n; ++k) {
+    if (progress.stop_requested()) throw Interrupted{};
+    const int i = order[size_t(k)];
+    const PlacedIpu& q = ipus[size_t(i)];
+    Curves c;
+    DecodeOptions d = u.decode;
+    for (int draw = 0; draw < opt.draws; ++draw) {  // the mean of draws, IPU by IPU (mean_of_draws)
+      d.seed = u.decode.seed + uint64_t(draw);
+      std::vector<nn::RowMat> pr;
+      const std::vector<Tokens> t = decode_ipus(p, ipus, {i}, d, want_probs ? &pr : nullptr, lstm);
+      const Curves one = u.expected ? expected_curves(cfg, pr[0], q.inputs.frames, u.centre)
+                                    : tokens_to_curves(cfg, t[0], u.centre);
+      if (draw == 0)
+        c = one;
+      else
+        c.values += one.values;
+    }
+    if (opt.draws > 1) c.values /= float(opt.draws);
+    long end = 0;
+    for (long f = 0; f < c.frames(); ++f) {
+      const long g = q.start_frame + f;
+      if (g < 0 || g >= total) continue;
+      if (covered[size_t(g)])
+        throw Error("decode_utterance: IPU " + std::to_string(i) + " overlaps another at frame " +
+                    std::to_string(g));
+      covered[size_t(g)] = 1;
+      out.values.row(g) = c.values.row(f);
+      end = g + 1;
+    }
+    progress(k + 1, n, "IPUs");
+    emit(end);
+  }
+  emit(total);
+  return out;
 }
 
 }  // namespace upperface

@@ -11,6 +11,7 @@
 // curves in OpenFace units with the same rest rule between IPUs (utterance.hpp).
 #pragma once
 #include <filesystem>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -79,5 +80,19 @@ Curves decode_utterance(const Predictor& p, const std::vector<PlacedIpu>& ipus, 
 Curves predict_curves(const Predictor& p, const Audio& audio, const Tier& words, const WordEmbeddings& emb,
                       const PredictOptions& opt, const Progress& progress = {},
                       BinProbabilities* probs = nullptr, F0Reference* f0_ref = nullptr);
+
+// Receives the frames of an utterance as they become final, in order and without gaps: `chunk`
+// holds frames [first, first + chunk.frames()).
+using FrameSink = std::function<void(long first, const Curves& chunk)>;
+
+// predict_curves for a listener that plays the face while it is computed: the IPUs are decoded one
+// at a time in time order (every draw of an IPU before the next IPU), and once IPU i is decoded the
+// frames up to its last one go to `sink` (the rest gap before it depends only on IPU i-1's last
+// frame and IPU i's first); the frames after the last IPU follow at the end. Returns the whole
+// curves, the same as predict_curves gives for the same options (IPU i still draws from random
+// stream i), on one thread. A stop request throws Interrupted between IPUs.
+Curves predict_curves_streamed(const Predictor& p, const Audio& audio, const Tier& words,
+                               const WordEmbeddings& emb, const PredictOptions& opt, const FrameSink& sink,
+                               const Progress& progress = {}, F0Reference* f0_ref = nullptr);
 
 }  // namespace upperface
