@@ -166,40 +166,59 @@ void export_gltf_animation(const Head& head, const ResolvedMapping& mapping, con
   });
 }
 
-void export_livelink_csv(const AuMapping& mapping, const Curves& curves, const std::filesystem::path& out) {
+std::vector<std::string> livelink_value_columns() {
+  std::vector<std::string> c;
+  for (const auto& s : kArkitShapes) c.emplace_back(s.livelink);
+  for (const char* n : {"HeadYaw", "HeadPitch", "HeadRoll", "LeftEyeYaw", "LeftEyePitch", "LeftEyeRoll",
+                        "RightEyeYaw", "RightEyePitch", "RightEyeRoll"})
+    c.emplace_back(n);
+  return c;
+}
+
+std::array<float, kLivelinkValues> livelink_values(const AuMapping& mapping, const Curves& curves, long k) {
+  std::array<float, kLivelinkValues> v{};
+  float au[kNumAUs];
+  for (int a = 0; a < kNumAUs; ++a) au[a] = curves.values(k, a);
+  const auto w = arkit_weights(mapping, au);
+  std::copy(w.begin(), w.end(), v.begin());
+  v[kNumArkitShapes + 0] = curves.at(k, Channel::RY) * mapping.rotation_gain[1];  // yaw
+  v[kNumArkitShapes + 1] = curves.at(k, Channel::RX) * mapping.rotation_gain[0];  // pitch
+  v[kNumArkitShapes + 2] = curves.at(k, Channel::RZ) * mapping.rotation_gain[2];  // roll
+  return v;
+}
+
+std::string livelink_timecode(long k, double fps) {
+  const double t = double(k) / fps;
+  const long whole = long(std::floor(t));
+  const double in_second = double(k) - double(whole) * fps;  // frames into this second
+  const long ff = long(std::floor(in_second + 1e-9));
+  const long sub = std::lround((in_second - double(ff)) * 1000.0);
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "%02ld:%02ld:%02ld:%02ld.%03ld", whole / 3600, (whole / 60) % 60, whole % 60,
+                ff, std::min(sub, 999L));
+  return buf;
+}
+
+std::string livelink_csv_text(const AuMapping& mapping, const Curves& curves) {
   if (curves.frames() <= 0 || !(curves.fps > 0)) throw Error("nothing to export: the curves have no frames");
-  write_atomic(out, [&](const std::filesystem::path& tmp) {
-    std::ofstream f(tmp);
-    if (!f) throw FileError(out, "cannot create the file (is the folder writable?)");
-    f << "Timecode,BlendShapeCount";
-    for (const auto& s : kArkitShapes) f << ',' << s.livelink;
-    f << ",HeadYaw,HeadPitch,HeadRoll,LeftEyeYaw,LeftEyePitch,LeftEyeRoll,RightEyeYaw,RightEyePitch,"
-         "RightEyeRoll\n";
-    char buf[64];
-    for (long k = 0; k < curves.frames(); ++k) {
-      const double t = double(k) / curves.fps;
-      const long whole = long(std::floor(t));
-      const double in_second = double(k) - double(whole) * curves.fps;  // frames into this second
-      const long ff = long(std::floor(in_second + 1e-9));
-      const long sub = std::lround((in_second - double(ff)) * 1000.0);
-      std::snprintf(buf, sizeof buf, "%02ld:%02ld:%02ld:%02ld.%03ld", whole / 3600, (whole / 60) % 60,
-                    whole % 60, ff, std::min(sub, 999L));
-      f << buf << ',' << (kNumArkitShapes + 9);
-      float au[kNumAUs];
-      for (int a = 0; a < kNumAUs; ++a) au[a] = curves.values(k, a);
-      const auto w = arkit_weights(mapping, au);
-      for (float x : w) {
-        std::snprintf(buf, sizeof buf, ",%.6g", double(x));
-        f << buf;
-      }
-      const double pitch = curves.at(k, Channel::RX) * mapping.rotation_gain[0];
-      const double yaw = curves.at(k, Channel::RY) * mapping.rotation_gain[1];
-      const double roll = curves.at(k, Channel::RZ) * mapping.rotation_gain[2];
-      std::snprintf(buf, sizeof buf, ",%.6g,%.6g,%.6g", yaw, pitch, roll);
-      f << buf << ",0,0,0,0,0,0\n";
+  std::string f = "Timecode,BlendShapeCount";
+  for (const auto& c : livelink_value_columns()) f += ',' + c;
+  f += '\n';
+  char buf[64];
+  for (long k = 0; k < curves.frames(); ++k) {
+    f += livelink_timecode(k, curves.fps);
+    f += ',' + std::to_string(kLivelinkValues);
+    for (float x : livelink_values(mapping, curves, k)) {
+      std::snprintf(buf, sizeof buf, ",%.6g", double(x));
+      f += buf;
     }
-    if (!f) throw FileError(out, "write failed (disk full?)");
-  });
+    f += '\n';
+  }
+  return f;
+}
+
+void export_livelink_csv(const AuMapping& mapping, const Curves& curves, const std::filesystem::path& out) {
+  write_file_atomic(out, livelink_csv_text(mapping, curves));
 }
 
 }  // namespace upperface::render
