@@ -23,7 +23,7 @@ PACKAGES=(
   libglfw3-dev libglm-dev libimgui-dev libtinygltf-dev libgl-dev mesa-common-dev
   libosmesa6-dev libgl1-mesa-dri
   libopencv-core-dev libopencv-imgproc-dev libopencv-imgcodecs-dev libopencv-videoio-dev
-  doctest-dev libboost-math-dev libsdl2-dev libpugixml-dev
+  doctest-dev libboost-math-dev libsdl2-dev libpugixml-dev libcpp-httplib-dev
   ffmpeg praat xvfb xauth
   libopenmpi-dev openmpi-bin
 )

@@ -2,10 +2,16 @@
 # and `upperface-view`, the GLFW + Dear ImGui viewer (links libGL).
 # `upperface bench` (app/bench/) is compiled into the same program: each benchmark registers itself
 # from a static object, which a static library would drop at link time.
+# The prediction service behind `upperface serve`: a library of its own so the tests run it in-process.
+add_library(upperface_serve STATIC ${CMAKE_CURRENT_SOURCE_DIR}/serve/serve.cpp)
+target_include_directories(upperface_serve PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/serve)
+target_link_libraries(upperface_serve PUBLIC upperface_core upperface_render PkgConfig::HTTPLIB
+                      PRIVATE upperface_warnings)
+
 file(GLOB UPPERFACE_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cli/*.cpp)
 file(GLOB UPPERFACE_BENCH_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench/*.cpp)
 add_executable(upperface ${UPPERFACE_CLI_SOURCES} ${UPPERFACE_BENCH_SOURCES})
-target_link_libraries(upperface PRIVATE upperface_warnings upperface_core upperface_render
+target_link_libraries(upperface PRIVATE upperface_warnings upperface_core upperface_render upperface_serve
                       PkgConfig::OSMESA ${OpenCV_LIBS} MPI::MPI_C)
 target_include_directories(upperface PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/cli ${CMAKE_CURRENT_SOURCE_DIR}/bench)
 target_compile_definitions(upperface PRIVATE

@@ -30,13 +30,22 @@ endif()
 # App: runs the real `upperface` binary (and the viewer on a private Xvfb, tests/app/xvfb.hpp) as a user would.
 file(GLOB UPPERFACE_APP_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/app/*.cpp)
 add_executable(upperface_app_tests doctest_main.cpp ${UPPERFACE_APP_TESTS})
-target_link_libraries(upperface_app_tests PRIVATE upperface_warnings upperface_core doctest::doctest)
-target_include_directories(upperface_app_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(upperface_app_tests PRIVATE upperface_warnings upperface_core PkgConfig::HTTPLIB
+                      doctest::doctest)
+target_include_directories(upperface_app_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR} ${UPPERFACE_SOURCE_DIR}/app/serve)
 target_compile_definitions(upperface_app_tests PRIVATE ${UPPERFACE_TEST_DEFS}
   UPPERFACE_CLI="$<TARGET_FILE:upperface>"
   UPPERFACE_VIEWER="$<$<TARGET_EXISTS:upperface-view>:$<TARGET_FILE:upperface-view>>")
 add_dependencies(upperface_app_tests upperface)
 doctest_discover_tests(upperface_app_tests TEST_PREFIX "app: " PROPERTIES TIMEOUT 900)
+
+# Serve: the prediction service in-process on a free port, through cpp-httplib's client.
+file(GLOB UPPERFACE_SERVE_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/serve/*.cpp)
+add_executable(upperface_serve_tests doctest_main.cpp ${UPPERFACE_SERVE_TESTS})
+target_link_libraries(upperface_serve_tests PRIVATE upperface_warnings upperface_serve doctest::doctest)
+target_include_directories(upperface_serve_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+target_compile_definitions(upperface_serve_tests PRIVATE ${UPPERFACE_TEST_DEFS})
+doctest_discover_tests(upperface_serve_tests TEST_PREFIX "app: " PROPERTIES TIMEOUT 600)
 
 # Layering: core has no GL/GLFW/ImGui/GLM/tinygltf/OpenCV includes, link deps or symbols, and each
 # stage includes only its own headers and those of the stages it links (the table below comes from

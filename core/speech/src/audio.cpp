@@ -98,7 +98,7 @@ Audio decode_open(SNDFILE* f, const SF_INFO& info, const fs::path& path, const s
   const double max_frames = options.max_duration_s * info.samplerate;
   if (length_known && double(info.frames) > max_frames)
     throw AudioTooLong(path, "too long: " + human_duration(double(info.frames) / info.samplerate) +
-                              ", the limit is " + human_duration(options.max_duration_s));
+                                 ", the limit is " + human_duration(options.max_duration_s));
 
   Audio out;
   out.sample_rate = info.samplerate;
@@ -118,7 +118,8 @@ Audio decode_open(SNDFILE* f, const SF_INFO& info, const fs::path& path, const s
     if (double(out.samples.size()) > max_frames)
       throw AudioTooLong(path, "too long: more than the limit of " + human_duration(options.max_duration_s));
   }
-  if (sf_error(f) != SF_ERR_NO_ERROR) throw FileError(path, std::string("decoding failed: ") + sf_strerror(f));
+  if (sf_error(f) != SF_ERR_NO_ERROR)
+    throw FileError(path, std::string("decoding failed: ") + sf_strerror(f));
   if (length_known && sf_count_t(out.samples.size()) < info.frames)
     throw FileError(path, "truncated: the header declares " + std::to_string(info.frames) +
                               " sample frames but only " + std::to_string(out.samples.size()) +

@@ -27,9 +27,10 @@ struct Spoken {
 };
 const Spoken& speech() {
   static const Spoken s = [] {
-    auto sp = synthesize("Author of the danger trail, Philip Steels, etc. For the twentieth time that evening "
-                         "the two men shook hands.",
-                         Voice::parse("en-us"));
+    auto sp = synthesize(
+        "Author of the danger trail, Philip Steels, etc. For the twentieth time that evening "
+        "the two men shook hands.",
+        Voice::parse("en-us"));
     return Spoken{sp.audio, Tier{"words", false, sp.words}};
   }();
   return s;
@@ -41,15 +42,16 @@ Curves streamed(const Predictor& p, const PredictOptions& opt, int* chunks) {
   Curves joined;
   long next = 0;
   *chunks = 0;
-  const Curves whole = predict_curves_streamed(p, s.audio, s.words, table(), opt, [&](long first, const Curves& c) {
-    CHECK(first == next);
-    CHECK(c.frames() > 0);
-    CHECK(c.fps == p.config().fps);
-    joined.values.conservativeResize(first + c.frames(), kNumChannels);
-    joined.values.middleRows(first, c.frames()) = c.values;
-    next = first + c.frames();
-    ++*chunks;
-  });
+  const Curves whole =
+      predict_curves_streamed(p, s.audio, s.words, table(), opt, [&](long first, const Curves& c) {
+        CHECK(first == next);
+        CHECK(c.frames() > 0);
+        CHECK(c.fps == p.config().fps);
+        joined.values.conservativeResize(first + c.frames(), kNumChannels);
+        joined.values.middleRows(first, c.frames()) = c.values;
+        next = first + c.frames();
+        ++*chunks;
+      });
   CHECK(next == whole.frames());
   joined.fps = whole.fps;
   CHECK((joined.values - whole.values).cwiseAbs().maxCoeff() == 0.0f);
@@ -95,7 +97,7 @@ TEST_CASE("predict streamed: the frames arrive IPU by IPU, in order, and equal p
   }
 }
 
-TEST_CASE("predict streamed: a stop request ends it with Interrupted; the sink's exception propagates") {
+TEST_CASE("predict streamed: a stop request ends it with Interrupted, and the sink's exception propagates") {
   const auto& s = speech();
   const Predictor p(Model::random(test::small_builtin_model_config(16, 32, 16), 5));
   std::atomic<bool> stop{true};

@@ -74,6 +74,11 @@ std::string read_error(const fs::path& p, AudioReadOptions o = {}) {
 
 bool has(const std::string& s, const std::string& part) { return s.find(part) != std::string::npos; }
 
+std::string test_slurp(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  return std::string((std::istreambuf_iterator<char>(in)), {});
+}
+
 // Raw little-endian 16-bit samples of a canonical PCM WAV's data chunk, found by walking chunks.
 std::vector<int16_t> raw_pcm16(const fs::path& p) {
   std::ifstream in(p, std::ios::binary);
@@ -290,4 +295,37 @@ TEST_CASE("write_wav writes 16-bit mono atomically and round-trips within one qu
     CHECK(has(e.what(), "no_such_dir"));
   }
   CHECK(threw);
+}
+
+TEST_CASE("decode_audio reads bytes in memory as read_audio reads the file, with the same checks") {
+  const auto dir = test::scratch("audio_bytes");
+  const auto x = pcm16(sine(220, 16000, 8000));
+  write_raw_wav(dir / "a.wav", 1, 1, 16000, 16, x);
+  const std::string bytes = test_slurp(dir / "a.wav");
+  const Audio f = read_audio(dir / "a.wav"), m = decode_audio(bytes, "upload");
+  CHECK(m.sample_rate == 16000);
+  CHECK(m.samples == f.samples);
+  // wav_bytes holds the samples write_wav writes.
+  write_wav(dir / "b.wav", f);
+  const Audio w = decode_audio(wav_bytes(f), "bytes");
+  CHECK(w.sample_rate == 16000);
+  CHECK(w.samples == read_audio(dir / "b.wav").samples);
+
+  auto error = [](const std::string& b, AudioReadOptions o = {}) -> std::string {
+    try {
+      decode_audio(b, "upload", o);
+    } catch (const FileError& e) {
+      CHECK(e.path() == "upload");
+      return e.what();
+    }
+    return "";
+  };
+  CHECK(has(error(""), "empty"));
+  CHECK(has(error("not audio at all, only text"), "unsupported or unreadable"));
+  write_raw_wav(dir / "trunc.wav", 1, 1, 16000, 16, x.substr(0, 4000), long(x.size()));
+  CHECK(has(error(test_slurp(dir / "trunc.wav")), "truncated"));
+  AudioReadOptions o;
+  o.max_duration_s = 0.1;
+  CHECK_THROWS_AS(decode_audio(bytes, "upload", o), AudioTooLong);
+  CHECK_THROWS_AS(read_audio(dir / "a.wav", o), AudioTooLong);
 }

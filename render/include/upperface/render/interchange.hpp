@@ -7,8 +7,8 @@
 #include <vector>
 
 #include "upperface/base/types.hpp"
-#include "upperface/render/frame_state.hpp"
 #include "upperface/render/blendshapes.hpp"
+#include "upperface/render/frame_state.hpp"
 #include "upperface/render/head.hpp"
 #include "upperface/render/mapping.hpp"
 
