@@ -2,6 +2,8 @@
 // first streamed frame of a 3 s utterance on an idle server, then a load of 16 clients for 60 s
 // (--quick: 8 clients for 8 s) mixing predict (whole and streamed), say and bad requests: latency
 // percentiles, throughput against real time, failures, and the process's RSS over the run.
+#include <malloc.h>
+
 #include <Eigen/Core>
 #include <algorithm>
 #include <atomic>
@@ -59,6 +61,7 @@ double pct(std::vector<double> v, double p) {
 
 void bench_serve(const BenchOptions& opt, nlohmann::json& out) {
   Eigen::setNbThreads(1);
+  mallopt(M_ARENA_MAX, 2);  // as `upperface serve` runs
   const int clients = opt.quick ? 8 : 16;
   const double seconds = opt.quick ? 8 : 60;
   serve::ServeOptions so;

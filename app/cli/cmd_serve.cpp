@@ -1,4 +1,6 @@
 // `upperface serve`: the prediction service (app/serve/serve.hpp) on a port, until SIGTERM or SIGINT.
+#include <malloc.h>
+
 #include <Eigen/Core>
 #include <chrono>
 #include <csignal>
@@ -78,6 +80,10 @@ int run(Args& args) {
   };
 
   Eigen::setNbThreads(1);  // one thread per request; requests run side by side
+  // Two malloc arenas rather than glibc's 8 per core: with dozens of connection threads each arena
+  // keeps its own high-water mark of freed request buffers, and the RSS then climbs for minutes
+  // before it levels off (docs/serve.md, "Performance").
+  mallopt(M_ARENA_MAX, 2);
   std::signal(SIGPIPE, SIG_IGN);
   serve::Server server(o);
   server.bind();
