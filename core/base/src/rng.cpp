@@ -17,7 +17,6 @@ uint64_t splitmix(uint64_t& x) {
   z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
   return z ^ (z >> 31);
 }
-uint64_t rotl(uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
 }  // namespace
 
 void Rng::reseed(uint64_t seed) {
@@ -30,18 +29,6 @@ Rng::Rng(uint64_t seed, uint64_t a, uint64_t b) {
   uint64_t h = splitmix(x) ^ a;
   h = splitmix(h) ^ b;
   reseed(splitmix(h));
-}
-
-uint64_t Rng::next() {
-  const uint64_t result = rotl(s_[1] * 5, 7) * 9;
-  const uint64_t t = s_[1] << 17;
-  s_[2] ^= s_[0];
-  s_[3] ^= s_[1];
-  s_[1] ^= s_[2];
-  s_[0] ^= s_[3];
-  s_[2] ^= t;
-  s_[3] = rotl(s_[3], 45);
-  return result;
 }
 
 double Rng::uniform() { return double(next() >> 11) * 0x1.0p-53; }

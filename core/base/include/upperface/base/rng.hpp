@@ -13,7 +13,18 @@ class Rng {
   // streams from (seed, step, shard) so that resuming needs no hidden state.
   Rng(uint64_t seed, uint64_t a, uint64_t b);
   void reseed(uint64_t seed);
-  uint64_t next();
+  // Inline: dropout draws one per activation, millions per training step.
+  uint64_t next() {
+    const uint64_t result = rotl(s_[1] * 5, 7) * 9;
+    const uint64_t t = s_[1] << 17;
+    s_[2] ^= s_[0];
+    s_[3] ^= s_[1];
+    s_[1] ^= s_[2];
+    s_[0] ^= s_[3];
+    s_[2] ^= t;
+    s_[3] = rotl(s_[3], 45);
+    return result;
+  }
   double uniform();                      // [0, 1)
   float normal();                        // standard normal (Box-Muller)
   uint64_t below(uint64_t n);            // [0, n)
@@ -21,6 +32,7 @@ class Rng {
   void set_state(const std::string& s);  // throws upperface::Error on malformed text
 
  private:
+  static uint64_t rotl(uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
   uint64_t s_[4];
 };
 
