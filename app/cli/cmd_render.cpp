@@ -12,6 +12,7 @@
 #include "progress_line.hpp"
 #include "session_curves.hpp"
 #include "upperface/render/video.hpp"
+#include "video_source.hpp"
 
 namespace upperface::cli {
 namespace {
@@ -30,6 +31,35 @@ double seconds_value(const char* name, const std::string& v) {
   }
   throw UsageError(std::string(name) + " takes a number of seconds, got '" + v + "'");
 }
+
+// Pastes the source video's frame for each exported frame into panel 0 (video-pred-gt), letterboxed;
+// dark grey where the video has no frame (before it starts, after it ends, with the offset).
+class VideoOverlay {
+ public:
+  VideoOverlay(const SessionVideo& v, double start_s, double fps, int panel_w, int height)
+      : reader_(v.path), offset_s_(v.offset_s), start_s_(start_s), fps_(fps), w_(panel_w), h_(height) {}
+  const video::VideoInfo& info() const { return reader_.info(); }
+  void operator()(long k, cv::Mat& rgba) {
+    cv::Mat panel = rgba(cv::Rect(0, 0, w_, h_));
+    panel.setTo(cv::Scalar(24, 24, 28, 255));
+    const long f = reader_.frame_at(start_s_ + double(k) / fps_ - offset_s_);
+    if (f < 0 || f >= reader_.info().frames) return;
+    if (f != have_ && !reader_.read(f, bgr_)) return;
+    have_ = f;
+    const double s = std::min(double(w_) / bgr_.cols, double(h_) / bgr_.rows);
+    const int w = std::max(1, int(bgr_.cols * s)), h = std::max(1, int(bgr_.rows * s));
+    cv::resize(bgr_, scaled_, cv::Size(w, h), 0, 0, cv::INTER_AREA);
+    cv::cvtColor(scaled_, rgba_, cv::COLOR_BGR2RGBA);
+    rgba_.copyTo(panel(cv::Rect((w_ - w) / 2, (h_ - h) / 2, w, h)));
+  }
+
+ private:
+  video::VideoReader reader_;
+  double offset_s_, start_s_, fps_;
+  int w_, h_;
+  long have_ = -1;
+  cv::Mat bgr_, scaled_, rgba_;
+};
 
 int run_render(Args& args) {
   const std::string out = args.required({"-o", "--output"});
@@ -62,6 +92,8 @@ int run_render(Args& args) {
     throw UsageError("--width and --height must be even numbers in 16..4096");
   if (opt.layout == Layout::pred_vs_gt && opt.width % 4)
     throw UsageError("pred-vs-gt needs --width divisible by 4");
+  if (opt.layout == Layout::video_pred_gt && opt.width % 6)
+    throw UsageError("video-pred-gt needs --width divisible by 6 (three even panels)");
   if (!(fps >= 1 && fps <= 120)) throw UsageError("--fps must be 1..120");
   if (vo.crf < 0 || vo.crf > 51) throw UsageError("--crf must be 0..51");
   if (!show.empty() && show != "pred" && show != "gt") throw UsageError("--show must be pred or gt");
@@ -75,11 +107,18 @@ int run_render(Args& args) {
 
   const SessionCurves sc = load_session_curves(pos[0], pred_name);
   std::vector<const Curves*> panels;
-  if (opt.layout == Layout::pred_vs_gt) {
+  std::optional<VideoOverlay> overlay;
+  if (opt.layout != Layout::single) {
     if (!sc.prediction) throw FileError(pos[0], "has no prediction to show next to the ground truth");
     if (!sc.ground_truth) throw FileError(pos[0], "has no ground truth to show next to the prediction");
     panels = {&*sc.prediction, &*sc.ground_truth};
     opt.labels = {pred_label(sc), sc.gt_synthetic ? "ground truth (synthetic)" : "ground truth"};
+    if (opt.layout == Layout::video_pred_gt) {
+      if (!sc.video)
+        throw FileError(pos[0], "names no video for the video-pred-gt layout (session new --video)");
+      overlay.emplace(*sc.video, start_s, fps, opt.width / 3, opt.height);  // missing, undecodable: one error
+      opt.labels.insert(opt.labels.begin(), "source video");
+    }
   } else {
     const bool use_gt = show == "gt" || (show.empty() && !sc.prediction);
     if (use_gt && !sc.ground_truth) throw FileError(pos[0], "has no ground truth curves");
@@ -93,6 +132,7 @@ int run_render(Args& args) {
   const std::filesystem::path audio = audio_path.empty() ? sc.audio : std::filesystem::path(audio_path);
   if (audio.empty()) throw UsageError("a curves CSV has no audio: pass --audio FILE");
   const double audio_s = render::probe_duration_s(audio);
+  if (overlay) video::check_video_offset(sc.video->offset_s, audio_s, overlay->info(), pos[0]);
   const double avail_s = audio_s - audio_offset;
   if (!(avail_s > 0))
     throw FileError(audio, "lasts " + std::to_string(audio_s) + " s: nothing to play from " +
@@ -108,6 +148,7 @@ int run_render(Args& args) {
   job.start_s = start_s;
   job.frames = frames_for(duration_s, fps);
   job.frames_dir = frames_dir;
+  if (overlay) job.overlay = [&overlay](long k, cv::Mat& rgba) { (*overlay)(k, rgba); };
   const render::Head head = load_head_or_default(head_path);
   Compositor comp(head, load_mapping_or_default(mapping_path), opt);
   vo.width = opt.width;
@@ -133,7 +174,7 @@ int run_render(Args& args) {
 const Registration reg{
     {"render", "export a session as an H.264 video with its audio (offscreen, OSMesa)",
      "usage: upperface render SESSION.json -o OUT.mp4 [--head FILE.glb] [--mapping FILE.json]\n"
-     "         [--width 640] [--height 480] [--fps 25] [--layout single|pred-vs-gt]\n"
+     "         [--width 640] [--height 480] [--fps 25] [--layout single|pred-vs-gt|video-pred-gt]\n"
      "         [--mouth blur|still] [--frames DIR] [--show pred|gt] [--prediction NAME]\n"
      "         [--msaa N] [--start S] [--end S] [--audio FILE] [--audio-offset S]\n"
      "         [--blinks] [--no-labels] [--preset P] [--crf 20]\n"
@@ -145,6 +186,8 @@ const Registration reg{
      "  --audio-offset S     S seconds into it (default 0); it must hold the whole cut\n"
      "  --layout single      one head: the prediction (or --show gt: the ground truth)\n"
      "  --layout pred-vs-gt  prediction (left) and ground truth (right), labelled\n"
+     "  --layout video-pred-gt  the session's source video (with its offset), the prediction and the\n"
+     "                       ground truth side by side (--width divisible by 6)\n"
      "  --mouth blur         blur the mouth (the heads have no lip motion); still: leave it closed\n"
      "  --frames DIR         also write every frame as DIR/frame_NNNNNN.png\n"
      "  --blinks             add idle blinks, labelled on the frame as not predicted\n"

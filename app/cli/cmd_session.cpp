@@ -1,15 +1,20 @@
 // `upperface session new|show|add-prediction`: create, inspect (every referenced file is read)
 // and extend session files.
+#include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <iostream>
 #include <nlohmann/json.hpp>
 
 #include "command.hpp"
 #include "upperface/formats/curves.hpp"
+#include "upperface/formats/eaf.hpp"
 #include "upperface/formats/openface.hpp"
 #include "upperface/formats/session.hpp"
 #include "upperface/formats/textgrid.hpp"
+#include "upperface/speech/audio.hpp"
 #include "upperface/text/ipu.hpp"
+#include "video_source.hpp"
 
 namespace upperface::cli {
 namespace {
@@ -17,7 +22,8 @@ namespace {
 namespace fs = std::filesystem;
 
 struct Opts {
-  std::optional<std::string> audio, words, tier, gt, openface, annotations, name, output, path, model, decoding;
+  std::optional<std::string> audio, words, tier, gt, openface, video, video_offset, annotations, name, output,
+      path, model, decoding;
   bool synthetic = false, replace = false, json = false;
 };
 
@@ -33,6 +39,8 @@ void only(const std::string& sub, const Opts& o, std::initializer_list<const cha
   check(bool(o.tier), "--tier");
   check(bool(o.gt), "--gt");
   check(bool(o.openface), "--openface");
+  check(bool(o.video), "--video");
+  check(bool(o.video_offset), "--video-offset");
   check(bool(o.annotations), "--annotations");
   check(bool(o.name), "--name");
   check(bool(o.output), "--output");
@@ -43,6 +51,8 @@ void only(const std::string& sub, const Opts& o, std::initializer_list<const cha
   check(o.replace, "--replace");
   check(o.json, "--json");
 }
+
+double audio_duration_s(const fs::path& audio) { return read_audio(audio).duration_s(); }
 
 // Paths given on the command line are relative to the current folder: make them absolute so the
 // session stores them relative to its own file.
@@ -77,6 +87,22 @@ int session_new(const Opts& o) {
     std::printf("%s: %ld OpenFace frames (%ld flagged and interpolated) -> %ld frames at %g fps in %s\n",
                 o.openface->c_str(), d.source_frames, d.flagged_frames, d.curves.frames(), d.curves.fps,
                 gt_path.string().c_str());
+  }
+  if (o.video_offset && !o.video) throw UsageError("--video-offset needs --video");
+  if (o.video) {
+    double offset = 0;
+    if (o.video_offset) {
+      char* end = nullptr;
+      offset = std::strtod(o.video_offset->c_str(), &end);
+      if (end == o.video_offset->c_str() || *end || !std::isfinite(offset))
+        throw UsageError("--video-offset must be a number of seconds, got '" + *o.video_offset + "'");
+    }
+    const fs::path vpath = arg_path(*o.video);
+    const video::VideoReader v(vpath);  // missing, undecodable, no frames: one error each
+    video::check_video_offset(offset, audio_duration_s(s.audio), v.info(), vpath);
+    s.video = SessionVideo{vpath, offset, nlohmann::json::object()};
+    std::printf("%s: %dx%d, %ld frames at %g fps (%.3f s), offset %g s\n", o.video->c_str(), v.info().width,
+                v.info().height, v.info().frames, v.info().fps, v.info().duration_s(), offset);
   }
   if (o.annotations) s.annotations = SessionAnnotations{arg_path(*o.annotations), nlohmann::json::object()};
   validate_session_files(s, out);
@@ -137,7 +163,12 @@ int session_show(const fs::path& file, const Opts& o) {
   std::vector<Curves> preds;
   for (const auto& p : s.predictions) preds.push_back(read_curves_csv(p.path));
   std::optional<TextGrid> ann;
-  if (s.annotations && fs::exists(s.annotations->path)) ann = read_textgrid(s.annotations->path);
+  if (s.annotations && fs::exists(s.annotations->path)) ann = read_tiers(s.annotations->path);
+  std::optional<video::VideoReader> vid;
+  if (s.video) {
+    vid.emplace(s.video->path);
+    video::check_video_offset(s.video->offset_s, read_audio(s.audio).duration_s(), vid->info(), file);
+  }
 
   if (o.json) {
     nlohmann::ordered_json j = session_to_json(s, fs::absolute(file).parent_path());
@@ -166,6 +197,12 @@ int session_show(const fs::path& file, const Opts& o) {
                 p.decoding.empty() ? "" : (", decoding " + p.decoding.dump()).c_str(),
                 p.created.empty() ? "" : (", " + p.created).c_str());
   }
+  if (vid) {
+    const video::VideoReader& v = *vid;
+    std::printf("video     %s: %dx%d, %ld frames at %g fps (%.3f s), offset %g s\n",
+                s.video->path.string().c_str(), v.info().width, v.info().height, v.info().frames,
+                v.info().fps, v.info().duration_s(), s.video->offset_s);
+  }
   if (s.annotations)
     std::printf("notes     %s%s\n", s.annotations->path.string().c_str(),
                 ann ? (": " + std::to_string(ann->tiers.size()) + " tier(s)").c_str() : " (not created yet)");
@@ -179,6 +216,8 @@ int run_session(Args& args) {
   o.tier = args.value({"--tier"});
   o.gt = args.value({"--gt"});
   o.openface = args.value({"--openface"});
+  o.video = args.value({"--video"});
+  o.video_offset = args.value({"--video-offset"});
   o.annotations = args.value({"--annotations"});
   o.name = args.value({"--name"});
   o.output = args.value({"-o", "--output"});
@@ -193,7 +232,8 @@ int run_session(Args& args) {
   if (sub == "new") {
     if (pos.size() != 1) throw UsageError("session new takes no positional argument (use -o SESSION.json)");
     only(sub, o,
-         {"--audio", "--words", "--tier", "--gt", "--openface", "--synthetic", "--annotations", "--name", "--output"});
+         {"--audio", "--words", "--tier", "--gt", "--openface", "--video", "--video-offset", "--synthetic",
+          "--annotations", "--name", "--output"});
     return session_new(o);
   }
   if (sub == "show" || sub == "add-prediction") {
@@ -212,7 +252,8 @@ const Registration reg{
     {"session", "create, check and extend session files (audio + words + truth + predictions)",
      "usage: upperface session new --audio WAV --words WORDS [--tier NAME]\n"
      "                             [--gt CURVES.csv [--synthetic] | --openface OPENFACE.csv]\n"
-     "                             [--annotations NOTES.TextGrid] [--name NAME] -o SESSION.json\n"
+     "                             [--video V.mp4 [--video-offset S]] [--annotations NOTES.TextGrid]\n"
+     "                             [--name NAME] -o SESSION.json\n"
      "       upperface session show SESSION.json [--json]\n"
      "       upperface session add-prediction SESSION.json --name NAME --path CURVES.csv [--model M]\n"
      "                             [--decoding JSON] [--replace]\n"
@@ -226,6 +267,10 @@ const Registration reg{
      "                  CSV's synthetic column)\n"
      "    --openface F  ground truth from an OpenFace CSV, converted as `upperface openface` does (24\n"
      "                  fps, rotations centred) into SESSION.gt.csv beside the session\n"
+     "    --video V     the source video (decoded with OpenCV: a missing, undecodable or frameless file\n"
+     "                  is an error); the viewer shows it beside the heads\n"
+     "    --video-offset S  the video starts S seconds after the audio (negative: before); |S| must\n"
+     "                  be shorter than the recording (default 0)\n"
      "    --annotations the annotation TextGrid (may not exist yet: the viewer creates it)\n"
      "  show            loads the session and reads every file it names; prints a summary (--json: the\n"
      "                  session with a summary). Exit 1 with the first problem found.\n"

@@ -12,8 +12,12 @@ namespace upperface::cli {
 Layout parse_layout(const std::string& s) {
   if (s == "single") return Layout::single;
   if (s == "pred-vs-gt") return Layout::pred_vs_gt;
-  throw UsageError("--layout must be single or pred-vs-gt, got '" + s + "'");
+  if (s == "video-pred-gt") return Layout::video_pred_gt;
+  throw UsageError("--layout must be single, pred-vs-gt or video-pred-gt, got '" + s + "'");
 }
+
+int layout_panels(Layout l) { return l == Layout::single ? 1 : l == Layout::pred_vs_gt ? 2 : 3; }
+int first_head_panel(Layout l) { return l == Layout::video_pred_gt ? 1 : 0; }
 
 MouthMode parse_mouth(const std::string& s) {
   if (s == "blur") return MouthMode::blur;
@@ -43,7 +47,7 @@ Compositor::Compositor(const render::Head& head, const render::AuMapping& mappin
       target_(opt_.width, opt_.height, opt_.msaa >= 0 ? opt_.msaa : default_msaa(opt_.width, opt_.height)),
       builder_(head, render::resolve_mapping(head, mapping), opt_.frame),
       post_(opt_) {
-  panel_w_ = opt_.layout == Layout::single ? opt_.width : opt_.width / 2;
+  panel_w_ = opt_.width / layout_panels(opt_.layout);
   camera_ = render::default_camera(head, float(panel_w_) / float(opt_.height));
   states_.resize(size_t(panels()));
   frame_.create(opt_.height, opt_.width, CV_8UC4);
@@ -52,17 +56,19 @@ Compositor::Compositor(const render::Head& head, const render::AuMapping& mappin
 
 void Compositor::draw(const std::vector<const float*>& values, double t) {
   if (int(values.size()) != panels())
-    throw Error("the " + std::string(panels() == 1 ? "single" : "pred-vs-gt") + " layout needs " +
+    throw Error("the " + std::string(panels() == 1 ? "single" : "two-head") + " layout needs " +
                 std::to_string(panels()) + " curve set(s), got " + std::to_string(values.size()));
   target_.bind();
   for (int p = 0; p < panels(); ++p) {
     states_[size_t(p)] = builder_.from_values(values[size_t(p)], t, camera_);
-    renderer_.draw(states_[size_t(p)], p * panel_w_, 0, panel_w_, opt_.height);
+    renderer_.draw(states_[size_t(p)], (p + first_head_panel(opt_.layout)) * panel_w_, 0, panel_w_,
+                   opt_.height);
   }
 }
 
 FrameMarks Compositor::marks() const {
   FrameMarks m;
+  if (first_head_panel(opt_.layout) == 1) m.mouths.push_back(std::nullopt);  // the video panel
   for (int p = 0; p < panels(); ++p)
     m.mouths.push_back(opt_.mouth == MouthMode::blur
                            ? render::mouth_on_screen(head_, states_[size_t(p)], panel_w_, opt_.height)
@@ -89,7 +95,7 @@ const cv::Mat& Compositor::compose(const std::vector<const float*>& values, doub
 }
 
 FramePost::FramePost(ComposeOptions opt) : opt_(std::move(opt)) {
-  panel_w_ = opt_.layout == Layout::single ? opt_.width : opt_.width / 2;
+  panel_w_ = opt_.width / layout_panels(opt_.layout);
 }
 
 // Heads without lip motion: blur the mouth so that viewers do not read a frozen mouth. Only
@@ -154,7 +160,7 @@ void FramePost::blur_mouth(cv::Mat& rgba, int x0, const render::ScreenEllipse& e
 }
 
 void FramePost::apply(cv::Mat& rgba, const FrameMarks& marks) {
-  const int panels = opt_.layout == Layout::single ? 1 : 2;
+  const int panels = layout_panels(opt_.layout);
   for (int p = 0; p < panels; ++p) {
     const int x0 = p * panel_w_;
     if (opt_.mouth == MouthMode::blur && size_t(p) < marks.mouths.size() && marks.mouths[size_t(p)])
@@ -169,10 +175,11 @@ void FramePost::apply(cv::Mat& rgba, const FrameMarks& marks) {
     };
     if (size_t(p) < opt_.labels.size() && !opt_.labels[size_t(p)].empty())
       text(opt_.labels[size_t(p)], int(34 * scale), 0.9 * scale);
-    if (opt_.frame.idle_blinks)
+    if (opt_.frame.idle_blinks && p >= first_head_panel(opt_.layout))
       text("idle blinks: not predicted", opt_.height - int(14 * scale), 0.55 * scale);
   }
-  if (panels == 2) cv::line(rgba, {panel_w_, 0}, {panel_w_, opt_.height}, cv::Scalar(20, 20, 20, 255), 2);
+  for (int p = 1; p < panels; ++p)
+    cv::line(rgba, {p * panel_w_, 0}, {p * panel_w_, opt_.height}, cv::Scalar(20, 20, 20, 255), 2);
 }
 
 }  // namespace upperface::cli

@@ -14,10 +14,15 @@
 
 namespace upperface::cli {
 
-enum class Layout { single, pred_vs_gt };
+// video_pred_gt: three panels, the source video (pasted by the export's per-frame overlay), the
+// prediction and the ground truth.
+enum class Layout { single, pred_vs_gt, video_pred_gt };
+// Panels across the frame (video included) and the first one with a head.
+int layout_panels(Layout l);
+int first_head_panel(Layout l);
 enum class MouthMode { blur, still };
 
-Layout parse_layout(const std::string& s);    // "single" | "pred-vs-gt", else UsageError
+Layout parse_layout(const std::string& s);  // "single" | "pred-vs-gt" | "video-pred-gt", else UsageError
 MouthMode parse_mouth(const std::string& s);  // "blur" | "still", else UsageError
 
 // The default head (assets/head.glb) and mapping, or the files given.
@@ -58,7 +63,8 @@ class FramePost {
 class Compositor {
  public:
   Compositor(const render::Head& head, const render::AuMapping& mapping, ComposeOptions opt);
-  int panels() const { return opt_.layout == Layout::single ? 1 : 2; }
+  // Heads drawn per frame (the video panel of video_pred_gt is not one).
+  int panels() const { return layout_panels(opt_.layout) - first_head_panel(opt_.layout); }
   // values[p] = one row of channel values [kNumChannels] for panel p, at time t. Returns the frame
   // as RGBA rows (top first; alpha: the mouth mask, see Renderer::set_mouth_mask), valid until the
   // next call.

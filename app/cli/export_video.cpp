@@ -158,6 +158,7 @@ void check_job(const Compositor& comp, const ExportJob& job, const render::Video
   for (const Curves* c : job.panels)
     if (!c) throw Error("export: a panel has no curves");
   if (job.frames < 1) throw Error("export: no frames to write");
+  if (job.overlay && !job.pipelined) throw Error("export: a per-frame overlay needs the pipelined export");
   if (video.width != comp.options().width || video.height != comp.options().height)
     throw Error("export: the video size differs from the compositor's");
 }
@@ -202,6 +203,7 @@ void export_video(Compositor& comp, const ExportJob& job, const render::VideoOpt
       FramePost post(comp.options());
       FrameSink sink(writer, job.frames_dir);
       while (FrameQueue::Slot* s = queue.next()) {
+        if (job.overlay) job.overlay(s->index, s->rgba);
         post.apply(s->rgba, s->marks);
         sink.put(s->rgba, s->index);
         const long index = s->index;

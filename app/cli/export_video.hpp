@@ -2,6 +2,7 @@
 // the GL thread draws frame k while an encoding thread post-processes and pipes frame k - 1.
 #pragma once
 #include <filesystem>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -20,6 +21,9 @@ struct ExportJob {
   long frames = 0;
   std::filesystem::path frames_dir;  // non-empty: also write every frame as PNG
   bool pipelined = true;             // false: draw, read back, post and encode in turn (the bench's baseline)
+  // Called for frame k on the encoding thread before the labels are drawn, in frame order (the
+  // video_pred_gt layout pastes the source video's frame into panel 0). Needs `pipelined`.
+  std::function<void(long k, cv::Mat& rgba)> overlay;
 };
 
 // Frames for a cut of `duration_s` seconds at `fps`: round(duration * fps), at least one.

@@ -15,6 +15,7 @@ struct SessionCurves {
   std::optional<Curves> prediction, ground_truth;
   std::string prediction_name;
   bool gt_synthetic = false;
+  std::optional<SessionVideo> video;  // the session's source video, if it names one
 };
 
 inline SessionCurves load_session_curves(const std::filesystem::path& path,
@@ -30,6 +31,7 @@ inline SessionCurves load_session_curves(const std::filesystem::path& path,
   }
   const Session s = load_session(path);
   out.audio = s.audio;
+  out.video = s.video;
   if (s.ground_truth) {
     out.ground_truth = read_curves_csv(s.ground_truth->path);
     out.gt_synthetic = s.ground_truth->synthetic || out.ground_truth->synthetic;

@@ -286,6 +286,23 @@ void op_spectrogram(Frame& f) {
   f.next();
 }
 
+// video-offset S: as the View > Video offset field does.
+void op_video_offset(Frame& f) {
+  if (!f.need_session()) return;
+  try {
+    f.v.set_video_offset(f.num(1));
+  } catch (const std::exception& e) {
+    f.v.set_status("error: " + describe(e));  // as in the GUI; scripts expect it
+  }
+  f.next();
+}
+
+// wait-video: until the video panel shows the frame of the playhead (or there is none).
+void op_wait_video(Frame& f) {
+  VideoPanel& v = f.v.video();
+  f.wait_for(f.sub() < 2 || (v.wanted() >= 0 && v.shown() != v.wanted()), "the video frame");
+}
+
 // wait-spectrogram: until every visible spectrogram tile is computed and drawn.
 void op_wait_spectrogram(Frame& f) {
   f.wait_for(f.sub() < 3 || f.v.spectrogram().missing() > 0, "the spectrogram");
@@ -516,13 +533,41 @@ const Expectation kExpectations[] = {
        if (e.f.v.status_message().rfind("error", 0) == 0)
          e.f.fail("status is \"" + e.f.v.status_message() + "\"");
      }},
+    {"video-frame", true,
+     [](const Expect& e) {
+       e.args(1);
+       const long want = long(e.f.num(2));
+       if (e.f.v.video().shown() != want || e.f.v.video().wanted() != want)
+         e.f.fail("video shows frame " + std::to_string(e.f.v.video().shown()) + " (wanted " +
+                  std::to_string(e.f.v.video().wanted()) + "), expected " + e.f.w[2]);
+     }},
+    {"video-pixel", true,  // X Y R G B TOL: the shown frame's pixel at source coordinates
+     [](const Expect& e) {
+       e.args(6);
+       int rgb[3];
+       if (!e.f.v.video().pixel(int(e.f.num(2)), int(e.f.num(3)), rgb)) return e.f.fail("no video frame is shown");
+       const double tol = e.f.num(7);
+       for (int c = 0; c < 3; ++c)
+         if (std::abs(rgb[c] - e.f.num(4 + size_t(c))) > tol) {
+           char b[160];
+           std::snprintf(b, sizeof b, "video pixel (%s, %s) of frame %ld is (%d, %d, %d), expected (%s, %s, %s) +- %s",
+                         e.f.w[2].c_str(), e.f.w[3].c_str(), e.f.v.video().shown(), rgb[0], rgb[1], rgb[2],
+                         e.f.w[4].c_str(), e.f.w[5].c_str(), e.f.w[6].c_str(), e.f.w[7].c_str());
+           return e.f.fail(b);
+         }
+     }},
+    {"video-offset", true,
+     [](const Expect& e) {
+       e.args(2);
+       e.close_to(e.f.v.video().offset_s(), 2, "video offset");
+     }},
     {"playhead", true,
      [](const Expect& e) {
        e.args(2);
        e.close_to(e.f.v.playhead(), 2, "playhead");
      }},
     {"playing", true, [](const Expect& e) { e.flag(e.f.v.playback().playing(), "playing"); }},
-    {"modified", true, [](const Expect& e) { e.flag(e.f.v.editor()->modified(), "modified"); }},
+    {"modified", true, [](const Expect& e) { e.flag(e.f.v.modified(), "modified"); }},
     {"title-modified", true,
      [](const Expect& e) {
        e.flag(e.f.v.title().rfind("* ", 0) == 0, "title-modified (" + e.f.v.title() + ")");
@@ -610,6 +655,8 @@ const Op kOps[] = {
     {"heads", 1, 1, &op_heads},
     {"spectrogram", 1, 3, &op_spectrogram},
     {"wait-spectrogram", 0, 0, &op_wait_spectrogram},
+    {"video-offset", 1, 1, &op_video_offset},
+    {"wait-video", 0, 0, &op_wait_video},
     {"export-video", 1, 3, &op_export_video},
     {"draw-stroke", 5, 5, &op_draw_stroke},
     {"screenshot", 1, 2, &op_screenshot},
@@ -622,7 +669,7 @@ struct Panel {
   ImVec4 PanelRects::*rect;
 };
 
-const Panel kPanels[] = {{"head", &PanelRects::head},         {"toolbar", &PanelRects::toolbar},
+const Panel kPanels[] = {{"head", &PanelRects::head},         {"video", &PanelRects::video},         {"toolbar", &PanelRects::toolbar},
                          {"timeline", &PanelRects::timeline}, {"ruler", &PanelRects::ruler},
                          {"waveform", &PanelRects::waveform}, {"f0", &PanelRects::f0},
                          {"spectrogram", &PanelRects::spectrogram},

@@ -7,6 +7,7 @@
 //                                greedy (or sampled) prediction on a worker thread, inputs dropped; waits
 //   keep-comparison | compare PREDICTION | clear-comparison | heads pred-gt|pred-compared|all
 //   spectrogram off|wide|narrow [RANGE_DB [MAX_HZ]] | wait-spectrogram (until the visible tiles are drawn)
+//   video-offset S | wait-video  (until the video panel shows the playhead's frame)
 //   export-video OUT.mp4 [pred-vs-gt|single] [WxH]   `upperface render` in a child process; waits
 //                                (refused, e.g. with unsaved edits: "error: ..." in the status)
 //   key SPEC                     e.g. space, ctrl+z, ctrl+shift+z, right, f2, enter, escape, d, 3
@@ -19,7 +20,7 @@
 //   select-span T0 T1            drag on the waveform (time selection)
 //   drag-tier TIER T0 T1         drag along a tier lane (in empty annotation space: a new interval)
 //   draw-stroke CH T0 V0 T1 V1   drag in a curve lane with the Draw tool
-//   screenshot NAME [PANEL]      PANEL: window head toolbar timeline ruler waveform spectrogram f0 words ipus
+//   screenshot NAME [PANEL]      PANEL: window head video toolbar timeline ruler waveform spectrogram f0 words ipus
 //                                annotations status metrics AU01..RZ (default window)
 // Assertions (a failure stops the run with the line number and exit code 1):
 //   expect playhead T TOL | expect playing 0|1 | expect modified 0|1 | expect title-modified 0|1
@@ -28,6 +29,8 @@
 //   expect file PATH | expect status-contains TEXT | expect no-error | expect session-open 0|1
 //   expect comparison NAME|none | expect prediction-name NAME | expect probabilities 0|1
 //   expect metric 0|1 CH rmse|pcc|ahr|nahr V TOL   (0: the prediction, 1: the compared one)
+//   expect video-frame K | expect video-pixel X Y R G B TOL (the shown frame, source pixels)
+//   expect video-offset S TOL
 #pragma once
 #include <imgui.h>
 

@@ -24,6 +24,7 @@ void opaque_draw(const ImDrawList*, const ImDrawCmd*) { glDisable(GL_BLEND); }
 
 Viewer::Viewer(ViewerOptions options) : options_(options) {
   spec_ = std::make_unique<SpectrogramView>();
+  video_ = std::make_unique<VideoPanel>();
   playback_ = std::make_unique<Playback>(options.manual_clock ? Playback::ClockMode::kManual
                                                               : Playback::ClockMode::kDevice);
   visible_.fill(true);
@@ -45,8 +46,50 @@ Viewer::Viewer(ViewerOptions options) : options_(options) {
 
 Viewer::~Viewer() {
   spec_->release_gl();
+  video_->release_gl();
   set_probabilities(std::nullopt);
   release_cache();
+}
+
+void Viewer::set_video_offset(double offset_s) {
+  try {
+    video_->set_offset(offset_s);
+  } catch (const std::exception& e) {
+    offset_buf_ = video_->offset_s();
+    throw;
+  }
+  offset_buf_ = offset_s;
+  session_dirty_ = !data_->session.video || data_->session.video->offset_s != offset_s;
+}
+
+// The source video at the playhead (letterboxed), its frame number and offset; or why it is missing.
+void Viewer::draw_video(const ImVec4& r) {
+  ImDrawList* dl = ImGui::GetWindowDrawList();
+  dl->AddRectFilled({r.x, r.y}, {r.z, r.w}, IM_COL32(12, 12, 14, 255));
+  if (!video_->has_video()) {
+    dl->PushClipRect({r.x, r.y}, {r.z, r.w}, true);
+    dl->AddText(nullptr, 0, {r.x + 8, r.y + 8}, IM_COL32(255, 120, 120, 255), video_->error().c_str(), nullptr,
+                r.z - r.x - 16);
+    dl->PopClipRect();
+    return;
+  }
+  if (video_->texture() && video_->wanted() >= 0) {
+    const float pw = r.z - r.x, ph = r.w - r.y;
+    const float s = std::min(pw / float(video_->texture_width()), ph / float(video_->texture_height()));
+    const float w = s * float(video_->texture_width()), h = s * float(video_->texture_height());
+    const ImVec2 a{r.x + (pw - w) / 2, r.y + (ph - h) / 2};
+    dl->AddCallback(opaque_draw, nullptr);
+    dl->AddImage(ImTextureID(intptr_t(video_->texture())), a, {a.x + w, a.y + h});
+    dl->AddCallback(ImDrawCallback_ResetRenderState, nullptr);
+  }
+  char buf[128];
+  if (video_->wanted() < 0)
+    std::snprintf(buf, sizeof buf, "no video at this time (offset %.3f s)", video_->offset_s());
+  else
+    std::snprintf(buf, sizeof buf, "video frame %ld%s  offset %.3f s", video_->wanted(),
+                  video_->shown() == video_->wanted() ? "" : " (decoding)", video_->offset_s());
+  dl->AddText({r.x + 7, r.w - 19}, IM_COL32(0, 0, 0, 255), buf);
+  dl->AddText({r.x + 6, r.w - 20}, IM_COL32(230, 230, 230, 255), buf);
 }
 
 // [SECTION] open, save, close
@@ -60,6 +103,9 @@ void Viewer::open(const std::filesystem::path& session_path) {
   editor_ = std::move(editor);
   playback_->set_audio(&data_->audio);
   spec_->set_audio(&data_->audio);
+  video_->open(data_->session.video, data_->audio.duration_s());
+  offset_buf_ = video_->offset_s();
+  session_dirty_ = false;
   // Waveform envelope for zoomed-out views (a 30 s file at 16 kHz is 480k samples).
   const auto& s = data_->audio.samples;
   const size_t nb = (s.size() + kEnvBlock - 1) / kEnvBlock;
@@ -99,11 +145,14 @@ void Viewer::open(const std::filesystem::path& session_path) {
   status_ = recovered_ ? "opened " + data_->path.filename().string() + "; an autosave is newer"
                        : "opened " + data_->path.string();
   if (!data_->probabilities_note.empty()) status_ += "; " + data_->probabilities_note;
+  if (!video_->error().empty()) status_ += "; " + video_->error();
 }
 
 void Viewer::close() {
   playback_->set_audio(nullptr);
   spec_->set_audio(nullptr);
+  video_->close();
+  session_dirty_ = false;
   compare_.reset();
   set_probabilities(std::nullopt);
   editor_.reset();
@@ -112,19 +161,21 @@ void Viewer::close() {
 
 void Viewer::save() {
   if (!editor_) return;
+  if (data_->session.video && video_->has_video()) data_->session.video->offset_s = video_->offset_s();
   save_document(*data_, editor_->doc());
   editor_->mark_saved();
+  session_dirty_ = false;
   autosaved_revision_ = editor_->revision();
   status_ = "saved " + data_->path.string();
 }
 
 std::string Viewer::title() const {
   if (!data_) return "upperface-view";
-  return (editor_->modified() ? "* " : "") + data_->path.filename().string() + " - upperface-view";
+  return (modified() ? "* " : "") + data_->path.filename().string() + " - upperface-view";
 }
 
 bool Viewer::request_close() {
-  if (editor_ && editor_->modified()) {
+  if (modified()) {
     confirm_close_ = true;
     return false;
   }
@@ -288,7 +339,7 @@ const std::vector<SpanMetrics>& Viewer::span_metrics() {
 void Viewer::start_video_export(const VideoExportRequest& request) {
   if (!editor_) throw Error("open a session first");
   if (export_job_) throw Error("a video export is already running");
-  if (editor_->modified()) throw Error("the video is made from the saved session: save first (Ctrl+S)");
+  if (modified()) throw Error("the video is made from the saved session: save first (Ctrl+S)");
   export_job_ = std::make_unique<VideoExportJob>(request);
   export_result_.clear();
   status_ = "exporting " + request.output.filename().string() + " ...";
@@ -371,6 +422,7 @@ void Viewer::frame() {
   playback_->update();
   spec_->configure(SpectrogramBand(spec_band_), spec_range_db_, spec_max_hz_);
   spec_->poll();
+  if (editor_) video_->update(playhead(), playback_->playing());
   if (editor_ && loop_ipu_) {
     if (auto k = current_ipu(); k && !drag_.stroke.size()) {
       const auto& it = editor_->doc().tier(edit::TierId::kIpus).items[size_t(*k)];
@@ -409,6 +461,17 @@ void Viewer::frame() {
   const float metrics_w = metrics ? std::min(500.0f, W * 0.45f) : 0.0f;
   rects_.head = {origin.x, origin.y, origin.x + W - (metrics ? metrics_w + 4 : 0), origin.y + head_h};
   rects_.metrics = metrics ? ImVec4{rects_.head.z + 4, origin.y, origin.x + W, origin.y + head_h} : ImVec4{};
+  // The source video takes the left of the head row, at its own aspect ratio.
+  const bool video = has_session() && (video_->has_video() || !video_->error().empty());
+  if (video) {
+    const double aspect = video_->has_video() ? double(video_->info().width) / video_->info().height : 4.0 / 3.0;
+    const float vw = std::clamp(float(head_h * aspect), 160.0f, (rects_.head.z - rects_.head.x) * 0.45f);
+    rects_.video = {rects_.head.x, rects_.head.y, rects_.head.x + vw, rects_.head.w};
+    rects_.head.x += vw + 4;
+    draw_video(rects_.video);
+  } else {
+    rects_.video = {};
+  }
   draw_head(rects_.head);
   if (metrics) draw_metrics();
   ImGui::SetCursorScreenPos({origin.x, origin.y + head_h + 4});
@@ -497,6 +560,16 @@ void Viewer::draw_menu() {
       head_layout_ = HeadLayout::kAll;
     ImGui::MenuItem("Metrics of the selected span", nullptr, &show_metrics_);
     ImGui::MenuItem("Follow the playhead", nullptr, &follow_playhead_);
+    if (ImGui::BeginMenu("Video offset", video_->has_video())) {
+      ImGui::TextUnformatted("The video starts this many seconds after the audio (negative: before).");
+      ImGui::SetNextItemWidth(200);
+      const double frame = video_->info().fps > 0 ? 1.0 / video_->info().fps : 0.04;
+      if (ImGui::InputDouble("offset (s)", &offset_buf_, frame, 10 * frame, "%.3f")) {
+        const double o = offset_buf_;
+        defer([this, o] { set_video_offset(o); });
+      }
+      ImGui::EndMenu();
+    }
     if (ImGui::BeginMenu("Spectrogram")) {
       ImGui::RadioButton("off", &spec_band_, 0);
       ImGui::RadioButton("wide-band (5 ms)", &spec_band_, 1);
@@ -834,7 +907,7 @@ void Viewer::draw_status() {
     std::string word;
     if (auto k = editor_->item_at(edit::TierId::kWords, t))
       word = editor_->doc().tier(edit::TierId::kWords).items[size_t(*k)].label;
-    ImGui::Text("%s | t %.3f s | word \"%s\" | %s%s | %s", editor_->modified() ? "modified" : "saved", t,
+    ImGui::Text("%s | t %.3f s | word \"%s\" | %s%s | %s", modified() ? "modified" : "saved", t,
                 word.c_str(), playback_->has_device() ? "" : "silent: ", playback_->status().c_str(),
                 status_.c_str());
   } else {
@@ -955,7 +1028,7 @@ void Viewer::draw_dialogs() {
     const char* sizes[] = {"640x480", "1280x720", "1920x1080"};
     ImGui::SetNextItemWidth(120);
     ImGui::Combo("size", &video_size_, sizes, 3);
-    const bool dirty = editor_ && editor_->modified();
+    const bool dirty = modified();
     if (dirty)
       ImGui::TextColored({1, 0.8f, 0.2f, 1}, "Unsaved edits: the video is made from the saved session.");
     if (ImGui::Button(dirty ? "Save and export" : "Export")) {

@@ -15,6 +15,7 @@
 #include "inference.hpp"
 #include "playback.hpp"
 #include "spectrogram_view.hpp"
+#include "video_panel.hpp"
 #include "upperface/edit/edit.hpp"
 #include "upperface/eval/metrics.hpp"
 #include "video_export.hpp"
@@ -56,7 +57,7 @@ void opaque_draw(const ImDrawList*, const ImDrawCmd*);
 // Screen rectangles of the panels of the last frame (scripts aim the mouse with them;
 // screenshots crop them).
 struct PanelRects {
-  ImVec4 head{}, toolbar{}, ruler{}, waveform{}, spectrogram{}, f0{}, status{}, metrics{};
+  ImVec4 head{}, video{}, toolbar{}, ruler{}, waveform{}, spectrogram{}, f0{}, status{}, metrics{};
   std::array<ImVec4, edit::kNumTiers> tiers{};
   std::array<ImVec4, kNumChannels> curves{};  // zero size when the channel is hidden
   ImVec4 timeline{};
@@ -124,6 +125,13 @@ class Viewer {
   const std::string& status_message() const { return status_; }
   // The spectrogram panel (band off hides it) with the intensity curve over it.
   SpectrogramView& spectrogram() { return *spec_; }
+  // The session's source video beside the heads.
+  VideoPanel& video() { return *video_; }
+  // Sets the video offset (saved with the session on Ctrl+S). Throws FileError when it is longer
+  // than the recording.
+  void set_video_offset(double offset_s);
+  // Unsaved edits: the document's, or the session's own settings (the video offset).
+  bool modified() const { return editor_ && (editor_->modified() || session_dirty_); }
   void set_spectrogram(SpectrogramBand band, float dynamic_range_db, float max_hz) {
     spec_band_ = int(band);
     spec_range_db_ = dynamic_range_db;
@@ -171,6 +179,7 @@ class Viewer {
   void draw_menu();
   void draw_toolbar();
   void draw_head(const ImVec4& rect);
+  void draw_video(const ImVec4& rect);
   struct HeadPanel {
     const Curves* curves;
     std::string label;
@@ -219,6 +228,9 @@ class Viewer {
   std::unique_ptr<edit::Editor> editor_;
   std::vector<float> env_min_, env_max_;  // waveform envelope, kEnvBlock samples per entry
   std::unique_ptr<SpectrogramView> spec_;
+  std::unique_ptr<VideoPanel> video_;
+  bool session_dirty_ = false;  // the video offset changed since the last save
+  double offset_buf_ = 0;
   int spec_band_ = 1;  // the View menu's choice: 0 off, 1 wide-band, 2 narrow-band
   float spec_range_db_ = 50.0f, spec_max_hz_ = 5000.0f;
   std::optional<BinProbabilities> probs_;

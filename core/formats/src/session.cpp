@@ -1,6 +1,7 @@
 // Session JSON: load with path resolution and validation, save atomically with relative paths.
 #include "upperface/formats/session.hpp"
 
+#include <cmath>
 #include <ctime>
 #include <set>
 
@@ -90,6 +91,8 @@ void check_structure(const Session& s, const fs::path& file) {
   if (s.words.tier.empty()) throw FileError(file, "'words.tier' is empty");
   if (s.ground_truth && s.ground_truth->path.empty()) throw FileError(file, "'ground_truth.path' is empty");
   if (s.annotations && s.annotations->path.empty()) throw FileError(file, "'annotations.path' is empty");
+  if (s.video && s.video->path.empty()) throw FileError(file, "'video.path' is empty");
+  if (s.video && !std::isfinite(s.video->offset_s)) throw FileError(file, "'video.offset_s' is not finite");
   std::set<std::string> names;
   for (size_t i = 0; i < s.predictions.size(); ++i) {
     const auto& p = s.predictions[i];
@@ -116,6 +119,7 @@ void validate_session_files(const Session& s, const fs::path& session_path) {
   need(abs(s.words.path), "words");
   if (s.ground_truth) need(abs(s.ground_truth->path), "ground truth");
   for (const auto& p : s.predictions) need(abs(p.path), "prediction '" + p.name + "'");
+  if (s.video) need(abs(s.video->path), "video");
 }
 
 Session load_session(const fs::path& path, const SessionLoadOptions& opt) {
@@ -184,6 +188,18 @@ Session load_session(const fs::path& path, const SessionLoadOptions& opt) {
     an.extra = r.extra();
     s.annotations = std::move(an);
   }
+  if (const json* v = top.find("video")) {
+    ObjectReader r(path, *v, "video");
+    SessionVideo vid;
+    vid.path = r.path("path", dir);
+    if (const json* o = r.find("offset_s")) {
+      if (!o->is_number() || !std::isfinite(o->get<double>()))
+        r.fail("'offset_s' must be a number of seconds, got " + std::string(o->type_name()));
+      vid.offset_s = o->get<double>();
+    }
+    vid.extra = r.extra();
+    s.video = std::move(vid);
+  }
   s.extra = top.extra();
   check_structure(s, path);
   if (opt.require_files) validate_session_files(s, path);
@@ -233,9 +249,15 @@ nlohmann::ordered_json session_to_json(const Session& s, const fs::path& dir) {
     a["path"] = relative_to(s.annotations->path, dir);
     doc["annotations"] = with_extra(a, s.annotations->extra, {"path"});
   }
-  return with_extra(
-      doc, s.extra,
-      {"format", "version", "name", "audio", "words", "ground_truth", "predictions", "annotations"});
+  if (s.video) {
+    ojson v;
+    v["path"] = relative_to(s.video->path, dir);
+    v["offset_s"] = s.video->offset_s;
+    doc["video"] = with_extra(v, s.video->extra, {"path", "offset_s"});
+  }
+  return with_extra(doc, s.extra,
+                    {"format", "version", "name", "audio", "words", "ground_truth", "predictions", "annotations",
+                     "video"});
 }
 
 void save_session(const Session& s, const fs::path& path) {

@@ -14,7 +14,8 @@
 //    "ground_truth": {"path": "a.gt.csv", "synthetic": false},          (optional)
 //    "predictions": [{"name": "...", "path": "p.csv", "model": "m.safetensors",
 //                     "decoding": {...}, "created": "2026-01-01T00:00:00Z"}], (optional)
-//    "annotations": {"path": "a.annotations.TextGrid"}}                 (optional)
+//    "annotations": {"path": "a.annotations.TextGrid"},                 (optional)
+//    "video": {"path": "a.mp4", "offset_s": 0.0}}                        (optional)
 // Keys this version does not know are kept (in `extra`) and written back on save.
 #pragma once
 #include <filesystem>
@@ -54,6 +55,15 @@ struct SessionAnnotations {
   nlohmann::json extra = nlohmann::json::object();
 };
 
+// The source video of the recording (what OpenFace tracked). Its frame at video time v is shown
+// at recording time t = v + offset_s: a positive offset means the video starts offset_s seconds
+// after the audio. Decoding is the application's (OpenCV); the core only keeps the path.
+struct SessionVideo {
+  std::filesystem::path path;
+  double offset_s = 0;
+  nlohmann::json extra = nlohmann::json::object();
+};
+
 // Paths are absolute (resolved against the session file's folder) once loaded; relative paths
 // set by a program are taken relative to the folder of the file it is saved to.
 struct Session {
@@ -63,13 +73,14 @@ struct Session {
   std::optional<SessionGroundTruth> ground_truth;
   std::vector<SessionPrediction> predictions;
   std::optional<SessionAnnotations> annotations;
+  std::optional<SessionVideo> video;
   nlohmann::json extra = nlohmann::json::object();  // unknown top-level keys, kept on save
 
   const SessionPrediction* prediction(const std::string& pred_name) const;
 };
 
 struct SessionLoadOptions {
-  // Check that audio, words, ground truth and predictions exist (annotations may be absent:
+  // Check that audio, words, ground truth, predictions and the video exist (annotations may be absent:
   // the viewer creates that file on its first save).
   bool require_files = true;
 };
