@@ -236,9 +236,12 @@ void op_predict(Frame& f) {
   const bool sampled = nums.size() == 2;
   if (sampled && model_default) return f.fail("'default' takes no temperature and seed");
   using D = Viewer::Decoding;
-  f.v.start_prediction(f.w[1], model_default ? D::kModelDefault : sampled ? D::kSampled : D::kGreedy,
-                       sampled ? float(f.num(nums[0])) : 1.0f,
-                       sampled ? (unsigned long)f.num(nums[1]) : 0UL, no_speech, no_text);
+  f.v.start_prediction(f.w[1],
+                       model_default ? D::kModelDefault
+                       : sampled     ? D::kSampled
+                                     : D::kGreedy,
+                       sampled ? float(f.num(nums[0])) : 1.0f, sampled ? (unsigned long)f.num(nums[1]) : 0UL,
+                       no_speech, no_text);
   ++f.sub();
 }
 
@@ -282,7 +285,8 @@ void op_spectrogram(Frame& f) {
     b = SpectrogramBand::kNarrow;
   else if (a != "off")
     return f.fail("spectrogram takes off, wide or narrow");
-  f.v.set_spectrogram(b, f.w.size() > 2 ? float(f.num(2)) : 50.0f, f.w.size() > 3 ? float(f.num(3)) : 5000.0f);
+  f.v.set_spectrogram(b, f.w.size() > 2 ? float(f.num(2)) : 50.0f,
+                      f.w.size() > 3 ? float(f.num(3)) : 5000.0f);
   f.next();
 }
 
@@ -545,12 +549,14 @@ const Expectation kExpectations[] = {
      [](const Expect& e) {
        e.args(6);
        int rgb[3];
-       if (!e.f.v.video().pixel(int(e.f.num(2)), int(e.f.num(3)), rgb)) return e.f.fail("no video frame is shown");
+       if (!e.f.v.video().pixel(int(e.f.num(2)), int(e.f.num(3)), rgb))
+         return e.f.fail("no video frame is shown");
        const double tol = e.f.num(7);
        for (int c = 0; c < 3; ++c)
          if (std::abs(rgb[c] - e.f.num(4 + size_t(c))) > tol) {
            char b[160];
-           std::snprintf(b, sizeof b, "video pixel (%s, %s) of frame %ld is (%d, %d, %d), expected (%s, %s, %s) +- %s",
+           std::snprintf(b, sizeof b,
+                         "video pixel (%s, %s) of frame %ld is (%d, %d, %d), expected (%s, %s, %s) +- %s",
                          e.f.w[2].c_str(), e.f.w[3].c_str(), e.f.v.video().shown(), rgb[0], rgb[1], rgb[2],
                          e.f.w[4].c_str(), e.f.w[5].c_str(), e.f.w[6].c_str(), e.f.w[7].c_str());
            return e.f.fail(b);
@@ -669,11 +675,11 @@ struct Panel {
   ImVec4 PanelRects::*rect;
 };
 
-const Panel kPanels[] = {{"head", &PanelRects::head},         {"video", &PanelRects::video},         {"toolbar", &PanelRects::toolbar},
-                         {"timeline", &PanelRects::timeline}, {"ruler", &PanelRects::ruler},
-                         {"waveform", &PanelRects::waveform}, {"f0", &PanelRects::f0},
-                         {"spectrogram", &PanelRects::spectrogram},
-                         {"status", &PanelRects::status},     {"metrics", &PanelRects::metrics}};
+const Panel kPanels[] = {{"head", &PanelRects::head},       {"video", &PanelRects::video},
+                         {"toolbar", &PanelRects::toolbar}, {"timeline", &PanelRects::timeline},
+                         {"ruler", &PanelRects::ruler},     {"waveform", &PanelRects::waveform},
+                         {"f0", &PanelRects::f0},           {"spectrogram", &PanelRects::spectrogram},
+                         {"status", &PanelRects::status},   {"metrics", &PanelRects::metrics}};
 
 const Op* find_op(const std::string& name) {
   for (const auto& op : kOps)

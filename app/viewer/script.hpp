@@ -8,7 +8,7 @@
 //   keep-comparison | compare PREDICTION | clear-comparison | heads pred-gt|pred-compared|all
 //   spectrogram off|wide|narrow [RANGE_DB [MAX_HZ]] | wait-spectrogram (until the visible tiles are drawn)
 //   video-offset S | wait-video  (until the video panel shows the playhead's frame)
-//   export-video OUT.mp4 [pred-vs-gt|single] [WxH]   `upperface render` in a child process; waits
+//   export-video OUT.mp4 [pred-vs-gt|single|video-pred-gt] [WxH]   `upperface render` in a child process; waits
 //                                (refused, e.g. with unsaved edits: "error: ..." in the status)
 //   key SPEC                     e.g. space, ctrl+z, ctrl+shift+z, right, f2, enter, escape, d, 3
 //   type TEXT                    characters into the focused text field

@@ -22,7 +22,7 @@ struct VideoExportRequest {
   std::filesystem::path cli;          // the `upperface` program
   std::filesystem::path session;      // saved session file (the child reads it from disk)
   std::filesystem::path output;       // .mp4
-  std::string layout = "pred-vs-gt";  // or "single"
+  std::string layout = "pred-vs-gt";  // or "single", "video-pred-gt"
   std::string prediction;             // session prediction name ("" = the newest)
   std::string show;                   // single layout: "pred" | "gt" | "" (render's default)
   int width = 1280, height = 720;

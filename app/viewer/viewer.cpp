@@ -68,8 +68,8 @@ void Viewer::draw_video(const ImVec4& r) {
   dl->AddRectFilled({r.x, r.y}, {r.z, r.w}, IM_COL32(12, 12, 14, 255));
   if (!video_->has_video()) {
     dl->PushClipRect({r.x, r.y}, {r.z, r.w}, true);
-    dl->AddText(nullptr, 0, {r.x + 8, r.y + 8}, IM_COL32(255, 120, 120, 255), video_->error().c_str(), nullptr,
-                r.z - r.x - 16);
+    dl->AddText(nullptr, 0, {r.x + 8, r.y + 8}, IM_COL32(255, 120, 120, 255), video_->error().c_str(),
+                nullptr, r.z - r.x - 16);
     dl->PopClipRect();
     return;
   }
@@ -464,7 +464,8 @@ void Viewer::frame() {
   // The source video takes the left of the head row, at its own aspect ratio.
   const bool video = has_session() && (video_->has_video() || !video_->error().empty());
   if (video) {
-    const double aspect = video_->has_video() ? double(video_->info().width) / video_->info().height : 4.0 / 3.0;
+    const double aspect =
+        video_->has_video() ? double(video_->info().width) / video_->info().height : 4.0 / 3.0;
     const float vw = std::clamp(float(head_h * aspect), 160.0f, (rects_.head.z - rects_.head.x) * 0.45f);
     rects_.video = {rects_.head.x, rects_.head.y, rects_.head.x + vw, rects_.head.w};
     rects_.head.x += vw + 4;
@@ -907,9 +908,8 @@ void Viewer::draw_status() {
     std::string word;
     if (auto k = editor_->item_at(edit::TierId::kWords, t))
       word = editor_->doc().tier(edit::TierId::kWords).items[size_t(*k)].label;
-    ImGui::Text("%s | t %.3f s | word \"%s\" | %s%s | %s", modified() ? "modified" : "saved", t,
-                word.c_str(), playback_->has_device() ? "" : "silent: ", playback_->status().c_str(),
-                status_.c_str());
+    ImGui::Text("%s | t %.3f s | word \"%s\" | %s%s | %s", modified() ? "modified" : "saved", t, word.c_str(),
+                playback_->has_device() ? "" : "silent: ", playback_->status().c_str(), status_.c_str());
   } else {
     ImGui::TextUnformatted(status_.c_str());
   }
@@ -1025,6 +1025,11 @@ void Viewer::draw_dialogs() {
     ImGui::EndDisabled();
     ImGui::SameLine();
     ImGui::RadioButton("one head", &video_layout_, 1);
+    if (video_layout_ == 2 && !(can_pair && video_->has_video())) video_layout_ = 0;
+    ImGui::SameLine();
+    ImGui::BeginDisabled(!(can_pair && video_->has_video()));
+    ImGui::RadioButton("source video | predicted | ground truth", &video_layout_, 2);
+    ImGui::EndDisabled();
     const char* sizes[] = {"640x480", "1280x720", "1920x1080"};
     ImGui::SetNextItemWidth(120);
     ImGui::Combo("size", &video_size_, sizes, 3);
@@ -1036,9 +1041,9 @@ void Viewer::draw_dialogs() {
       q.cli = default_cli_path();
       q.session = data_->path;
       q.output = video_buf_;
-      q.layout = video_layout_ == 0 ? "pred-vs-gt" : "single";
+      q.layout = video_layout_ == 0 ? "pred-vs-gt" : video_layout_ == 1 ? "single" : "video-pred-gt";
       const int W[] = {640, 1280, 1920}, H[] = {480, 720, 1080};
-      q.width = W[video_size_];
+      q.width = W[video_size_] - (video_layout_ == 2 ? W[video_size_] % 6 : 0);  // three even panels
       q.height = H[video_size_];
       q.prediction = data_->prediction_name;
       defer([this, q, dirty] {

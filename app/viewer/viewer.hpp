@@ -15,10 +15,10 @@
 #include "inference.hpp"
 #include "playback.hpp"
 #include "spectrogram_view.hpp"
-#include "video_panel.hpp"
 #include "upperface/edit/edit.hpp"
 #include "upperface/eval/metrics.hpp"
 #include "video_export.hpp"
+#include "video_panel.hpp"
 
 namespace upperface::viewer {
 
@@ -284,7 +284,7 @@ class Viewer {
   std::string export_result_;
   bool video_open_ = false;
   std::string video_buf_;
-  int video_layout_ = 0;  // 0 predicted | ground truth, 1 one head
+  int video_layout_ = 0;  // 0 predicted | ground truth, 1 one head, 2 source video | predicted | ground truth
   int video_size_ = 1;    // index into the sizes of the dialog
   bool drop_speech_ = false, drop_text_ = false;
   bool predict_open_ = false;
