@@ -4,6 +4,7 @@
 #include <fstream>
 
 #include "command.hpp"
+#include "upperface/base/json.hpp"
 #include "upperface/model/model.hpp"
 
 namespace upperface::cli {
@@ -30,14 +31,8 @@ int run_init_model(Args& args) {
 
   nlohmann::json j = ModelConfig{}.to_json();
   if (config_path) {
-    std::ifstream f(*config_path);
-    if (!f) throw FileError(*config_path, "cannot open");
-    nlohmann::json user;
-    try {
-      user = nlohmann::json::parse(f);
-    } catch (const nlohmann::json::exception& e) {
-      throw FileError(*config_path, std::string("not valid JSON: ") + e.what());
-    }
+    if (!std::ifstream(*config_path)) throw FileError(*config_path, "cannot open");
+    const nlohmann::json user = read_json_file(*config_path);
     if (!user.is_object()) throw FileError(*config_path, "expected a JSON object of config keys");
     for (auto it = user.begin(); it != user.end(); ++it) j[it.key()] = it.value();
   }

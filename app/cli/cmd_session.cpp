@@ -7,6 +7,7 @@
 #include <nlohmann/json.hpp>
 
 #include "command.hpp"
+#include "upperface/base/json.hpp"
 #include "upperface/formats/curves.hpp"
 #include "upperface/formats/eaf.hpp"
 #include "upperface/formats/openface.hpp"
@@ -121,9 +122,9 @@ int session_add(const fs::path& file, const Opts& o) {
   p.model = o.model.value_or("");
   if (o.decoding) {
     try {
-      p.decoding = nlohmann::json::parse(*o.decoding);
-    } catch (const nlohmann::json::parse_error& e) {
-      throw UsageError("--decoding must be a JSON object: " + std::string(e.what()));
+      p.decoding = parse_json(*o.decoding, "--decoding");
+    } catch (const FileError& e) {
+      throw UsageError(std::string("--decoding must be a JSON object: ") + e.what());
     }
     if (!p.decoding.is_object())
       throw UsageError("--decoding must be a JSON object, e.g. '{\"mode\":\"greedy\"}'");

@@ -8,6 +8,7 @@
 
 #include "upperface/base/atomic_write.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/base/json.hpp"
 #include "upperface/formats/curves.hpp"
 #include "upperface/formats/eaf.hpp"
 #include "upperface/formats/textgrid.hpp"
@@ -218,7 +219,8 @@ std::optional<edit::Document> read_autosave(const fs::path& session_path) {
   if (!fs::exists(p, ec)) return std::nullopt;
   if (fs::last_write_time(p, ec) < fs::last_write_time(session_path, ec)) return std::nullopt;
   try {
-    return edit::document_from_json(nlohmann::json::parse(read_file_bytes(p)));
+    const auto j = parse_json(read_file_bytes(p), p, "autosave is not JSON");
+    return with_json_errors(p, [&] { return edit::document_from_json(j); });
   } catch (const nlohmann::json::exception& e) {
     throw FileError(p, std::string("autosave is not JSON: ") + e.what());
   } catch (const FileError&) {
@@ -264,7 +266,7 @@ std::vector<fs::path> read_recent() {
   std::vector<fs::path> out;
   if (!fs::exists(p)) return out;
   try {
-    const auto j = nlohmann::json::parse(read_file_bytes(p, 1 << 20));
+    const auto j = parse_json(read_file_bytes(p, 1 << 20), p, "not a recent-sessions list");
     for (const auto& e : j.at("recent")) out.emplace_back(e.get<std::string>());
   } catch (const nlohmann::json::exception& e) {
     throw FileError(p, std::string("not a recent-sessions list: ") + e.what());

@@ -12,9 +12,12 @@
 #include <glm/gtc/quaternion.hpp>
 #include <glm/gtc/type_ptr.hpp>
 #include <map>
+#include <optional>
 
 #include "gltf_node.hpp"
+#include "upperface/base/checked.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/base/json.hpp"
 #include "upperface/render/blendshapes.hpp"
 
 namespace upperface::render {
@@ -35,6 +38,9 @@ long Head::vertex_count() const {
 
 namespace {
 
+// More elements than any head has (16 M vertices); refused before anything is allocated.
+constexpr size_t kMaxAccessorCount = size_t(1) << 24;
+
 std::string lower(std::string s) {
   for (auto& c : s) c = char(std::tolower(static_cast<unsigned char>(c)));
   return s;
@@ -53,7 +59,6 @@ std::vector<float> read_accessor(const tinygltf::Model& m, int ai, int ncomp,
                               " components, expected " + std::to_string(ncomp));
   const int csize = tinygltf::GetComponentSizeInBytes(uint32_t(a.componentType));
   if (csize <= 0) throw FileError(path, "accessor " + std::to_string(ai) + " has an unknown component type");
-  std::vector<float> out(a.count * size_t(ncomp), 0.0f);
   auto decode = [&](const unsigned char* p) -> float {
     switch (a.componentType) {
       case TINYGLTF_COMPONENT_TYPE_FLOAT: {
@@ -86,6 +91,8 @@ std::vector<float> read_accessor(const tinygltf::Model& m, int ai, int ncomp,
         throw FileError(path, "accessor " + std::to_string(ai) + ": unsupported component type");
     }
   };
+  // Checks that `count` elements of `elem_size` bytes, `stride` apart from `offset`, lie inside
+  // the bufferView and the view inside its buffer, all in overflow-safe arithmetic.
   auto view_data = [&](int bv_index, size_t offset, size_t count, size_t elem_size,
                        size_t& stride) -> const unsigned char* {
     if (bv_index < 0 || size_t(bv_index) >= m.bufferViews.size())
@@ -95,43 +102,60 @@ std::vector<float> read_accessor(const tinygltf::Model& m, int ai, int ncomp,
       throw FileError(path, "bufferView has no buffer");
     const auto& buf = m.buffers[size_t(bv.buffer)].data;
     stride = bv.byteStride ? bv.byteStride : elem_size;
-    const size_t need = count ? offset + (count - 1) * stride + elem_size : 0;
-    if (bv.byteOffset + bv.byteLength > buf.size() || need > bv.byteLength)
-      throw FileError(
-          path, "accessor " + std::to_string(ai) + " reads past the end of its buffer (truncated file?)");
+    const auto view_end = checked_add(bv.byteOffset, bv.byteLength);
+    std::optional<uint64_t> need = 0;
+    if (count) {
+      const auto span = checked_mul(count - 1, stride);
+      need = span ? checked_add(*span, elem_size) : std::nullopt;
+      need = need ? checked_add(*need, offset) : std::nullopt;
+    }
+    if (!view_end || *view_end > buf.size() || !need || *need > bv.byteLength)
+      throw FileError(path, "accessor " + std::to_string(ai) + " with count " + std::to_string(count) +
+                                " reads past the end of its buffer (truncated file?)");
     return buf.data() + bv.byteOffset + offset;
   };
-  if (a.bufferView >= 0) {
-    size_t stride = 0;
-    const unsigned char* base = view_data(a.bufferView, a.byteOffset, a.count, size_t(csize * ncomp), stride);
+  // Everything the accessor reads is checked before its output is allocated.
+  if (a.count > kMaxAccessorCount)
+    throw FileError(path, "accessor " + std::to_string(ai) + " has count " + std::to_string(a.count) +
+                              ", more than a head has (" + std::to_string(kMaxAccessorCount) + ")");
+  const unsigned char* base = nullptr;
+  size_t stride = 0;
+  if (a.bufferView >= 0) base = view_data(a.bufferView, a.byteOffset, a.count, size_t(csize * ncomp), stride);
+  const unsigned char *ip = nullptr, *vp = nullptr;
+  size_t istride = 0, vstride = 0, n_sparse = 0;
+  int isize = 0;
+  if (a.sparse.isSparse) {
+    const auto& sp = a.sparse;
+    if (sp.count < 0 || size_t(sp.count) > a.count)
+      throw FileError(path, "accessor " + std::to_string(ai) + ": sparse count " + std::to_string(sp.count) +
+                                " is outside 0.." + std::to_string(a.count));
+    isize = tinygltf::GetComponentSizeInBytes(uint32_t(sp.indices.componentType));
+    if (isize != 1 && isize != 2 && isize != 4)
+      throw FileError(path, "accessor " + std::to_string(ai) + ": sparse indices are not unsigned integers");
+    n_sparse = size_t(sp.count);
+    ip = view_data(sp.indices.bufferView, size_t(sp.indices.byteOffset), n_sparse, size_t(isize), istride);
+    vp = view_data(sp.values.bufferView, size_t(sp.values.byteOffset), n_sparse, size_t(csize * ncomp),
+                   vstride);
+  }
+  std::vector<float> out(a.count * size_t(ncomp), 0.0f);
+  if (base)
     for (size_t i = 0; i < a.count; ++i)
       for (int c = 0; c < ncomp; ++c)
         out[i * size_t(ncomp) + size_t(c)] = decode(base + i * stride + size_t(c * csize));
-  }
-  if (a.sparse.isSparse) {
-    const auto& sp = a.sparse;
-    const size_t n = size_t(sp.count);
-    const int isize = tinygltf::GetComponentSizeInBytes(uint32_t(sp.indices.componentType));
-    size_t istride = 0, vstride = 0;
-    const unsigned char* ip =
-        view_data(sp.indices.bufferView, size_t(sp.indices.byteOffset), n, size_t(isize), istride);
-    const unsigned char* vp =
-        view_data(sp.values.bufferView, size_t(sp.values.byteOffset), n, size_t(csize * ncomp), vstride);
-    for (size_t k = 0; k < n; ++k) {
-      uint32_t idx = 0;
-      if (isize == 1)
-        idx = ip[k * istride];
-      else if (isize == 2) {
-        uint16_t v;
-        std::memcpy(&v, ip + k * istride, 2);
-        idx = v;
-      } else {
-        std::memcpy(&idx, ip + k * istride, 4);
-      }
-      if (idx >= a.count) throw FileError(path, "sparse accessor index out of range");
-      for (int c = 0; c < ncomp; ++c)
-        out[idx * size_t(ncomp) + size_t(c)] = decode(vp + k * vstride + size_t(c * csize));
+  for (size_t k = 0; k < n_sparse; ++k) {
+    uint32_t idx = 0;
+    if (isize == 1) {
+      idx = ip[k * istride];
+    } else if (isize == 2) {
+      uint16_t v;
+      std::memcpy(&v, ip + k * istride, 2);
+      idx = v;
+    } else {
+      std::memcpy(&idx, ip + k * istride, 4);
     }
+    if (idx >= a.count) throw FileError(path, "sparse accessor index out of range");
+    for (int c = 0; c < ncomp; ++c)
+      out[idx * size_t(ncomp) + size_t(c)] = decode(vp + k * vstride + size_t(c * csize));
   }
   return out;
 }
@@ -170,8 +194,18 @@ tinygltf::Model read_model(const std::filesystem::path& path) {
   if (size > (size_t(1) << 31)) throw FileError(path, "the file is larger than 2 GiB; not a head");
   char magic[4] = {};
   {
+    // tinygltf's JSON parser recurses once per nesting level: a deep file is refused before it.
     std::ifstream f(path, std::ios::binary);
-    f.read(magic, 4);
+    std::string bytes((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+    if (!f.eof() && f.fail()) throw FileError(path, "read error");
+    if (bytes.size() >= 4) std::memcpy(magic, bytes.data(), 4);
+    std::string_view json = bytes;
+    if (std::string_view(magic, 4) == "glTF") {  // GLB: 12-byte header, then the JSON chunk
+      uint32_t chunk = 0;
+      if (bytes.size() >= 20) std::memcpy(&chunk, bytes.data() + 12, 4);
+      json = bytes.size() >= 20 ? json.substr(20, chunk) : std::string_view();
+    }
+    check_json_depth(json, path);
   }
   tinygltf::TinyGLTF loader;
   tinygltf::Model model;
@@ -284,7 +318,11 @@ void read_colours(const tinygltf::Model& model, const tinygltf::Primitive& pr, c
   }
   p.color.assign(nv, base);
   if (cit == pr.attributes.end()) return;
-  const int nc = tinygltf::GetNumComponentsInType(uint32_t(model.accessors.at(size_t(cit->second)).type));
+  if (cit->second < 0 || size_t(cit->second) >= model.accessors.size())
+    throw FileError(path, "mesh '" + mesh.name + "': COLOR_0 names accessor " + std::to_string(cit->second) +
+                              ", which does not exist");
+  const int nc = tinygltf::GetNumComponentsInType(uint32_t(model.accessors[size_t(cit->second)].type));
+  if (nc != 3 && nc != 4) throw FileError(path, "mesh '" + mesh.name + "': COLOR_0 is neither VEC3 nor VEC4");
   auto c = read_accessor(model, cit->second, nc, path);
   if (c.size() != nv * size_t(nc))
     throw FileError(path, "mesh '" + mesh.name + "': COLOR_0 and POSITION counts differ");

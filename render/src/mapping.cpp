@@ -7,6 +7,7 @@
 #include <sstream>
 
 #include "upperface/base/error.hpp"
+#include "upperface/base/json.hpp"
 #include "upperface/render/blendshapes.hpp"
 
 namespace upperface::render {
@@ -37,15 +38,18 @@ float number(const nlohmann::json& j, const std::filesystem::path& path, const s
 }
 }  // namespace
 
+namespace {
+AuMapping mapping_from_json(const nlohmann::json& j, const std::filesystem::path& path);
+}  // namespace
+
 AuMapping load_mapping(const std::filesystem::path& path) {
-  std::ifstream f(path);
-  if (!f) throw FileError(path, "cannot open the mapping file");
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(f);
-  } catch (const nlohmann::json::exception& e) {
-    throw FileError(path, std::string("not valid JSON: ") + e.what());
-  }
+  if (!std::ifstream(path)) throw FileError(path, "cannot open the mapping file");
+  const nlohmann::json j = read_json_file(path, std::size_t(16) << 20);
+  return with_json_errors(path, [&] { return mapping_from_json(j, path); });
+}
+
+namespace {
+AuMapping mapping_from_json(const nlohmann::json& j, const std::filesystem::path& path) {
   if (!j.is_object()) throw FileError(path, "a mapping must be a JSON object");
   AuMapping m = default_mapping();
   for (auto& [key, val] : j.items()) {
@@ -92,6 +96,7 @@ AuMapping load_mapping(const std::filesystem::path& path) {
   }
   return m;
 }
+}  // namespace
 
 std::string mapping_to_json(const AuMapping& m) {
   nlohmann::ordered_json j;

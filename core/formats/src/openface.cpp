@@ -18,6 +18,12 @@ using detail::format_number;
 
 namespace {
 
+// A gap between two tracked frames longer than this is a corrupt timestamp, not a recording
+// (OpenFace writes a row for every video frame, tracked or not).
+constexpr double kMaxGapS = 10.0;
+// The longest recording read: 4 hours (at 24 fps, 346k frames of 9 channels, 12 MB).
+constexpr double kMaxDurationS = 4 * 3600.0;
+
 // Linear interpolation of y(t) at `at` over increasing `t`; held at the ends.
 double interp(const std::vector<double>& t, const std::vector<double>& y, double at) {
   if (at <= t.front()) return y.front();
@@ -77,6 +83,19 @@ OpenFaceData read_openface(const fs::path& path, const OpenFaceOptions& opt) {
     }
     if (!std::isfinite(ts[r]))
       throw FileError(path, "line " + std::to_string(t.lines[r]) + ": the time of the frame is not finite");
+    if (r == 0 && !(ts[r] >= -kMaxGapS && ts[r] <= kMaxGapS))
+      throw FileError(path, "line " + std::to_string(t.lines[r]) + ": the first frame is at " +
+                                format_number(ts[r]) + " s, more than " + format_number(kMaxGapS) +
+                                " s from the start (a corrupt timestamp?)");
+    if (r > 0 && ts[r] - ts[r - 1] > kMaxGapS)
+      throw FileError(path, "line " + std::to_string(t.lines[r]) + ": time " + format_number(ts[r]) +
+                                " s is " + format_number(ts[r] - ts[r - 1]) +
+                                " s after the previous frame, more than " + format_number(kMaxGapS) +
+                                " s (a corrupt timestamp?)");
+    if (ts[r] > kMaxDurationS)
+      throw FileError(path, "line " + std::to_string(t.lines[r]) + ": time " + format_number(ts[r]) +
+                                " s is beyond the longest recording read (" + format_number(kMaxDurationS) +
+                                " s)");
     if (r > 0 && !(ts[r] > ts[r - 1]))
       throw FileError(path, "line " + std::to_string(t.lines[r]) + ": time " + format_number(ts[r]) +
                                 " s does not increase (previous " + format_number(ts[r - 1]) +
@@ -120,8 +139,9 @@ OpenFaceData read_openface(const fs::path& path, const OpenFaceOptions& opt) {
   // Resample to frames k / fps covering [0, last time]. When the source is much faster than the
   // output (>= 2x), average the source frames within each output frame's window instead of
   // interpolating, so that fast jitter does not alias.
-  const long frames = long(std::floor(ts.back() * opt.fps + 1e-9)) + 1;
-  if (frames > 10'000'000) throw FileError(path, "recording too long");
+  // ts.back() <= kMaxDurationS and every gap <= kMaxGapS (checked per row above), so the frame
+  // count is bounded by both the duration and the rows.
+  const long frames = long(std::floor(std::max(ts.back(), 0.0) * opt.fps + 1e-9)) + 1;
   Curves& c = out.curves;
   c.fps = opt.fps;
   c.synthetic = false;

@@ -9,6 +9,7 @@
 
 #include "upperface/base/atomic_write.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/base/json.hpp"
 
 namespace upperface {
 
@@ -103,12 +104,8 @@ SafeTensors SafeTensors::parse(std::vector<char> bytes, const std::filesystem::p
   if (hlen < 2 || hlen > kMaxHeaderBytes || hlen > bytes.size() - 8)
     throw FileError(path, "not a safetensors file: header length " + std::to_string(hlen) +
                               " does not fit the file's " + std::to_string(bytes.size()) + " bytes");
-  nlohmann::json header;
-  try {
-    header = nlohmann::json::parse(bytes.begin() + 8, bytes.begin() + 8 + static_cast<long>(hlen));
-  } catch (const nlohmann::json::exception& e) {
-    throw FileError(path, std::string("safetensors header is not valid JSON: ") + e.what());
-  }
+  const nlohmann::json header = parse_json(std::string_view(bytes.data() + 8, static_cast<size_t>(hlen)),
+                                           path, "safetensors header is not valid JSON");
   if (!header.is_object()) throw FileError(path, "safetensors header is not a JSON object");
   st.data_start_ = 8 + hlen;
   const size_t data_size = bytes.size() - st.data_start_;

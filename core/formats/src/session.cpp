@@ -7,6 +7,7 @@
 
 #include "upperface/base/atomic_write.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/base/json.hpp"
 
 namespace upperface {
 
@@ -122,14 +123,17 @@ void validate_session_files(const Session& s, const fs::path& session_path) {
   if (s.video) need(abs(s.video->path), "video");
 }
 
+namespace {
+Session session_from_json(const fs::path& path, const json& doc, const SessionLoadOptions& opt);
+}  // namespace
+
 Session load_session(const fs::path& path, const SessionLoadOptions& opt) {
-  const std::string text = read_file_bytes(path, std::size_t(64) << 20);
-  json doc;
-  try {
-    doc = json::parse(text);
-  } catch (const json::parse_error& e) {
-    throw FileError(path, std::string("not valid JSON: ") + e.what());
-  }
+  const json doc = parse_json(read_file_bytes(path, std::size_t(64) << 20), path);
+  return with_json_errors(path, [&] { return session_from_json(path, doc, opt); });
+}
+
+namespace {
+Session session_from_json(const fs::path& path, const json& doc, const SessionLoadOptions& opt) {
   const fs::path dir = fs::absolute(path).parent_path();
   ObjectReader top(path, doc, "");
   const std::string format = top.string("format", true);
@@ -205,6 +209,7 @@ Session load_session(const fs::path& path, const SessionLoadOptions& opt) {
   if (opt.require_files) validate_session_files(s, path);
   return s;
 }
+}  // namespace
 
 nlohmann::ordered_json session_to_json(const Session& s, const fs::path& dir) {
   using ojson = nlohmann::ordered_json;

@@ -6,6 +6,7 @@
 #include <cmath>
 
 #include "upperface/base/error.hpp"
+#include "upperface/base/json.hpp"
 #include "upperface/formats/safetensors.hpp"
 #include "upperface/model/model.hpp"
 #include "upperface/nn/layers.hpp"
@@ -134,13 +135,8 @@ LstmConfig LstmConfig::from_checkpoint(const std::filesystem::path& path) {
   auto st = SafeTensors::read(path);
   auto it = st.metadata().find("config");
   if (it == st.metadata().end()) throw FileError(path, "no __metadata__.config: not an upperface checkpoint");
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(it->second);
-  } catch (const std::exception& e) {
-    throw FileError(path, std::string("__metadata__.config is not valid JSON: ") + e.what());
-  }
-  return from_json(j, path);
+  const nlohmann::json j = parse_json(it->second, path, "__metadata__.config is not valid JSON");
+  return with_json_errors(path, [&] { return from_json(j, path); });
 }
 
 // ---- layout ----
@@ -302,6 +298,7 @@ Lstm::Lstm(const LstmConfig& cfg, std::vector<float> params)
 std::unique_ptr<Lstm> Lstm::load(const std::filesystem::path& path) {
   const LstmConfig cfg = LstmConfig::from_checkpoint(path);
   const LstmLayout layout(cfg);
+  check_params(path, layout.views, "lstm");  // before the config-sized allocation
   std::vector<float> params(layout.size(), 0.f);
   read_params(path, layout.views, params.data(), "lstm");
   return std::make_unique<Lstm>(cfg, std::move(params));

@@ -8,6 +8,7 @@
 #include <set>
 
 #include "upperface/base/error.hpp"
+#include "upperface/base/json.hpp"
 #include "upperface/text/embeddings.hpp"
 
 namespace upperface {
@@ -365,15 +366,12 @@ Model Model::from_safetensors(const SafeTensors& st) {
   auto it = st.metadata().find("config");
   if (it == st.metadata().end())
     throw FileError(path, "not an upperface checkpoint: no __metadata__.config (MODEL.md's config JSON)");
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(it->second);
-  } catch (const nlohmann::json::exception& e) {
-    throw FileError(path, std::string("__metadata__.config is not valid JSON: ") + e.what());
-  }
+  const nlohmann::json j = parse_json(it->second, path, "__metadata__.config is not valid JSON");
   ModelConfig cfg;
   try {
-    cfg = ModelConfig::from_json(j);
+    cfg = with_json_errors(path, [&] { return ModelConfig::from_json(j); });
+  } catch (const FileError&) {
+    throw;
   } catch (const Error& e) {
     throw FileError(path, e.what());
   }
@@ -385,7 +383,8 @@ Model Model::from_safetensors(const SafeTensors& st) {
       throw FileError(path,
                       "unexpected tensor " + t.name + " " + shape_str(t.shape) +
                           " (not in the model for this config: check enc_layers/cmam_layers/dec_layers)");
-  Model m(std::move(cfg));
+  // Every tensor the config implies is checked against the file's tensor table before the
+  // parameters are allocated, so a small file with a large config is refused without cost.
   for (const auto& p : table) {
     const TensorInfo* t = st.find(p.name);
     if (!t)
@@ -394,8 +393,9 @@ Model Model::from_safetensors(const SafeTensors& st) {
       throw FileError(
           path, p.name + ": got " + shape_str(t->shape) + ", expected " + shape_str(p.shape) + " " + p.hint);
     if (t->dtype == DType::I64) throw FileError(path, p.name + ": dtype I64, expected F32, F16 or BF16");
-    st.read_floats(*t, m.params_.data() + p.offset);
   }
+  Model m(std::move(cfg));
+  for (const auto& p : table) st.read_floats(*st.find(p.name), m.params_.data() + p.offset);
   for (size_t i = 0; i < m.params_.size(); ++i)
     if (!std::isfinite(m.params_[i]))
       for (const auto& p : table)

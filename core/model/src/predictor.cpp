@@ -7,6 +7,7 @@
 #include <numeric>
 
 #include "upperface/base/error.hpp"
+#include "upperface/base/json.hpp"
 #include "upperface/base/parallel.hpp"
 #include "upperface/model/batch.hpp"
 #include "upperface/model/lstm.hpp"
@@ -128,12 +129,7 @@ Predictor Predictor::load(const std::filesystem::path& path) {
   const SafeTensors st = SafeTensors::read(path);
   const auto it = st.metadata().find("config");
   if (it == st.metadata().end()) throw FileError(path, "no __metadata__.config: not an upperface checkpoint");
-  nlohmann::json cfg;
-  try {
-    cfg = nlohmann::json::parse(it->second);
-  } catch (const nlohmann::json::exception& e) {
-    throw FileError(path, std::string("__metadata__.config is not JSON: ") + e.what());
-  }
+  const nlohmann::json cfg = parse_json(it->second, path, "__metadata__.config is not JSON");
   const std::string format = cfg.is_object() && cfg.contains("format") && cfg["format"].is_string()
                                  ? cfg["format"].get<std::string>()
                                  : std::string();

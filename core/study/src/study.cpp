@@ -18,6 +18,7 @@
 #include "upperface/base/atomic_write.hpp"
 #include "upperface/base/csv.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/base/json.hpp"
 #include "upperface/base/parallel.hpp"
 #include "upperface/base/sha256.hpp"
 #include "upperface/formats/session.hpp"
@@ -466,30 +467,30 @@ Plan load_plan(const fs::path& file) {
   std::stringstream ss;
   ss << f.rdbuf();
   if (ss.str().empty()) throw FileError(file, "the study plan is empty");
-  json j;
-  try {
-    j = json::parse(ss.str());
-  } catch (const json::parse_error& e) {
-    throw FileError(file, std::string("not valid JSON: ") + e.what());
-  }
-  return parse_plan(j, file);
+  const json j = parse_json(ss.str(), file);
+  return with_json_errors(file, [&] { return parse_plan(j, file); });
 }
 
 // [SECTION] generating a plan
+
+namespace {
+std::vector<fs::path> corpus_sessions(const json& m, const fs::path& mf, const fs::path& out_dir,
+                                      const std::string& speakers);
+}  // namespace
 
 std::vector<fs::path> write_corpus_sessions(const fs::path& corpus_dir, const fs::path& out_dir,
                                             const std::string& speakers) {
   const fs::path mf = corpus_dir / "manifest.json";
   if (speakers != "si-test" && speakers != "all")
     throw Error("corpus speakers must be si-test or all, got '" + speakers + "'");
-  std::ifstream f(mf);
-  if (!f) throw FileError(mf, "cannot open the corpus manifest");
-  json m;
-  try {
-    m = json::parse(f);
-  } catch (const json::parse_error& e) {
-    throw FileError(mf, std::string("not valid JSON: ") + e.what());
-  }
+  if (!fs::exists(mf)) throw FileError(mf, "cannot open the corpus manifest");
+  const json m = read_json_file(mf);
+  return with_json_errors(mf, [&] { return corpus_sessions(m, mf, out_dir, speakers); });
+}
+
+namespace {
+std::vector<fs::path> corpus_sessions(const json& m, const fs::path& mf, const fs::path& out_dir,
+                                      const std::string& speakers) {
   if (!m.is_object() || m.value("format", "") != "upperface-corpus" || !m.contains("recordings") ||
       !m["recordings"].is_array())
     throw FileError(mf, "not an upperface corpus manifest (format \"upperface-corpus\" with \"recordings\")");
@@ -532,6 +533,7 @@ std::vector<fs::path> write_corpus_sessions(const fs::path& corpus_dir, const fs
   if (out.empty()) throw FileError(mf, "no recording of the chosen speakers");
   return out;
 }
+}  // namespace
 
 json generate_plan(const PlanRequest& req, const fs::path& plan_file) {
   if (req.n < 1 || req.n > 10000) throw FileError(plan_file, "the number of IPUs must be 1..10000");
@@ -930,15 +932,8 @@ namespace {
 std::map<std::string, std::string> read_partial(const fs::path& path) {
   std::map<std::string, std::string> out;  // stimulus id -> sha256
   if (!fs::exists(path)) return out;
-  std::ifstream f(path, std::ios::binary);
-  if (!f) throw FileError(path, "cannot open the partial manifest");
-  json j;
-  try {
-    j = json::parse(f);
-  } catch (const json::exception& e) {
-    throw FileError(path,
-                    std::string("corrupt partial manifest (delete it to re-render everything): ") + e.what());
-  }
+  const json j =
+      parse_json(read_file_bytes(path), path, "corrupt partial manifest (delete it to re-render everything)");
   if (!j.is_object() || !j.contains("done") || !j["done"].is_object())
     throw FileError(path, "corrupt partial manifest: expected {\"done\": {id: sha256}}");
   for (auto it = j["done"].begin(); it != j["done"].end(); ++it) {

@@ -3,10 +3,11 @@
 
 #include <cmath>
 #include <cstring>
-#include <regex>
+#include <vector>
 
 #include "binary_file.hpp"
 #include "upperface/base/atomic_write.hpp"
+#include "upperface/base/checked.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/base/types.hpp"
 
@@ -15,13 +16,63 @@ namespace upperface {
 namespace {
 
 constexpr uint64_t kMaxElements = uint64_t(1) << 31;  // 8 GiB of f4: anything larger is absurd here
+constexpr size_t kMaxHeaderBytes = size_t(1) << 20;   // numpy writes a few hundred bytes
 
-// The value of one key of the header's Python dict literal, e.g. 'descr': '<f4'.
+bool is_space(char c) { return c == ' ' || c == '\t' || c == '\n' || c == '\r'; }
+
+// The raw value of one key of the header's Python dict literal, e.g. 'descr': '<f4' gives '<f4'
+// with its quotes; a scanner, not a regular expression, so a hostile header costs linear time.
 std::string dict_value(const std::string& header, const std::string& key, const std::filesystem::path& path) {
-  std::smatch m;
-  std::regex re("['\"]" + key + "['\"]\\s*:\\s*('[^']*'|\"[^\"]*\"|True|False|\\([^)]*\\))");
-  if (!std::regex_search(header, m, re)) throw FileError(path, "npy header has no '" + key + "': " + header);
-  return m[1].str();
+  for (const char q : {'\'', '"'}) {
+    const std::string quoted = std::string(1, q) + key + q;
+    for (size_t at = header.find(quoted); at != std::string::npos; at = header.find(quoted, at + 1)) {
+      size_t i = at + quoted.size();
+      while (i < header.size() && is_space(header[i])) ++i;
+      if (i >= header.size() || header[i] != ':') continue;
+      ++i;
+      while (i < header.size() && is_space(header[i])) ++i;
+      if (i >= header.size()) break;
+      const char c = header[i];
+      size_t end = std::string::npos;
+      if (c == '\'' || c == '"')
+        end = header.find(c, i + 1);
+      else if (c == '(')
+        end = header.find(')', i + 1);
+      else if (header.compare(i, 4, "True") == 0)
+        end = i + 3;
+      else if (header.compare(i, 5, "False") == 0)
+        end = i + 4;
+      if (end == std::string::npos)
+        throw FileError(path, "npy header: the value of '" + key + "' is not a string, tuple or boolean");
+      return header.substr(i, end - i + 1);
+    }
+  }
+  throw FileError(path, "npy header has no '" + key + "'");
+}
+
+// "(3, 4)" or "(3,)" into dimensions; each must fit in 62 bits.
+std::vector<uint64_t> parse_shape(const std::string& shape, const std::filesystem::path& path) {
+  std::vector<uint64_t> dims;
+  size_t i = 1;                         // past '('
+  const size_t end = shape.size() - 1;  // at ')'
+  auto bad = [&](const std::string& why) { throw FileError(path, "npy shape " + shape + ": " + why); };
+  while (true) {
+    while (i < end && is_space(shape[i])) ++i;
+    if (i >= end) break;
+    if (shape[i] < '0' || shape[i] > '9') bad("expected a dimension at character " + std::to_string(i));
+    uint64_t d = 0;
+    for (; i < end && shape[i] >= '0' && shape[i] <= '9'; ++i) {
+      d = d * 10 + uint64_t(shape[i] - '0');
+      if (d > (uint64_t(1) << 62)) bad("a dimension is absurdly large");
+    }
+    dims.push_back(d);
+    while (i < end && is_space(shape[i])) ++i;
+    if (i < end && shape[i] == ',')
+      ++i;
+    else if (i < end)
+      bad("expected ',' or ')' at character " + std::to_string(i));
+  }
+  return dims;
 }
 
 }  // namespace
@@ -50,6 +101,8 @@ NpyMatrix parse_npy_matrix(std::string_view bytes, const std::filesystem::path& 
     throw FileError(path, "unsupported npy format version " + std::to_string(m.major) + "." +
                               std::to_string(m.minor) + " (1.0, 2.0 and 3.0 are read)");
   }
+  if (header_len > kMaxHeaderBytes)
+    throw FileError(path, "npy header of " + std::to_string(header_len) + " bytes is absurdly large");
   if (header_start + header_len > data.size()) throw FileError(path, "truncated npy header");
   const std::string header = data.substr(header_start, header_len);
   m.dtype = dict_value(header, "descr", path);
@@ -66,26 +119,26 @@ NpyMatrix parse_npy_matrix(std::string_view bytes, const std::filesystem::path& 
   if (dict_value(header, "fortran_order", path) != "False")
     throw FileError(path,
                     "fortran_order True is not supported: save a C-ordered array (np.ascontiguousarray)");
-  std::string shape = dict_value(header, "shape", path);
-  std::vector<long long> dims;
-  std::regex num("\\d+");
-  for (auto it = std::sregex_iterator(shape.begin(), shape.end(), num); it != std::sregex_iterator(); ++it)
-    dims.push_back(it->length() > 15 ? (1LL << 50) : std::stoll(it->str()));  // absurd, refused below
+  const std::string shape = dict_value(header, "shape", path);
+  if (shape.front() != '(') throw FileError(path, "npy shape " + shape + " is not a tuple");
+  const std::vector<uint64_t> dims = parse_shape(shape, path);
   if (dims.size() != 2)
     throw FileError(path, "shape " + shape + " is not 2-D: expected (words, dims), one row per word");
   if (dims[1] < 1) throw FileError(path, "shape " + shape + " has no columns");
-  if (uint64_t(dims[0]) * uint64_t(dims[1]) > kMaxElements)
-    throw FileError(path, "shape " + shape + " is absurdly large");
+  const auto elements = checked_mul(dims[0], dims[1]);
+  if (!elements || *elements > kMaxElements) throw FileError(path, "shape " + shape + " is absurdly large");
   m.rows = long(dims[0]);
   m.cols = long(dims[1]);
-  const size_t n = size_t(m.rows) * size_t(m.cols);
+  const size_t n = size_t(*elements);
   const size_t body = header_start + header_len;
   if (data.size() - body != n * item)
     throw FileError(path, "data is " + std::to_string(data.size() - body) + " bytes, shape " + shape +
                               " of " + m.dtype + " needs " + std::to_string(n * item) +
                               " (truncated or corrupt)");
   m.data.resize(n);
-  if (item == 4) {
+  if (n == 0) {
+    // nothing to copy (an empty vector's data() may be null)
+  } else if (item == 4) {
     std::memcpy(m.data.data(), data.data() + body, n * 4);
   } else {
     for (size_t i = 0; i < n; ++i) {

@@ -9,6 +9,7 @@
 
 #include "train_safetensors.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/base/json.hpp"
 #include "upperface/base/normalise.hpp"
 #include "upperface/base/rng.hpp"
 #include "upperface/model/model.hpp"
@@ -172,12 +173,7 @@ RecordingFeatures read_recording(const fs::path& path, const CorpusConfig& cfg) 
   rec.id = meta("id");
   rec.speaker = meta("speaker");
   rec.synthetic = meta("synthetic") == "true";
-  nlohmann::json ipus;
-  try {
-    ipus = nlohmann::json::parse(meta("ipus"));
-  } catch (const std::exception& e) {
-    throw FileError(path, std::string("__metadata__.ipus is not valid JSON: ") + e.what());
-  }
+  const nlohmann::json ipus = parse_json(meta("ipus"), path, "__metadata__.ipus is not valid JSON");
   const int L = cfg.f0_frames_per_word, E = cfg.text_dim, C = kNumChannels;
   auto shape = [&](const std::string& name, const detail::Shape& want) {
     const auto& t = st.at(name);
@@ -403,16 +399,11 @@ void write_corpus(const fs::path& dir, const CorpusConfig& cfg, const std::vecto
 Corpus Corpus::open(const fs::path& dir) {
   const fs::path mp = dir / "manifest.json";
   if (!fs::exists(mp)) throw FileError(dir, "not a corpus folder: manifest.json is missing");
-  nlohmann::json m;
-  {
-    std::ifstream f(mp);
-    if (!f) throw FileError(mp, "cannot open for reading");
-    try {
-      m = nlohmann::json::parse(f);
-    } catch (const std::exception& e) {
-      throw FileError(mp, std::string("not valid JSON: ") + e.what());
-    }
-  }
+  const nlohmann::json m = read_json_file(mp);
+  return with_json_errors(mp, [&] { return from_manifest(dir, mp, m); });
+}
+
+Corpus Corpus::from_manifest(const fs::path& dir, const fs::path& mp, const nlohmann::json& m) {
   if (!m.is_object() || m.value("format", "") != "upperface-corpus")
     throw FileError(mp, "format is not 'upperface-corpus'");
   if (m.value("version", -1) != 1)

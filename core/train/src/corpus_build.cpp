@@ -13,6 +13,7 @@
 #include "upperface/base/atomic_write.hpp"
 #include "upperface/base/comm.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/base/json.hpp"
 #include "upperface/base/normalise.hpp"
 #include "upperface/base/parallel.hpp"
 #include "upperface/formats/openface.hpp"
@@ -29,14 +30,7 @@ namespace fs = std::filesystem;
 // ---- recordings list ----
 
 std::vector<RecordingSource> read_recordings_list(const fs::path& list) {
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(read_file_bytes(list, size_t(64) << 20));
-  } catch (const FileError&) {
-    throw;
-  } catch (const std::exception& e) {
-    throw FileError(list, std::string("not valid JSON: ") + e.what());
-  }
+  nlohmann::json j = parse_json(read_file_bytes(list, size_t(64) << 20), list);
   if (j.is_object() && j.contains("recordings")) j = j["recordings"];
   if (!j.is_array()) throw FileError(list, "expected {\"recordings\": [...]} or an array of recordings");
   const fs::path base = list.parent_path();

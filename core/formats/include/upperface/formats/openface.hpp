@@ -32,7 +32,8 @@ struct OpenFaceData {
 };
 
 // Throws FileError(path, "line N: ...") for an empty file, a missing column, a non-numeric cell,
-// a ragged row, timestamps that do not increase, several faces, or no successfully tracked frame.
+// a ragged row, timestamps that do not increase, a gap of more than 10 s between frames (or a first
+// frame after 10 s), a recording longer than 4 hours, several faces, or no successfully tracked frame.
 OpenFaceData read_openface(const std::filesystem::path& path, const OpenFaceOptions& opt = {});
 
 }  // namespace upperface

@@ -21,4 +21,9 @@ struct ParamView {
 void read_params(const std::filesystem::path& path, const std::vector<ParamView>& views, float* params,
                  const std::string& arch);
 
+// The checks of read_params without reading: run before allocating a buffer sized from a config,
+// so that a small file whose config implies gigabytes is refused before the allocation.
+void check_params(const std::filesystem::path& path, const std::vector<ParamView>& views,
+                  const std::string& arch);
+
 }  // namespace upperface

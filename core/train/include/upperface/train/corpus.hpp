@@ -151,6 +151,9 @@ class Corpus {
   std::vector<float> ipu_f0(const IpuRef& r, bool f0_relative) const;
 
  private:
+  static Corpus from_manifest(const std::filesystem::path& dir, const std::filesystem::path& manifest,
+                              const nlohmann::json& m);
+
   std::filesystem::path dir_;
   CorpusConfig cfg_;
   std::vector<RecordingEntry> entries_;
