@@ -13,6 +13,19 @@ endif()
 option(UPPERFACE_WERROR "Treat compiler warnings as errors" OFF)
 option(UPPERFACE_BUILD_VIEWER "Build the GLFW/ImGui viewer (needs libGL)" ON)
 option(UPPERFACE_BUILD_TESTS "Build the doctest suites" ON)
+# A separate build (tools/fuzz.sh): the core and render libraries with ASan+UBSan and the libFuzzer
+# harnesses of tests/fuzz/, instead of the programs and test suites. Needs clang.
+option(UPPERFACE_FUZZ "Build the libFuzzer harnesses with clang, ASan and UBSan" OFF)
+if(UPPERFACE_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "UPPERFACE_FUZZ needs clang: -DCMAKE_CXX_COMPILER=clang++ -DCMAKE_C_COMPILER=clang")
+  endif()
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=undefined -fsanitize=fuzzer-no-link
+                      -fno-omit-frame-pointer -g)
+  add_link_options(-fsanitize=address,undefined)
+  set(UPPERFACE_BUILD_VIEWER OFF CACHE BOOL "" FORCE)
+  set(UPPERFACE_BUILD_TESTS OFF CACHE BOOL "" FORCE)
+endif()
 
 # Warnings for our own targets only (third-party headers come in as SYSTEM includes).
 add_library(upperface_warnings INTERFACE)
@@ -62,6 +75,10 @@ set(UPPERFACE_SHARED_DIR ${CMAKE_CURRENT_SOURCE_DIR}/../shared CACHE PATH
 add_subdirectory(core)     # pure computation and file formats (Eigen, audio, JSON, espeak-ng)
 add_subdirectory(shaders)  # GLSL embedded into the binary at build time
 add_subdirectory(render)   # CPU frame state, glTF heads, the OpenGL renderer
+if(UPPERFACE_FUZZ)
+  add_subdirectory(tests/fuzz)  # the harnesses only
+  return()
+endif()
 add_subdirectory(app)      # the `upperface` CLI (OSMesa) and the viewer (GLFW + libGL)
 
 if(UPPERFACE_BUILD_TESTS)

@@ -26,6 +26,7 @@ PACKAGES=(
   doctest-dev libboost-math-dev libsdl2-dev libpugixml-dev libcpp-httplib-dev
   ffmpeg praat xvfb xauth
   libopenmpi-dev openmpi-bin
+  clang libclang-rt-14-dev  # the fuzz harnesses (tools/fuzz.sh): clang's libFuzzer, ASan and UBSan
 )
 missing=()
 for p in "${PACKAGES[@]}"; do

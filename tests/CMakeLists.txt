@@ -14,7 +14,8 @@ add_executable(upperface_core_tests doctest_main.cpp ${UPPERFACE_CORE_TESTS})
 target_link_libraries(upperface_core_tests PRIVATE upperface_warnings upperface_core doctest::doctest)
 target_include_directories(upperface_core_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_definitions(upperface_core_tests PRIVATE ${UPPERFACE_TEST_DEFS})
-doctest_discover_tests(upperface_core_tests TEST_PREFIX "core: " PROPERTIES TIMEOUT 600)
+doctest_discover_tests(upperface_core_tests TEST_PREFIX "core: " PROPERTIES TIMEOUT 600
+                       SKIP_REGULAR_EXPRESSION "UPPERFACE-SKIPPED: ")
 
 # Render: offscreen through OSMesa (no libGL in this binary).
 file(GLOB UPPERFACE_RENDER_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/render/*.cpp)
@@ -24,7 +25,8 @@ if(UPPERFACE_RENDER_TESTS)
                         upperface_core PkgConfig::OSMESA ${OpenCV_LIBS} doctest::doctest)
   target_include_directories(upperface_render_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
   target_compile_definitions(upperface_render_tests PRIVATE ${UPPERFACE_TEST_DEFS})
-  doctest_discover_tests(upperface_render_tests TEST_PREFIX "render: " PROPERTIES TIMEOUT 600)
+  doctest_discover_tests(upperface_render_tests TEST_PREFIX "render: " PROPERTIES TIMEOUT 600
+                         SKIP_REGULAR_EXPRESSION "UPPERFACE-SKIPPED: ")
 endif()
 
 # App: runs the real `upperface` binary (and the viewer on a private Xvfb, tests/app/xvfb.hpp) as a user would.
@@ -37,7 +39,12 @@ target_compile_definitions(upperface_app_tests PRIVATE ${UPPERFACE_TEST_DEFS}
   UPPERFACE_CLI="$<TARGET_FILE:upperface>"
   UPPERFACE_VIEWER="$<$<TARGET_EXISTS:upperface-view>:$<TARGET_FILE:upperface-view>>")
 add_dependencies(upperface_app_tests upperface)
-doctest_discover_tests(upperface_app_tests TEST_PREFIX "app: " PROPERTIES TIMEOUT 900)
+doctest_discover_tests(upperface_app_tests TEST_PREFIX "app: " PROPERTIES TIMEOUT 900
+                       SKIP_REGULAR_EXPRESSION "UPPERFACE-SKIPPED: ")
+
+# Fuzz inputs: the committed seed and regression corpora of tests/fuzz/, replayed through the
+# same harnesses the libFuzzer build runs (tools/fuzz.sh).
+add_subdirectory(fuzz)
 
 # Serve: the prediction service in-process on a free port, through cpp-httplib's client.
 file(GLOB UPPERFACE_SERVE_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/serve/*.cpp)
