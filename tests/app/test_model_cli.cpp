@@ -2,6 +2,7 @@
 // writes a loadable checkpoint, and bad input gets exit codes 1/2 with one clear message.
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -26,7 +27,35 @@ TEST_CASE("infer-tensors on the parity fixture writes memory, logits, loss and g
   const auto got = upperface::SafeTensors::read(out);
   const auto want = upperface::SafeTensors::read(fx / "expected.safetensors");
   const auto inputs = upperface::SafeTensors::read(fx / "inputs.safetensors");
-  CHECK(got.at("logits").shape == want.at("logits").shape);
+  REQUIRE(got.at("logits").shape == want.at("logits").shape);
+  REQUIRE(got.at("memory").shape == want.at("memory").shape);
+  // Memory on real words and logits on real frames, value by value, as the core parity test does.
+  const auto wm = inputs.floats("word_mask"), frm = inputs.floats("frame_mask");
+  const auto& ms = want.at("memory").shape;  // [B, W, d]
+  const auto gm = got.floats("memory"), em = want.floats("memory");
+  double max_mem = 0;
+  for (int64_t b = 0; b < ms[0]; ++b)
+    for (int64_t w = 0; w < ms[1]; ++w)
+      if (wm[size_t(b * ms[1] + w)] > 0.5f)
+        for (int64_t i = 0; i < ms[2]; ++i) {
+          const size_t k = size_t((b * ms[1] + w) * ms[2] + i);
+          max_mem = std::max(max_mem, double(std::abs(gm[k] - em[k])));
+        }
+  CHECK(max_mem <= 1e-4);
+  const auto& ls = want.at("logits").shape;  // [B, C, T, V]
+  const auto gl = got.floats("logits"), el = want.floats("logits");
+  double max_lg = 0;
+  long compared = 0;
+  for (int64_t b = 0; b < ls[0]; ++b)
+    for (int64_t c = 0; c < ls[1]; ++c)
+      for (int64_t t = 0; t < ls[2]; ++t)
+        if (frm[size_t(b * ls[2] + t)] > 0.5f)
+          for (int64_t v = 0; v < ls[3]; ++v, ++compared) {
+            const size_t k = size_t(((b * ls[1] + c) * ls[2] + t) * ls[3] + v);
+            max_lg = std::max(max_lg, double(std::abs(gl[k] - el[k])));
+          }
+  CHECK(compared > 0);
+  CHECK(max_lg <= 1e-4);
   CHECK(std::abs(got.floats("loss")[0] - want.floats("loss")[0]) <= 1e-4 * std::abs(want.floats("loss")[0]));
   // Greedy tokens on real frames, exactly.
   const auto g = got.ints("greedy"), e = want.ints("greedy");

@@ -81,8 +81,7 @@ TEST_CASE("embeddings lookup shows the fallback used") {
 TEST_CASE("a say session opens in the viewer, its ground truth shown as synthetic") {
   const std::string viewer = UPPERFACE_VIEWER;
   if (viewer.empty()) {
-    MESSAGE("skipped: no viewer binary");
-    return;
+    UPPERFACE_SKIP("no viewer binary");
   }
   std::string why;
   const test::Xvfb* display = test::Xvfb::get(&why);

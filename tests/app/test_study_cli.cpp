@@ -199,8 +199,7 @@ TEST_CASE("stimuli: a complete, resumable study folder with an external render c
 TEST_CASE("stimuli over real recordings: audio cut with ffmpeg, E plays the paired IPU's audio") {
   REQUIRE_SHARED("data/speech/mfa/acoustic_corpus.wav");
   if (test::run("ffmpeg -version").code != 0) {
-    MESSAGE("skipped: ffmpeg is not installed");
-    return;
+    UPPERFACE_SKIP("ffmpeg is not installed");
   }
   const auto dir = test::scratch("cli_stimuli_mfa");
   json plan = plan_json(dir, {"GT", "E"});

@@ -167,8 +167,7 @@ TEST_CASE("UTF-16 LE/BE (with and without BOM), UTF-8 BOM and Latin-1 read the s
 TEST_CASE("files Praat writes itself (UTF-16 long text, short text) read back the same") {
   REQUIRE_SHARED(kNorth);
   if (!praat_available()) {
-    MESSAGE("skipped: praat is not installed");
-    return;
+    UPPERFACE_SKIP("praat is not installed");
   }
   auto dir = test::scratch("tg_praat");
   write(dir / "save.praat",

@@ -95,7 +95,7 @@ TEST_CASE("predict: curves cover the recording, in OpenFace units, at rest betwe
     CHECK(c.values(mid, index(Channel::RZ)) == doctest::Approx(-0.1));
     checked = true;
   }
-  if (!checked) MESSAGE("no gap long enough to be at rest in this recording");
+  CHECK_MESSAGE(checked, "no gap long enough to be at rest in this recording: the check above ran on none");
 }
 
 TEST_CASE("predict: an embedding source of another name or size is refused") {

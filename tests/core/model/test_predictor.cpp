@@ -103,12 +103,17 @@ TEST_CASE("predictor: an LSTM checkpoint predicts the argmax of its per-frame lo
       }
   }
   // Between the IPUs the face is at rest, as for the transformer (AU 0, rotations at the centre).
-  const long gap0 = placed[0].start_frame + placed[0].inputs.frames, gap1 = placed[1].start_frame;
-  if (gap1 - gap0 >= 2 * 12 + 3) {
-    const long mid = (gap0 + gap1) / 2;
-    CHECK(c.values(mid, 0) == doctest::Approx(0.0));
-    CHECK(c.values(mid, index(Channel::RX)) == doctest::Approx(0.1));
+  // The longest gap between IPUs must hold both 12-frame ramps and a margin, or nothing is checked.
+  REQUIRE(placed.size() >= 2);
+  long gap0 = 0, gap1 = 0;
+  for (size_t i = 0; i + 1 < placed.size(); ++i) {
+    const long e = placed[i].start_frame + placed[i].inputs.frames, n = placed[i + 1].start_frame;
+    if (n - e > gap1 - gap0) gap0 = e, gap1 = n;
   }
+  REQUIRE(gap1 - gap0 >= 2 * 12 + 3);
+  const long mid = (gap0 + gap1) / 2;
+  CHECK(c.values(mid, 0) == doctest::Approx(0.0));
+  CHECK(c.values(mid, index(Channel::RX)) == doctest::Approx(0.1));
 }
 
 TEST_CASE("predictor: LSTM output does not depend on threads or batching; sampling follows its seed") {

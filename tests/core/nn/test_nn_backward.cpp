@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "core/grad_check.hpp"
+#include "shared_data.hpp"
 #include "upperface/base/rng.hpp"
 #include "upperface/nn/activation.hpp"
 #include "upperface/nn/attention.hpp"
@@ -283,8 +284,8 @@ TEST_CASE(
 
 TEST_CASE("nn gemm_nn: register-blocked tiles with row and column tails - strides - accumulate") {
   if (!nn::kernels_use_avx512()) {
-    MESSAGE("skipped: no AVX-512 on this machine (gemm_nn returns false and callers use other paths)");
-    return;
+    UPPERFACE_SKIP_UNSUPPORTED(
+        "no AVX-512 on this machine (gemm_nn returns false and callers use other paths)");
   }
   train::Rng r(8);
   struct Dims {
