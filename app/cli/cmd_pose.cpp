@@ -5,6 +5,7 @@
 
 #include "command.hpp"
 #include "compose.hpp"
+#include "plot.hpp"
 
 namespace upperface::cli {
 namespace {
@@ -35,8 +36,7 @@ int run_pose(Args& args) {
   Compositor comp(head, load_mapping_or_default(mapping_path), opt);
   cv::Mat bgr;
   cv::cvtColor(comp.compose({values}, 0.0), bgr, cv::COLOR_RGBA2BGR);
-  if (!cv::imwrite(out, bgr))
-    throw FileError(out, "cannot write the image (unknown extension or unwritable folder)");
+  plot::write_png(bgr, out);  // encoded in memory, saved atomically
   std::printf("%s\n", out.c_str());
   return 0;
 }

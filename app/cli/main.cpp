@@ -2,6 +2,7 @@
 // (0 success, 1 failure at run time, 2 usage error), printing one clear message.
 #include <algorithm>
 #include <charconv>
+#include <csignal>
 #include <cstdio>
 #include <iostream>
 
@@ -146,6 +147,9 @@ void print_overview() {
 
 int main(int argc, char** argv) {
   using namespace upperface;
+  // A file-size limit (a quota, `ulimit -f`) then fails the write with EFBIG, which the save
+  // reports naming its file, instead of killing the process mid-save.
+  std::signal(SIGXFSZ, SIG_IGN);
   std::vector<std::string> tokens(argv + 1, argv + argc);
   if (tokens.empty()) {
     print_overview();

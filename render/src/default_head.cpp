@@ -9,6 +9,7 @@
 #include <functional>
 #include <glm/glm.hpp>
 #include <map>
+#include <sstream>
 #include <string>
 #include <vector>
 
@@ -615,11 +616,12 @@ void write_default_head(const std::filesystem::path& out) {
 
   std::error_code ec;
   if (!out.parent_path().empty()) std::filesystem::create_directories(out.parent_path(), ec);
-  write_atomic(out, [&](const std::filesystem::path& tmp) {
-    tinygltf::TinyGLTF writer;
-    if (!writer.WriteGltfSceneToFile(&w.model, tmp.string(), true, true, false, true))
-      throw FileError(out, "cannot write the head (is the folder writable?)");
-  });
+  // In memory first: write_file_atomic checks every write, tinygltf's file writer does not.
+  tinygltf::TinyGLTF writer;
+  std::ostringstream bytes;
+  if (!writer.WriteGltfSceneToStream(&w.model, bytes, false, true))
+    throw FileError(out, "cannot serialise the head");
+  write_file_atomic(out, bytes.str());
 }
 
 }  // namespace upperface::render

@@ -9,6 +9,7 @@
 #include <glm/gtc/matrix_transform.hpp>
 #include <glm/gtc/quaternion.hpp>
 #include <glm/gtc/type_ptr.hpp>
+#include <sstream>
 
 #include "gltf_node.hpp"
 #include "upperface/base/atomic_write.hpp"
@@ -160,10 +161,12 @@ void export_gltf_animation(const Head& head, const ResolvedMapping& mapping, con
                           ")";
 
   const bool out_glb = out.extension() == ".glb";
-  write_atomic(out, [&](const std::filesystem::path& tmp) {
-    if (!io.WriteGltfSceneToFile(&model, tmp.string(), true, true, !out_glb, out_glb))
-      throw FileError(out, "cannot write the animated glTF (is the folder writable?)");
-  });
+  // Serialised in memory, then saved by write_file_atomic, which checks every write (tinygltf's
+  // file writer does not: a full disk would leave a truncated file in place).
+  std::ostringstream bytes;
+  if (!io.WriteGltfSceneToStream(&model, bytes, !out_glb, out_glb))
+    throw FileError(out, "cannot serialise the animated glTF");
+  write_file_atomic(out, bytes.str());
 }
 
 std::vector<std::string> livelink_value_columns() {

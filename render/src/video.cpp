@@ -47,14 +47,24 @@ VideoWriter::VideoWriter(std::filesystem::path out, VideoOptions opt)
   file_.emplace(out_);
   log_ = dir / (stem + ".ffmpeg.log");
 
-  std::vector<std::string> a = {opt_.ffmpeg,  "-hide_banner",
-                                "-loglevel",  "error",
-                                "-nostdin",   "-y",
-                                "-f",         "rawvideo",
-                                "-pix_fmt",   opt_.input == FrameFormat::yuv420p ? "yuv420p" : "rgb24",
-                                "-s",         std::to_string(opt_.width) + "x" + std::to_string(opt_.height),
-                                "-framerate", fmt(opt_.fps),
-                                "-i",         "pipe:0"};
+  // -xerror: a failed write (a full disk) is exit 1, not a truncated video and exit 0.
+  std::vector<std::string> a = {opt_.ffmpeg,
+                                "-hide_banner",
+                                "-loglevel",
+                                "error",
+                                "-xerror",
+                                "-nostdin",
+                                "-y",
+                                "-f",
+                                "rawvideo",
+                                "-pix_fmt",
+                                opt_.input == FrameFormat::yuv420p ? "yuv420p" : "rgb24",
+                                "-s",
+                                std::to_string(opt_.width) + "x" + std::to_string(opt_.height),
+                                "-framerate",
+                                fmt(opt_.fps),
+                                "-i",
+                                "pipe:0"};
   if (!(opt_.audio_offset_s >= 0) || !(opt_.audio_duration_s >= 0))
     throw Error("audio offset " + fmt(opt_.audio_offset_s) + " s and duration " + fmt(opt_.audio_duration_s) +
                 " s must not be negative");

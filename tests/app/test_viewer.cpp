@@ -2,9 +2,12 @@
 // edit, save, reopen) through the real UI loop with synthetic mouse and keys; screenshots of every panel.
 #include <doctest/doctest.h>
 
+#include <chrono>
 #include <cmath>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <string>
+#include <thread>
 
 #include "app/run.hpp"
 #include "app/xvfb.hpp"
@@ -22,10 +25,7 @@ std::string on_display() { return test::Xvfb::get()->env(); }
 // Skips when the viewer was not built (no GL libraries); fails when it was but no display starts.
 #define REQUIRE_VIEWER()                                                      \
   do {                                                                        \
-    if (viewer().empty()) {                                                   \
-      MESSAGE("skipped: upperface-view was not built");                       \
-      return;                                                                 \
-    }                                                                         \
+    if (viewer().empty()) UPPERFACE_SKIP("upperface-view was not built");     \
     std::string why;                                                          \
     if (!test::Xvfb::get(&why)) FAIL("no X display for the viewer: " << why); \
   } while (0)
@@ -243,6 +243,47 @@ expect label words 4 acoustic
 )");
   INFO(r.err);
   CHECK(r.code == 0);
+}
+
+TEST_CASE("faults: kill -9 during viewer autosave leaves the session and a readable autosave") {
+  REQUIRE_VIEWER();
+  REQUIRE_SHARED("data/speech/mfa/acoustic_corpus.wav");
+  const fs::path dir = test::scratch("viewer_autosave_kill");
+  const fs::path session = make_session(dir);
+  const std::string session_before = test::slurp(session.string());
+  const std::string words_before = test::slurp((dir / "words.TextGrid").string());
+  // Edits that autosave after every change, then a long wait: killed once the autosave exists.
+  std::string script = "open " + session.string() + "\nzoom 0 4\n";
+  for (int i = 0; i < 20; ++i) script += "select words 4\nkey m\nwait 0.2\n";
+  script += "wait 60\nquit\n";
+  std::ofstream(dir / "script.txt") << script;
+  const std::string cmd = "HOME=" + dir.string() + " " + on_display() + "exec " + viewer() + " --script " +
+                          (dir / "script.txt").string() + " --autosave-every 0";
+  REQUIRE(test::run("(" + cmd + " >" + (dir / "bg.log").string() + " 2>&1 & echo $! > " +
+                    (dir / "pid").string() + ")")
+              .code == 0);
+  const std::string pid = test::slurp((dir / "pid").string());
+  const fs::path autosave = dir / "demo.session.json.autosave";
+  bool seen = false;
+  for (int i = 0; i < 6000 && !seen; ++i) {
+    seen = fs::exists(autosave);
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));  // into the next autosaves
+  test::run("kill -9 " + pid);
+  CHECK(seen);
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  CHECK(test::slurp(session.string()) == session_before);
+  CHECK(test::slurp((dir / "words.TextGrid").string()) == words_before);
+  if (fs::exists(autosave)) {
+    CHECK(nlohmann::json::parse(test::slurp(autosave.string())).is_object());
+    // The next run finds it and offers recovery; recovering it works.
+    const auto r =
+        run_script(dir, "open " + session.string() +
+                            "\nexpect status-contains autosave\nrecover-autosave\nexpect no-error\nquit\n");
+    INFO(r.err);
+    CHECK(r.code == 0);
+  }
 }
 
 TEST_CASE("viewer: bad input gets one clear error and the right exit code") {
