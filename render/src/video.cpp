@@ -46,6 +46,12 @@ VideoWriter::VideoWriter(std::filesystem::path out, VideoOptions opt)
   stem += out_.filename().string();
   file_.emplace(out_);
   log_ = dir / (stem + ".ffmpeg.log");
+  // ffmpeg's log and video are created in the output folder: a folder that cannot be written is
+  // named here, before a spawn failure would blame ffmpeg.
+  if (const int fd = ::open(log_.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644); fd >= 0)
+    ::close(fd);
+  else
+    throw FileError(out_, "cannot write in the folder " + dir.string() + " (" + std::strerror(errno) + ")");
 
   // -xerror: a failed write (a full disk) is exit 1, not a truncated video and exit 0.
   std::vector<std::string> a = {opt_.ffmpeg,
@@ -102,6 +108,8 @@ VideoWriter::VideoWriter(std::filesystem::path out, VideoOptions opt)
   if (rc != 0) {
     close(fds[1]);
     pid_ = -1;
+    std::error_code rm;
+    std::filesystem::remove(log_, rm);
     throw Error("cannot start '" + opt_.ffmpeg + "' (" + std::strerror(rc) + "); install the ffmpeg package");
   }
   fd_ = fds[1];

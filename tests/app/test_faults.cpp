@@ -243,7 +243,8 @@ TEST_CASE("faults: kill -9 during stimuli runs keeps every finished stimulus; a 
   const std::string pid = start("exec " + cmd, dir);
   const bool mid = wait_for(
       [&] {
-        return fs::exists(log) && std::count(test::slurp(log).begin(), test::slurp(log).end(), '\n') >= 3;
+        const std::string done = test::slurp(log);
+        return std::count(done.begin(), done.end(), '\n') >= 3;
       },
       60);
   test::run("kill -9 " + pid);
@@ -256,8 +257,10 @@ TEST_CASE("faults: kill -9 during stimuli runs keeps every finished stimulus; a 
   CHECK(again.out.find("already done") != std::string::npos);
   const json m = json::parse(std::ifstream(dir / "study/manifest.json"));
   CHECK(m["stimuli"].size() == 8);
-  for (const auto& e : m["stimuli"])
-    CHECK(test::slurp((dir / "study" / e["file"].get<std::string>()).string()) == e["id"].get<std::string>());
+  for (const auto& e : m["stimuli"]) {  // each one whole: its content is its own id (the file stem)
+    const fs::path f = dir / "study" / e["file"].get<std::string>();
+    CHECK(test::slurp(f.string()) == f.stem().string());
+  }
 }
 
 TEST_CASE("faults: kill -9 during corpus demo resumes to the same corpus") {
