@@ -29,7 +29,7 @@ endif()
 
 # Warnings for our own targets only (third-party headers come in as SYSTEM includes).
 add_library(upperface_warnings INTERFACE)
-target_compile_options(upperface_warnings INTERFACE -Wall -Wextra -Wpedantic -Wshadow=local
+target_compile_options(upperface_warnings INTERFACE -Wall -Wextra -Wpedantic $<$<CXX_COMPILER_ID:GNU>:-Wshadow=local>
                        -Wno-missing-field-initializers $<$<BOOL:${UPPERFACE_WERROR}>:-Werror>)
 
 # ---- Debian packages (no downloads in the build) ----
