@@ -31,10 +31,7 @@ std::string q(const fs::path& p) {
 
 #define REQUIRE_VIEWER()                                                      \
   do {                                                                        \
-    if (viewer().empty()) {                                                   \
-      MESSAGE("skipped: upperface-view was not built");                       \
-      return;                                                                 \
-    }                                                                         \
+    if (viewer().empty()) UPPERFACE_SKIP("upperface-view was not built");     \
     std::string why;                                                          \
     if (!test::Xvfb::get(&why)) FAIL("no X display for the viewer: " << why); \
   } while (0)
