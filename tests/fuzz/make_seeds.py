@@ -16,6 +16,11 @@ def put(harness, name, data):
     with open(os.path.join(d, name), "wb") as f:
         f.write(data if isinstance(data, bytes) else data.encode())
 
+# real files in the repository's own formats, where small
+def copy(harness, src, name, max_bytes=20000):
+    if os.path.exists(src):
+        put(harness, name, open(src, "rb").read()[:max_bytes])
+
 # audio: short WAVs (16-bit mono, 8-bit stereo)
 for name, ch, width, rate in (("mono16.wav", 1, 2, 16000), ("stereo8.wav", 2, 1, 8000)):
     b = io.BytesIO()
@@ -85,6 +90,10 @@ Object class = "TextGrid"
 1.5
 "world"
 ''')
+
+# ELAN: the committed fixtures
+for n in ("two_speakers.eaf", "overlap.eaf", "unknown_slot.eaf"):
+    copy("eaf", os.path.join(repo, "tests", "fixtures", "eaf", n), n)
 
 # words CSV
 put("words_csv", "words.csv", "start_s,end_s,word\n0.10,0.42,hello\n0.42,0.90,world\n1.20,1.60,again\n")
@@ -212,10 +221,6 @@ put("corpus_manifest", "manifest.json", json.dumps({
                       "test_speakers": ["s1"]}},
     "speakers": {"s1": {"f0_ref_hz": 120.0, "voiced_frames": 40, "recordings": 1}}}, indent=1))
 
-# real files in the repository's own formats, where small
-def copy(harness, src, name, max_bytes=20000):
-    if os.path.exists(src):
-        put(harness, name, open(src, "rb").read()[:max_bytes])
 
 
 demo = "/work/demo-corpus/source/s01-us-m3"  # SYNTHETIC demo corpus, when present
