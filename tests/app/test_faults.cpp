@@ -100,7 +100,7 @@ std::vector<Save> saves(const fs::path& dir) {
 
 }  // namespace
 
-TEST_CASE("faults: a full disk during every save leaves the previous file intact; a re-run finishes") {
+TEST_CASE("faults: a full disk during every save leaves the previous file intact, a re-run finishes") {
   const auto dir = test::scratch("faults_disk");
   for (const auto& s : saves(dir)) {
     INFO(s.what << ": upperface " << s.args);
@@ -121,7 +121,7 @@ TEST_CASE("faults: a full disk during every save leaves the previous file intact
   }
 }
 
-TEST_CASE("faults: a read-only target folder is refused naming the file; the previous file stays") {
+TEST_CASE("faults: a read-only target folder is refused naming the file, the previous file stays") {
   const auto dir = test::scratch("faults_readonly");
   // As root, permissions do not stop writes: run the save as nobody instead (the folder stays
   // root's, 0755). Otherwise the folder is made read-only.
@@ -174,7 +174,7 @@ bool wait_for(F ready, double seconds) {
 }
 }  // namespace
 
-TEST_CASE("faults: kill -9 during a render export keeps the previous video; a re-run finishes") {
+TEST_CASE("faults: kill -9 during a render export keeps the previous video, a re-run finishes") {
   const auto dir = test::scratch("faults_kill_render");
   const auto say = test::run(cli() + " say \"A render that is killed half way through its frames.\" -o " +
                              (dir / "s").string() + " --model none");
@@ -204,7 +204,7 @@ TEST_CASE("faults: kill -9 during a render export keeps the previous video; a re
   CHECK(test::slurp(out.string()) != before);  // the new video replaced the old one whole
 }
 
-TEST_CASE("faults: kill -9 during stimuli runs keeps every finished stimulus; a re-run finishes") {
+TEST_CASE("faults: kill -9 during stimuli runs keeps every finished stimulus, a re-run finishes") {
   const auto dir = test::scratch("faults_kill_stimuli");
   write(dir / "models/m.safetensors", "checkpoint stand-in");
   json ipus = json::array();

@@ -25,7 +25,7 @@ std::string gt_cmd(const fs::path& base, const GeneratorTruthOptions& g, int dra
 }
 }  // namespace
 
-TEST_CASE("gt re-creates a demo corpus's ground truth; a check corpus has new voices and gesture speakers") {
+TEST_CASE("gt re-creates a demo corpus's ground truth, a check corpus has new voices and gesture speakers") {
   const auto dir = test::scratch("gt_cli");
   const fs::path check = fs::path(UPPERFACE_SOURCE_DIR) / "assets" / "check_sentences.txt";
   auto r = test::run(cli() + " corpus demo -o " + (dir / "c").string() + " --prompts-file " + check.string() +

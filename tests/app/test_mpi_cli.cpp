@@ -152,7 +152,7 @@ TEST_CASE(
 }
 
 TEST_CASE(
-    "mpi train: a rank killed with -9 ends the run with an error; it resumes to the uninterrupted "
+    "mpi train: a rank killed with -9 ends the run with an error, it resumes to the uninterrupted "
     "parameters") {
   require_mpirun();
   auto dir = make_corpus("mpi_kill");
@@ -203,7 +203,7 @@ TEST_CASE(
 }
 
 TEST_CASE(
-    "mpi train: SIGTERM to mpirun stops every rank at the same step; rank 0 saves and the run resumes") {
+    "mpi train: SIGTERM to mpirun stops every rank at the same step, rank 0 saves and the run resumes") {
   require_mpirun();
   auto dir = make_corpus("mpi_term");
   const auto state = dir / "b.safetensors.state";

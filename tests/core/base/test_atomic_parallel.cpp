@@ -34,7 +34,7 @@ std::string slurp(const fs::path& p) {
 }
 }  // namespace
 
-TEST_CASE("write_atomic: the writer's temp file becomes the file; nothing else is left") {
+TEST_CASE("write_atomic: the writer's temp file becomes the file, nothing else is left") {
   const auto dir = test::scratch("write_atomic_ok");
   fs::path seen;
   write_atomic(dir / "a.mp4", [&](const fs::path& tmp) {
@@ -51,7 +51,7 @@ TEST_CASE("write_atomic: the writer's temp file becomes the file; nothing else i
   CHECK(names_in(dir) == std::vector<std::string>{"a.mp4"});
 }
 
-TEST_CASE("write_atomic: a failing writer leaves the old file and no temp file; the error names the file") {
+TEST_CASE("write_atomic: a failing writer leaves the old file and no temp file, the error names the file") {
   const auto dir = test::scratch("write_atomic_fail");
   write_file_atomic(dir / "keep.csv", "old");
   try {
@@ -82,7 +82,7 @@ TEST_CASE("write_atomic: a failing writer leaves the old file and no temp file; 
                        doctest::Contains("does not exist"), FileError);
 }
 
-TEST_CASE("AtomicFile: destroyed uncommitted, its temp file goes; committed, it replaces the file") {
+TEST_CASE("AtomicFile: destroyed uncommitted, its temp file goes, committed, it replaces the file") {
   const auto dir = test::scratch("atomic_file");
   fs::path tmp;
   {

@@ -40,7 +40,7 @@ TEST_CASE("denormalise inverts normalise inside the range") {
   CHECK(denormalise(Channel::RX, 1.0, 0.2) == doctest::Approx(0.7));
 }
 
-TEST_CASE("quantise is min(V-1, floor(x V)); dequantise is (k + 0.5) / V") {
+TEST_CASE("quantise is min(V-1, floor(x V)), dequantise is (k + 0.5) / V") {
   CHECK(quantise(0.0, 64) == 0);
   CHECK(quantise(1.0 / 64, 64) == 1);
   CHECK(quantise(0.999, 64) == 63);

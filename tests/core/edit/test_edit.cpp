@@ -107,7 +107,7 @@ TEST_CASE("rename, split and merge words, each undoable") {
   CHECK_FALSE(ed.undo());
 }
 
-TEST_CASE("annotation intervals: add, label, remove; overlaps refused") {
+TEST_CASE("annotation intervals: add, label, remove, overlaps refused") {
   Editor ed(make_doc());
   CHECK(ed.add_interval(TierId::kAnnotations, 2.0, 2.5, "nod") == 0);
   CHECK(ed.add_interval(TierId::kAnnotations, 0.5, 1.0, "smile") == 0);  // kept sorted
@@ -263,7 +263,7 @@ TEST_CASE("names of tiers and curve sets round-trip") {
   CHECK_FALSE(tier_from_name("phones").has_value());
 }
 
-TEST_CASE("the document survives its JSON form; malformed JSON is refused") {
+TEST_CASE("the document survives its JSON form, malformed JSON is refused") {
   Editor ed(make_doc());
   ed.add_interval(TierId::kAnnotations, 1.0, 2.0, "nod \"big\"");
   const Document back = document_from_json(document_to_json(ed.doc()));

@@ -4,6 +4,7 @@
 // share column is model PCC / ceiling PCC, and the dropped-input rows are what the Predictor gives
 // with the inputs dropped as predict --drop drops them.
 #include <doctest/doctest.h>
+#include <unistd.h>
 
 #include <cmath>
 
@@ -27,7 +28,8 @@ namespace {
 // 3 voices x 5 check sentences, made once for every test case of this file.
 const fs::path& demo_fixture() {
   static const fs::path dir = [] {
-    const fs::path d = test::scratch("eval_ceiling_corpus");
+    // One per process: CTest runs the cases that share it in parallel processes.
+    const fs::path d = test::scratch("eval_ceiling_corpus_" + std::to_string(::getpid()));
     const auto table = load_builtin_embeddings(fs::path(UPPERFACE_SOURCE_DIR) / "assets");
     train::DemoCorpusOptions o;
     o.speaker_ids = {"s09-us-m2", "s10-rp-f3", "s11-sc-f1"};
@@ -71,7 +73,7 @@ const eval::Row& row(const eval::Report& r, const std::string& sys, const std::s
 
 }  // namespace
 
-TEST_CASE("ceiling: the sources re-create the corpus's targets; re-draws are near them but not equal") {
+TEST_CASE("ceiling: the sources re-create the corpus's targets, re-draws are near them but not equal") {
   const auto corpus = train::Corpus::open(demo_fixture() / "corpus");
   const auto src = eval::find_generator_sources(corpus);
   REQUIRE(src.available);
@@ -102,7 +104,7 @@ TEST_CASE("ceiling: the sources re-create the corpus's targets; re-draws are nea
   CHECK(none.why_not.find("recordings.json") != std::string::npos);
 }
 
-TEST_CASE("eval: the ceiling scores far above a random model and below 1; share = PCC / ceiling PCC") {
+TEST_CASE("eval: the ceiling scores far above a random model and below 1, share = PCC / ceiling PCC") {
   auto o = options();
   const auto rep = eval::run(o);
   REQUIRE(rep.meta["ceiling"]["available"] == true);

@@ -64,7 +64,7 @@ TEST_CASE("curves CSV has OpenFace's columns, 1-based frames and timestamps k/fp
   CHECK(text.find(",30,0,\n") != std::string::npos);                  // fps, not synthetic, empty source
 }
 
-TEST_CASE("curves CSV without fps column infers the rate; extra columns and ', ' separators are fine") {
+TEST_CASE("curves CSV without fps column infers the rate, extra columns and ', ' separators are fine") {
   auto dir = test::scratch("curves_infer");
   write(dir / "a.csv",
         std::string("frame, timestamp, AU01_r, AU02_r, AU04_r, AU05_r, AU06_r, AU07_r, pose_Rx, "

@@ -75,7 +75,7 @@ TEST_CASE("OpenFace 1.x (Greta, 15 fps, ',' header) resampled to 24 fps with cen
   CHECK(r.rotation_centre[0] == 0.0);
 }
 
-TEST_CASE("OpenFace 2.x (py-feat, ', ' header, 1000 fps timestamps): window means; --source-fps override") {
+TEST_CASE("OpenFace 2.x (py-feat, ', ' header, 1000 fps timestamps): window means, --source-fps override") {
   REQUIRE_SHARED(kPyfeat);
   OpenFaceOptions raw;
   raw.centre_rotations = false;

@@ -64,7 +64,7 @@ TEST_CASE("a session loads with absolute paths and typed fields") {
   CHECK(s.annotations->path.filename() == "notes.TextGrid");
 }
 
-TEST_CASE("saving writes relative paths and keeps unknown keys; loading it again gives the same") {
+TEST_CASE("saving writes relative paths and keeps unknown keys, loading it again gives the same") {
   auto dir = make_tree("session_save");
   write(dir / "s.json", kSession);
   Session s = load_session(dir / "s.json");

@@ -234,7 +234,7 @@ TEST_CASE("written TextGrids (long, UTF-8) read back identically and open in Pra
   }
 }
 
-TEST_CASE("writing fills gaps of interval tiers so Praat accepts the file; quotes are escaped") {
+TEST_CASE("writing fills gaps of interval tiers so Praat accepts the file, quotes are escaped") {
   auto dir = test::scratch("tg_gaps");
   TextGrid g;
   g.xmin = 0;

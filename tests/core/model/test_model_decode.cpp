@@ -22,7 +22,7 @@ Fixture fixture() {
 }
 }  // namespace
 
-TEST_CASE("nucleus sampling with a tiny top_p is greedy; seeds select reproducible draws") {
+TEST_CASE("nucleus sampling with a tiny top_p is greedy, seeds select reproducible draws") {
   REQUIRE_SHARED("fixtures/parity/small/model.safetensors");
   auto f = fixture();
   const auto& in = f.ipus[0];

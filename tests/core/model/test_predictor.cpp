@@ -70,6 +70,7 @@ TEST_CASE("predictor: an LSTM checkpoint predicts the argmax of its per-frame lo
   const auto& s = speech();
   PredictOptions opt;
   opt.utterance.centre.rad = {0.1, 0.0, -0.05};
+  opt.utterance.rest_ramp_s = 0.125;  // 3-frame ramps: the sentence's pauses are short
   const Curves c = predict_curves(p, s.audio, s.words, table(), opt);
   CHECK(c.fps == 24.0);
   CHECK(c.frames() == long(std::ceil(s.audio.duration_s() * 24.0 - 1e-9)));
@@ -103,20 +104,20 @@ TEST_CASE("predictor: an LSTM checkpoint predicts the argmax of its per-frame lo
       }
   }
   // Between the IPUs the face is at rest, as for the transformer (AU 0, rotations at the centre).
-  // The longest gap between IPUs must hold both 12-frame ramps and a margin, or nothing is checked.
+  // The longest gap between IPUs must hold both 3-frame ramps and a margin, or nothing is checked.
   REQUIRE(placed.size() >= 2);
   long gap0 = 0, gap1 = 0;
   for (size_t i = 0; i + 1 < placed.size(); ++i) {
     const long e = placed[i].start_frame + placed[i].inputs.frames, n = placed[i + 1].start_frame;
     if (n - e > gap1 - gap0) gap0 = e, gap1 = n;
   }
-  REQUIRE(gap1 - gap0 >= 2 * 12 + 3);
+  REQUIRE(gap1 - gap0 >= 2 * 3 + 1);
   const long mid = (gap0 + gap1) / 2;
   CHECK(c.values(mid, 0) == doctest::Approx(0.0));
   CHECK(c.values(mid, index(Channel::RX)) == doctest::Approx(0.1));
 }
 
-TEST_CASE("predictor: LSTM output does not depend on threads or batching; sampling follows its seed") {
+TEST_CASE("predictor: LSTM output does not depend on threads or batching, sampling follows its seed") {
   const Predictor p = Predictor::load(tiny_lstm_file("predictor_lstm_threads", 5));
   const auto& s = speech();
   PredictOptions a, b;
@@ -140,7 +141,7 @@ TEST_CASE("predictor: LSTM output does not depend on threads or batching; sampli
   CHECK(x1.values != cb.values);
 }
 
-TEST_CASE("predictor: draws = N is the mean of N seeded draws; the demo decoding is 8 draws at T 1") {
+TEST_CASE("predictor: draws = N is the mean of N seeded draws, the demo decoding is 8 draws at T 1") {
   const Predictor p = Predictor::load(tiny_lstm_file("predictor_draws", 5));
   const auto& s = speech();
   PredictOptions one;

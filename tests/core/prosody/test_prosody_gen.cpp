@@ -96,7 +96,7 @@ TEST_CASE("no brow raise for an F0 peak on a function word, or a content word wi
   CHECK(max_dev(flat.curves, Channel::AU01, s) == doctest::Approx(0.0));
 }
 
-TEST_CASE("a negation lowers the brows and shakes the head; a hesitation only lowers the brows") {
+TEST_CASE("a negation lowers the brows and shakes the head, a hesitation only lowers the brows") {
   auto s = exact_speaker();
   std::vector<Interval> w = {{0.3, 0.4, "I"}, {0.4, 0.55, "do"}, {0.55, 0.8, "not"}, {0.8, 1.1, "know"}};
   auto g = generate_visual_prosody(w, F0Track{}, s, 3, quiet());
@@ -175,7 +175,7 @@ TEST_CASE("F0-only rules: emphasis opens the lids and the head follows the regis
     CHECK(max_dev(g.curves, ch, s) == doctest::Approx(0.0));
 }
 
-TEST_CASE("words-only rules move without F0; the F0 rules then stay at rest") {
+TEST_CASE("words-only rules move without F0, the F0 rules then stay at rest") {
   auto s = exact_speaker();
   std::vector<Interval> w = {{0.3, 0.6, "never"}, {0.6, 1.2, "wonderful"}, {1.2, 1.7, "terrible"}};
   auto g = generate_visual_prosody(w, F0Track{}, s, 1, quiet());
@@ -205,7 +205,7 @@ TEST_CASE("no words and no voice: near rest, even with noise") {
   for (int c = kNumAUs; c < kNumChannels; ++c) CHECK(max_dev(noisy.curves, channel_at(c), s) < 0.08);
 }
 
-TEST_CASE("a seed reproduces exactly; seeds and speakers differ") {
+TEST_CASE("a seed reproduces exactly, seeds and speakers differ") {
   auto f0 = make_f0(2.0, 0.45, 1.55, 130, 110, {{0.8, 5.0}});
   auto s = make_speaker("neutral", 2);
   auto a = generate_visual_prosody(kDanger, f0, s, 11);

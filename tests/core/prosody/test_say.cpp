@@ -9,7 +9,7 @@
 
 using namespace upperface;
 
-TEST_CASE("say_to_folder writes a loadable session; attach_prediction adds one entry") {
+TEST_CASE("say_to_folder writes a loadable session, attach_prediction adds one entry") {
   auto dir = test::scratch("say_core");
   SayOptions opt;
   auto r = say_to_folder("Philip never saw the trail.", dir, opt);

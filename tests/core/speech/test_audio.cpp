@@ -176,7 +176,7 @@ TEST_CASE("float, 24-bit and stereo WAVs are decoded and mixed to mono") {
   }
 }
 
-TEST_CASE("FLAC (made by ffmpeg) decodes to the same samples as its WAV source; a cut FLAC is an error") {
+TEST_CASE("FLAC (made by ffmpeg) decodes to the same samples as its WAV source, a cut FLAC is an error") {
   REQUIRE_SHARED("data/pitch/fda_ue/sb001.wav");
   if (std::system("ffmpeg -version >/dev/null 2>&1") != 0) {
     UPPERFACE_SKIP("ffmpeg is not installed");

@@ -135,7 +135,7 @@ TEST_CASE("track_f0 rejects empty audio and stops when asked") {
   CHECK_THROWS_AS(track_f0(a, {}, Progress{{}, &stop}), Interrupted);
 }
 
-TEST_CASE("interpolate_f0: linear across gaps, edges held, clipped to [50, 550]; normalise_f0") {
+TEST_CASE("interpolate_f0: linear across gaps, edges held, clipped to [50, 550], normalise_f0") {
   const auto hz = interpolate_f0(make_track({0, 0, 100, 0, 0, 200, 0}));
   const std::vector<float> want{100, 100, 100, 100 + 100.0f / 3, 100 + 200.0f / 3, 200, 200};
   REQUIRE(hz.size() == want.size());

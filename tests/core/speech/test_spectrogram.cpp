@@ -131,7 +131,7 @@ TEST_CASE("spectrogram: wide- and narrow-band against Praat's To Spectrogram on 
   }
 }
 
-TEST_CASE("spectrogram: a tone peaks at its frequency; narrow-band resolves two close tones, wide-band not") {
+TEST_CASE("spectrogram: a tone peaks at its frequency, narrow-band resolves two close tones, wide-band not") {
   Audio a = tone(1000, 1.0);
   SpectrogramAnalyzer wide(a, kWideBand);
   std::vector<float> col(size_t(wide.bins()));

@@ -56,7 +56,7 @@ TEST_CASE("word timings agree with the audio: loud inside words, silent in the g
   CHECK(rms(sp.audio, sp.words.back().end_s, sp.audio.duration_s()) < 2e-3);
 }
 
-TEST_CASE("a number spoken as several words stays one written word; a dash is no word") {
+TEST_CASE("a number spoken as several words stays one written word, a dash is no word") {
   auto sp = synthesize("In 1996 - they left.", Voice::parse("en-gb"));
   REQUIRE(sp.words.size() == 4);
   CHECK(sp.words[1].label == "1996");

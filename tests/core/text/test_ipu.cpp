@@ -88,7 +88,7 @@ TEST_CASE("over-long IPUs split at the longest pause, else at the middle word bo
   for (const auto& p : parts) CHECK(ipu_frames(p.duration_s(), o.fps) <= o.max_frames);
 }
 
-TEST_CASE("max_words counts \",\" tokens; the recursion leaves every part within the limit") {
+TEST_CASE("max_words counts \",\" tokens, the recursion leaves every part within the limit") {
   // a , b , c d is 6 tokens: split at the 0.1 s pause, then b , c d (4) at the 0.05 s one.
   IpuOptions w;
   w.max_words = 3;

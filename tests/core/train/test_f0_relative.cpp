@@ -130,7 +130,7 @@ TEST_CASE("f0_relative: semitones from the reference, one octave either side, cl
   CHECK(denormalise_f0_absolute(normalise_f0_absolute(20)) == doctest::Approx(50));
 }
 
-TEST_CASE("f0_relative: the reference is the median over voiced frames only; 150 Hz without any") {
+TEST_CASE("f0_relative: the reference is the median over voiced frames only, 150 Hz without any") {
   // Unvoiced frames (0) are ignored: the median of 100, 110, 300 is 110, not 100.
   CHECK(f0_reference_hz(track_of({0, 100, 0, 0, 110, 0, 300, 0, 0})) == doctest::Approx(110));
   CHECK(f0_reference_hz(std::vector<float>{100, 110, 120, 300}) == doctest::Approx(115));  // even count
@@ -160,7 +160,7 @@ TEST_CASE("f0_relative: the reference is the median over voiced frames only; 150
 }
 
 TEST_CASE(
-    "f0_relative: the corpus keeps per-recording and per-speaker references; batches use the speaker's") {
+    "f0_relative: the corpus keeps per-recording and per-speaker references, batches use the speaker's") {
   auto dir = test::scratch("f0rel_corpus");
   CorpusConfig cfg;
   cfg.bins = 8;

@@ -131,7 +131,7 @@ TEST_CASE("frame_decoder config: extensions round trip, its tensors replace the 
   refused(k, "ablate aur has no meaning");
 }
 
-TEST_CASE("frame_decoder checkpoint: save and load; a reader refuses an unknown extension") {
+TEST_CASE("frame_decoder checkpoint: save and load, a reader refuses an unknown extension") {
   const ModelConfig c = frame_config();
   const Model m = Model::random(c, 3);
   const auto dir = std::filesystem::temp_directory_path() / "upperface-test-frame-decoder";
@@ -261,7 +261,7 @@ TEST_CASE("frame_decoder training: every tensor's gradient matches central diffe
   CHECK(checked >= int(param_table(c).size()) - 4);
 }
 
-TEST_CASE("frame_decoder decoding: greedy is the argmax of every frame; expected curves the mean of the bins") {
+TEST_CASE("frame_decoder decoding: greedy is the argmax of every frame, expected curves the mean of the bins") {
   const ModelConfig c = frame_config();
   const Predictor pm(Model::random(c, 9));
   const Model& m = *pm.transformer();
