@@ -52,7 +52,8 @@ add_executable(upperface_serve_tests doctest_main.cpp ${UPPERFACE_SERVE_TESTS})
 target_link_libraries(upperface_serve_tests PRIVATE upperface_warnings upperface_serve doctest::doctest)
 target_include_directories(upperface_serve_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_definitions(upperface_serve_tests PRIVATE ${UPPERFACE_TEST_DEFS})
-doctest_discover_tests(upperface_serve_tests TEST_PREFIX "app: " PROPERTIES TIMEOUT 600)
+doctest_discover_tests(upperface_serve_tests TEST_PREFIX "app: " PROPERTIES TIMEOUT 600
+                       SKIP_REGULAR_EXPRESSION "UPPERFACE-SKIPPED: ")
 
 # Layering: core has no GL/GLFW/ImGui/GLM/tinygltf/OpenCV includes, link deps or symbols, and each
 # stage includes only its own headers and those of the stages it links (the table below comes from
