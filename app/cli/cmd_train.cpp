@@ -56,6 +56,10 @@ constexpr const char* kUsage =
     "                      through the word alignment, in place of the nine autoregressive decoders)\n"
     "  --frame-channels N --frame-kernel K --frame-layers N  frame_decoder's filters (default 128),\n"
     "                      taps (odd, default 9) and convolutions (default 3)\n"
+    "  --frame-words N     frame_decoder: M rows each frame reads: 2 (its word and the next;\n"
+    "                      default) or 3 (and the previous word)\n"
+    "  --frame-text        frame_decoder: each frame also reads its word's text embedding as\n"
+    "                      given, beside M (docs/model.md, \"frame_decoder\")\n"
     "  --enc-units A,B     LSTM encoder units per layer (default 200,100)\n"
     "  --dec-units A,B     LSTM decoder units per layer (default 200,100)\n"
     "  --d-model N         transformer width (default 64)\n"
@@ -145,6 +149,8 @@ int run_train(Args& args) {
   o.frame_channels = int(args.integer({"--frame-channels"}, o.frame_channels));
   o.frame_kernel = int(args.integer({"--frame-kernel"}, o.frame_kernel));
   o.frame_layers = int(args.integer({"--frame-layers"}, o.frame_layers));
+  o.frame_words = int(args.integer({"--frame-words"}, o.frame_words));
+  o.frame_text = args.flag({"--frame-text"}) ? 1 : 0;
   auto ablate = args.values({"--ablate"});
   if (!ablate.empty()) o.ablate = ablate;
   if (auto u = args.value({"--enc-units"})) o.enc_units = parse_units(*u, "--enc-units");

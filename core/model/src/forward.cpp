@@ -86,7 +86,10 @@ RowMat forward_frame_logits(const Model& m, const IpuInputs& in, const RowMat& m
   frame_align(cfg, 1, W, L, T, in.word_pos.data(), in.word_mask.data(), in.f0.data(), in.f0_mask.data(), &T,
               cfg.ablate_speech, cache);
   RowMat logits(long(kNumChannels) * T, cfg.bins);
-  frame_decoder_forward(logits.data(), memory.data(), m.weights().frame, frame_dims(cfg), 1, T, cache);
+  RowMat text;  // frame_text: the embeddings as the text stream got them (zeros with ablate text)
+  if (cfg.frame_text) text = cfg.ablate_text ? RowMat(RowMat::Zero(W, cfg.text_dim)) : RowMat(in.text);
+  frame_decoder_forward(logits.data(), memory.data(), cfg.frame_text ? text.data() : nullptr, m.weights().frame,
+                        frame_dims(cfg), 1, T, cache);
   return logits;
 }
 

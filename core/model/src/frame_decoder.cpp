@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "upperface/base/error.hpp"
 #include "upperface/model/model.hpp"
 #include "upperface/nn/activation.hpp"
 #include "upperface/nn/conv1d.hpp"
@@ -12,7 +13,9 @@
 namespace upperface {
 
 FrameDims frame_dims(const ModelConfig& cfg) {
-  return {cfg.d_model, cfg.frame_channels, cfg.frame_kernel, cfg.frame_layers, cfg.bins};
+  return {cfg.d_model,         cfg.frame_channels, cfg.frame_kernel,
+          cfg.frame_layers,    cfg.bins,           cfg.frame_words,
+          cfg.frame_text ? cfg.text_dim : 0};
 }
 
 void frame_align(const ModelConfig& cfg, int B, int W, int L, int T, const float* word_pos,
@@ -23,6 +26,7 @@ void frame_align(const ModelConfig& cfg, int B, int W, int L, int T, const float
   const double fps = cfg.fps, hop_frames = cfg.f0_hop_s * cfg.fps;
   c.word.assign(size_t(BT), -1);
   c.next.assign(size_t(BT), -1);
+  c.prev.assign(size_t(BT), -1);
   c.feat.assign(size_t(BT * NF), 0.f);
   c.mask.assign(size_t(BT), 0.f);
   std::vector<int> real;
@@ -57,6 +61,7 @@ void frame_align(const ModelConfig& cfg, int B, int W, int L, int T, const float
       const long row = long(b) * T + t;
       c.word[size_t(row)] = b * W + wd;
       c.next[size_t(row)] = nx >= 0 ? b * W + nx : -1;
+      c.prev[size_t(row)] = j > 0 ? b * W + real[j - 1] : -1;
       c.mask[size_t(row)] = 1.f;
       const double ts = t / fps, start = word_pos[long(b) * W + wd] / fps;
       const double next = nx >= 0 ? word_pos[long(b) * W + nx] / fps : Tb / fps;
@@ -74,18 +79,21 @@ void frame_align(const ModelConfig& cfg, int B, int W, int L, int T, const float
   }
 }
 
-void frame_decoder_forward(float* logits, const float* M, const FrameDecoderW& w, const FrameDims& dm, int B,
-                           int T, FrameDecoderCache& c) {
+void frame_decoder_forward(float* logits, const float* M, const float* text, const FrameDecoderW& w,
+                           const FrameDims& dm, int B, int T, FrameDecoderCache& c) {
   const long BT = long(B) * T;
-  const int d = dm.d, Din = dm.din(), H = dm.H, K = dm.K, V = dm.V;
-  // X (B*T, 2d+7): the frame's word, the next word, the features.
+  const int d = dm.d, Din = dm.din(), H = dm.H, K = dm.K, V = dm.V, E = dm.E;
+  if (E > 0 && !text) throw Error("frame decoder: frame_text needs the text embeddings");
+  // X (B*T, din): the frame's word, the next word, [the previous word], [the word's text], the features.
   c.x.assign(size_t(BT * Din), 0.f);
   for (long r = 0; r < BT; ++r) {
     if (c.word[size_t(r)] < 0) continue;
     float* x = c.x.data() + r * Din;
     std::copy_n(M + long(c.word[size_t(r)]) * d, d, x);
     if (c.next[size_t(r)] >= 0) std::copy_n(M + long(c.next[size_t(r)]) * d, d, x + d);
-    std::copy_n(c.feat.data() + r * kFrameFeatures, kFrameFeatures, x + 2 * d);
+    if (dm.words == 3 && c.prev[size_t(r)] >= 0) std::copy_n(M + long(c.prev[size_t(r)]) * d, d, x + 2 * d);
+    if (E > 0) std::copy_n(text + long(c.word[size_t(r)]) * E, E, x + dm.words * d);
+    std::copy_n(c.feat.data() + r * kFrameFeatures, kFrameFeatures, x + dm.words * d + E);
   }
   c.cols.resize(size_t(dm.layers));
   c.h.resize(size_t(dm.layers));
@@ -137,6 +145,10 @@ void frame_decoder_backward(float* dM, const FrameDecoderW& g, const float* dlog
     if (c.next[size_t(r)] >= 0) {
       float* n = dM + long(c.next[size_t(r)]) * d;
       for (int j = 0; j < d; ++j) n[j] += dx[d + j];
+    }
+    if (dm.words == 3 && c.prev[size_t(r)] >= 0) {  // the text columns are an input: no gradient
+      float* p = dM + long(c.prev[size_t(r)]) * d;
+      for (int j = 0; j < d; ++j) p[j] += dx[2 * d + j];
     }
   }
 }

@@ -64,7 +64,9 @@ const std::set<std::string>& known_keys() {
                                        "extensions",
                                        "frame_channels",
                                        "frame_kernel",
-                                       "frame_layers"};
+                                       "frame_layers",
+                                       "frame_words",
+                                       "frame_text"};
   return k;
 }
 }  // namespace
@@ -154,6 +156,8 @@ ModelConfig ModelConfig::from_json(const nlohmann::json& j) {
     c.frame_channels = int_key(j, "frame_channels", 1, 4096);
     c.frame_kernel = int_key(j, "frame_kernel", 1, 63);
     c.frame_layers = int_key(j, "frame_layers", 1, 16);
+    if (j.contains("frame_words")) c.frame_words = int_key(j, "frame_words", 2, 3);
+    if (j.contains("frame_text")) c.frame_text = int_key(j, "frame_text", 0, 1);
     if (c.frame_kernel % 2 == 0)
       throw Error("config: frame_kernel " + std::to_string(c.frame_kernel) + " must be odd (\"same\" convolutions)");
     if (c.dec_layers != 0)
@@ -204,6 +208,8 @@ nlohmann::json ModelConfig::to_json() const {
     j["frame_channels"] = frame_channels;
     j["frame_kernel"] = frame_kernel;
     j["frame_layers"] = frame_layers;
+    if (frame_words != 2) j["frame_words"] = frame_words;
+    if (frame_text != 0) j["frame_text"] = frame_text;
   }
   return j;
 }
@@ -275,8 +281,9 @@ std::vector<ParamSpec> param_table(const ModelConfig& c) {
     const int64_t H = c.frame_channels, K = c.frame_kernel;
     for (int i = 0; i < c.frame_layers; ++i) {
       const std::string p = "frame_decoder.conv." + std::to_string(i);
-      t.add(p + ".weight", {H, i == 0 ? 2 * d + kFrameFeatures : H, K},
-            i == 0 ? "(frame_channels, 2*d_model+7, frame_kernel)" : "(frame_channels, frame_channels, frame_kernel)");
+      t.add(p + ".weight", {H, i == 0 ? frame_dims(c).din() : H, K},
+            i == 0 ? "(frame_channels, frame_words*d_model + frame_text*text_dim + 7, frame_kernel)"
+                   : "(frame_channels, frame_channels, frame_kernel)");
       t.add(p + ".bias", {H}, "(frame_channels)");
     }
     for (int ch = 0; ch < kNumChannels; ++ch) {

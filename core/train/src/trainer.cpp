@@ -50,7 +50,8 @@ nlohmann::json TrainOptions::trajectory_json() const {
   if (!init.empty()) j["init"] = init.string();
   if (!extensions.empty()) {
     j["extensions"] = extensions;
-    j["frame_decoder"] = {{"channels", frame_channels}, {"kernel", frame_kernel}, {"layers", frame_layers}};
+    j["frame_decoder"] = {{"channels", frame_channels}, {"kernel", frame_kernel}, {"layers", frame_layers},
+                          {"words", frame_words},       {"text", frame_text}};
   }
   return j;
 }
@@ -142,6 +143,8 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
       c.frame_channels = opt.frame_channels;
       c.frame_kernel = opt.frame_kernel;
       c.frame_layers = opt.frame_layers;
+      c.frame_words = opt.frame_words;
+      c.frame_text = opt.frame_text;
       if (opt.token_dropout > 0 || opt.guided_attention > 0 || opt.decoder_embed_init_sd > 0)
         throw UsageError(
             "--token-dropout, --guided-attention and --embed-init-sd act on the channel decoders, which "
@@ -479,6 +482,8 @@ TrainOptions read_state_options(const fs::path& state) {
       o.frame_channels = f.at("channels");
       o.frame_kernel = f.at("kernel");
       o.frame_layers = f.at("layers");
+      o.frame_words = f.value("words", 2);
+      o.frame_text = f.value("text", 0);
     }
     o.ablate = s.at("ablate").get<std::vector<std::string>>();
     o.enc_units = s.at("enc_units").get<std::vector<int>>();

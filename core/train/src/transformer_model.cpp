@@ -291,7 +291,7 @@ double TransformerModel::forward_frames(const Batch& bt, Outputs* out, int out_b
   frame_align(cfg_, B, bt.W, bt.L, T, bt.word_pos.data(), bt.word_mask.data(), bt.f0.data(), bt.f0_mask.data(),
               frames.data(), cfg_.ablate_speech, k.frame);
   k.logits.resize(size_t(C * long(B) * T * V));
-  frame_decoder_forward(k.logits.data(), k.mem.data(), w.frame, frame_dims(cfg_), B, T, k.frame);
+  frame_decoder_forward(k.logits.data(), k.mem.data(), k.text_in.data(), w.frame, frame_dims(cfg_), B, T, k.frame);
   return channel_loss(bt, out, out_b0, out_T);
 }
 

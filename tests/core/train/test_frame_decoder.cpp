@@ -15,7 +15,8 @@ using namespace upperface;
 
 namespace {
 
-ModelConfig frame_config() {
+// words, text: frame_words and frame_text (the defaults 2, 0; or the previous word and the text).
+ModelConfig frame_config(int words = 2, int text = 0) {
   ModelConfig c = test::small_model_config(8, 12, 6, 4);
   c.dec_layers = 0;
   c.f0_frames_per_word = 12;
@@ -24,6 +25,8 @@ ModelConfig frame_config() {
   c.frame_channels = 5;
   c.frame_kernel = 3;
   c.frame_layers = 2;
+  c.frame_words = words;
+  c.frame_text = text;
   return ModelConfig::from_json(c.to_json());
 }
 
@@ -129,6 +132,22 @@ TEST_CASE("frame_decoder config: extensions round trip, its tensors replace the 
   k = j;
   k["ablate"] = {"aur"};
   refused(k, "ablate aur has no meaning");
+  k = j;
+  k["frame_words"] = 4;
+  refused(k, "frame_words = 4 is outside 2..3");
+  k = j;
+  k["frame_text"] = 2;
+  refused(k, "frame_text = 2 is outside 0..1");
+
+  // frame_words 3 and frame_text: written, read back, and they widen the first convolution.
+  CHECK_FALSE(j.contains("frame_words"));  // the defaults are not written
+  CHECK_FALSE(j.contains("frame_text"));
+  const ModelConfig w = frame_config(3, 1);
+  CHECK(w.to_json()["frame_words"] == 3);
+  CHECK(w.to_json()["frame_text"] == 1);
+  CHECK(ModelConfig::from_json(w.to_json()).frame_words == 3);
+  for (const auto& p : param_table(w))
+    if (p.name == "frame_decoder.conv.0.weight") CHECK(p.shape == Shape{5, 3 * 8 + w.text_dim + kFrameFeatures, 3});
 }
 
 TEST_CASE("frame_decoder checkpoint: save and load, a reader refuses an unknown extension") {
@@ -205,7 +224,10 @@ TEST_CASE("frame_align: each frame reads the word it falls in, the next word, an
 }
 
 TEST_CASE("frame_decoder training: a padded batch computes what the inference core does for each IPU") {
-  const ModelConfig c = frame_config();
+  bool wide = false;  // also with the previous word and the text embeddings
+  SUBCASE("word and next word") { wide = false; }
+  SUBCASE("previous, current and next word, and the text embedding") { wide = true; }
+  const ModelConfig c = wide ? frame_config(3, 1) : frame_config();
   train::TransformerModel tm(c, 7);
   const train::Batch b = frame_batch(c, 11);
   const auto o = tm.outputs(b);  // logits [B, C, T, V]
@@ -229,7 +251,10 @@ TEST_CASE("frame_decoder training: a padded batch computes what the inference co
 }
 
 TEST_CASE("frame_decoder training: every tensor's gradient matches central differences") {
-  const ModelConfig c = frame_config();
+  bool wide = false;  // also with the previous word and the text embeddings
+  SUBCASE("word and next word") { wide = false; }
+  SUBCASE("previous, current and next word, and the text embedding") { wide = true; }
+  const ModelConfig c = wide ? frame_config(3, 1) : frame_config();
   train::TransformerModel m(c, 5);
   const train::Batch b = frame_batch(c, 2);
   train::Rng rng(1);

@@ -4,7 +4,10 @@
 //
 // Per IPU (W words, T frames), frame t reads
 //   word(t) = the last real word whose start word_pos is <= t + 0.5 (word 0 before the first start),
-//   X[t]    = [ M[word(t)] (d) | M[word(t)+1], or zeros after the last word (d) | kFrameFeatures ]  (2d+7)
+//   X[t]    = [ M[word(t)] (d) | M[word(t)+1], or zeros after the last word (d)
+//             | M[word(t)-1], or zeros before the first word (d; only with frame_words 3)
+//             | E[word(t)], the word's text embedding as given (text_dim; only with frame_text 1)
+//             | kFrameFeatures ]                                      (frame_words*d + text + 7)
 // with the features (seconds, clipped): the frame's F0 (the mean of the word's normalised F0 samples
 // whose time falls within half a frame of t, held from the previous frame when none does), whether any
 // sample fell there, time since word(t) started, time to the next word's start (or the IPU's end),
@@ -28,20 +31,22 @@ struct ModelConfig;
 inline constexpr int kFrameFeatures = 7;
 
 struct FrameDecoderW {
-  std::vector<nn::LinearW> conv;                // (H, 2d+7 | H, K), (H)
+  std::vector<nn::LinearW> conv;                // (H, din | H, K), (H)
   std::array<nn::LinearW, kNumChannels> heads;  // (V, H), (V)
 };
 
 struct FrameDims {
   int d = 64, H = 128, K = 9, layers = 3, V = 64;
-  int din() const { return 2 * d + kFrameFeatures; }
+  int words = 2;  // M rows per frame: 2 (word, next) or 3 (word, next, previous)
+  int E = 0;      // text embedding columns per frame: 0, or text_dim with frame_text
+  int din() const { return words * d + E + kFrameFeatures; }
 };
 FrameDims frame_dims(const ModelConfig& cfg);
 
 // The alignment and features of a padded batch: what X is made of, and the activations kept for the
 // backward. Rebuilt by frame_decoder_forward; the buffers are reused across calls.
 struct FrameDecoderCache {
-  std::vector<int> word, next;     // (B*T) rows into M, -1 = none (padding frame, or no next word)
+  std::vector<int> word, next, prev;  // (B*T) rows into M, -1 = none (padding frame, no next/previous word)
   std::vector<float> feat;         // (B*T, kFrameFeatures)
   std::vector<float> mask;         // (B*T) 1 on real frames
   std::vector<float> x;            // (B*T, din)
@@ -56,9 +61,10 @@ void frame_align(const ModelConfig& cfg, int B, int W, int L, int T, const float
                  const float* word_mask, const float* f0, const float* f0_mask, const int* frames, bool zero_f0,
                  FrameDecoderCache& cache);
 
-// logits (C, B*T, V), channel-major, from M (B*W, d); frame_align must have filled `cache`.
-void frame_decoder_forward(float* logits, const float* M, const FrameDecoderW& w, const FrameDims& dims, int B,
-                           int T, FrameDecoderCache& cache);
+// logits (C, B*T, V), channel-major, from M (B*W, d) and, with dims.E > 0, the text embeddings
+// text (B*W, E) (zeros where the text is dropped or ablated); frame_align must have filled `cache`.
+void frame_decoder_forward(float* logits, const float* M, const float* text, const FrameDecoderW& w,
+                           const FrameDims& dims, int B, int T, FrameDecoderCache& cache);
 
 // Backward of frame_decoder_forward from dlogits (C, B*T, V). ADDS: dM (B*W, d) and the gradients g.
 void frame_decoder_backward(float* dM, const FrameDecoderW& g, const float* dlogits, const FrameDecoderW& w,

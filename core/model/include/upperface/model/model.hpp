@@ -54,6 +54,10 @@ struct ModelConfig {
   std::vector<std::string> extensions;
   // frame_decoder's keys (written only with that extension): filters, taps (odd), convolutions.
   int frame_channels = 128, frame_kernel = 9, frame_layers = 3;
+  // frame_words: M rows each frame reads, 2 (its word, the next) or 3 (and the previous word);
+  // frame_text: 1 = each frame also reads its word's text embedding as given (frame_decoder.hpp).
+  // Optional in a checkpoint's config (absent: 2 and 0), written only when not those.
+  int frame_words = 2, frame_text = 0;
   nlohmann::json extra = nlohmann::json::object();  // keys this reader does not know, kept on save
 
   int bos() const { return bins; }

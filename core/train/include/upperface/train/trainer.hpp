@@ -58,6 +58,7 @@ struct TrainOptions {
   // the frame_decoder's sizes. With frame_decoder the model has no channel decoders (dec_layers 0).
   std::vector<std::string> extensions;
   int frame_channels = 128, frame_kernel = 9, frame_layers = 3;
+  int frame_words = 2, frame_text = 0;  // M rows per frame (2 or 3), the word's text embedding (0 or 1)
   std::vector<int> enc_units{200, 100}, dec_units{200, 100};  // lstm sizes
   // Transformer sizes (MODEL.md's defaults).
   int d_model = 64, n_heads = 4, d_ff = 400, enc_layers = 4, cmam_layers = 4, dec_layers = 4;
