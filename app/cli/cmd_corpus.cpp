@@ -20,7 +20,8 @@ namespace {
 constexpr const char* kUsage =
     "usage: upperface corpus build --list recordings.json --out DIR [options]\n"
     "       upperface corpus demo -o DIR [--voices N | --speakers ID,...] [--speaker-seed-offset N]\n"
-    "                             [--prompts N] [--prompts-file F] [--jobs N] [--seed N] [--force]\n"
+    "                             [--prompts N] [--prompts-file F] [--gesture-draws K] [--jobs N]\n"
+    "                             [--seed N] [--force]\n"
     "       upperface corpus info DIR\n"
     "  build: extracts per-word F0, embeddings and target tokens of every IPU of every listed\n"
     "  recording into DIR (recordings/<id>.safetensors + manifest.json with the SD and SI splits).\n"
@@ -62,6 +63,10 @@ constexpr const char* kUsage =
     "  --speaker-seed-offset N  added to every gesture speaker seed: new gesture speakers (default 0)\n"
     "  --prompts N          the first N prompts (default 0: all 1,132)\n"
     "  --prompts-file FILE  prompts in cmuarctic.data syntax (default: the bundled ARCTIC list)\n"
+    "  --gesture-draws K    ground truths per utterance, 1..16 (default 1): draws 2..K by other\n"
+    "                       gesture speakers (a style and speaker seed drawn per utterance) as\n"
+    "                       training-only recordings <id>_g<k> that augment <id>: never validation\n"
+    "                       or test, and the splits of the originals do not change\n"
     "  --jobs N             worker threads (default 2; espeak-ng itself runs one at a time)\n"
     "  --seed, --si-val, --si-test, --force, --bins, --fps, ...: as for build\n"
     "  info: prints the corpus summary as JSON (recordings, speakers, IPUs per split).\n";
@@ -132,13 +137,15 @@ int run_corpus(Args& args) {
   const auto prompts_file = args.value({"--prompts-file"});
   const auto speaker_ids = args.value({"--speakers"});
   const long seed_offset = args.integer({"--speaker-seed-offset"}, 0);
+  const long gesture_draws = args.integer({"--gesture-draws"}, 1);
   const auto pos = args.positionals(1, 2);
   const std::string& sub = pos[0];
   if (sub != "demo" &&
-      (voices != -1 || prompts_file || prompts != 0 || jobs != 2 || speaker_ids || seed_offset != 0))
+      (voices != -1 || prompts_file || prompts != 0 || jobs != 2 || speaker_ids || seed_offset != 0 ||
+       gesture_draws != 1))
     throw UsageError(
-        "--voices, --speakers, --speaker-seed-offset, --prompts, --prompts-file and --jobs apply only to "
-        "'corpus demo'");
+        "--voices, --speakers, --speaker-seed-offset, --prompts, --prompts-file, --gesture-draws and --jobs "
+        "apply only to 'corpus demo'");
 
   if (sub == "info") {
     if (pos.size() != 2) throw UsageError("corpus info needs the corpus folder");
@@ -207,6 +214,8 @@ int run_corpus(Args& args) {
     if (seed_offset < 0) throw UsageError("--speaker-seed-offset must be non-negative");
     d.speaker_seed_offset = uint64_t(seed_offset);
     d.prompts = int(prompts);
+    if (gesture_draws < 1 || gesture_draws > 16) throw UsageError("--gesture-draws must be 1..16");
+    d.gesture_draws = int(gesture_draws);
     d.jobs = int(jobs);
     d.seed = uint64_t(seed);
     d.force = opt.force;

@@ -9,6 +9,7 @@
 #include "shared_data.hpp"
 #include "upperface/formats/curves.hpp"
 #include "upperface/formats/textgrid.hpp"
+#include "upperface/prosody/generator_truth.hpp"
 #include "upperface/train/corpus.hpp"
 
 using namespace upperface;
@@ -104,6 +105,44 @@ TEST_CASE("corpus demo builds a labelled synthetic corpus from a few prompts and
   REQUIRE(third.code == 0);
   CHECK(third.out.find("1 utterances generated, 8 reused") != std::string::npos);
   CHECK(test::slurp(item.string() + ".gt.csv") == before);
+
+  // --gesture-draws 2: a second ground truth per utterance by another gesture speaker, as a
+  // training-only copy; the originals, their features and their splits stay as they were.
+  // A split's IPUs by recording id (the recording indices move: each copy follows its original).
+  auto by_id = [](const train::Corpus& k, const std::vector<train::IpuRef>& v) {
+    std::vector<std::pair<std::string, int>> out;
+    for (const auto& x : v) out.push_back({k.recordings()[size_t(x.recording)].id, x.ipu});
+    return out;
+  };
+  const auto sd_val = by_id(corpus, corpus.split("sd").val), sd_test = by_id(corpus, corpus.split("sd").test);
+  const auto si_train = corpus.split("si").train;
+  auto drawn = test::run(cmd + " --gesture-draws 2");
+  INFO(drawn.err);
+  REQUIRE(drawn.code == 0);
+  CHECK(drawn.out.find("9 utterances generated, 0 reused") != std::string::npos);
+  CHECK(drawn.out.find("9 recordings built, 9 reused") != std::string::npos);
+  CHECK(test::slurp(item.string() + ".gt.csv") == before);
+  const auto g2 = read_curves_csv(item.string() + ".g2.gt.csv");
+  CHECK(g2.synthetic);
+  const auto o = parse_generator_source(gt.source), c = parse_generator_source(g2.source);
+  REQUIRE(o);
+  REQUIRE(c);
+  CHECK(c->speaker_seed != o->speaker_seed);  // another gesture speaker, same speech
+  CHECK(g2.frames() == gt.frames());
+  const auto aug = train::Corpus::open(dir / "c");
+  REQUIRE(aug.recordings().size() == 18);
+  CHECK(manifest(dir / "c").at("demo").at("gesture_draws") == 2);
+  CHECK(by_id(aug, aug.split("sd").val) == sd_val);  // the originals keep their sets
+  CHECK(by_id(aug, aug.split("sd").test) == sd_test);
+  long copies = 0;
+  for (const auto* part : {&aug.split("sd").val, &aug.split("sd").test, &aug.split("si").val, &aug.split("si").test})
+    for (const auto& ref : *part) CHECK(aug.recordings()[size_t(ref.recording)].id.find("_g2") == std::string::npos);
+  for (const auto& ref : aug.split("si").train) {
+    const auto& rec = aug.recordings()[size_t(ref.recording)];
+    CHECK(rec.speaker == "s01-us-m3");
+    copies += rec.id.find("_g2") != std::string::npos;
+  }
+  CHECK(copies == long(si_train.size()));
 }
 
 TEST_CASE("corpus demo stopped by a signal resumes to the same corpus") {

@@ -2,6 +2,7 @@
 #include "upperface/train/corpus.hpp"
 
 #include <algorithm>
+#include <functional>
 #include <cmath>
 #include <fstream>
 #include <map>
@@ -76,6 +77,7 @@ std::map<std::string, SpeakerF0Ref> speaker_f0_refs(const std::vector<RecordingF
   std::map<std::string, SpeakerF0Ref> out;
   for (const auto& r : recs) {
     if (!r.has_f0_ref) return {};
+    if (!r.augments.empty()) continue;  // the same audio as its original: counted once
     auto& v = pooled[r.speaker];
     v.insert(v.end(), r.voiced_f0_hz.begin(), r.voiced_f0_hz.end());
     out[r.speaker].recordings++;
@@ -267,8 +269,25 @@ RecordingFeatures read_recording(const fs::path& path, const CorpusConfig& cfg) 
 
 std::vector<Split> make_splits(const std::vector<RecordingFeatures>& recs, const SplitOptions& opt) {
   std::vector<IpuRef> all;
-  for (size_t r = 0; r < recs.size(); ++r)
+  std::map<std::string, int> original;  // id -> index, original recordings
+  for (size_t r = 0; r < recs.size(); ++r) {
+    if (!recs[r].augments.empty()) continue;
+    original[recs[r].id] = int(r);
     for (size_t i = 0; i < recs[r].ipus.size(); ++i) all.push_back({int(r), int(i)});
+  }
+  // The augmenting copies' IPUs whose original IPU satisfies `trains`, appended to `train`.
+  auto add_copies = [&](std::vector<IpuRef>& train, const std::function<bool(const IpuRef&)>& trains) {
+    for (size_t r = 0; r < recs.size(); ++r) {
+      if (recs[r].augments.empty()) continue;
+      const auto o = original.find(recs[r].augments);
+      if (o == original.end())
+        throw Error("corpus: recording '" + recs[r].id + "' augments '" + recs[r].augments +
+                    "', which is not an original recording of the corpus");
+      const size_t n = std::min(recs[r].ipus.size(), recs[size_t(o->second)].ipus.size());
+      for (size_t i = 0; i < n; ++i)
+        if (trains({o->second, int(i)})) train.push_back({int(r), int(i)});
+    }
+  };
   auto shuffle = [](std::vector<IpuRef>& v, Rng& rng) {
     for (size_t i = v.size(); i > 1; --i) std::swap(v[i - 1], v[rng.below(i)]);
   };
@@ -286,6 +305,9 @@ std::vector<Split> make_splits(const std::vector<RecordingFeatures>& recs, const
     sd.train.assign(v.begin(), v.begin() + long(ntrain));
     sd.val.assign(v.begin() + long(ntrain), v.begin() + long(ntrain + nval));
     sd.test.assign(v.begin() + long(ntrain + nval), v.end());
+    std::set<std::pair<int, int>> in_train;
+    for (const auto& x : sd.train) in_train.insert({x.recording, x.ipu});
+    add_copies(sd.train, [&](const IpuRef& x) { return in_train.count({x.recording, x.ipu}) > 0; });
     out.push_back(std::move(sd));
   }
   std::vector<std::string> speakers;
@@ -322,6 +344,10 @@ std::vector<Split> make_splits(const std::vector<RecordingFeatures>& recs, const
       const auto& spk = recs[size_t(ref.recording)].speaker;
       (in(si.test_speakers, spk) ? si.test : in(si.val_speakers, spk) ? si.val : si.train).push_back(ref);
     }
+    add_copies(si.train, [&](const IpuRef& x) {
+      const auto& spk = recs[size_t(x.recording)].speaker;
+      return !in(si.test_speakers, spk) && !in(si.val_speakers, spk);
+    });
     out.push_back(std::move(si));
   }
   return out;
@@ -350,6 +376,7 @@ void write_manifest(const fs::path& dir, const CorpusConfig& cfg, const std::vec
                     {"frames", e.frames},
                     {"synthetic", e.synthetic},
                     {"inputs", e.inputs}});
+    if (!e.augments.empty()) recs.back()["augments"] = e.augments;
     if (e.has_f0_ref) recs.back()["f0_ref_hz"] = e.f0_ref_hz, recs.back()["voiced_frames"] = e.voiced_frames;
     synthetic = synthetic || e.synthetic;
   }
@@ -382,6 +409,7 @@ void write_corpus(const fs::path& dir, const CorpusConfig& cfg, const std::vecto
     e.id = recs[i].id;
     e.speaker = recs[i].speaker;
     e.synthetic = recs[i].synthetic;
+    e.augments = recs[i].augments;
     if (e.file.empty()) e.file = "recordings/" + recs[i].id + ".safetensors";
     e.ipus = int(recs[i].ipus.size());
     e.frames = 0;
@@ -424,6 +452,7 @@ Corpus Corpus::from_manifest(const fs::path& dir, const fs::path& mp, const nloh
       e.frames = r.value("frames", 0L);
       e.synthetic = r.value("synthetic", false);
       e.inputs = r.value("inputs", nlohmann::json::object());
+      e.augments = r.value("augments", "");
       if (r.contains("f0_ref_hz")) {
         e.has_f0_ref = true;
         e.f0_ref_hz = r.at("f0_ref_hz").get<double>();

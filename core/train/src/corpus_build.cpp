@@ -74,9 +74,17 @@ std::vector<RecordingSource> read_recordings_list(const fs::path& list) {
         throw FileError(list, where + ": \"synthetic\" must be true or false");
       r.synthetic = e["synthetic"].get<bool>();
     }
+    r.augments = str("augments", false);
     out.push_back(std::move(r));
   }
   if (out.empty()) throw FileError(list, "lists no recordings");
+  for (const auto& r : out) {
+    if (r.augments.empty()) continue;
+    const auto o = std::find_if(out.begin(), out.end(), [&](const RecordingSource& x) { return x.id == r.augments; });
+    if (o == out.end() || !o->augments.empty() || o->speaker != r.speaker)
+      throw FileError(list, "recording '" + r.id + "' augments '" + r.augments +
+                                "', which is not an original recording of speaker '" + r.speaker + "' in the list");
+  }
   return out;
 }
 
@@ -112,6 +120,7 @@ RecordingFeatures extract_recording(const RecordingSource& src, const BuildOptio
   rec.id = src.id;
   rec.speaker = src.speaker;
   rec.synthetic = src.synthetic;
+  rec.augments = src.augments;
 
   const Tier words = read_words(src.words, opt.words_tier);
   IpuOptions io;
@@ -261,6 +270,7 @@ BuildReport build_corpus(const std::vector<RecordingSource>& list, const fs::pat
     e.id = src.id;
     e.speaker = src.speaker;
     e.synthetic = src.synthetic;
+    e.augments = src.augments;
     e.file = "recordings/" + src.id + ".safetensors";
     e.inputs = {{"audio", file_stamp(src.audio)},       {"words", file_stamp(src.words)},
                 {"openface", file_stamp(src.openface)}, {"embeddings", file_stamp(src.embeddings)},
@@ -310,6 +320,7 @@ BuildReport build_corpus(const std::vector<RecordingSource>& list, const fs::pat
         recs[i] = extract_recording(src, opt, &skipped[i]);
         write_recording(out / e.file, opt.cfg, recs[i]);
       }
+      recs[i].augments = src.augments;  // the list says it (the cache file need not)
       describe_features(i);
     } catch (const std::exception& ex) {
       errors[i] = describe(ex);
@@ -342,6 +353,7 @@ BuildReport build_corpus(const std::vector<RecordingSource>& list, const fs::pat
       for (size_t j = 0; j < n; ++j)
         if (errors[j].empty() && (long(j) < mine.begin || long(j) >= mine.end)) {
           recs[j] = read_recording(out / entries[j].file, opt.cfg);
+          recs[j].augments = list[j].augments;
           describe_features(j);
         }
   }

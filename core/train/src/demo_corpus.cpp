@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <atomic>
 #include <mutex>
+#include <optional>
 
 #include "upperface/base/atomic_write.hpp"
 #include "upperface/base/error.hpp"
@@ -11,6 +12,7 @@
 #include "upperface/base/rng.hpp"
 #include "upperface/formats/curves.hpp"
 #include "upperface/formats/textgrid.hpp"
+#include "upperface/prosody/generator_truth.hpp"
 #include "upperface/prosody/prosody_gen.hpp"
 #include "upperface/prosody/say.hpp"
 #include "upperface/speech/audio.hpp"
@@ -122,6 +124,42 @@ void generate_item(const Item& it, const std::string& text, const DemoSpeaker& s
   write_curves_csv(u.truth.curves, with_ext(it.base, ".gt.csv"));  // synthetic = 1, source names the rules
 }
 
+// Draw k (2..) of an item's ground truth: "<base>.g<k>.gt.csv".
+fs::path draw_path(const Item& it, int k) { return fs::path(it.base.string() + ".g" + std::to_string(k) + ".gt.csv"); }
+
+// The gesture speaker and seed of an item's draw k: a pure function of (corpus seed, speaker id,
+// prompt, k), so re-runs and other speaker selections give the same files.
+GeneratorTruthOptions draw_speaker(const DemoSpeaker& spk, size_t prompt, int k, uint64_t seed) {
+  uint64_t h = 0xcbf29ce484222325ull;
+  for (unsigned char c : spk.id) h = (h ^ c) * 0x100000001b3ull;
+  Rng r(seed ^ h, 0x6a00 + uint64_t(k), uint64_t(prompt));
+  const auto styles = speaker_styles();
+  GeneratorTruthOptions g;
+  g.style = styles[size_t(r.below(styles.size()))];
+  g.speaker_seed = 1000 + r.below(1000000000ull);  // the table's speakers have seeds 1..12
+  g.seed = r.next();
+  return g;
+}
+
+// Writes the item's missing draws 2..n (the generator re-run on its speech and words).
+void generate_draws(const Item& it, const DemoSpeaker& spk, int n, uint64_t seed) {
+  if (n < 2) return;
+  std::optional<F0Track> f0;  // tracked once for all the item's draws (the costly part)
+  double duration_s = 0;
+  std::vector<Interval> words;
+  for (int k = 2; k <= n; ++k) {
+    if (fs::exists(draw_path(it, k))) continue;
+    if (!f0) {
+      const Audio audio = read_audio(with_ext(it.base, ".wav"));
+      duration_s = audio.duration_s();
+      f0 = generator_f0(audio);
+      words = read_words(with_ext(it.base, ".TextGrid"), "words").items;
+    }
+    write_curves_csv(generator_truth(words, *f0, duration_s, draw_speaker(spk, it.prompt, k, seed)),
+                     draw_path(it, k));
+  }
+}
+
 double wav_seconds(const fs::path& p) {
   std::error_code ec;
   const auto n = fs::file_size(p, ec);  // 16-bit mono PCM after a 44-byte header (write_wav)
@@ -208,6 +246,7 @@ DemoCorpusReport build_demo_corpus(const std::vector<Prompt>& all_prompts, const
   if (!opt.embeddings) throw Error("demo corpus: no word embeddings given");
   if (opt.jobs < 1 || opt.jobs > 64) throw UsageError("--jobs must be 1..64");
   if (opt.prompts < 0) throw UsageError("--prompts must be non-negative");
+  if (opt.gesture_draws < 1 || opt.gesture_draws > 16) throw UsageError("--gesture-draws must be 1..16");
   if (all_prompts.empty()) throw Error("demo corpus: no prompts");
   auto speakers = opt.speaker_ids.empty() ? demo_speakers(opt.speakers) : demo_speakers(opt.speaker_ids, 0);
   for (auto& s : speakers) s.speaker_seed += opt.speaker_seed_offset;
@@ -239,6 +278,7 @@ DemoCorpusReport build_demo_corpus(const std::vector<Prompt>& all_prompts, const
       it.id = speakers[s].id + "_" + prompts[p].id;
       it.base = src / speakers[s].id / prompts[p].id;
       it.done = item_complete(it);
+      for (int k = 2; k <= opt.gesture_draws && it.done; ++k) it.done = fs::exists(draw_path(it, k));
       items.push_back(std::move(it));
     }
 
@@ -255,8 +295,11 @@ DemoCorpusReport build_demo_corpus(const std::vector<Prompt>& all_prompts, const
       ++reused;
     } else {
       try {
-        const uint64_t seed = Rng(opt.seed, 0xde30 + it.speaker, it.prompt).next();
-        generate_item(it, prompts[it.prompt].text, speakers[it.speaker], seed);
+        if (!item_complete(it)) {
+          const uint64_t seed = Rng(opt.seed, 0xde30 + it.speaker, it.prompt).next();
+          generate_item(it, prompts[it.prompt].text, speakers[it.speaker], seed);
+        }
+        generate_draws(it, speakers[it.speaker], opt.gesture_draws, opt.seed);
         ++generated;
       } catch (const std::exception& e) {
         errors[i] = describe(e);
@@ -294,7 +337,22 @@ DemoCorpusReport build_demo_corpus(const std::vector<Prompt>& all_prompts, const
     r.openface = with_ext(it.base, ".gt.csv");
     r.synthetic = true;
     rep.speech_s += wav_seconds(r.audio);
-    sources.push_back(std::move(r));
+    sources.push_back(r);
+    for (int k = 2; k <= opt.gesture_draws; ++k) {  // training-only copies with other gesture speakers
+      const std::string g = ".g" + std::to_string(k);
+      list.push_back({{"speaker", r.speaker},
+                      {"id", it.id + "_g" + std::to_string(k)},
+                      {"audio", rel.string() + ".wav"},
+                      {"words", rel.string() + ".TextGrid"},
+                      {"openface", rel.string() + g + ".gt.csv"},
+                      {"synthetic", true},
+                      {"augments", it.id}});
+      RecordingSource c = r;
+      c.id = it.id + "_g" + std::to_string(k);
+      c.openface = draw_path(it, k);
+      c.augments = it.id;
+      sources.push_back(std::move(c));
+    }
   }
   if (sources.empty())
     throw Error("demo corpus: every utterance failed; the first: " + rep.failed[0].first + ": " +
@@ -326,6 +384,7 @@ DemoCorpusReport build_demo_corpus(const std::vector<Prompt>& all_prompts, const
                {"si_test_speakers", rep.si_test_speakers},
                {"si_val_speakers", rep.si_val_speakers},
                {"seed", opt.seed},
+               {"gesture_draws", opt.gesture_draws},
                {"recordings_list", "source/recordings.json"},
                {"speech_s", rep.speech_s},
                {"failed_synthesis", failed}};

@@ -96,6 +96,59 @@ TEST_CASE("corpus splits: SD is 80/10/10 of all IPUs - SI holds whole speakers o
                        Error);
 }
 
+TEST_CASE("corpus splits: augmenting copies train with their originals and change no original's split") {
+  auto cfg = small_cfg();
+  const auto recs = synthetic_recordings(cfg, 6, 2, 5, 3);  // 6 speakers x 2 recordings x 5 IPUs
+  const SplitOptions so{4, {"syn_s1"}, {"syn_s2"}};
+  const auto plain = make_splits(recs, so);
+  // Two copies of every recording, interleaved after their originals (as `corpus demo` lists them).
+  std::vector<RecordingFeatures> aug;
+  std::vector<int> original_index;  // index in `recs` of each entry of `aug`, -1 for a copy
+  for (size_t r = 0; r < recs.size(); ++r) {
+    aug.push_back(recs[r]);
+    original_index.push_back(int(r));
+    for (int k = 2; k <= 3; ++k) {
+      RecordingFeatures c = recs[r];
+      c.id += "_g" + std::to_string(k);
+      c.augments = recs[r].id;
+      aug.push_back(std::move(c));
+      original_index.push_back(-1);
+    }
+  }
+  const auto splits = make_splits(aug, so);
+  REQUIRE(splits.size() == 2);
+  for (size_t s = 0; s < 2; ++s) {
+    CAPTURE(splits[s].name);
+    // The originals' sets, mapped back to `recs`, are exactly the plain corpus's.
+    auto originals = [&](const std::vector<IpuRef>& v) {
+      std::vector<IpuRef> out;
+      for (const auto& x : v)
+        if (original_index[size_t(x.recording)] >= 0) out.push_back({original_index[size_t(x.recording)], x.ipu});
+      return out;
+    };
+    CHECK(originals(splits[s].train) == plain[s].train);
+    CHECK(originals(splits[s].val) == plain[s].val);
+    CHECK(originals(splits[s].test) == plain[s].test);
+    // Copies only in training, each exactly where its original trains: twice the originals' count.
+    for (const auto* part : {&splits[s].val, &splits[s].test})
+      for (const auto& x : *part) CHECK(aug[size_t(x.recording)].augments.empty());
+    std::set<std::pair<std::string, int>> trains;
+    for (const auto& x : splits[s].train)
+      if (aug[size_t(x.recording)].augments.empty()) trains.insert({aug[size_t(x.recording)].id, x.ipu});
+    long copies = 0;
+    for (const auto& x : splits[s].train)
+      if (!aug[size_t(x.recording)].augments.empty()) {
+        ++copies;
+        CHECK(trains.count({aug[size_t(x.recording)].augments, x.ipu}) == 1);
+      }
+    CHECK(copies == 2 * long(plain[s].train.size()));
+  }
+  // A copy of a recording the corpus does not have is refused.
+  auto orphan = aug;
+  orphan[1].augments = "nobody";
+  CHECK_THROWS_WITH_AS(make_splits(orphan, so), doctest::Contains("augments 'nobody'"), Error);
+}
+
 TEST_CASE("corpus batches: padded to the longest IPU / BOS then targets shifted right") {
   auto dir = test::scratch("corpus_batch");
   auto cfg = small_cfg();

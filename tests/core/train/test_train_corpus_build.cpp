@@ -198,6 +198,30 @@ TEST_CASE("corpus build inputs: bad lists and embedding files are refused clearl
   CHECK_THROWS_WITH_AS(read_recordings_list(dir / "l4.json"), doctest::Contains("lists no recordings"),
                        FileError);
 
+  // "augments" must name an original recording of the same speaker in the list.
+  for (const char* f : {"a.wav", "w.TextGrid", "o.csv"}) std::ofstream(dir / f) << "x";
+  auto rec = [](const char* spk, const char* id, const char* augments) {
+    std::string r = std::string("{\"speaker\": \"") + spk + "\", \"id\": \"" + id +
+                    "\", \"audio\": \"a.wav\", \"words\": \"w.TextGrid\", \"openface\": \"o.csv\"";
+    if (augments) r += std::string(", \"augments\": \"") + augments + "\"";
+    return r + "}";
+  };
+  std::ofstream(dir / "l5.json") << "[" << rec("a", "x", nullptr) << ", " << rec("a", "x_g2", "x") << "]";
+  const auto ok = read_recordings_list(dir / "l5.json");
+  REQUIRE(ok.size() == 2);
+  CHECK(ok[0].augments.empty());
+  CHECK(ok[1].augments == "x");
+  const std::pair<const char*, std::string> bad[] = {
+      {"l6.json", "[" + rec("a", "x", nullptr) + ", " + rec("a", "y", "nobody") + "]"},   // unknown
+      {"l7.json", "[" + rec("a", "x", nullptr) + ", " + rec("b", "y", "x") + "]"},        // other speaker
+      {"l8.json", "[" + rec("a", "x", nullptr) + ", " + rec("a", "y", "x") + ", " + rec("a", "z", "y") + "]"}};
+  for (const auto& [name, text] : bad) {
+    CAPTURE(name);
+    std::ofstream(dir / name) << text;
+    CHECK_THROWS_WITH_AS(read_recordings_list(dir / name), doctest::Contains("which is not an original recording"),
+                         FileError);
+  }
+
   write_npy(dir / "e.npy", 3, 2);
   CHECK(npy_columns(dir / "e.npy") == 2);
 }

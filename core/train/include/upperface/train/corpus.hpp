@@ -56,6 +56,7 @@ struct IpuFeatures {
 struct RecordingFeatures {
   std::string id, speaker;
   bool synthetic = false;  // ground truth made by a generator, not measured
+  std::string augments;    // training-only copy of this recording id (corpus_build.hpp); empty: original
   std::vector<IpuFeatures> ipus;
   // The f0_relative references' data: the raw F0 (Hz) of every voiced frame of the recording, and
   // their median (kF0RefFallbackHz with none). has_f0_ref is false for a recording file written
@@ -91,12 +92,15 @@ struct SplitOptions {
 };
 
 // SD: all IPUs shuffled with the seed, 80/10/10. SI: whole speakers held out. Throws Error when a
-// named speaker is unknown.
+// named speaker is unknown. Both are drawn over the original recordings alone, so that adding
+// augmenting copies changes no original's split; an augmenting copy's IPU then joins the training
+// set when its original's IPU is in it (SD) or its speaker trains (SI), and no other set.
 std::vector<Split> make_splits(const std::vector<RecordingFeatures>& recs, const SplitOptions& opt);
 
 // Per recording, what the manifest records besides the features (for incremental builds).
 struct RecordingEntry {
   std::string id, speaker, file;  // file relative to the corpus folder
+  std::string augments;           // RecordingFeatures::augments
   int ipus = 0;
   long frames = 0;
   bool synthetic = false;

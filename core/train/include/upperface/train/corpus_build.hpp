@@ -26,10 +26,16 @@ struct RecordingSource {
   std::string speaker, id;
   std::filesystem::path audio, words, openface, embeddings;  // embeddings may be empty
   bool synthetic = false;  // "synthetic": true in the list: the OpenFace ground truth was generated
+  // "augments": the id of another listed recording of the same speaker whose audio and words this
+  // one shares, with other ground truth (another draw of a generator): training data only. Such a
+  // recording goes to the training set of a split when its original does, and never to validation
+  // or test (corpus.hpp, make_splits). Empty: an original recording.
+  std::string augments;
 };
 
 // Throws FileError naming the list and the entry on a missing key, a duplicate id, an id that is
-// not a plain file name, or a listed file that does not exist.
+// not a plain file name, a listed file that does not exist, or an "augments" that does not name
+// an original recording of the same speaker.
 std::vector<RecordingSource> read_recordings_list(const std::filesystem::path& list);
 
 // A per-word embedding file (read by upperface/text/precomputed_embeddings.hpp): NumPy .npy, float32 or

@@ -12,6 +12,8 @@
 //   DIR/source/<speaker>/<prompt>.wav           espeak-ng speech (22050 Hz)
 //   DIR/source/<speaker>/<prompt>.TextGrid      espeak-ng word timings (tier "words")
 //   DIR/source/<speaker>/<prompt>.gt.csv        synthetic ground truth (curves CSV, synthetic = 1)
+//   DIR/source/<speaker>/<prompt>.g<k>.gt.csv   with gesture_draws > 1: draws k = 2.. by other
+//                                               gesture speakers (training-only copies)
 //   DIR/source/recordings.json                  the recordings list `corpus build` reads
 //   DIR/manifest.json, DIR/recordings/          the corpus, with a "demo" block naming the speakers
 #pragma once
@@ -57,6 +59,12 @@ struct DemoCorpusOptions {
   int prompts = 0;                   // the first N prompts; 0: all of them
   int jobs = 2;        // worker threads; each synthesises in a child process of its own (synth.hpp)
   uint64_t seed = 1;   // per-recording gesture seeds and the splits
+  // Ground truths per utterance (1..16). k > 1 adds, for every utterance, the generator's curves for
+  // the same speech and words by another gesture speaker (a style and speaker seed drawn per
+  // utterance and k), as a training-only recording "<id>_g<k>" that augments "<id>"
+  // (corpus_build.hpp): with a handful of speakers a model could otherwise tie a voice to its one
+  // gesture speaker's rest levels and amplitudes, which no input tells on an unseen speaker.
+  int gesture_draws = 1;
   bool force = false;  // regenerate every source file and rebuild every corpus recording
   // SI split: test speakers (2 by default when there are 4+ speakers) and one validation speaker,
   // taken from the end of the speaker list; empty: that default.
