@@ -6,22 +6,26 @@ set(CMAKE_CXX_STANDARD 20)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
 set(CMAKE_CXX_EXTENSIONS OFF)
 set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
-if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+# A separate build (tools/fuzz.sh): the libFuzzer harnesses of tests/fuzz/ and only the core and
+# render sources they call, with ASan+UBSan at -O1, instead of the programs and test suites. Needs clang.
+option(UPPERFACE_FUZZ "Build the libFuzzer harnesses with clang, ASan and UBSan" OFF)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES AND NOT UPPERFACE_FUZZ)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
 endif()
 
 option(UPPERFACE_WERROR "Treat compiler warnings as errors" OFF)
 option(UPPERFACE_BUILD_VIEWER "Build the GLFW/ImGui viewer (needs libGL)" ON)
 option(UPPERFACE_BUILD_TESTS "Build the doctest suites" ON)
-# A separate build (tools/fuzz.sh): the core and render libraries with ASan+UBSan and the libFuzzer
-# harnesses of tests/fuzz/, instead of the programs and test suites. Needs clang.
-option(UPPERFACE_FUZZ "Build the libFuzzer harnesses with clang, ASan and UBSan" OFF)
 if(UPPERFACE_FUZZ)
   if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
     message(FATAL_ERROR "UPPERFACE_FUZZ needs clang: -DCMAKE_CXX_COMPILER=clang++ -DCMAKE_C_COMPILER=clang")
   endif()
-  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=undefined -fsanitize=fuzzer-no-link
-                      -fno-omit-frame-pointer -g)
+  if(CMAKE_BUILD_TYPE)
+    message(FATAL_ERROR "UPPERFACE_FUZZ sets its own flags (-O1 -g): configure with -DCMAKE_BUILD_TYPE=")
+  endif()
+  # -O1: quick to build, and the sanitizers' reports stay readable.
+  add_compile_options(-O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined
+                      -fno-sanitize-recover=undefined -fsanitize=fuzzer-no-link)
   add_link_options(-fsanitize=address,undefined)
   set(UPPERFACE_BUILD_VIEWER OFF CACHE BOOL "" FORCE)
   set(UPPERFACE_BUILD_TESTS OFF CACHE BOOL "" FORCE)
@@ -73,12 +77,12 @@ set(UPPERFACE_SHARED_DIR ${CMAKE_CURRENT_SOURCE_DIR}/../shared CACHE PATH
     "Folder with the shared real data and fixtures (tests skip what is absent)")
 
 add_subdirectory(core)     # pure computation and file formats (Eigen, audio, JSON, espeak-ng)
-add_subdirectory(shaders)  # GLSL embedded into the binary at build time
-add_subdirectory(render)   # CPU frame state, glTF heads, the OpenGL renderer
 if(UPPERFACE_FUZZ)
-  add_subdirectory(tests/fuzz)  # the harnesses only
+  add_subdirectory(tests/fuzz)  # the harnesses, and the render sources they parse with
   return()
 endif()
+add_subdirectory(shaders)  # GLSL embedded into the binary at build time
+add_subdirectory(render)   # CPU frame state, glTF heads, the OpenGL renderer
 add_subdirectory(app)      # the `upperface` CLI (OSMesa) and the viewer (GLFW + libGL)
 
 if(UPPERFACE_BUILD_TESTS)

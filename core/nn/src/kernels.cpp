@@ -15,8 +15,11 @@
 
 // The vector helpers below are internal and inlined: the ABI note about passing vectors does not apply.
 #pragma GCC diagnostic ignored "-Wpsabi"
-// GCC 12 flags the _mm256_undefined_*() placeholders inside its own AVX-512 extract intrinsics.
+// GCC 12 flags the _mm256_undefined_*() placeholders inside its own AVX-512 extract intrinsics
+// (clang, which builds the fuzz harnesses, has no such warning).
+#if defined(__GNUC__) && !defined(__clang__)
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
 
 namespace upperface::nn {
 
