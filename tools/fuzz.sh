@@ -29,8 +29,7 @@ command -v clang++ >/dev/null || { echo "fuzz.sh: clang++ is not installed (setu
 if [ "$BUILD_IT" -eq 1 ]; then
   launcher=()
   command -v ccache >/dev/null && launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache -DCMAKE_C_COMPILER_LAUNCHER=ccache)
-  # -O1: quick to build, and the sanitizers' reports stay readable.
-  cmake -S . -B "$BUILD" -DCMAKE_BUILD_TYPE= -DCMAKE_CXX_FLAGS=-O1 -DCMAKE_C_FLAGS=-O1 \
+  cmake -S . -B "$BUILD" -DCMAKE_BUILD_TYPE= \
         -DCMAKE_C_COMPILER=clang -DCMAKE_CXX_COMPILER=clang++ -DUPPERFACE_FUZZ=ON "${launcher[@]}" >/dev/null
   cmake --build "$BUILD" -j2 --target upperface_fuzzers
 fi
@@ -53,14 +52,23 @@ for h in "${HARNESSES[@]}"; do
   dirs=("$work" "tests/fuzz/corpus/$h")
   [ -d "tests/fuzz/regressions/$h" ] && dirs+=("tests/fuzz/regressions/$h")
   log="$BUILD/findings/$h.log"
-  # New inputs go to the first folder (the build's), never into the committed corpora.
-  if "$bin" -max_total_time="$SECONDS_EACH" -timeout=10 -rss_limit_mb=2048 -malloc_limit_mb=1024 \
+  touch "$log.start"
+  # New inputs go to the first folder (the build's), never into the committed corpora. `timeout`
+  # bounds the whole run even if libFuzzer itself stalls (-timeout only bounds one input).
+  if timeout -k 10 $((SECONDS_EACH + 120)) \
+       "$bin" -max_total_time="$SECONDS_EACH" -timeout=10 -rss_limit_mb=2048 -malloc_limit_mb=1024 \
        -max_len=262144 -print_final_stats=1 -artifact_prefix="$findings/" "${dirs[@]}" >"$log" 2>&1; then
     runs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log")
     echo "fuzz $h: ${runs:-?} executions in ${SECONDS_EACH} s, no finding"
   else
     echo "fuzz $h: FINDING (log: $log)" >&2
     grep -E "ERROR|SUMMARY|terminate|what\(\)|Test unit written" "$log" | head -8 >&2 || true
+    # The input, also as base64 when small, so that a CI log alone is enough to reproduce it.
+    find "$findings" -type f -newer "$log.start" | while read -r f; do
+      bytes=$(stat -c %s "$f")
+      echo "fuzz $h: input saved: $f ($bytes bytes); reproduce: $bin $f" >&2
+      if [ "$bytes" -le 4096 ]; then echo "fuzz $h: base64: $(base64 -w0 "$f")" >&2; fi
+    done
     failed+=("$h")
   fi
 done

@@ -33,18 +33,27 @@ inline bool register_harness(const char* name, Harness h) {
   return true;
 }
 
-// A private scratch folder for this process (tmpfs when there is one).
+// A private scratch folder for this process (tmpfs when there is one), removed when it exits.
 inline const std::filesystem::path& scratch() {
-  static const std::filesystem::path dir = [] {
+  // Never destroyed, so that the exit handler can still read it.
+  static const std::filesystem::path* dir = [] {
     std::error_code ec;
     std::filesystem::path base = std::filesystem::is_directory("/dev/shm", ec)
                                      ? std::filesystem::path("/dev/shm")
                                      : std::filesystem::temp_directory_path();
-    auto d = base / ("upperface-fuzz-" + std::to_string(::getpid()));
-    std::filesystem::create_directories(d);
+    auto* d = new std::filesystem::path(base / ("upperface-fuzz-" + std::to_string(::getpid())));
+    std::filesystem::create_directories(*d);
     return d;
   }();
-  return dir;
+  static const bool cleanup = [] {
+    std::atexit([] {
+      std::error_code ec;
+      std::filesystem::remove_all(*dir, ec);
+    });
+    return true;
+  }();
+  (void)cleanup;
+  return *dir;
 }
 
 // Writes the input to scratch()/name and returns that path.
