@@ -174,7 +174,7 @@ bool wait_for(F ready, double seconds) {
 }
 }  // namespace
 
-TEST_CASE("faults: kill -9 during a render export keeps the previous video, a re-run finishes") {
+TEST_CASE("faults: kill -9 during a render export keeps the previous video, a re-run finishes and removes the temporary") {
   const auto dir = test::scratch("faults_kill_render");
   const auto say = test::run(cli() + " say \"A render that is killed half way through its frames.\" -o " +
                              (dir / "s").string() + " --model none");
@@ -198,10 +198,23 @@ TEST_CASE("faults: kill -9 during a render export keeps the previous video, a re
   CHECK(mid);
   wait_for([&] { return !alive(pid); }, 10);
   CHECK(test::slurp(out.string()) == before);
+  const auto temporaries = [&] {  // the saves' hidden temporaries (not ffmpeg's log beside them)
+    std::vector<std::string> names;
+    for (const auto& e : fs::directory_iterator(out.parent_path()))
+      if (const auto n = e.path().filename().string(); n[0] == '.' && n.find(".partial-") != std::string::npos)
+        names.push_back(n);
+    return names;
+  };
+  // The killed save's temporary stays behind, named with the dead PID ...
+  const auto left = temporaries();
+  REQUIRE(left.size() == 1);
+  const std::string pid_digits = pid.substr(0, pid.find_first_not_of("0123456789"));
+  CHECK(left[0].rfind(".v.partial-" + pid_digits + "-", 0) == 0);
   const auto again = test::run(cmd + " --fps 30");
   INFO(again.err);
   CHECK(again.code == 0);
   CHECK(test::slurp(out.string()) != before);  // the new video replaced the old one whole
+  CHECK(temporaries().empty());                // ... until the next save of the video removes it
 }
 
 TEST_CASE("faults: kill -9 during stimuli runs keeps every finished stimulus, a re-run finishes") {

@@ -2,12 +2,16 @@
 #include "upperface/base/atomic_write.hpp"
 
 #include <fcntl.h>
+#include <signal.h>
 #include <unistd.h>
 
 #include <atomic>
 #include <cerrno>
+#include <charconv>
 #include <cstring>
 #include <fstream>
+#include <mutex>
+#include <set>
 #include <sstream>
 
 #include "upperface/base/error.hpp"
@@ -21,7 +25,59 @@ namespace {
 
 std::string errno_text(int e) { return std::strerror(e); }
 
+// The PID of a temporary file's name, `.NAME.partial-PID-N` followed by nothing or `.EXT`; 0 when
+// the name is not one.
+pid_t partial_pid(const std::string& name) {
+  static constexpr std::string_view tag = ".partial-";
+  if (name.size() < 2 || name[0] != '.') return 0;
+  const size_t at = name.rfind(tag);
+  if (at == std::string::npos || at < 1) return 0;
+  const char* p = name.data() + at + tag.size();
+  const char* end = name.data() + name.size();
+  long long pid = 0, n = 0;
+  auto r = std::from_chars(p, end, pid);
+  if (r.ec != std::errc() || r.ptr == p || r.ptr == end || *r.ptr != '-' || pid <= 0 || pid > INT32_MAX) return 0;
+  const char* q = r.ptr + 1;
+  r = std::from_chars(q, end, n);
+  if (r.ec != std::errc() || r.ptr == q || (r.ptr != end && *r.ptr != '.')) return 0;
+  return pid_t(pid);
+}
+
+// Clears stale temporaries in `dir` the first time this process saves there.
+void remove_stale_partials_once(const fs::path& dir) noexcept {
+  static std::mutex mutex;
+  static std::set<std::string> cleared;
+  std::error_code ec;
+  fs::path key = fs::absolute(dir.empty() ? fs::path(".") : dir, ec).lexically_normal();
+  if (ec) return;
+  {
+    std::lock_guard lock(mutex);
+    if (!cleared.insert(key.string()).second) return;
+  }
+  remove_stale_partials(key);
+}
+
 }  // namespace
+
+std::size_t remove_stale_partials(const fs::path& dir) noexcept {
+  std::size_t removed = 0;
+  try {
+    std::error_code ec;
+    const pid_t self = ::getpid();
+    for (fs::directory_iterator it(dir.empty() ? fs::path(".") : dir, ec), end; !ec && it != end;
+         it.increment(ec)) {
+      const pid_t pid = partial_pid(it->path().filename().string());
+      if (pid == 0 || pid == self) continue;
+      std::error_code ec2;
+      if (!it->is_regular_file(ec2) || ec2) continue;
+      // ESRCH: no such process. EPERM means it runs under another user: keep its file.
+      if (::kill(pid, 0) == 0 || errno != ESRCH) continue;
+      if (::unlink(it->path().c_str()) == 0) ++removed;
+    }
+  } catch (...) {  // a path that cannot be converted, out of memory: leave the folder as it is
+  }
+  return removed;
+}
 
 AtomicFile::AtomicFile(fs::path path) : path_(std::move(path)) {
   static std::atomic<long> counter{0};
@@ -34,6 +90,7 @@ AtomicFile::AtomicFile(fs::path path) : path_(std::move(path)) {
   name += ".partial-" + std::to_string(::getpid()) + "-" + std::to_string(counter++);
   name += path_.extension().string();
   temp_ = dir / name;
+  remove_stale_partials_once(dir);
   open_ = true;
 }
 

@@ -1,6 +1,8 @@
 // write_atomic / AtomicFile (temp beside the file, removed on failure, errors naming the file),
-// parallel_for (every index once, a worker's exception reaches the caller) and csv_field.
+// stale temporaries of dead processes cleared, parallel_for (every index once, a worker's exception reaches the caller) and csv_field.
 #include <doctest/doctest.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <atomic>
@@ -98,6 +100,46 @@ TEST_CASE("AtomicFile: destroyed uncommitted, its temp file goes, committed, it 
   f.commit();
   CHECK(slurp(dir / "v.mp4") == "done");
   CHECK(names_in(dir) == std::vector<std::string>{"v.mp4"});
+}
+
+namespace {
+// The PID of a process that has ended (a child that exits at once, reaped).
+pid_t dead_pid() {
+  const pid_t pid = ::fork();
+  REQUIRE(pid >= 0);
+  if (pid == 0) ::_exit(0);
+  int status = 0;
+  ::waitpid(pid, &status, 0);
+  return pid;
+}
+void touch(const fs::path& p, const std::string& text = "half") { std::ofstream(p, std::ios::binary) << text; }
+}  // namespace
+
+TEST_CASE("write_atomic: the first save into a folder removes temporaries that dead processes left") {
+  const auto dir = test::scratch("write_atomic_stale");
+  const std::string dead = std::to_string(dead_pid());
+  const std::string self = std::to_string(::getpid());
+  // Left by a save killed with -9, of this target and of another file of the folder.
+  touch(dir / (".v.partial-" + dead + "-0.mp4"));
+  touch(dir / (".other.partial-" + dead + "-7"));
+  // Kept: a running process's (PID 1 always runs), this process's own, and names that only look alike.
+  const std::vector<std::string> kept = {".v.partial-1-0.mp4", ".v.partial-" + self + "-99.mp4",
+                                         ".v.partial-" + dead + ".mp4", "v.partial-" + dead + "-0.mp4",
+                                         ".v.partial-" + dead + "-0x.mp4", ".notes.txt"};
+  for (const auto& k : kept) touch(dir / k);
+  write_file_atomic(dir / "v.mp4", "whole");
+  CHECK(slurp(dir / "v.mp4") == "whole");
+  std::vector<std::string> want = kept;
+  want.push_back("v.mp4");
+  std::sort(want.begin(), want.end());
+  CHECK(names_in(dir) == want);
+
+  // The function itself, called by a command on the folder it owns; again, it finds nothing.
+  touch(dir / (".s.partial-" + dead + "-3.json"));
+  CHECK(remove_stale_partials(dir) == 1);
+  CHECK(remove_stale_partials(dir) == 0);
+  CHECK(remove_stale_partials(dir / "missing") == 0);  // a folder that is not there: nothing, no throw
+  CHECK(names_in(dir) == want);
 }
 
 TEST_CASE("parallel_for: every index exactly once, worker ids in range, results in per-index slots") {

@@ -35,6 +35,14 @@ class AtomicFile {
   bool open_ = false;
 };
 
+// Removes the temporary files that saves into `dir` left behind when their process died mid-save
+// (kill -9, a crash, power loss): hidden `.NAME.partial-PID-N.EXT` files whose PID is not a running
+// process. A PID that is running (even another user's) keeps its file, as does this process.
+// AtomicFile calls it once per folder and process, before the first save into that folder, so the
+// next save of a target (or into its folder) clears what an earlier killed save left. Never throws
+// (an unreadable folder or a file that cannot be removed is left as it is); returns how many it removed.
+std::size_t remove_stale_partials(const std::filesystem::path& dir) noexcept;
+
 // Creates `path` through `writer(temp)`, which writes the whole file at `temp` (by any means:
 // a stream, libsndfile, a glTF writer, another program); then fsync and rename over `path`, so a
 // reader never sees a half-written file. On any failure the temporary file is removed and the
