@@ -16,7 +16,6 @@ namespace {
 
 constexpr float kGutter = 100;      // label column left of the time axis
 constexpr float kBoundaryGrab = 5;  // pixels either side of a boundary that grab it
-constexpr size_t kEnvBlock = 256;   // as in viewer.cpp
 const ImU32 kPanelBg = IM_COL32(18, 20, 24, 255);
 const ImU32 kGrid = IM_COL32(60, 64, 72, 255);
 const ImU32 kLabel = IM_COL32(200, 200, 205, 255);
@@ -37,7 +36,58 @@ void heat_colour(float x, unsigned char* rgba) {
   rgba[3] = (unsigned char)(255 * (x > 0.01f ? std::clamp(0.35f + 0.65f * x, 0.0f, 1.0f) : 0.0f));
 }
 
+// The points of a sampled series (sample i at t_first + i * dt) drawn as a line on the axis: the
+// samples themselves while a pixel column holds at most two, else each column's min and max from
+// the envelope (in the order that joins the previous column), so that a line has at most two
+// points per column however long the series.
+template <class Value, class YMap>
+void series_points(std::vector<ImVec2>& pts, const MinMaxEnvelope& env, Value value, double t_first, double dt,
+                   const TimeAxis& ax, YMap Y) {
+  pts.clear();
+  const long n = long(env.size());
+  if (n == 0 || !(dt > 0)) return;
+  const double per = ax.seconds_per_pixel() / dt;  // samples per pixel column
+  if (per <= 2) {
+    const long k0 = std::clamp(long(std::floor((ax.t0 - t_first) / dt)) - 1, 0L, n - 1);
+    const long k1 = std::clamp(long(std::ceil((ax.t1 - t_first) / dt)) + 1, 0L, n - 1);
+    for (long k = k0; k <= k1; ++k)
+      if (const float v = value(k); !std::isnan(v)) pts.push_back({ax.x(t_first + double(k) * dt), Y(v)});
+    return;
+  }
+  const int cols = int(std::ceil(ax.x1 - ax.x0));
+  const auto mm = env.columns((ax.t0 - t_first) / dt + 0.5, per, cols);
+  pts.reserve(2 * size_t(cols));
+  for (int c = 0; c < cols; ++c) {
+    const MinMax& m = mm[size_t(c)];
+    if (m.empty()) continue;
+    const float x = ax.x0 + float(c) + 0.5f;
+    float y0 = Y(m.max), y1 = Y(m.min);
+    if (!pts.empty() && std::abs(pts.back().y - y1) < std::abs(pts.back().y - y0)) std::swap(y0, y1);
+    pts.push_back({x, y0});
+    if (y1 != y0) pts.push_back({x, y1});
+  }
+}
+
 }  // namespace
+
+// A copy of each channel of a curve set and its envelopes, rebuilt when the document changed (an
+// edit) or the set is another one (a new compared prediction).
+const Viewer::CurveEnvelopes& Viewer::curve_envelopes(const Curves& c, int slot) const {
+  CurveEnvelopes& e = curve_env_[size_t(slot)];
+  const unsigned long rev = editor_ ? editor_->revision() : 0;
+  if (e.revision == rev && e.data == c.values.data() && e.frames == c.frames()) return e;
+  e.revision = rev;
+  e.data = c.values.data();
+  e.frames = c.frames();
+  const size_t n = size_t(c.frames());
+  e.values.resize(n * kNumChannels);
+  for (int ch = 0; ch < kNumChannels; ++ch) {
+    float* col = e.values.data() + size_t(ch) * n;
+    for (size_t k = 0; k < n; ++k) col[k] = c.values(long(k), ch);
+    e.env[size_t(ch)] = MinMaxEnvelope(col, n);
+  }
+  return e;
+}
 
 void Viewer::set_probabilities(std::optional<BinProbabilities> p) {
   for (auto& t : heat_tex_)
@@ -88,13 +138,12 @@ void Viewer::upload_heat_textures() {
 // Value range of a lane: AUs on OpenFace's 0..5; rotations around what the curves span.
 std::pair<float, float> Viewer::lane_range(Channel ch) const {
   if (is_au(ch)) return {0.0f, 5.0f};
-  float mn = 1e9f, mx = -1e9f;
-  for (const Curves& c : editor_->doc().curves)
-    for (long k = 0; k < c.frames(); ++k) {
-      mn = std::min(mn, c.values(k, index(ch)));
-      mx = std::max(mx, c.values(k, index(ch)));
-    }
-  if (mn > mx) return {-0.1f, 0.1f};
+  MinMax r;
+  const auto& doc = editor_->doc();
+  r.add(curve_envelopes(doc.curve_set(edit::CurveSet::kGroundTruth), 0).env[size_t(index(ch))].all());
+  r.add(curve_envelopes(doc.curve_set(edit::CurveSet::kPrediction), 1).env[size_t(index(ch))].all());
+  if (r.empty()) return {-0.1f, 0.1f};
+  const float mn = r.min, mx = r.max;
   const float mid = (mn + mx) / 2, half = std::max(0.05f, (mx - mn) / 2 * 1.15f);
   return {mid - half, mid + half};
 }
@@ -262,6 +311,7 @@ void Viewer::render_to_cache(const std::function<void(ImDrawList*)>& draw) {
   list.PushTextureID(io.Fonts->TexID);
   list.PushClipRectFullScreen();
   draw(&list);
+  profile_.timeline_vertices += list.VtxBuffer.Size;
   ImDrawList* lists[] = {&list};
   ImDrawData dd;
   dd.Valid = true;
@@ -572,25 +622,14 @@ void Viewer::draw_waveform(ImDrawList* dl, ImVec2 a, ImVec2 b) {
   const float mid = (a.y + b.y) / 2, half = (b.y - a.y) / 2 - 2;
   dl->PushClipRect({axis_.x0, a.y}, {axis_.x1, b.y}, true);
   dl->AddLine({axis_.x0, mid}, {axis_.x1, mid}, kGrid);
-  const double spp = axis_.seconds_per_pixel() * au.sample_rate;  // samples per pixel
-  const long n = long(au.samples.size());
-  for (float x = axis_.x0; x < axis_.x1; x += 1) {
-    const long s0 = std::max(0L, long(axis_.t(x) * au.sample_rate));
-    const long s1 = std::min(n, long(axis_.t(x + 1) * au.sample_rate) + 1);
-    if (s0 >= n || s1 <= s0) continue;
-    float mn = 1, mx = -1;
-    if (spp > 2.0 * kEnvBlock) {
-      for (long e = s0 / long(kEnvBlock); e <= (s1 - 1) / long(kEnvBlock); ++e) {
-        mn = std::min(mn, env_min_[size_t(e)]);
-        mx = std::max(mx, env_max_[size_t(e)]);
-      }
-    } else {
-      for (long s = s0; s < s1; ++s) {
-        mn = std::min(mn, au.samples[size_t(s)]);
-        mx = std::max(mx, au.samples[size_t(s)]);
-      }
-    }
-    dl->AddLine({x + 0.5f, mid - mx * half}, {x + 0.5f, mid - mn * half + 1}, IM_COL32(120, 200, 140, 255));
+  // One vertical line per pixel column, from the column's min to its max.
+  const int cols = int(std::ceil(axis_.x1 - axis_.x0));
+  const auto mm = wave_env_.columns(axis_.t0 * au.sample_rate, axis_.seconds_per_pixel() * au.sample_rate, cols);
+  for (int c = 0; c < cols; ++c) {
+    const MinMax& m = mm[size_t(c)];
+    if (m.empty()) continue;
+    const float x = axis_.x0 + float(c) + 0.5f;
+    dl->AddLine({x, mid - m.max * half}, {x, mid - m.min * half + 1}, IM_COL32(120, 200, 140, 255));
   }
   dl->PopClipRect();
 }
@@ -598,43 +637,70 @@ void Viewer::draw_waveform(ImDrawList* dl, ImVec2 a, ImVec2 b) {
 void Viewer::draw_f0(ImDrawList* dl, ImVec2 a, ImVec2 b) {
   dl->AddRectFilled(a, b, kPanelBg);
   const auto& f0 = data_->f0;
-  float lo = 1e9f, hi = 0;
-  for (size_t i = 0; i < f0.size(); ++i)
-    if (f0.voiced[i]) lo = std::min(lo, f0.f0_hz[i]), hi = std::max(hi, f0.f0_hz[i]);
-  if (lo > hi) lo = 50, hi = 400;
+  const MinMax range = f0_env_.all();
+  float lo = range.empty() ? 50.0f : range.min, hi = range.empty() ? 400.0f : range.max;
   lo = std::max(0.0f, lo - 15);
   hi += 15;
   auto Y = [&](float hz) { return b.y - 2 - (hz - lo) / (hi - lo) * (b.y - a.y - 4); };
   dl->PushClipRect({axis_.x0, a.y}, {axis_.x1, b.y}, true);
   if (f0.size() > 0) {
     const long n = long(f0.size());
-    const long i0 = std::clamp(long(axis_.t0 / f0.hop_s) - 1, 0L, n - 1);
-    const long i1 = std::clamp(long(axis_.t1 / f0.hop_s) + 1, 0L, n - 1);
-    // Voiced regions shaded.
-    for (long i = i0; i <= i1;) {
-      if (!f0.voiced[size_t(i)]) {
-        ++i;
-        continue;
+    const double per = axis_.seconds_per_pixel() / f0.hop_s;  // F0 frames per pixel column
+    const int cols = int(std::ceil(axis_.x1 - axis_.x0));
+    // Frame i stands for [(i - 0.5) hop, (i + 0.5) hop): column c holds the frames nearest its times.
+    const auto mm = f0_env_.columns(axis_.t0 / f0.hop_s + 0.5, per, cols);
+    // Voiced regions shaded: runs of columns holding a voiced frame (frame-exact when zoomed in).
+    if (per <= 2) {
+      const long i0 = std::clamp(long(axis_.t0 / f0.hop_s) - 1, 0L, n - 1);
+      const long i1 = std::clamp(long(axis_.t1 / f0.hop_s) + 1, 0L, n - 1);
+      for (long i = i0; i <= i1;) {
+        if (!f0.voiced[size_t(i)]) {
+          ++i;
+          continue;
+        }
+        long j = i;
+        while (j + 1 <= i1 && f0.voiced[size_t(j + 1)]) ++j;
+        dl->AddRectFilled({axis_.x((double(i) - 0.5) * f0.hop_s), a.y},
+                          {axis_.x((double(j) + 0.5) * f0.hop_s), b.y}, IM_COL32(60, 70, 110, 110));
+        i = j + 1;
       }
-      long j = i;
-      while (j + 1 <= i1 && f0.voiced[size_t(j + 1)]) ++j;
-      dl->AddRectFilled({axis_.x((double(i) - 0.5) * f0.hop_s), a.y},
-                        {axis_.x((double(j) + 0.5) * f0.hop_s), b.y}, IM_COL32(60, 70, 110, 110));
-      i = j + 1;
+    } else {
+      for (int c = 0; c < cols;) {
+        if (mm[size_t(c)].empty()) {
+          ++c;
+          continue;
+        }
+        int d = c;
+        while (d + 1 < cols && !mm[size_t(d + 1)].empty()) ++d;
+        dl->AddRectFilled({axis_.x0 + float(c), a.y}, {axis_.x0 + float(d + 1), b.y}, IM_COL32(60, 70, 110, 110));
+        c = d + 1;
+      }
     }
-    // Interpolated F0 (the model's input) as a line, raw voiced F0 as dots.
+    // Interpolated F0 (the model's input) as a line, raw voiced F0 as dots (zoomed out: one bar
+    // per column over the column's voiced range).
+    std::vector<ImVec2> pts;
     if (!data_->f0_interp.empty()) {
-      std::vector<ImVec2> pts;
-      const long step = std::max(1L, long((i1 - i0) / long(2 * (axis_.x1 - axis_.x0)) + 1));
-      for (long i = i0; i <= i1; i += step)
-        pts.push_back({axis_.x(f0.time_s(size_t(i))), Y(data_->f0_interp[size_t(i)])});
+      series_points(
+          pts, f0i_env_, [&](long i) { return data_->f0_interp[size_t(i)]; }, 0.0, f0.hop_s, axis_, Y);
       dl->AddPolyline(pts.data(), int(pts.size()), IM_COL32(150, 150, 160, 200), ImDrawFlags_None, 1.0f);
     }
-    for (long i = i0; i <= i1; ++i)
-      if (f0.voiced[size_t(i)]) {
-        const ImVec2 p{axis_.x(f0.time_s(size_t(i))), Y(f0.f0_hz[size_t(i)])};
-        dl->AddRectFilled({p.x - 1, p.y - 1}, {p.x + 1.5f, p.y + 1.5f}, IM_COL32(255, 230, 90, 255));
+    const ImU32 dot = IM_COL32(255, 230, 90, 255);
+    if (per <= 2) {
+      const long i0 = std::clamp(long(axis_.t0 / f0.hop_s) - 1, 0L, n - 1);
+      const long i1 = std::clamp(long(axis_.t1 / f0.hop_s) + 1, 0L, n - 1);
+      for (long i = i0; i <= i1; ++i)
+        if (f0.voiced[size_t(i)]) {
+          const ImVec2 p{axis_.x(f0.time_s(size_t(i))), Y(f0.f0_hz[size_t(i)])};
+          dl->AddRectFilled({p.x - 1, p.y - 1}, {p.x + 1.5f, p.y + 1.5f}, dot);
+        }
+    } else {
+      for (int c = 0; c < cols; ++c) {
+        const MinMax& m = mm[size_t(c)];
+        if (m.empty()) continue;
+        const float x = axis_.x0 + float(c) + 0.5f;
+        dl->AddRectFilled({x - 1, Y(m.max) - 1}, {x + 1.5f, Y(m.min) + 1.5f}, dot);
       }
+    }
   }
   dl->PopClipRect();
   char buf[64];
@@ -661,12 +727,9 @@ void Viewer::draw_spectrogram(ImDrawList* dl, ImVec2 a, ImVec2 b) {
     auto Y = [&](float db) {
       return b.y - 1 - std::clamp((db - kLoDb) / (kHiDb - kLoDb), 0.0f, 1.0f) * (b.y - a.y - 2);
     };
-    const long n = long(in.db.size());
-    const long i0 = std::clamp(long((axis_.t0 - in.t0) / in.dt) - 1, 0L, n - 1);
-    const long i1 = std::clamp(long((axis_.t1 - in.t0) / in.dt) + 2, 0L, n - 1);
-    const long step = std::max(1L, long((i1 - i0) / long(2 * (axis_.x1 - axis_.x0)) + 1));
     std::vector<ImVec2> pts;
-    for (long i = i0; i <= i1; i += step) pts.push_back({axis_.x(in.time_s(size_t(i))), Y(in.db[size_t(i)])});
+    series_points(
+        pts, int_env_, [&](long i) { return in.db[size_t(i)]; }, in.t0, in.dt, axis_, Y);
     dl->PushClipRect({axis_.x0, a.y}, {axis_.x1, b.y}, true);
     dl->AddPolyline(pts.data(), int(pts.size()), IM_COL32(40, 30, 0, 255), ImDrawFlags_None, 3.0f);
     dl->AddPolyline(pts.data(), int(pts.size()), IM_COL32(255, 220, 0, 255), ImDrawFlags_None, 1.5f);
@@ -694,11 +757,32 @@ void Viewer::draw_tier(ImDrawList* dl, ImVec2 a, ImVec2 b, edit::TierId tier) {
   const auto& items = editor_->doc().tier(tier).items;
   dl->PushClipRect({axis_.x0, a.y}, {axis_.x1, b.y}, true);
   const ImU32 fill[] = {IM_COL32(55, 75, 110, 255), IM_COL32(70, 95, 60, 255), IM_COL32(110, 70, 100, 255)};
-  for (long i = 0; i < long(items.size()); ++i) {
+  const ImU32 line = IM_COL32(230, 230, 240, 200);
+  const bool dragging = drag_.kind == Drag::Kind::kBoundary && drag_.tier == tier;
+  // Items narrower than 2 pixels (a zoomed-out 30-minute tier) are merged into one fill per run
+  // and at most one boundary line per pixel column, so the cost follows the width, not the items.
+  float run_x0 = 0, run_x1 = -1, last_line = -1e9f;
+  auto flush_run = [&] {
+    if (run_x1 >= run_x0) dl->AddRectFilled({run_x0, a.y + 1}, {run_x1, b.y - 1}, fill[int(tier)]);
+    run_x1 = run_x0 - 1;
+  };
+  auto boundary = [&](float x) {
+    if (std::floor(x) == std::floor(last_line)) return;
+    dl->AddLine({x, a.y}, {x, b.y}, line);
+    last_line = x;
+  };
+  // The first item ending in view (items are in time order); from the start while a boundary of
+  // this tier is dragged (its preview may enter the view).
+  const long first = dragging ? 0
+                              : long(std::lower_bound(items.begin(), items.end(), axis_.t0,
+                                                      [](const Interval& it, double t) { return it.end_s < t; }) -
+                                     items.begin());
+  for (long i = first; i < long(items.size()); ++i) {
     Interval it = items[size_t(i)];
+    if (it.start_s > axis_.t1 && !dragging) break;
     if (it.end_s < axis_.t0 || it.start_s > axis_.t1) continue;
     // A boundary being dragged is previewed where the mouse is.
-    if (drag_.kind == Drag::Kind::kBoundary && drag_.tier == tier) {
+    if (dragging) {
       if (drag_.item == i) (drag_.side == edit::Side::kEnd ? it.end_s : it.start_s) = drag_.t;
       if (drag_.side == edit::Side::kEnd && drag_.item + 1 == i &&
           std::abs(items[size_t(i - 1)].end_s - it.start_s) < 1e-6)
@@ -707,9 +791,25 @@ void Viewer::draw_tier(ImDrawList* dl, ImVec2 a, ImVec2 b, edit::TierId tier) {
     const bool empty = it.label.empty() && tier == edit::TierId::kWords;
     const ImVec2 p0{axis_.x(it.start_s), a.y + 1}, p1{axis_.x(it.end_s), b.y - 1};
     const bool sel = selected_ && selected_->first == tier && selected_->second == i;
+    if (p1.x - p0.x < 2 && !sel) {
+      if (!empty) {
+        if (run_x1 >= run_x0 && p0.x <= run_x1 + 1) {
+          run_x1 = std::max(run_x1, p1.x);
+        } else {
+          flush_run();
+          run_x0 = p0.x;
+          run_x1 = std::max(p1.x, p0.x + 1);
+        }
+      }
+      boundary(p0.x);
+      boundary(p1.x);
+      continue;
+    }
+    flush_run();
     if (!empty) dl->AddRectFilled(p0, p1, sel ? IM_COL32(200, 160, 60, 255) : fill[int(tier)], 3.0f);
-    dl->AddLine({p0.x, a.y}, {p0.x, b.y}, IM_COL32(230, 230, 240, 200));
-    dl->AddLine({p1.x, a.y}, {p1.x, b.y}, IM_COL32(230, 230, 240, 200));
+    dl->AddLine({p0.x, a.y}, {p0.x, b.y}, line);
+    dl->AddLine({p1.x, a.y}, {p1.x, b.y}, line);
+    last_line = p1.x;
     if (!it.label.empty() && p1.x - p0.x > 12) {
       dl->PushClipRect({std::max(p0.x, axis_.x0), a.y}, {std::min(p1.x, axis_.x1), b.y}, true);
       const ImVec2 ts = ImGui::CalcTextSize(it.label.c_str());
@@ -718,6 +818,7 @@ void Viewer::draw_tier(ImDrawList* dl, ImVec2 a, ImVec2 b, edit::TierId tier) {
       dl->PopClipRect();
     }
   }
+  flush_run();
   dl->PopClipRect();
 }
 
@@ -746,20 +847,20 @@ void Viewer::draw_curve_lane(ImDrawList* dl, ImVec2 a, ImVec2 b, Channel ch) {
     dl->AddLine({axis_.x0, Y(0)}, {axis_.x1, Y(0)}, kGrid);
   else
     dl->AddLine({axis_.x0, Y(0.5f)}, {axis_.x1, Y(0.5f)}, IM_COL32(60, 64, 72, 160));
-  auto polyline = [&](const Curves& cv, ImU32 col, float th) {
-    if (cv.frames() == 0) return;
-    const long k0 = std::max(0L, long(std::floor(axis_.t0 * cv.fps)) - 1);
-    const long k1 = std::min(cv.frames() - 1, long(std::ceil(axis_.t1 * cv.fps)) + 1);
-    const long step = std::max(1L, (k1 - k0) / long(2 * (axis_.x1 - axis_.x0)) + 1);
-    std::vector<ImVec2> pts;
-    for (long k = k0; k <= k1; k += step) pts.push_back({axis_.x(double(k) / cv.fps), Y(cv.values(k, c))});
+  std::vector<ImVec2> pts;
+  auto polyline = [&](const Curves& cv, int slot, ImU32 col, float th) {
+    if (cv.frames() == 0 || !(cv.fps > 0)) return;
+    const auto& e = curve_envelopes(cv, slot);
+    const float* v = e.values.data() + size_t(c) * size_t(e.frames);
+    series_points(
+        pts, e.env[size_t(c)], [&](long k) { return v[k]; }, 0.0, 1.0 / cv.fps, axis_, Y);
     dl->AddPolyline(pts.data(), int(pts.size()), col, ImDrawFlags_None, th);
   };
-  polyline(editor_->doc().curve_set(edit::CurveSet::kGroundTruth), kTruthColour, 1.0f);
-  if (compare_) polyline(compare_->curves, kComparisonColour, 1.0f);
-  polyline(editor_->doc().curve_set(edit::CurveSet::kPrediction), kPredictionColour, 1.0f);
+  polyline(editor_->doc().curve_set(edit::CurveSet::kGroundTruth), 0, kTruthColour, 1.0f);
+  if (compare_) polyline(compare_->curves, 2, kComparisonColour, 1.0f);
+  polyline(editor_->doc().curve_set(edit::CurveSet::kPrediction), 1, kPredictionColour, 1.0f);
   if (drag_.kind == Drag::Kind::kStroke && drag_.ch == ch && drag_.stroke.size() > 1) {
-    std::vector<ImVec2> pts;
+    pts.clear();
     auto s = drag_.stroke;
     std::stable_sort(s.begin(), s.end(), [](const auto& x, const auto& y) { return x.t_s < y.t_s; });
     for (const auto& p : s) pts.push_back({axis_.x(p.t_s), Y(p.value)});

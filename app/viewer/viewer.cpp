@@ -7,6 +7,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include "upperface/base/error.hpp"
 #include "upperface/formats/curves.hpp"
@@ -15,7 +16,6 @@
 namespace upperface::viewer {
 
 namespace {
-constexpr size_t kEnvBlock = 256;  // waveform envelope: min/max per this many samples
 ImVec2 lo(const ImVec4& r) { return {r.x, r.y}; }
 ImVec2 hi(const ImVec4& r) { return {r.z, r.w}; }
 }  // namespace
@@ -106,18 +106,18 @@ void Viewer::open(const std::filesystem::path& session_path) {
   video_->open(data_->session.video, data_->audio.duration_s());
   offset_buf_ = video_->offset_s();
   session_dirty_ = false;
-  // Waveform envelope for zoomed-out views (a 30 s file at 16 kHz is 480k samples).
+  // The summaries the timeline draws from (a 30-minute recording is 28.8 million samples, 360,000
+  // F0 frames): built once here, read a pixel column at a time.
   const auto& s = data_->audio.samples;
-  const size_t nb = (s.size() + kEnvBlock - 1) / kEnvBlock;
-  env_min_.assign(nb, 0.0f);
-  env_max_.assign(nb, 0.0f);
-  for (size_t b = 0; b < nb; ++b) {
-    const auto first = s.begin() + long(b * kEnvBlock);
-    const auto last = s.begin() + long(std::min(s.size(), (b + 1) * kEnvBlock));
-    auto [mn, mx] = std::minmax_element(first, last);
-    env_min_[b] = *mn;
-    env_max_[b] = *mx;
-  }
+  wave_env_ = MinMaxEnvelope(s.data(), s.size());
+  const auto& f0 = data_->f0;
+  f0_voiced_.resize(f0.size());
+  for (size_t i = 0; i < f0.size(); ++i)
+    f0_voiced_[i] = f0.voiced[i] ? f0.f0_hz[i] : std::numeric_limits<float>::quiet_NaN();
+  f0_env_ = MinMaxEnvelope(f0_voiced_.data(), f0_voiced_.size());
+  f0i_env_ = MinMaxEnvelope(data_->f0_interp.data(), data_->f0_interp.size());
+  int_env_ = MinMaxEnvelope(data_->intensity.db.data(), data_->intensity.db.size());
+  curve_env_ = {};
   set_probabilities(data_->probabilities);
   compare_.reset();
   metrics_key_.clear();
@@ -156,6 +156,8 @@ void Viewer::close() {
   compare_.reset();
   set_probabilities(std::nullopt);
   editor_.reset();
+  wave_env_ = f0_env_ = f0i_env_ = int_env_ = MinMaxEnvelope();  // views of data_
+  curve_env_ = {};
   data_.reset();
 }
 

@@ -15,6 +15,7 @@
 #include "inference.hpp"
 #include "playback.hpp"
 #include "spectrogram_view.hpp"
+#include "upperface/base/envelope.hpp"
 #include "upperface/edit/edit.hpp"
 #include "upperface/eval/metrics.hpp"
 #include "video_export.hpp"
@@ -89,6 +90,7 @@ struct ViewerOptions {
 struct FrameProfile {
   double head_s = 0, timeline_s = 0;
   long head_draws = 0, timeline_draws = 0;
+  long timeline_vertices = 0;  // summed over the timeline's redraws
 };
 
 class Viewer {
@@ -226,7 +228,20 @@ class Viewer {
   std::unique_ptr<Playback> playback_;
   std::unique_ptr<SessionData> data_;
   std::unique_ptr<edit::Editor> editor_;
-  std::vector<float> env_min_, env_max_;  // waveform envelope, kEnvBlock samples per entry
+  // Min/max summaries for drawing a pixel column at a time: the waveform (a view of the audio), F0
+  // (voiced frames, NaN where unvoiced), interpolated F0 and intensity (views of data_), built at open.
+  MinMaxEnvelope wave_env_, f0_env_, f0i_env_, int_env_;
+  std::vector<float> f0_voiced_;
+  // Each curve set's channels, copied and summarised when the document or the compared set changes.
+  struct CurveEnvelopes {
+    unsigned long revision = 0;
+    const float* data = nullptr;
+    long frames = -1;
+    std::vector<float> values;  // channel-major copy: channel c at [c * frames, (c + 1) * frames)
+    std::array<MinMaxEnvelope, kNumChannels> env;
+  };
+  mutable std::array<CurveEnvelopes, 3> curve_env_;  // ground truth, prediction, compared
+  const CurveEnvelopes& curve_envelopes(const Curves& c, int slot) const;
   std::unique_ptr<SpectrogramView> spec_;
   std::unique_ptr<VideoPanel> video_;
   bool session_dirty_ = false;  // the video offset changed since the last save
