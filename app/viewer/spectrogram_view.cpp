@@ -63,9 +63,16 @@ void SpectrogramView::configure(SpectrogramBand band, float dynamic_range_db, do
   if (retile) {
     restart();
   } else if (reshade) {
+    std::shared_ptr<SpectrogramTiles> tiles;
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      worker_range_db_ = range_db_;
+      tiles = tiles_;
+    }
     std::vector<unsigned char> px;
     for (auto& [k, t] : textures_) {
-      shade(*t.tile, px);
+      if (!tiles) break;
+      shade(*t.tile, *tiles, max_db_, range_db_, px);
       glBindTexture(GL_TEXTURE_2D, t.id);
       glPixelStorei(GL_UNPACK_ALIGNMENT, 1);
       glTexSubImage2D(GL_TEXTURE_2D, 0, 0, 0, kSpectrogramTileColumns, t.tile->bins, GL_RGBA,
@@ -91,6 +98,7 @@ void SpectrogramView::restart() {
     wanted_.clear();
     done_.clear();
     max_done_.clear();
+    worker_range_db_ = range_db_;
     need_max_ = tiles != nullptr;
   }
   cv_.notify_all();
@@ -117,7 +125,10 @@ void SpectrogramView::worker() {
       const double dur = audio_->duration_s();
       const float m = spectrogram_max_db(a, dur, 6.0f, std::clamp(int(dur / 0.01), 1, 2000));
       lock.lock();
-      if (gen == generation_) max_done_.emplace_back(gen, m);
+      if (gen == generation_) {
+        max_done_.emplace_back(gen, m);
+        worker_max_db_ = m;
+      }
       continue;
     }
     // The first wanted tile that is not cached yet.
@@ -129,36 +140,35 @@ void SpectrogramView::worker() {
       job.first = -1;
     }
     if (job.first < 0) continue;
+    const float max_db = worker_max_db_, range_db = worker_range_db_;
     lock.unlock();
-    auto tile = tiles->get(job.first, job.second);
+    Done d{gen, tiles->get(job.first, job.second), {}, range_db};
+    shade(*d.tile, *tiles, max_db, range_db, d.rgba);
     lock.lock();
-    if (gen == generation_) done_.emplace_back(gen, std::move(tile));
+    if (gen == generation_) done_.push_back(std::move(d));
   }
 }
 
-void SpectrogramView::shade(const SpectrogramTile& tile, std::vector<unsigned char>& px) const {
-  SpectrogramShading s{max_db_, range_db_, 6.0f};
+void SpectrogramView::shade(const SpectrogramTile& tile, const SpectrogramTiles& tiles, float max_db,
+                            float range_db, std::vector<unsigned char>& px) {
+  const SpectrogramShading s{max_db, range_db, 6.0f};
   px.resize(size_t(kSpectrogramTileColumns) * size_t(tile.bins) * 4);
-  std::vector<double> freq(size_t(tile.bins));
-  double first = 0, step = 0;
-  {
-    std::lock_guard<std::mutex> lock(mu_);
-    if (tiles_) first = tiles_->bin_centre_hz(0), step = tiles_->bin_hz();
-  }
-  for (int b = 0; b < tile.bins; ++b) freq[size_t(b)] = first + b * step;
-  for (int b = 0; b < tile.bins; ++b)
+  const double first = tiles.bin_centre_hz(0), step = tiles.bin_hz();
+  for (int b = 0; b < tile.bins; ++b) {
+    const double pre = s.preemphasis_db(first + b * step);  // once per row, not per value
     for (int c = 0; c < kSpectrogramTileColumns; ++c) {
       // Praat: white where there is nothing, black at the maximum.
-      const auto v = (unsigned char)std::lround(255.0f * (1.0f - s.darkness(tile.at(c, b), freq[size_t(b)])));
+      const auto v =
+          (unsigned char)std::lround(255.0f * (1.0f - s.darkness_emphasised(double(tile.at(c, b)) + pre)));
       unsigned char* p = &px[(size_t(b) * kSpectrogramTileColumns + size_t(c)) * 4];
       p[0] = p[1] = p[2] = v;
       p[3] = 255;
     }
+  }
 }
 
-void SpectrogramView::upload(const std::shared_ptr<const SpectrogramTile>& tile) {
-  std::vector<unsigned char> px;
-  shade(*tile, px);
+void SpectrogramView::upload(const std::shared_ptr<const SpectrogramTile>& tile,
+                             const std::vector<unsigned char>& px) {
   GLuint id = 0;
   glGenTextures(1, &id);
   glBindTexture(GL_TEXTURE_2D, id);
@@ -184,11 +194,13 @@ void SpectrogramView::upload(const std::shared_ptr<const SpectrogramTile>& tile)
 
 void SpectrogramView::poll() {
   ++frame_;
-  std::deque<std::pair<unsigned long, std::shared_ptr<const SpectrogramTile>>> done;
+  std::deque<Done> done;
   unsigned long gen = 0;
+  std::shared_ptr<SpectrogramTiles> tiles;
   {
     std::lock_guard<std::mutex> lock(mu_);
     gen = generation_;
+    tiles = tiles_;
     for (auto& [g, m] : max_done_)
       if (g == gen) {
         max_db_ = m;
@@ -197,8 +209,12 @@ void SpectrogramView::poll() {
     max_done_.clear();
     if (max_known_) done.swap(done_);
   }
-  for (auto& [g, tile] : done)
-    if (g == gen) upload(tile);
+  for (auto& d : done) {
+    if (d.generation != gen || !tiles) continue;
+    // Shaded before the dynamic range last changed: shade again here (rare).
+    if (d.range_db != range_db_) shade(*d.tile, *tiles, max_db_, range_db_, d.rgba);
+    upload(d.tile, d.rgba);
+  }
 }
 
 void SpectrogramView::draw(ImDrawList* dl, ImVec2 a, ImVec2 b, const TimeAxis& axis, double playhead) {
@@ -221,6 +237,8 @@ void SpectrogramView::draw(ImDrawList* dl, ImVec2 a, ImVec2 b, const TimeAxis& a
     // Rows: the bottom of the panel is 0 Hz, the top the analysed maximum.
     dl->AddImage(ImTextureID(intptr_t(t.id)), {axis.x(tile.t0), a.y}, {axis.x(t1), b.y}, {0, 1}, {1, 0});
   };
+  // The tiles are opaque: drawn without blending, llvmpipe writes the texels instead of mixing.
+  dl->AddCallback(opaque_draw, nullptr);
   for (long i = i0; i <= i1; ++i) {
     auto it = textures_.find(key(level, i));
     if (it != textures_.end()) {
@@ -240,6 +258,7 @@ void SpectrogramView::draw(ImDrawList* dl, ImVec2 a, ImVec2 b, const TimeAxis& a
       }
     }
   }
+  dl->AddCallback(ImDrawCallback_ResetRenderState, nullptr);
   dl->PopClipRect();
   // The playhead's tile first, then outwards; one tile ahead on the right for playing.
   const long ph = tiles->tile_range(level, playhead, playhead).first;

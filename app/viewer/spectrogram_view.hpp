@@ -1,6 +1,6 @@
-// The spectrogram panel: core tiles (upperface/speech/spectrogram.hpp) computed on a worker thread
-// for the visible time range and zoom level, shaded as Praat paints them into GL textures, drawn
-// tile by tile (a coarser tile stands in while a finer one is computed).
+// The spectrogram panel: core tiles (upperface/speech/spectrogram.hpp) computed and shaded as Praat
+// paints them on a worker thread for the visible time range and zoom level, uploaded as GL textures
+// and drawn tile by tile (a coarser tile stands in while a finer one is computed).
 #pragma once
 #include <imgui.h>
 
@@ -57,10 +57,18 @@ class SpectrogramView {
     std::shared_ptr<const SpectrogramTile> tile;
     unsigned long last_used = 0;
   };
+  struct Done {
+    unsigned long generation = 0;
+    std::shared_ptr<const SpectrogramTile> tile;
+    std::vector<unsigned char> rgba;  // shaded with range_db
+    float range_db = 0;
+  };
   void restart();
   void worker();
-  void upload(const std::shared_ptr<const SpectrogramTile>& tile);
-  void shade(const SpectrogramTile& tile, std::vector<unsigned char>& rgba) const;
+  void upload(const std::shared_ptr<const SpectrogramTile>& tile, const std::vector<unsigned char>& rgba);
+  // RGBA of the tile as Praat paints it (white: nothing, black: the maximum). Any thread.
+  static void shade(const SpectrogramTile& tile, const SpectrogramTiles& tiles, float max_db, float range_db,
+                    std::vector<unsigned char>& rgba);
 
   const Audio* audio_ = nullptr;
   SpectrogramBand band_ = SpectrogramBand::kWide;
@@ -78,8 +86,9 @@ class SpectrogramView {
   std::shared_ptr<SpectrogramTiles> tiles_;
   unsigned long generation_ = 0;
   std::vector<std::pair<int, long>> wanted_;  // level, index: the worker takes the first not done
-  std::deque<std::pair<unsigned long, std::shared_ptr<const SpectrogramTile>>> done_;
+  std::deque<Done> done_;
   std::deque<std::pair<unsigned long, float>> max_done_;
+  float worker_max_db_ = 0, worker_range_db_ = 50.0f;  // the shading the worker applies
   bool need_max_ = false, stop_ = false;
   std::thread thread_;
 };

@@ -196,8 +196,14 @@ long SpectrogramTiles::computed() const {
 }
 
 float SpectrogramShading::darkness(float db, double freq_hz) const {
-  const double pre = freq_hz > 0 ? preemphasis_db_per_octave * std::log2(freq_hz / 1000.0) : -1e9;
-  const double v = double(db) + pre;
+  return darkness_emphasised(double(db) + preemphasis_db(freq_hz));
+}
+
+double SpectrogramShading::preemphasis_db(double freq_hz) const {
+  return freq_hz > 0 ? preemphasis_db_per_octave * std::log2(freq_hz / 1000.0) : -1e9;
+}
+
+float SpectrogramShading::darkness_emphasised(double v) const {
   const double lo = double(max_db) - dynamic_range_db;
   if (!(dynamic_range_db > 0)) return v >= max_db ? 1.0f : 0.0f;
   return float(std::clamp((v - lo) / dynamic_range_db, 0.0, 1.0));

@@ -132,6 +132,10 @@ struct SpectrogramShading {
   float dynamic_range_db = 50;
   float preemphasis_db_per_octave = 6;
   float darkness(float db, double freq_hz) const;
+  // The two steps of darkness(), for shading many values of one frequency: the pre-emphasis at
+  // freq_hz (dB), and the darkness of a value it was already added to.
+  double preemphasis_db(double freq_hz) const;
+  float darkness_emphasised(double v) const;
 };
 // The maximum, pre-emphasised as shading does, over `probes` columns spread evenly over the
 // recording: Praat's autoscaling maximum, estimated (what the shading's max_db is set to).
