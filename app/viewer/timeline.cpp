@@ -36,35 +36,67 @@ void heat_colour(float x, unsigned char* rgba) {
   rgba[3] = (unsigned char)(255 * (x > 0.01f ? std::clamp(0.35f + 0.65f * x, 0.0f, 1.0f) : 0.0f));
 }
 
-// The points of a sampled series (sample i at t_first + i * dt) drawn as a line on the axis: the
-// samples themselves while a pixel column holds at most two, else each column's min and max from
-// the envelope (in the order that joins the previous column), so that a line has at most two
-// points per column however long the series.
+// A sampled series (sample i at t_first + i * dt) drawn as a line `thickness` wide on the axis:
+// the samples themselves as a polyline while a pixel column holds at most two; zoomed out, a band
+// through each column's min and max from the envelope (neighbouring columns share a sample, so
+// their ranges meet), one strip of two vertices per column. However long the series, that is
+// fewer vertices than a polyline through the columns' extremes, and fewer shaded pixels than its
+// zigzag with an antialiased fringe: software GL pays for both.
 template <class Value, class YMap>
-void series_points(std::vector<ImVec2>& pts, const MinMaxEnvelope& env, Value value, double t_first, double dt,
-                   const TimeAxis& ax, YMap Y) {
-  pts.clear();
+void draw_series(ImDrawList* dl, const MinMaxEnvelope& env, Value value, double t_first, double dt,
+                 const TimeAxis& ax, YMap Y, ImU32 colour, float thickness) {
   const long n = long(env.size());
   if (n == 0 || !(dt > 0)) return;
   const double per = ax.seconds_per_pixel() / dt;  // samples per pixel column
   if (per <= 2) {
+    std::vector<ImVec2> pts;
     const long k0 = std::clamp(long(std::floor((ax.t0 - t_first) / dt)) - 1, 0L, n - 1);
     const long k1 = std::clamp(long(std::ceil((ax.t1 - t_first) / dt)) + 1, 0L, n - 1);
     for (long k = k0; k <= k1; ++k)
       if (const float v = value(k); !std::isnan(v)) pts.push_back({ax.x(t_first + double(k) * dt), Y(v)});
+    dl->AddPolyline(pts.data(), int(pts.size()), colour, ImDrawFlags_None, thickness);
     return;
   }
   const int cols = int(std::ceil(ax.x1 - ax.x0));
   const auto mm = env.columns((ax.t0 - t_first) / dt + 0.5, per, cols);
-  pts.reserve(2 * size_t(cols));
-  for (int c = 0; c < cols; ++c) {
-    const MinMax& m = mm[size_t(c)];
-    if (m.empty()) continue;
-    const float x = ax.x0 + float(c) + 0.5f;
-    float y0 = Y(m.max), y1 = Y(m.min);
-    if (!pts.empty() && std::abs(pts.back().y - y1) < std::abs(pts.back().y - y0)) std::swap(y0, y1);
-    pts.push_back({x, y0});
-    if (y1 != y0) pts.push_back({x, y1});
+  const float h = thickness / 2;
+  const ImVec2 uv = ImGui::GetFontTexUvWhitePixel();
+  for (int c = 0; c < cols;) {  // each run of columns holding samples is one strip
+    if (mm[size_t(c)].empty()) {
+      ++c;
+      continue;
+    }
+    int d = c;
+    while (d + 1 < cols && !mm[size_t(d + 1)].empty()) ++d;
+    const int m = d - c + 1;
+    auto span = [&](int k) {
+      const float ya = Y(mm[size_t(k)].max), yb = Y(mm[size_t(k)].min);
+      return std::pair{std::min(ya, yb) - h, std::max(ya, yb) + h};
+    };
+    if (m == 1) {
+      const float x = ax.x0 + float(c) + 0.5f;
+      const auto [top, bottom] = span(c);
+      dl->AddRectFilled({x - h, top}, {x + h, bottom}, colour);
+    } else {
+      dl->PrimReserve(6 * (m - 1), 2 * m);
+      const auto base = ImDrawIdx(dl->_VtxCurrentIdx);
+      for (int k = c; k <= d; ++k) {
+        const float x = ax.x0 + float(k) + 0.5f;
+        const auto [top, bottom] = span(k);
+        dl->PrimWriteVtx({x, top}, uv, colour);
+        dl->PrimWriteVtx({x, bottom}, uv, colour);
+      }
+      for (int k = 0; k + 1 < m; ++k) {
+        const auto i = ImDrawIdx(base + 2 * k);
+        dl->PrimWriteIdx(i);
+        dl->PrimWriteIdx(ImDrawIdx(i + 1));
+        dl->PrimWriteIdx(ImDrawIdx(i + 3));
+        dl->PrimWriteIdx(i);
+        dl->PrimWriteIdx(ImDrawIdx(i + 3));
+        dl->PrimWriteIdx(ImDrawIdx(i + 2));
+      }
+    }
+    c = d + 1;
   }
 }
 
@@ -678,12 +710,10 @@ void Viewer::draw_f0(ImDrawList* dl, ImVec2 a, ImVec2 b) {
     }
     // Interpolated F0 (the model's input) as a line, raw voiced F0 as dots (zoomed out: one bar
     // per column over the column's voiced range).
-    std::vector<ImVec2> pts;
-    if (!data_->f0_interp.empty()) {
-      series_points(
-          pts, f0i_env_, [&](long i) { return data_->f0_interp[size_t(i)]; }, 0.0, f0.hop_s, axis_, Y);
-      dl->AddPolyline(pts.data(), int(pts.size()), IM_COL32(150, 150, 160, 200), ImDrawFlags_None, 1.0f);
-    }
+    if (!data_->f0_interp.empty())
+      draw_series(
+          dl, f0i_env_, [&](long i) { return data_->f0_interp[size_t(i)]; }, 0.0, f0.hop_s, axis_, Y,
+          IM_COL32(150, 150, 160, 200), 1.0f);
     const ImU32 dot = IM_COL32(255, 230, 90, 255);
     if (per <= 2) {
       const long i0 = std::clamp(long(axis_.t0 / f0.hop_s) - 1, 0L, n - 1);
@@ -727,12 +757,10 @@ void Viewer::draw_spectrogram(ImDrawList* dl, ImVec2 a, ImVec2 b) {
     auto Y = [&](float db) {
       return b.y - 1 - std::clamp((db - kLoDb) / (kHiDb - kLoDb), 0.0f, 1.0f) * (b.y - a.y - 2);
     };
-    std::vector<ImVec2> pts;
-    series_points(
-        pts, int_env_, [&](long i) { return in.db[size_t(i)]; }, in.t0, in.dt, axis_, Y);
+    auto db = [&](long i) { return in.db[size_t(i)]; };
     dl->PushClipRect({axis_.x0, a.y}, {axis_.x1, b.y}, true);
-    dl->AddPolyline(pts.data(), int(pts.size()), IM_COL32(40, 30, 0, 255), ImDrawFlags_None, 3.0f);
-    dl->AddPolyline(pts.data(), int(pts.size()), IM_COL32(255, 220, 0, 255), ImDrawFlags_None, 1.5f);
+    draw_series(dl, int_env_, db, in.t0, in.dt, axis_, Y, IM_COL32(40, 30, 0, 255), 3.0f);
+    draw_series(dl, int_env_, db, in.t0, in.dt, axis_, Y, IM_COL32(255, 220, 0, 255), 1.5f);
     dl->PopClipRect();
   }
   // Labels as the height allows: band and top frequency, 0 Hz at the bottom, then the legend.
@@ -847,20 +875,18 @@ void Viewer::draw_curve_lane(ImDrawList* dl, ImVec2 a, ImVec2 b, Channel ch) {
     dl->AddLine({axis_.x0, Y(0)}, {axis_.x1, Y(0)}, kGrid);
   else
     dl->AddLine({axis_.x0, Y(0.5f)}, {axis_.x1, Y(0.5f)}, IM_COL32(60, 64, 72, 160));
-  std::vector<ImVec2> pts;
   auto polyline = [&](const Curves& cv, int slot, ImU32 col, float th) {
     if (cv.frames() == 0 || !(cv.fps > 0)) return;
     const auto& e = curve_envelopes(cv, slot);
     const float* v = e.values.data() + size_t(c) * size_t(e.frames);
-    series_points(
-        pts, e.env[size_t(c)], [&](long k) { return v[k]; }, 0.0, 1.0 / cv.fps, axis_, Y);
-    dl->AddPolyline(pts.data(), int(pts.size()), col, ImDrawFlags_None, th);
+    draw_series(
+        dl, e.env[size_t(c)], [&](long k) { return v[k]; }, 0.0, 1.0 / cv.fps, axis_, Y, col, th);
   };
   polyline(editor_->doc().curve_set(edit::CurveSet::kGroundTruth), 0, kTruthColour, 1.0f);
   if (compare_) polyline(compare_->curves, 2, kComparisonColour, 1.0f);
   polyline(editor_->doc().curve_set(edit::CurveSet::kPrediction), 1, kPredictionColour, 1.0f);
   if (drag_.kind == Drag::Kind::kStroke && drag_.ch == ch && drag_.stroke.size() > 1) {
-    pts.clear();
+    std::vector<ImVec2> pts;
     auto s = drag_.stroke;
     std::stable_sort(s.begin(), s.end(), [](const auto& x, const auto& y) { return x.t_s < y.t_s; });
     for (const auto& p : s) pts.push_back({axis_.x(p.t_s), Y(p.value)});
