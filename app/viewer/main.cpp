@@ -5,6 +5,7 @@
 #include <imgui_impl_opengl3.h>
 #include <sys/resource.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -31,7 +32,10 @@ const char* kUsage =
     "  --script FILE         run a scripted sequence of UI input and assertions, then exit\n"
     "                        (0: every assertion held, 1: one failed, 2: a bad script)\n"
     "  --screenshots DIR     where the script's `screenshot` commands write PNGs (default .)\n"
-    "  --bench-frames N      draw N frames while playing SESSION, print {\"fps\": ...} as JSON\n"
+    "  --bench-frames N      draw N frames in each phase (no session; playing with the whole\n"
+    "                        recording in view; playing in a 10 s view; zooming between half and\n"
+    "                        all of it; zooming from all of it to 2 s and back), print the\n"
+    "                        frame rate and CPU time per frame of each as JSON\n"
     "  --bench-profile       also time the head and timeline redraws (glFinish around each, which\n"
     "                        itself costs some fps)\n"
     "  --size WxH            window size (default 1280x800)\n"
@@ -156,15 +160,30 @@ void init_imgui(GLFWwindow* win) {
   ImGui_ImplOpenGL3_Init("#version 330 core");
 }
 
+// The 1-minute load average of the machine (/proc/loadavg), -1 when unknown: printed beside each
+// phase, since the wall-clock numbers of a shared machine depend on it.
+double load_average() {
+  std::FILE* f = std::fopen("/proc/loadavg", "r");
+  if (!f) return -1;
+  double l = -1;
+  if (std::fscanf(f, "%lf", &l) != 1) l = -1;
+  std::fclose(f);
+  return l;
+}
+
 // --bench-frames: phases of N frames each, after 10 warm-up frames: the window with no session (the
-// baseline of this machine's GL and X server), the session playing (the timeline reused from its
-// texture), and the session while the view zooms every frame (everything redrawn).
+// baseline of this machine's GL and X server); the session playing with the whole recording in view
+// (as it opens: the timeline reused from its texture); playing in a 10 s view that pages with the
+// playhead (new spectrogram tiles and a timeline redraw at each page); playing while the view zooms
+// on every frame between half and all of the recording ("zooming": every panel redrawn at its most
+// zoomed out, the worst case); and playing while it zooms on every frame from the whole recording
+// to 2 s around the playhead and back ("zooming_in": every zoom level, as with the wheel).
 class Bench {
  public:
   explicit Bench(const Options& o) : o_(o) {}
 
-  // Before the UI: play through the session by the frame clock (1/30 s of playback per frame); in the
-  // last phase, zoom every frame.
+  // Before the UI: play through the session by the frame clock (1/30 s of playback per frame); set
+  // the phase's view.
   void drive(upperface::viewer::Viewer& viewer) const {
     if (phase_ == 0) return;
     viewer.playback().step(1.0 / 30.0);
@@ -172,22 +191,44 @@ class Bench {
       viewer.set_playhead(0);
       viewer.playback().play();
     }
-    if (phase_ == 2) {
-      const double d = viewer.data()->audio.duration_s();
-      const double w = d * (0.5 + 0.5 * std::abs(std::sin(double(phase_frame_) * 0.05)));
-      viewer.axis().t0 = 0;
-      viewer.axis().t1 = w;
+    const double d = viewer.data()->audio.duration_s();
+    auto& ax = viewer.axis();
+    if (phase_ == 1) {
+      ax.t0 = 0;
+      ax.t1 = d;
+    } else if (phase_ == 2 && phase_frame_ == 0) {
+      // The playhead at 80% of a 10 s view: the viewer pages it 2 s later, then every 9 s.
+      const double w = std::min(d, 10.0);
+      ax.t0 = std::clamp(viewer.playhead() - 0.8 * w, 0.0, std::max(0.0, d - w));
+      ax.t1 = ax.t0 + w;
+    } else if (phase_ == 3) {
+      // Half to all of the recording from its start (every panel at its most zoomed out).
+      ax.t0 = 0;
+      ax.t1 = d * (0.5 + 0.5 * std::abs(std::sin(double(phase_frame_) * 0.05)));
+    } else if (phase_ == 4) {
+      // Log-spaced widths, whole recording to 2 s and back every 120 frames, around the playhead.
+      const double lo = std::log(std::min(d, 2.0)), hi = std::log(d);
+      const double u = 0.5 + 0.5 * std::cos(2 * M_PI * double(phase_frame_) / 120.0);
+      const double w = std::exp(lo + (hi - lo) * u), ph = viewer.playhead();
+      ax.t0 = std::clamp(ph - w / 2, 0.0, std::max(0.0, d - w));
+      ax.t1 = ax.t0 + w;
     }
   }
 
   // After the draw calls: the frame's UI time (t_ui0..t_ui1) and GL time.
-  void time_frame(double t_ui0, double t_ui1) {
+  void time_frame(upperface::viewer::Viewer& viewer, double t_ui0, double t_ui1) {
     glFinish();  // so the draw time is the GL work, not just its submission
     const double t_gl = upperface::viewer::wall_seconds();
     if (phase_frame_ >= 10) {
       ui_s_ += t_ui1 - t_ui0;
       gl_s_ += t_gl - t_ui1;
       vertices_ += ImGui::GetDrawData()->TotalVtxCount;
+      if (phase_ > 0) {
+        spec_partial_ += viewer.spectrogram().band() != upperface::viewer::SpectrogramBand::kOff &&
+                         viewer.spectrogram().missing() > 0;
+        const auto& v = viewer.video();
+        video_late_ += v.has_video() && v.wanted() >= 0 && v.shown() != v.wanted();
+      }
     }
   }
 
@@ -197,15 +238,16 @@ class Bench {
     if (phase_frame_ == 10) {
       t0_ = upperface::viewer::wall_seconds();  // after warm-up
       cpu0_ = process_cpu_s();
+      load0_ = load_average();
       ui_s_ = gl_s_ = 0;
-      vertices_ = 0;
+      vertices_ = spec_partial_ = video_late_ = 0;
       viewer.profile() = {};
     }
     if (phase_frame_ != 10 + o_.bench_frames) return false;
     glFinish();
     record_phase(viewer);
     phase_frame_ = 0;
-    if (++phase_ == 3) {
+    if (++phase_ == 5) {
       print(viewer, fw, fh);
       return true;
     }
@@ -226,12 +268,20 @@ class Bench {
     j["ui_ms_per_frame"] = 1000 * ui_s_ / n;
     j["gl_ms_per_frame"] = 1000 * gl_s_ / n;
     j["vertices_per_frame"] = vertices_ / o_.bench_frames;
+    j["load_average"] = {load0_, load_average()};  // 1-minute load at the phase's start and end
+    if (phase_ > 0) {
+      // Frames drawn while a spectrogram tile was still being computed (a coarser one stood in),
+      // and while the video panel still showed an earlier frame than the playhead's.
+      j["frames_spectrogram_incomplete"] = spec_partial_;
+      j["frames_video_behind"] = video_late_;
+    }
     if (o_.bench_profile) {
       const auto& pr = viewer.profile();
       j["head_ms_per_frame"] = 1000 * pr.head_s / n;
       j["head_redraws"] = pr.head_draws;
       j["timeline_ms_per_frame"] = 1000 * pr.timeline_s / n;
       j["timeline_redraws"] = pr.timeline_draws;
+      j["vertices_per_timeline_redraw"] = pr.timeline_draws ? pr.timeline_vertices / pr.timeline_draws : 0;
     }
     bench_[kPhases[phase_]] = j;
   }
@@ -241,19 +291,22 @@ class Bench {
     bench_["width"] = fw;
     bench_["height"] = fh;
     bench_["session_duration_s"] = viewer.data()->audio.duration_s();
+    bench_["video"] = viewer.video().has_video();
+    bench_["spectrogram"] = upperface::viewer::spectrogram_band_name(viewer.spectrogram().band());
     bench_["gl_renderer"] = reinterpret_cast<const char*>(glGetString(GL_RENDERER));
     const double base = bench_["baseline_empty_window"]["fps"].get<double>();
-    bench_["playing_vs_baseline"] = bench_["playing"]["fps"].get<double>() / base;
-    bench_["zooming_vs_baseline"] = bench_["zooming"]["fps"].get<double>() / base;
+    for (int p = 1; p < 5; ++p)
+      bench_[std::string(kPhases[p]) + "_vs_baseline"] = bench_[kPhases[p]]["fps"].get<double>() / base;
     std::cout << bench_.dump() << "\n";
   }
 
-  static constexpr const char* kPhases[] = {"baseline_empty_window", "playing", "zooming"};
+  static constexpr const char* kPhases[] = {"baseline_empty_window", "playing", "playing_10s_view", "zooming",
+                                            "zooming_in"};
   const Options& o_;
   int phase_ = 0;
   long phase_frame_ = 0;
-  double t0_ = 0, cpu0_ = 0, ui_s_ = 0, gl_s_ = 0;
-  long vertices_ = 0;
+  double t0_ = 0, cpu0_ = 0, ui_s_ = 0, gl_s_ = 0, load0_ = -1;
+  long vertices_ = 0, spec_partial_ = 0, video_late_ = 0;
   nlohmann::json bench_;
 };
 
@@ -329,7 +382,7 @@ int run(const Options& o) {
     glClearColor(bg.x, bg.y, bg.z, 1);
     glClear(GL_COLOR_BUFFER_BIT);
     ImGui_ImplOpenGL3_RenderDrawData(ImGui::GetDrawData());
-    if (bench) bench->time_frame(t_ui0, t_ui1);
+    if (bench) bench->time_frame(*viewer, t_ui0, t_ui1);
     if (script && script_done(*script, *viewer, fw, fh, rc)) break;
     glfwSwapBuffers(win);
     if (const std::string t = viewer->title(); t != title) glfwSetWindowTitle(win, (title = t).c_str());

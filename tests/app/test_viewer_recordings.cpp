@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cmath>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -214,6 +215,26 @@ TEST_CASE("viewer: a source video beside the heads, frame-accurate when scrubbin
   CHECK(test::slurp((dir / "video.session.json").string()).find("\"offset_s\": 0.3") != std::string::npos);
   for (const char* shot : {"video-frame-20", "video-window", "video-before-start"})
     CHECK(fs::exists(dir / "shots" / (std::string(shot) + ".png")));
+
+  // The benchmark on this session (a few frames: what it reports, not how fast): every phase, with
+  // the video and the spectrogram in view.
+  auto bn = test::run("HOME=" + dir.string() + " " + on_display() + viewer() + " " +
+                     q(dir / "video.session.json") + " --bench-frames 3 --bench-profile");
+  REQUIRE_MESSAGE(bn.code == 0, bn.err);
+  const auto bench = nlohmann::json::parse(bn.out);
+  for (const char* phase : {"baseline_empty_window", "playing", "playing_10s_view", "zooming", "zooming_in"}) {
+    CAPTURE(phase);
+    REQUIRE(bench.contains(phase));
+    CHECK(bench[phase]["fps"].get<double>() > 0);
+    CHECK(bench[phase]["cpu_ms_per_frame"].get<double>() > 0);
+    CHECK(bench[phase]["load_average"].size() == 2);
+  }
+  CHECK(bench["video"] == true);
+  CHECK(bench["spectrogram"] == "wide");
+  CHECK(bench["session_duration_s"].get<double>() == doctest::Approx(26.72).epsilon(0.001));
+  CHECK(bench["zooming"]["timeline_redraws"].get<long>() == 3);  // every zooming frame redraws the panels
+  CHECK(bench["zooming_in"]["timeline_redraws"].get<long>() == 3);
+  CHECK(bench["playing"]["frames_video_behind"].is_number());
 
   // The exported video-pred-gt layout: three panels, sound, the length of the cut.
   auto e = test::run(cli("render " + q(dir / "video.session.json") + " -o " + q(dir / "vpg.mp4") +
