@@ -216,7 +216,7 @@ TEST_CASE("viewer: a source video beside the heads, frame-accurate when scrubbin
   for (const char* shot : {"video-frame-20", "video-window", "video-before-start"})
     CHECK(fs::exists(dir / "shots" / (std::string(shot) + ".png")));
 
-  // The benchmark on this session (a few frames: what it reports, not how fast): every phase, with
+  // The benchmark on the video session (a few frames: what it reports, not how fast): every phase, with
   // the video and the spectrogram in view.
   auto bn = test::run("HOME=" + dir.string() + " " + on_display() + viewer() + " " +
                      q(dir / "video.session.json") + " --bench-frames 3 --bench-profile");
