@@ -284,6 +284,7 @@ void Viewer::keep_for_comparison() {
   k.curves = pr;
   k.probabilities = probs_;
   compare_ = std::move(k);
+  curve_env_[2] = {};  // a new compared set (its buffer may reuse the old one's address)
   if (head_layout_ == HeadLayout::kPredictionAndTruth) head_layout_ = HeadLayout::kAll;
   status_ = "kept \"" + compare_->name + "\" for comparison";
 }
@@ -293,6 +294,7 @@ void Viewer::compare_with(const std::string& prediction_name) {
   const SessionPrediction* p = data_->session.prediction(prediction_name);
   if (!p) throw FileError(data_->path, "has no prediction named '" + prediction_name + "'");
   compare_ = load_prediction(*p);
+  curve_env_[2] = {};  // a new compared set (its buffer may reuse the old one's address)
   if (head_layout_ == HeadLayout::kPredictionAndTruth) head_layout_ = HeadLayout::kAll;
   status_ = "comparing with \"" + prediction_name + "\"";
 }

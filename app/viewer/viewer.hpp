@@ -155,7 +155,10 @@ class Viewer {
   // kept before predicting again, or any prediction of the session by name. Throws FileError.
   void keep_for_comparison();
   void compare_with(const std::string& prediction_name);
-  void clear_comparison() { compare_.reset(); }
+  void clear_comparison() {
+    compare_.reset();
+    curve_env_[2] = {};
+  }
   const std::optional<LoadedPrediction>& comparison() const { return compare_; }
   HeadLayout& head_layout() { return head_layout_; }
   // The time selection [a, b] (a >= b: none) and the metrics of every prediction over it.
