@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 
 #include "upperface/formats/curves.hpp"
 #include "viewer.hpp"
@@ -365,7 +366,77 @@ void Viewer::render_to_cache(const std::function<void(ImDrawList*)>& draw) {
   glBindFramebuffer(GL_FRAMEBUFFER, GLuint(prev));
 }
 
+// A lane whose every curve has more than two frames per pixel column: each curve's column envelope
+// painted as opaque runs of pixels into the lane's texture (ground truth, compared, prediction on
+// top, as the lines are drawn), drawn as one quad. False when a curve is zoomed in (drawn as lines).
+bool Viewer::paint_lane(ImDrawList* dl, ImVec2 a, ImVec2 b, int c, float vlo, float vhi) {
+  struct Set {
+    const Curves* cv;
+    int slot;
+    ImU32 colour;
+  };
+  std::vector<Set> sets;
+  const auto& doc = editor_->doc();
+  sets.push_back({&doc.curve_set(edit::CurveSet::kGroundTruth), 0, kTruthColour});
+  if (compare_) sets.push_back({&compare_->curves, 2, kComparisonColour});
+  sets.push_back({&doc.curve_set(edit::CurveSet::kPrediction), 1, kPredictionColour});
+  bool any = false;
+  for (const Set& s : sets) {
+    if (s.cv->frames() == 0) continue;
+    if (!(s.cv->fps > 0) || axis_.seconds_per_pixel() * s.cv->fps <= 2) return false;
+    any = true;
+  }
+  if (!any) return true;  // nothing to draw
+  const int W = int(std::ceil(axis_.x1 - axis_.x0)), H = int(std::ceil(b.y - a.y));
+  if (W <= 0 || H <= 0) return true;
+  lane_px_.assign(size_t(W) * size_t(H) * 4, 0);
+  const float scale = float(H) / (vhi - vlo);
+  for (const Set& s : sets) {
+    if (s.cv->frames() == 0) continue;
+    const auto& e = curve_envelopes(*s.cv, s.slot);
+    const auto mm =
+        e.env[size_t(c)].columns(axis_.t0 * s.cv->fps + 0.5, axis_.seconds_per_pixel() * s.cv->fps, W);
+    unsigned char rgba[4];
+    std::memcpy(rgba, &s.colour, 4);  // IM_COL32 is R, G, B, A in memory order
+    for (int x = 0; x < W; ++x) {
+      const MinMax& m = mm[size_t(x)];
+      if (m.empty()) continue;
+      // Rows of the lane from the maximum down to the minimum, a line's half pixel either side.
+      const int r0 = std::clamp(int(std::floor((vhi - m.max) * scale - 0.5f)), 0, H - 1);
+      const int r1 = std::clamp(int(std::ceil((vhi - m.min) * scale + 0.5f)), r0 + 1, H);
+      for (int r = r0; r < r1; ++r) std::memcpy(&lane_px_[(size_t(r) * size_t(W) + size_t(x)) * 4], rgba, 4);
+    }
+  }
+  GLuint& tex = lane_tex_[size_t(c)];
+  auto& size = lane_tex_size_[size_t(c)];
+  glPixelStorei(GL_UNPACK_ALIGNMENT, 1);
+  if (!tex || size != std::pair{W, H}) {
+    if (tex) glDeleteTextures(1, &tex);
+    glGenTextures(1, &tex);
+    glBindTexture(GL_TEXTURE_2D, tex);
+    glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_MIN_FILTER, GL_NEAREST);
+    glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_MAG_FILTER, GL_NEAREST);
+    glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_WRAP_S, GL_CLAMP_TO_EDGE);
+    glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_WRAP_T, GL_CLAMP_TO_EDGE);
+    glTexImage2D(GL_TEXTURE_2D, 0, GL_RGBA, W, H, 0, GL_RGBA, GL_UNSIGNED_BYTE, lane_px_.data());
+    size = {W, H};
+  } else {
+    glBindTexture(GL_TEXTURE_2D, tex);
+    glTexSubImage2D(GL_TEXTURE_2D, 0, 0, 0, W, H, GL_RGBA, GL_UNSIGNED_BYTE, lane_px_.data());
+  }
+  dl->AddImage(ImTextureID(intptr_t(tex)), {axis_.x0, a.y}, {axis_.x0 + float(W), a.y + float(H)}, {0, 0},
+               {1, 1});
+  return true;
+}
+
 void Viewer::release_cache() {
+  for (auto& t : lane_tex_)
+    if (t) {
+      GLuint id = t;
+      glDeleteTextures(1, &id);
+      t = 0;
+    }
+  lane_tex_size_ = {};
   if (cache_fbo_) {
     GLuint f = cache_fbo_;
     glDeleteFramebuffers(1, &f);
@@ -882,9 +953,11 @@ void Viewer::draw_curve_lane(ImDrawList* dl, ImVec2 a, ImVec2 b, Channel ch) {
     draw_series(
         dl, e.env[size_t(c)], [&](long k) { return v[k]; }, 0.0, 1.0 / cv.fps, axis_, Y, col, th);
   };
-  polyline(editor_->doc().curve_set(edit::CurveSet::kGroundTruth), 0, kTruthColour, 1.0f);
-  if (compare_) polyline(compare_->curves, 2, kComparisonColour, 1.0f);
-  polyline(editor_->doc().curve_set(edit::CurveSet::kPrediction), 1, kPredictionColour, 1.0f);
+  if (!paint_lane(dl, a, b, c, vlo, vhi)) {
+    polyline(editor_->doc().curve_set(edit::CurveSet::kGroundTruth), 0, kTruthColour, 1.0f);
+    if (compare_) polyline(compare_->curves, 2, kComparisonColour, 1.0f);
+    polyline(editor_->doc().curve_set(edit::CurveSet::kPrediction), 1, kPredictionColour, 1.0f);
+  }
   if (drag_.kind == Drag::Kind::kStroke && drag_.ch == ch && drag_.stroke.size() > 1) {
     std::vector<ImVec2> pts;
     auto s = drag_.stroke;

@@ -244,6 +244,12 @@ class Viewer {
     std::array<MinMaxEnvelope, kNumChannels> env;
   };
   mutable std::array<CurveEnvelopes, 3> curve_env_;  // ground truth, prediction, compared
+  // Zoomed-out curve lanes painted on the CPU into one texture per lane (software GL pays per
+  // vertex; a lane's envelope is thousands of them): GL textures and the pixels being painted.
+  std::array<unsigned, kNumChannels> lane_tex_{};
+  std::array<std::pair<int, int>, kNumChannels> lane_tex_size_{};
+  std::vector<unsigned char> lane_px_;
+  bool paint_lane(ImDrawList* dl, ImVec2 a, ImVec2 b, int c, float vlo, float vhi);
   const CurveEnvelopes& curve_envelopes(const Curves& c, int slot) const;
   std::unique_ptr<SpectrogramView> spec_;
   std::unique_ptr<VideoPanel> video_;
