@@ -15,13 +15,76 @@ namespace upperface {
 FrameDims frame_dims(const ModelConfig& cfg) {
   return {cfg.d_model,         cfg.frame_channels, cfg.frame_kernel,
           cfg.frame_layers,    cfg.bins,           cfg.frame_words,
-          cfg.frame_text ? cfg.text_dim : 0};
+          cfg.frame_text ? cfg.text_dim : 0, cfg.frame_prosody() ? kFrameProsody : 0};
+}
+
+namespace {
+double percentile20(std::vector<double>& v) {  // linear interpolation between order statistics
+  const double pos = 0.2 * double(v.size() - 1);
+  const size_t lo = size_t(pos);
+  std::nth_element(v.begin(), v.begin() + long(lo), v.end());
+  const double a = v[lo];
+  if (lo + 1 >= v.size()) return a;
+  const double b = *std::min_element(v.begin() + long(lo) + 1, v.end());
+  return a + (pos - double(lo)) * (b - a);
+}
+}  // namespace
+
+void frame_prosody_features(const std::vector<double>& tf, const std::vector<double>& st, double fps,
+                            int frames, float* out) {
+  constexpr int P = kFrameProsody;
+  std::fill_n(out, long(frames) * P, 0.f);
+  const long n = long(st.size());
+  if (n == 0 || frames <= 0) return;
+  std::vector<double> sm(static_cast<size_t>(n)), reg(static_cast<size_t>(n)), win;
+  for (long i = 0; i < n; ++i) {
+    double s = 0;
+    int c = 0;
+    for (long j = std::max(0L, i - 2); j <= std::min(n - 1, i + 2); ++j) s += st[size_t(j)], ++c;
+    sm[size_t(i)] = s / c;
+  }
+  const double reg_half = 1.0 * fps, peak_half = 0.06 * fps;  // in frames
+  long lo = 0, hi = 0;
+  for (long i = 0; i < n; ++i) {
+    while (tf[size_t(lo)] < tf[size_t(i)] - reg_half) ++lo;
+    while (hi + 1 < n && tf[size_t(hi + 1)] <= tf[size_t(i)] + reg_half) ++hi;
+    win.assign(sm.begin() + lo, sm.begin() + hi + 1);
+    reg[size_t(i)] = percentile20(win);
+  }
+  win = reg;
+  std::nth_element(win.begin(), win.begin() + long(win.size() / 2), win.end());
+  const double reg_median = win[win.size() / 2];
+  std::vector<double> prom(size_t(frames), -1e300), peak(size_t(frames), 0.0), fr(size_t(frames), 0.0);
+  std::vector<char> has(size_t(frames), 0);
+  long plo = 0, phi = 0;
+  for (long i = 0; i < n; ++i) {
+    const long t = std::lround(tf[size_t(i)]);
+    while (tf[size_t(plo)] < tf[size_t(i)] - peak_half) ++plo;
+    while (phi + 1 < n && tf[size_t(phi + 1)] <= tf[size_t(i)] + peak_half) ++phi;
+    if (t < 0 || t >= frames) continue;
+    const double p = sm[size_t(i)] - reg[size_t(i)];
+    if (!has[size_t(t)] || p > prom[size_t(t)]) prom[size_t(t)] = p, fr[size_t(t)] = reg[size_t(i)];
+    has[size_t(t)] = 1;
+    bool is_max = true;  // the first of equal maxima wins, as one peak per plateau
+    for (long j = plo; j <= phi && is_max; ++j)
+      if (j != i && (sm[size_t(j)] > sm[size_t(i)] || (sm[size_t(j)] == sm[size_t(i)] && j < i))) is_max = false;
+    if (is_max && p > 0) peak[size_t(t)] = std::max(peak[size_t(t)], p);
+  }
+  double held_p = 0, held_r = reg[0];
+  for (int t = 0; t < frames; ++t) {
+    if (has[size_t(t)]) held_p = prom[size_t(t)], held_r = fr[size_t(t)];
+    float* o = out + long(t) * P;
+    o[0] = float(held_p / 2);
+    o[1] = float(peak[size_t(t)] / 2);
+    o[2] = float((held_r - reg_median) / 2);
+    o[3] = float(held_r / 6);
+  }
 }
 
 void frame_align(const ModelConfig& cfg, int B, int W, int L, int T, const float* word_pos,
                  const float* word_mask, const float* f0, const float* f0_mask, const int* frames, bool zero_f0,
                  FrameDecoderCache& c) {
-  constexpr int NF = kFrameFeatures;
+  const int NF = kFrameFeatures + (cfg.frame_prosody() ? kFrameProsody : 0);
   const long BT = long(B) * T;
   const double fps = cfg.fps, hop_frames = cfg.f0_hop_s * cfg.fps;
   c.word.assign(size_t(BT), -1);
@@ -30,7 +93,9 @@ void frame_align(const ModelConfig& cfg, int B, int W, int L, int T, const float
   c.feat.assign(size_t(BT * NF), 0.f);
   c.mask.assign(size_t(BT), 0.f);
   std::vector<int> real;
-  std::vector<double> sum, cnt;
+  std::vector<double> sum, cnt, ptime, pst;
+  std::vector<float> pfeat;
+  std::vector<std::pair<double, double>> samples;
   for (int b = 0; b < B; ++b) {
     const int Tb = std::clamp(frames[b], 0, T);
     real.clear();
@@ -52,6 +117,32 @@ void frame_align(const ModelConfig& cfg, int B, int W, int L, int T, const float
           cnt[size_t(k)] += mk;
         }
       }
+    if (NF > kFrameFeatures) {  // frame_prosody: the IPU's samples in time order, in semitones
+      samples.clear();
+      if (!zero_f0)
+        for (int wd : real) {
+          const long base = (long(b) * W + wd) * L;
+          for (int i = 0; i < L; ++i) {
+            if (f0_mask[base + i] <= 0.f) continue;
+            const double v = f0[base + i];
+            const double s = cfg.f0_relative()
+                                 ? v * 24.0 - 12.0
+                                 : 12.0 * std::log2(std::max(cfg.f0_min_hz + v * (cfg.f0_max_hz - cfg.f0_min_hz),
+                                                             1.0) / 150.0);
+            samples.emplace_back(double(word_pos[long(b) * W + wd]) + i * hop_frames, s);
+          }
+        }
+      std::stable_sort(samples.begin(), samples.end(),
+                       [](const auto& x, const auto& y) { return x.first < y.first; });
+      ptime.resize(samples.size());
+      pst.resize(samples.size());
+      for (size_t k = 0; k < samples.size(); ++k) ptime[k] = samples[k].first, pst[k] = samples[k].second;
+      pfeat.resize(size_t(Tb) * kFrameProsody);
+      frame_prosody_features(ptime, pst, fps, Tb, pfeat.data());
+      for (int t = 0; t < Tb; ++t)
+        std::copy_n(pfeat.data() + long(t) * kFrameProsody, kFrameProsody,
+                    c.feat.data() + (long(b) * T + t) * NF + kFrameFeatures);
+    }
     size_t j = 0;
     double held = 0.0;
     for (int t = 0; t < Tb; ++t) {
@@ -82,7 +173,7 @@ void frame_align(const ModelConfig& cfg, int B, int W, int L, int T, const float
 void frame_decoder_forward(float* logits, const float* M, const float* text, const FrameDecoderW& w,
                            const FrameDims& dm, int B, int T, FrameDecoderCache& c) {
   const long BT = long(B) * T;
-  const int d = dm.d, Din = dm.din(), H = dm.H, K = dm.K, V = dm.V, E = dm.E;
+  const int d = dm.d, Din = dm.din(), H = dm.H, K = dm.K, V = dm.V, E = dm.E, NF = dm.nf();
   if (E > 0 && !text) throw Error("frame decoder: frame_text needs the text embeddings");
   // X (B*T, din): the frame's word, the next word, [the previous word], [the word's text], the features.
   c.x.assign(size_t(BT * Din), 0.f);
@@ -93,7 +184,7 @@ void frame_decoder_forward(float* logits, const float* M, const float* text, con
     if (c.next[size_t(r)] >= 0) std::copy_n(M + long(c.next[size_t(r)]) * d, d, x + d);
     if (dm.words == 3 && c.prev[size_t(r)] >= 0) std::copy_n(M + long(c.prev[size_t(r)]) * d, d, x + 2 * d);
     if (E > 0) std::copy_n(text + long(c.word[size_t(r)]) * E, E, x + dm.words * d);
-    std::copy_n(c.feat.data() + r * kFrameFeatures, kFrameFeatures, x + dm.words * d + E);
+    std::copy_n(c.feat.data() + r * NF, NF, x + dm.words * d + E);
   }
   c.cols.resize(size_t(dm.layers));
   c.h.resize(size_t(dm.layers));

@@ -152,6 +152,8 @@ ModelConfig ModelConfig::from_json(const nlohmann::json& j) {
       if (!c.has_extension(s)) c.extensions.push_back(s);
     }
   }
+  if (c.frame_prosody() && !c.frame_decoder())
+    throw Error("config: extension frame_prosody adds inputs to the frame decoder, so it needs frame_decoder too");
   if (c.frame_decoder()) {
     c.frame_channels = int_key(j, "frame_channels", 1, 4096);
     c.frame_kernel = int_key(j, "frame_kernel", 1, 63);
@@ -170,7 +172,7 @@ ModelConfig ModelConfig::from_json(const nlohmann::json& j) {
   return c;
 }
 
-std::vector<std::string> known_extensions() { return {kExtFrameDecoder, kExtF0Relative}; }
+std::vector<std::string> known_extensions() { return {kExtFrameDecoder, kExtF0Relative, kExtFrameProsody}; }
 
 bool ModelConfig::has_extension(const std::string& n) const {
   return std::find(extensions.begin(), extensions.end(), n) != extensions.end();
@@ -282,7 +284,7 @@ std::vector<ParamSpec> param_table(const ModelConfig& c) {
     for (int i = 0; i < c.frame_layers; ++i) {
       const std::string p = "frame_decoder.conv." + std::to_string(i);
       t.add(p + ".weight", {H, i == 0 ? frame_dims(c).din() : H, K},
-            i == 0 ? "(frame_channels, frame_words*d_model + frame_text*text_dim + 7, frame_kernel)"
+            i == 0 ? "(frame_channels, frame_words*d_model + frame_text*text_dim + 7 [+ 4 with frame_prosody], frame_kernel)"
                    : "(frame_channels, frame_channels, frame_kernel)");
       t.add(p + ".bias", {H}, "(frame_channels)");
     }

@@ -15,13 +15,15 @@ using namespace upperface;
 
 namespace {
 
-// words, text: frame_words and frame_text (the defaults 2, 0; or the previous word and the text).
-ModelConfig frame_config(int words = 2, int text = 0) {
+// words, text: frame_words and frame_text (the defaults 2, 0; or the previous word and the text);
+// prosody: also the frame_prosody extension.
+ModelConfig frame_config(int words = 2, int text = 0, bool prosody = false) {
   ModelConfig c = test::small_model_config(8, 12, 6, 4);
   c.dec_layers = 0;
   c.f0_frames_per_word = 12;
   c.dropout = 0.0;
   c.extensions = {kExtFrameDecoder};
+  if (prosody) c.extensions.push_back(kExtFrameProsody);
   c.frame_channels = 5;
   c.frame_kernel = 3;
   c.frame_layers = 2;
@@ -148,6 +150,20 @@ TEST_CASE("frame_decoder config: extensions round trip, its tensors replace the 
   CHECK(ModelConfig::from_json(w.to_json()).frame_words == 3);
   for (const auto& p : param_table(w))
     if (p.name == "frame_decoder.conv.0.weight") CHECK(p.shape == Shape{5, 3 * 8 + w.text_dim + kFrameFeatures, 3});
+
+  // frame_prosody: four more input columns; refused without frame_decoder.
+  const ModelConfig pr = frame_config(3, 1, true);
+  CHECK(pr.frame_prosody());
+  CHECK(ModelConfig::from_json(pr.to_json()).frame_prosody());
+  for (const auto& p : param_table(pr))
+    if (p.name == "frame_decoder.conv.0.weight")
+      CHECK(p.shape == Shape{5, 3 * 8 + w.text_dim + kFrameFeatures + kFrameProsody, 3});
+  nlohmann::json np = pr.to_json();
+  np["extensions"] = {kExtFrameProsody};
+  for (const char* key : {"frame_channels", "frame_kernel", "frame_layers", "frame_words", "frame_text"})
+    np.erase(key);
+  np["dec_layers"] = 4;
+  refused(np, "frame_prosody adds inputs to the frame decoder, so it needs frame_decoder too");
 }
 
 TEST_CASE("frame_decoder checkpoint: save and load, a reader refuses an unknown extension") {
@@ -223,11 +239,75 @@ TEST_CASE("frame_align: each frame reads the word it falls in, the next word, an
   CHECK(cache.feat[4 * kFrameFeatures + 2] == doctest::Approx(0.14));
 }
 
+TEST_CASE("frame_prosody features: an F0 peak's prominence over the local register, in its frame") {
+  // 2 s of F0 at 5 ms: flat at `level` semitones with a 3-semitone Gaussian accent (sd 25 ms) at 1.0 s.
+  const double fps = 24.0;
+  const int frames = 48, P = kFrameProsody;
+  for (const double level : {0.0, 3.0}) {
+    CAPTURE(level);
+    std::vector<double> tf, st;
+    for (int k = 0; k < 400; ++k) {
+      const double ts = k * 0.005;
+      tf.push_back(ts * fps);
+      st.push_back(level + 3.0 * std::exp(-0.5 * std::pow((ts - 1.0) / 0.025, 2)));
+    }
+    std::vector<float> o(size_t(frames * P), -9.f);
+    frame_prosody_features(tf, st, fps, frames, o.data());
+    // The 25 ms smoothing leaves 3 * (1 + 2 e^-0.02 + 2 e^-0.08) / 5 = 2.884 st at the peak; the register
+    // (20th percentile within +-1 s) stays at the level; the features are in half semitones.
+    const double top = 3.0 * (1 + 2 * std::exp(-0.02) + 2 * std::exp(-0.08)) / 5;
+    CHECK(o[24 * P + 0] == doctest::Approx(top / 2).epsilon(1e-4));
+    CHECK(o[24 * P + 1] == doctest::Approx(top / 2).epsilon(1e-4));  // the peak lies in frame 24 only
+    for (int t : {0, 10, 22, 23, 25, 26, 40}) {
+      CAPTURE(t);
+      CHECK(o[size_t(t * P + 1)] == 0.f);
+      CHECK(o[size_t(t * P + 0)] < o[24 * P + 0]);
+    }
+    CHECK(std::abs(o[10 * P + 0]) < 1e-3);     // far from the accent: no prominence
+    CHECK(std::abs(o[10 * P + 2]) < 1e-3);     // a flat register: no drift
+    CHECK(o[10 * P + 3] == doctest::Approx(level / 6).epsilon(1e-4));  // the register against the reference
+  }
+  // A rising register (0 to 4 st over 2 s): the drift feature follows it around its median. The 20th
+  // percentile lags a ramp: 0.4 st at the start (of 0..2 st), 0.8 in the middle (of 0..4), 2.4 at the
+  // end (of 2..4), so drift runs from (0.4 - 0.8) / 2 = -0.2 to (2.4 - 0.8) / 2 = 0.8.
+  std::vector<double> tf, st;
+  for (int k = 0; k < 400; ++k) tf.push_back(k * 0.005 * fps), st.push_back(4.0 * k / 399.0);
+  std::vector<float> o(size_t(frames * P));
+  frame_prosody_features(tf, st, fps, frames, o.data());
+  CHECK(o[2] == doctest::Approx(-0.2).epsilon(0.05));
+  CHECK(o[47 * P + 2] == doctest::Approx(0.8).epsilon(0.05));
+  CHECK(o[47 * P + 3] > o[2 * P + 3]);
+  // No samples (dropped speech): all zero.
+  frame_prosody_features({}, {}, fps, frames, o.data());
+  for (float v : o) CHECK(v == 0.f);
+}
+
+TEST_CASE("frame_align with frame_prosody: the features follow the seven, and dropped speech zeroes them") {
+  const ModelConfig c = frame_config(2, 0, true);
+  const train::Batch b = frame_batch(c, 3);
+  std::vector<int> frames(size_t(b.B));
+  for (int i = 0; i < b.B; ++i) frames[size_t(i)] = b.frames(i);
+  FrameDecoderCache cache;
+  const int NF = kFrameFeatures + kFrameProsody;
+  frame_align(c, b.B, b.W, b.L, b.T, b.word_pos.data(), b.word_mask.data(), b.f0.data(), b.f0_mask.data(),
+              frames.data(), false, cache);
+  REQUIRE(cache.feat.size() == size_t(b.B * b.T * NF));
+  bool any = false;
+  for (int r = 0; r < b.B * b.T; ++r)
+    for (int k = kFrameFeatures; k < NF; ++k) any = any || cache.feat[size_t(r * NF + k)] != 0.f;
+  CHECK(any);
+  frame_align(c, b.B, b.W, b.L, b.T, b.word_pos.data(), b.word_mask.data(), b.f0.data(), b.f0_mask.data(),
+              frames.data(), true, cache);
+  for (int r = 0; r < b.B * b.T; ++r)
+    for (int k = kFrameFeatures; k < NF; ++k) CHECK(cache.feat[size_t(r * NF + k)] == 0.f);
+}
+
 TEST_CASE("frame_decoder training: a padded batch computes what the inference core does for each IPU") {
-  bool wide = false;  // also with the previous word and the text embeddings
+  bool wide = false, prosody = false;  // also with the previous word and the text embeddings
   SUBCASE("word and next word") { wide = false; }
   SUBCASE("previous, current and next word, and the text embedding") { wide = true; }
-  const ModelConfig c = wide ? frame_config(3, 1) : frame_config();
+  SUBCASE("and the prosody features") { wide = prosody = true; }
+  const ModelConfig c = wide ? frame_config(3, 1, prosody) : frame_config();
   train::TransformerModel tm(c, 7);
   const train::Batch b = frame_batch(c, 11);
   const auto o = tm.outputs(b);  // logits [B, C, T, V]
@@ -251,10 +331,11 @@ TEST_CASE("frame_decoder training: a padded batch computes what the inference co
 }
 
 TEST_CASE("frame_decoder training: every tensor's gradient matches central differences") {
-  bool wide = false;  // also with the previous word and the text embeddings
+  bool wide = false, prosody = false;  // also with the previous word and the text embeddings
   SUBCASE("word and next word") { wide = false; }
   SUBCASE("previous, current and next word, and the text embedding") { wide = true; }
-  const ModelConfig c = wide ? frame_config(3, 1) : frame_config();
+  SUBCASE("and the prosody features") { wide = prosody = true; }
+  const ModelConfig c = wide ? frame_config(3, 1, prosody) : frame_config();
   train::TransformerModel m(c, 5);
   const train::Batch b = frame_batch(c, 2);
   train::Rng rng(1);

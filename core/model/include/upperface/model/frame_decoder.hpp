@@ -7,11 +7,15 @@
 //   X[t]    = [ M[word(t)] (d) | M[word(t)+1], or zeros after the last word (d)
 //             | M[word(t)-1], or zeros before the first word (d; only with frame_words 3)
 //             | E[word(t)], the word's text embedding as given (text_dim; only with frame_text 1)
-//             | kFrameFeatures ]                                      (frame_words*d + text + 7)
+//             | kFrameFeatures | kFrameProsody (only with frame_prosody) ]
+//                                                                    (frame_words*d + text + 7 [+ 4])
 // with the features (seconds, clipped): the frame's F0 (the mean of the word's normalised F0 samples
 // whose time falls within half a frame of t, held from the previous frame when none does), whether any
 // sample fell there, time since word(t) started, time to the next word's start (or the IPU's end),
-// word(t)'s duration, time since the IPU's start, time to its end. Then frame_layers "same"
+// word(t)'s duration, time since the IPU's start, time to its end. With the frame_prosody extension,
+// four more (frame_prosody_features below): the F0's prominence over its local register, the
+// prominence of a local F0 peak in frame t, the register's height over the IPU's median register, and
+// the register itself, all in semitones scaled to about unit size. Then frame_layers "same"
 // convolutions (frame_kernel taps, frame_channels filters, ReLU), each output zeroed on padding
 // frames so that a padded batch computes exactly what each IPU alone does, and one
 // Linear(frame_channels -> bins) per channel: logits (C, T, V) for every frame at once.
@@ -29,6 +33,20 @@ namespace upperface {
 struct ModelConfig;
 
 inline constexpr int kFrameFeatures = 7;
+inline constexpr int kFrameProsody = 4;  // the frame_prosody extension's features
+
+// The frame_prosody features of one IPU's frames, from its F0 samples in time order: st[k] in
+// semitones (relative to the reference with f0_relative, re 150 Hz otherwise) at time time_frames[k]
+// (frames from the IPU's start). Smoothed over 25 ms (5 samples), the local register reg[k] is the 20th
+// percentile of the smoothed F0 within +-1 s (the floor that accents stand out of). Frame t gets, from
+// the samples nearest to it (held from the previous frame when none is):
+//   [0] (sm - reg) / 2, the largest in the frame: prominence over the local register;
+//   [1] (sm - reg) / 2 of a local maximum of sm within +-60 ms lying in the frame, if positive, else 0;
+//   [2] (reg - median reg over the IPU) / 2: register drift within the IPU;
+//   [3] reg / 6: the register against the reference.
+// out: (frames, kFrameProsody), zero-filled first.
+void frame_prosody_features(const std::vector<double>& time_frames, const std::vector<double>& st, double fps,
+                            int frames, float* out);
 
 struct FrameDecoderW {
   std::vector<nn::LinearW> conv;                // (H, din | H, K), (H)
@@ -39,7 +57,9 @@ struct FrameDims {
   int d = 64, H = 128, K = 9, layers = 3, V = 64;
   int words = 2;  // M rows per frame: 2 (word, next) or 3 (word, next, previous)
   int E = 0;      // text embedding columns per frame: 0, or text_dim with frame_text
-  int din() const { return words * d + E + kFrameFeatures; }
+  int P = 0;      // prosody features per frame: 0, or kFrameProsody with frame_prosody
+  int nf() const { return kFrameFeatures + P; }
+  int din() const { return words * d + E + nf(); }
 };
 FrameDims frame_dims(const ModelConfig& cfg);
 
@@ -47,7 +67,7 @@ FrameDims frame_dims(const ModelConfig& cfg);
 // backward. Rebuilt by frame_decoder_forward; the buffers are reused across calls.
 struct FrameDecoderCache {
   std::vector<int> word, next, prev;  // (B*T) rows into M, -1 = none (padding frame, no next/previous word)
-  std::vector<float> feat;         // (B*T, kFrameFeatures)
+  std::vector<float> feat;         // (B*T, nf): kFrameFeatures, then kFrameProsody with frame_prosody
   std::vector<float> mask;         // (B*T) 1 on real frames
   std::vector<float> x;            // (B*T, din)
   std::vector<std::vector<float>> cols, h;  // per layer: im2col (B*T, K*ic), masked ReLU output (B*T, H)

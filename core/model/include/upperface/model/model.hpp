@@ -35,6 +35,9 @@ inline constexpr const char* kExtFrameDecoder = "frame_decoder";  // frame_decod
 // F0 read as semitones from a speaker's or recording's reference (normalise.hpp's
 // normalise_f0_relative; docs/model.md, "Extensions"). No tensor changes.
 inline constexpr const char* kExtF0Relative = "f0_relative";
+// With frame_decoder: each frame also reads four F0 prominence features (frame_decoder.hpp's
+// frame_prosody_features; docs/model.md, "Extensions"). Widens frame_decoder.conv.0 by 4 columns.
+inline constexpr const char* kExtFrameProsody = "frame_prosody";
 std::vector<std::string> known_extensions();
 
 // Every config key of the contract; defaults are the paper-sized model.
@@ -64,6 +67,7 @@ struct ModelConfig {
   bool has_extension(const std::string& name) const;
   bool frame_decoder() const { return has_extension(kExtFrameDecoder); }
   bool f0_relative() const { return has_extension(kExtF0Relative); }
+  bool frame_prosody() const { return has_extension(kExtFrameProsody); }
   std::vector<std::string> ablations() const;  // in the order speech, text, cmam, aur
   // Parses and checks every key (types, ranges, d_model % n_heads, the channel list).
   // Throws Error("config: ...") naming the key.
