@@ -78,8 +78,8 @@ const Registration reg{
      "  (d_model 64, 4 heads, d_ff 400, 4/4/4 layers, 64 bins, text_dim 768).\n"
      "  --text-embedding NAME  the word-embedding source the model expects (checked by predict)\n"
      "  --extension NAME       a named extension beyond the paper's model (repeatable): f0_relative,\n"
-     "                         frame_decoder (docs/model.md, \"Extensions\"); without it, the paper's\n"
-     "                         model\n",
+     "                         frame_decoder, frame_prosody (with frame_decoder) (docs/model.md,\n"
+     "                         \"Extensions\"); without it, the paper's model\n",
      &run_init_model}};
 }  // namespace
 
