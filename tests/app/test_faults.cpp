@@ -186,11 +186,13 @@ TEST_CASE("faults: kill -9 during a render export keeps the previous video, a re
   REQUIRE(test::run(cmd).code == 0);
   const std::string before = test::slurp(out.string());
   const std::string pid = start("exec " + cmd + " --fps 60 --msaa 4", dir);
-  // Killed once its temporary video exists, i.e. mid-export.
+  // Killed once its temporary video exists, i.e. mid-export (not merely ffmpeg's log beside it,
+  // which can appear first).
   const bool mid = wait_for(
       [&] {
         for (const auto& e : fs::directory_iterator(out.parent_path()))
-          if (e.path().filename().string()[0] == '.') return true;
+          if (const auto n = e.path().filename().string(); n[0] == '.' && n.find(".partial-") != std::string::npos)
+            return true;
         return false;
       },
       60);
