@@ -94,6 +94,7 @@ void SpectrogramView::restart() {
   {
     std::lock_guard<std::mutex> lock(mu_);
     tiles_ = tiles;
+    worker_audio_ = tiles ? audio_ : nullptr;
     ++generation_;
     wanted_.clear();
     done_.clear();
@@ -102,6 +103,9 @@ void SpectrogramView::restart() {
     need_max_ = tiles != nullptr;
   }
   cv_.notify_all();
+  // The worker may still be reading the previous audio: the caller frees it once this returns.
+  std::unique_lock<std::mutex> lock(mu_);
+  cv_.wait(lock, [&] { return !busy_; });
 }
 
 long SpectrogramView::tiles_computed() const {
@@ -115,16 +119,20 @@ void SpectrogramView::worker() {
     cv_.wait(lock, [&] { return stop_ || need_max_ || (!wanted_.empty() && tiles_); });
     if (stop_) return;
     auto tiles = tiles_;
+    const Audio* audio = worker_audio_;
     const unsigned long gen = generation_;
-    if (need_max_) {
+    if (need_max_ && tiles && audio) {
       need_max_ = false;
+      busy_ = true;
       lock.unlock();
       // Praat's autoscaling maximum, from columns spread over the whole recording (one per 10 ms
       // at most), so that every tile is shaded alike.
-      SpectrogramAnalyzer a(*audio_, tiles->options());
-      const double dur = audio_->duration_s();
+      SpectrogramAnalyzer a(*audio, tiles->options());
+      const double dur = audio->duration_s();
       const float m = spectrogram_max_db(a, dur, 6.0f, std::clamp(int(dur / 0.01), 1, 2000));
       lock.lock();
+      busy_ = false;
+      cv_.notify_all();
       if (gen == generation_) {
         max_done_.emplace_back(gen, m);
         worker_max_db_ = m;
@@ -141,10 +149,13 @@ void SpectrogramView::worker() {
     }
     if (job.first < 0) continue;
     const float max_db = worker_max_db_, range_db = worker_range_db_;
+    busy_ = true;
     lock.unlock();
     Done d{gen, tiles->get(job.first, job.second), {}, range_db};
     shade(*d.tile, *tiles, max_db, range_db, d.rgba);
     lock.lock();
+    busy_ = false;
+    cv_.notify_all();
     if (gen == generation_) done_.push_back(std::move(d));
   }
 }

@@ -90,6 +90,10 @@ class SpectrogramView {
   std::deque<std::pair<unsigned long, float>> max_done_;
   float worker_max_db_ = 0, worker_range_db_ = 50.0f;  // the shading the worker applies
   bool need_max_ = false, stop_ = false;
+  // The worker reads the audio (and tiles made from it) outside the lock while busy_; restart()
+  // waits for it to finish, so that the audio may be freed once set_audio(nullptr) returns.
+  bool busy_ = false;
+  const Audio* worker_audio_ = nullptr;  // audio_ as of the last restart()
   std::thread thread_;
 };
 
