@@ -63,14 +63,21 @@ LstmConfig LstmConfig::from_json(const nlohmann::json& j, const std::filesystem:
                              " is not supported (this program reads version 1)");
   LstmConfig c;
   try {
-    c.enc_units = j.at("enc_units").get<std::vector<int>>();
-    c.dec_units = j.at("dec_units").get<std::vector<int>>();
+    const auto units = [&](const char* key) {
+      const auto& a = j.at(key);
+      if (!a.is_array()) throw Error(std::string(key) + " = " + a.dump() + " is not a list of units");
+      std::vector<int> u;
+      for (const auto& x : a) u.push_back(json_int(x, key, 1, 4096));
+      return u;
+    };
+    c.enc_units = units("enc_units");
+    c.dec_units = units("dec_units");
     c.leaky_alpha = j.at("leaky_alpha").get<double>();
-    c.bins = j.at("bins").get<int>();
-    c.f0_frames_per_word = j.at("f0_frames_per_word").get<int>();
-    c.max_words = j.at("max_words").get<int>();
-    c.max_frames = j.at("max_frames").get<int>();
-    c.text_dim = j.at("text_dim").get<int>();
+    c.bins = json_int(j.at("bins"), "bins", 2, 4096);
+    c.f0_frames_per_word = json_int(j.at("f0_frames_per_word"), "f0_frames_per_word", 1, 10000);
+    c.max_words = json_int(j.at("max_words"), "max_words", 1, 1 << 20);
+    c.max_frames = json_int(j.at("max_frames"), "max_frames", 1, 1 << 24);
+    c.text_dim = json_int(j.at("text_dim"), "text_dim", 0, 100000);
     c.fps = j.at("fps").get<double>();
     c.f0_hop_s = j.at("f0_hop_s").get<double>();
     c.f0_min_hz = j.at("f0_min_hz").get<double>();

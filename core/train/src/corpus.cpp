@@ -42,12 +42,12 @@ CorpusConfig CorpusConfig::from_json(const nlohmann::json& j, const fs::path& sr
   CorpusConfig c;
   try {
     c.fps = j.at("fps");
-    c.bins = j.at("bins");
-    c.f0_frames_per_word = j.at("f0_frames_per_word");
+    c.bins = json_int(j.at("bins"), "bins", 2, 4096);
+    c.f0_frames_per_word = json_int(j.at("f0_frames_per_word"), "f0_frames_per_word", 1, 10000);
     c.f0_hop_s = j.at("f0_hop_s");
-    c.max_words = j.at("max_words");
-    c.max_frames = j.at("max_frames");
-    c.text_dim = j.at("text_dim");
+    c.max_words = json_int(j.at("max_words"), "max_words", 1, 1 << 20);
+    c.max_frames = json_int(j.at("max_frames"), "max_frames", 1, 1 << 24);
+    c.text_dim = json_int(j.at("text_dim"), "text_dim", 0, 100000);
     c.f0_min_hz = j.at("f0_min_hz");
     c.f0_max_hz = j.at("f0_max_hz");
     c.au_max = j.at("au_max");

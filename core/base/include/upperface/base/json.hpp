@@ -1,6 +1,7 @@
 // JSON for the file formats: nesting depth is limited before nlohmann recurses (a deep file would
 // overflow the stack), and every nlohmann error becomes one FileError naming the file.
 #pragma once
+#include <algorithm>
 #include <filesystem>
 #include <nlohmann/json.hpp>
 #include <string>
@@ -39,6 +40,22 @@ decltype(auto) with_json_errors(const std::filesystem::path& path, F&& f) {
   } catch (const nlohmann::json::exception& e) {
     throw FileError(path, std::string("unexpected JSON content: ") + e.what());
   }
+}
+
+// A JSON number read as an integer in [lo, hi]: nlohmann's get<int>() of a float out of int's range
+// is undefined behaviour, so the value is checked as a double first. Throws Error("WHAT = V is not an
+// integer" / "is outside LO..HI").
+inline int json_int(const nlohmann::json& v, std::string_view what, int lo, int hi) {
+  if (!v.is_number() || (v.is_number_float() && v.get<double>() != static_cast<double>(static_cast<long long>(
+                                                                        std::clamp(v.get<double>(), -1e18, 1e18)))))
+    throw Error(std::string(what) + " = " + v.dump() + " is not an integer");
+  const double x = v.is_number_unsigned() ? static_cast<double>(v.get<unsigned long long>())
+                   : v.is_number_integer() ? static_cast<double>(v.get<long long>())
+                                           : v.get<double>();
+  if (!(x >= lo && x <= hi))
+    throw Error(std::string(what) + " = " + v.dump() + " is outside " + std::to_string(lo) + ".." +
+                std::to_string(hi));
+  return static_cast<int>(x);
 }
 
 }  // namespace upperface
