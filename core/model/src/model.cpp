@@ -18,14 +18,7 @@ namespace upperface {
 namespace {
 int int_key(const nlohmann::json& j, const char* key, int lo, int hi) {
   if (!j.contains(key)) throw Error(std::string("config: missing key ") + key);
-  const auto& v = j[key];
-  if (!v.is_number_integer() && !(v.is_number_float() && v.get<double>() == std::floor(v.get<double>())))
-    throw Error(std::string("config: ") + key + " = " + v.dump() + " is not an integer");
-  const double x = v.get<double>();
-  if (x < lo || x > hi)
-    throw Error(std::string("config: ") + key + " = " + v.dump() + " is outside " + std::to_string(lo) +
-                ".." + std::to_string(hi));
-  return static_cast<int>(x);
+  return json_int(j[key], std::string("config: ") + key, lo, hi);
 }
 double num_key(const nlohmann::json& j, const char* key, double lo, double hi) {
   if (!j.contains(key)) throw Error(std::string("config: missing key ") + key);
