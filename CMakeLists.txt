@@ -52,6 +52,7 @@ find_package(MPI REQUIRED COMPONENTS C)  # Open MPI: train, corpus build and eva
 find_package(Boost 1.74 REQUIRED)  # header-only Boost.Math for the study statistics
 find_package(glm REQUIRED)
 find_package(TinyGLTF REQUIRED)
+find_package(meshoptimizer REQUIRED)  # level-of-detail heads (render/, Debian libmeshoptimizer-dev)
 find_package(pugixml REQUIRED)  # ELAN .eaf (XML)
 # OpenCV from the per-module -dev packages (libopencv-dev would pull in VTK and the rest).
 find_path(OpenCV_INCLUDE_DIR opencv2/core.hpp PATH_SUFFIXES opencv4 REQUIRED)

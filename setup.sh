@@ -20,7 +20,7 @@ PACKAGES=(
   build-essential cmake pkg-config git ca-certificates
   libeigen3-dev libsndfile1-dev libsamplerate0-dev nlohmann-json3-dev
   libespeak-ng-dev espeak-ng-data
-  libglfw3-dev libglm-dev libimgui-dev libtinygltf-dev libgl-dev mesa-common-dev
+  libglfw3-dev libglm-dev libimgui-dev libtinygltf-dev libmeshoptimizer-dev libgl-dev mesa-common-dev
   libosmesa6-dev libgl1-mesa-dri
   libopencv-core-dev libopencv-imgproc-dev libopencv-imgcodecs-dev libopencv-videoio-dev
   doctest-dev libboost-math-dev libsdl2-dev libpugixml-dev libcpp-httplib-dev

@@ -8,4 +8,4 @@ target_include_directories(upperface_render PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/i
 target_compile_definitions(upperface_render PUBLIC GL_GLEXT_PROTOTYPES GLM_FORCE_RADIANS)
 target_link_libraries(upperface_render
   PUBLIC upperface_core glm::glm
-  PRIVATE upperface_warnings upperface_shaders TinyGLTF::TinyGLTF)
+  PRIVATE upperface_warnings upperface_shaders TinyGLTF::TinyGLTF meshoptimizer::meshoptimizer)

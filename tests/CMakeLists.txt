@@ -22,7 +22,7 @@ file(GLOB UPPERFACE_RENDER_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/r
 if(UPPERFACE_RENDER_TESTS)
   add_executable(upperface_render_tests doctest_main.cpp ${UPPERFACE_RENDER_TESTS})
   target_link_libraries(upperface_render_tests PRIVATE upperface_warnings upperface_render
-                        upperface_core PkgConfig::OSMESA ${OpenCV_LIBS} doctest::doctest)
+                        upperface_core PkgConfig::OSMESA ${OpenCV_LIBS} TinyGLTF::TinyGLTF doctest::doctest)
   target_include_directories(upperface_render_tests PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
   target_compile_definitions(upperface_render_tests PRIVATE ${UPPERFACE_TEST_DEFS})
   doctest_discover_tests(upperface_render_tests TEST_PREFIX "render: " PROPERTIES TIMEOUT 600

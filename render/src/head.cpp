@@ -226,6 +226,13 @@ tinygltf::Model read_model(const std::filesystem::path& path) {
 
 }  // namespace
 
+// Declared in gltf_node.hpp, for the LOD writer: the loader's checked readers.
+std::vector<float> gltf_read_accessor(const tinygltf::Model& m, int accessor, int ncomp,
+                                      const std::filesystem::path& path) {
+  return read_accessor(m, accessor, ncomp, path);
+}
+tinygltf::Model gltf_read_model(const std::filesystem::path& path) { return read_model(path); }
+
 // Declared in gltf_node.hpp: the node's local transform (matrix, or T * R * S).
 glm::mat4 gltf_local_matrix(const tinygltf::Node& n) {
   if (n.matrix.size() == 16) {

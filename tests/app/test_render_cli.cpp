@@ -163,6 +163,33 @@ TEST_CASE("pose renders a PNG still, make-head writes a loadable head") {
   CHECK(r.code == 2);
 }
 
+TEST_CASE("head-lod writes a lighter head that loads and poses, and refuses bad input with one clear error") {
+  auto dir = test::scratch("cli_head_lod");
+  const std::string head = q(fs::path(UPPERFACE_SOURCE_DIR) / "assets/head.glb");
+  auto r = test::run(kCli + " head-lod " + head + " -o " + q(dir / "lod.glb") + " --ratio 0.3");
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  CHECK(r.out.find("17676 -> ") != std::string::npos);
+  CHECK(r.out.find("13 blendshapes") != std::string::npos);
+  CHECK(fs::file_size(dir / "lod.glb") <
+        fs::file_size(fs::path(UPPERFACE_SOURCE_DIR) / "assets/head.glb") / 2);
+  r = test::run(kCli + " pose --head " + q(dir / "lod.glb") + " -o " + q(dir / "p.png") +
+                " --width 64 --height 48 --AU01 3 --RY 0.2");
+  INFO(r.err);
+  CHECK(r.code == 0);
+  { std::ofstream(dir / "words.glb") << "not a head"; }
+  r = test::run(kCli + " head-lod " + q(dir / "words.glb") + " -o " + q(dir / "x.glb"));
+  CHECK(r.code == 1);
+  CHECK(r.err.find("words.glb: not a readable glTF 2.0 file") != std::string::npos);
+  CHECK(std::count(r.err.begin(), r.err.end(), '\n') == 1);
+  r = test::run(kCli + " head-lod " + head + " -o " + q(dir / "x.glb") + " --ratio 0");
+  CHECK(r.code == 2);
+  CHECK(r.err.find("the LOD ratio must be in (0, 1]") != std::string::npos);
+  r = test::run(kCli + " head-lod " + head);
+  CHECK(r.code == 2);
+  CHECK(!fs::exists(dir / "x.glb"));
+}
+
 namespace {
 // Peak level (dB) of a file's audio as ffmpeg's volumedetect measures it.
 double max_volume_db(const fs::path& f) {
