@@ -8,13 +8,22 @@
 #include <glm/gtc/matrix_transform.hpp>
 
 #include "upperface/base/error.hpp"
+#include "upperface/render/lod.hpp"
 
 namespace upperface::viewer {
 
-HeadView::HeadView(const std::filesystem::path& head_path) : head_(render::load_head(head_path)) {
+HeadView::HeadView(const std::filesystem::path& head_path, double lod_ratio)
+    : head_(render::load_head(head_path)) {
+  const auto mapping = render::resolve_mapping(head_, render::default_mapping());
   renderer_ = std::make_unique<render::Renderer>(head_);
-  builder_ = std::make_unique<render::FrameBuilder>(
-      head_, render::resolve_mapping(head_, render::default_mapping()));
+  builder_ = std::make_unique<render::FrameBuilder>(head_, mapping);
+  if (lod_ratio < 1) {
+    // Simplified in memory when the head is loaded (tens of milliseconds for the bundled head),
+    // so any head gets its LOD without a file beside it.
+    lod_ = std::make_unique<render::Head>(render::simplify_head(head_, {.ratio = lod_ratio}));
+    lod_renderer_ = std::make_unique<render::Renderer>(*lod_);
+    lod_builder_ = std::make_unique<render::FrameBuilder>(*lod_, mapping);
+  }
 }
 
 HeadView::~HeadView() {
@@ -24,7 +33,7 @@ HeadView::~HeadView() {
 }
 
 unsigned HeadView::draw(const std::vector<const float*>& values, double t, int panel_width, int height,
-                        const Orbit& orbit) {
+                        const Orbit& orbit, bool lod) {
   if (panel_width <= 0 || height <= 0 || values.empty()) return 0;
   const int width = panel_width * int(values.size());
   if (width != w_ || height != h_) {
@@ -61,10 +70,11 @@ unsigned HeadView::draw(const std::vector<const float*>& values, double t, int p
   GLint prev = 0;
   glGetIntegerv(GL_FRAMEBUFFER_BINDING, &prev);
   glBindFramebuffer(GL_FRAMEBUFFER, fbo_);
-  for (int p = 0; p < panels; ++p) {
-    const render::FrameState s = builder_->from_values(values[size_t(p)], t, cam);
-    renderer_->draw(s, p * pw, 0, pw, height);
-  }
+  const bool use_lod = lod && lod_renderer_;
+  auto& builder = use_lod ? *lod_builder_ : *builder_;
+  auto& renderer = use_lod ? *lod_renderer_ : *renderer_;
+  for (int p = 0; p < panels; ++p)
+    renderer.draw(builder.from_values(values[size_t(p)], t, cam), p * pw, 0, pw, height);
   glBindFramebuffer(GL_FRAMEBUFFER, GLuint(prev));
   return tex_;
 }

@@ -3,17 +3,25 @@
 #include <imgui.h>
 #include <imgui_impl_glfw.h>
 #include <imgui_impl_opengl3.h>
+#include <signal.h>
+#include <sys/prctl.h>
 #include <sys/resource.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
+#include <fstream>
 #include <iostream>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <optional>
+#include <sstream>
 #include <string>
+#include <vector>
 
 #include "script.hpp"
 #include "upperface/base/error.hpp"
@@ -38,10 +46,15 @@ const char* kUsage =
     "                        frame rate and CPU time per frame of each as JSON\n"
     "  --bench-profile       also time the head and timeline redraws (glFinish around each, which\n"
     "                        itself costs some fps)\n"
+    "  --bench-load N        while benchmarking, run N busy-loop processes (one core each) and\n"
+    "                        report the CPU share they got (default 0)\n"
     "  --size WxH            window size (default 1280x800)\n"
     "  --head-2d             start with the 2D schematic head instead of the 3D head\n"
     "  --head-scale S        render the 3D heads at S times the panel's resolution (0.25..2,\n"
     "                        default 1; below 1 is cheaper on software GL, upscaled smoothly)\n"
+    "  --head-lod R          while playing, draw a copy of the 3D head simplified to R of its\n"
+    "                        triangles (0.05..1, default 0.3; 1: always the full head); paused,\n"
+    "                        the full head is drawn\n"
     "  --autosave-every S    seconds between autosaves to SESSION.autosave (default 20)\n"
     "  -h, --help            this text\n";
 
@@ -50,6 +63,8 @@ struct Options {
   long bench_frames = 0;
   double autosave_every = 20;
   double head_scale = 1.0;
+  double head_lod = 0.3;
+  long bench_load = 0;
   bool head_2d = false, bench_profile = false;
   int width = 1280, height = 800;
 };
@@ -81,6 +96,18 @@ Options parse(int argc, char** argv) {
       o.head_scale = std::strtod(v.c_str(), &end);
       if (*end || !(o.head_scale >= 0.25 && o.head_scale <= 2))
         throw upperface::UsageError("--head-scale needs a factor in 0.25..2, got '" + v + "'");
+    } else if (a == "--head-lod") {
+      const std::string v = value();
+      char* end = nullptr;
+      o.head_lod = std::strtod(v.c_str(), &end);
+      if (*end || !(o.head_lod >= 0.05 && o.head_lod <= 1))
+        throw upperface::UsageError("--head-lod needs a share of triangles in 0.05..1, got '" + v + "'");
+    } else if (a == "--bench-load") {
+      const std::string v = value();
+      char* end = nullptr;
+      o.bench_load = std::strtol(v.c_str(), &end, 10);
+      if (*end || v.empty() || o.bench_load < 0 || o.bench_load > 64)
+        throw upperface::UsageError("--bench-load needs a process count in 0..64, got '" + v + "'");
     } else if (a == "--bench-profile") {
       o.bench_profile = true;
     } else if (a == "--head-2d") {
@@ -107,6 +134,8 @@ Options parse(int argc, char** argv) {
   if (o.bench_frames > 0 && o.session.empty()) throw upperface::UsageError("--bench-frames needs a SESSION");
   if (o.bench_profile && o.bench_frames == 0)
     throw upperface::UsageError("--bench-profile needs --bench-frames");
+  if (o.bench_load > 0 && o.bench_frames == 0)
+    throw upperface::UsageError("--bench-load needs --bench-frames");
   return o;
 }
 
@@ -120,6 +149,57 @@ double process_cpu_s() {
   return double(u.ru_utime.tv_sec + u.ru_stime.tv_sec) +
          1e-6 * double(u.ru_utime.tv_usec + u.ru_stime.tv_usec);
 }
+
+// --bench-load: busy-loop processes, one core each, for the benchmark's "while other work runs"
+// phases; started before the window (a fork of a process with a GL context and threads is not
+// safe), killed by their ids when the benchmark ends or fails (and by the kernel if it dies).
+class BusyLoad {
+ public:
+  explicit BusyLoad(long n) {
+    for (long i = 0; i < n; ++i) {
+      const pid_t pid = fork();
+      if (pid < 0)
+        throw upperface::Error(std::string("--bench-load: cannot start a load process: ") +
+                               std::strerror(errno));
+      if (pid == 0) {
+        prctl(PR_SET_PDEATHSIG, SIGKILL);
+        volatile unsigned long spin = 0;
+        for (;;) spin = spin + 1;
+      }
+      pids_.push_back(pid);
+    }
+  }
+  ~BusyLoad() {
+    for (pid_t p : pids_) kill(p, SIGKILL);
+    for (pid_t p : pids_) waitpid(p, nullptr, 0);
+  }
+  BusyLoad(const BusyLoad&) = delete;
+  BusyLoad& operator=(const BusyLoad&) = delete;
+  long processes() const { return long(pids_.size()); }
+  // CPU seconds the load processes have used so far (user + system, from /proc/PID/stat).
+  double cpu_s() const {
+    double s = 0;
+    for (pid_t p : pids_) {
+      std::ifstream f("/proc/" + std::to_string(p) + "/stat");
+      std::string line;
+      std::getline(f, line);
+      const auto close = line.rfind(')');
+      if (close == std::string::npos) continue;
+      std::istringstream rest(line.substr(close + 2));
+      std::string field;
+      double ut = 0, st = 0;
+      for (int k = 3; k <= 15 && rest >> field; ++k) {
+        if (k == 14) ut = std::atof(field.c_str());
+        if (k == 15) st = std::atof(field.c_str());
+      }
+      s += (ut + st) / double(sysconf(_SC_CLK_TCK));
+    }
+    return s;
+  }
+
+ private:
+  std::vector<pid_t> pids_;
+};
 
 void on_drop(GLFWwindow*, int count, const char** paths) {
   std::vector<std::string> v(paths, paths + count);
@@ -180,7 +260,7 @@ double load_average() {
 // to 2 s around the playhead and back ("zooming_in": every zoom level, as with the wheel).
 class Bench {
  public:
-  explicit Bench(const Options& o) : o_(o) {}
+  Bench(const Options& o, const BusyLoad& load) : o_(o), load_(load) {}
 
   // Before the UI: play through the session by the frame clock (1/30 s of playback per frame); set
   // the phase's view.
@@ -239,6 +319,7 @@ class Bench {
       t0_ = upperface::viewer::wall_seconds();  // after warm-up
       cpu0_ = process_cpu_s();
       load0_ = load_average();
+      load_cpu0_ = load_.cpu_s();
       ui_s_ = gl_s_ = 0;
       vertices_ = spec_partial_ = video_late_ = 0;
       viewer.profile() = {};
@@ -269,6 +350,8 @@ class Bench {
     j["gl_ms_per_frame"] = 1000 * gl_s_ / n;
     j["vertices_per_frame"] = vertices_ / o_.bench_frames;
     j["load_average"] = {load0_, load_average()};  // 1-minute load at the phase's start and end
+    if (load_.processes() > 0)  // the share of a core each busy-loop process got during the phase
+      j["busy_load_core_share"] = (load_.cpu_s() - load_cpu0_) / s / double(load_.processes());
     if (phase_ > 0) {
       // Frames drawn while a spectrogram tile was still being computed (a coarser one stood in),
       // and while the video panel still showed an earlier frame than the playhead's.
@@ -279,6 +362,7 @@ class Bench {
       const auto& pr = viewer.profile();
       j["head_ms_per_frame"] = 1000 * pr.head_s / n;
       j["head_redraws"] = pr.head_draws;
+      j["head_lod_redraws"] = pr.head_lod_draws;
       j["timeline_ms_per_frame"] = 1000 * pr.timeline_s / n;
       j["timeline_redraws"] = pr.timeline_draws;
       j["vertices_per_timeline_redraw"] = pr.timeline_draws ? pr.timeline_vertices / pr.timeline_draws : 0;
@@ -294,6 +378,10 @@ class Bench {
     bench_["video"] = viewer.video().has_video();
     bench_["spectrogram"] = upperface::viewer::spectrogram_band_name(viewer.spectrogram().band());
     bench_["gl_renderer"] = reinterpret_cast<const char*>(glGetString(GL_RENDERER));
+    bench_["busy_load_processes"] = load_.processes();
+    bench_["head_vertices"] = viewer.head_vertices(false);
+    bench_["head_lod_vertices"] = viewer.head_vertices(true);
+    bench_["head_lod_ratio"] = o_.head_lod;
     const double base = bench_["baseline_empty_window"]["fps"].get<double>();
     for (int p = 1; p < 5; ++p)
       bench_[std::string(kPhases[p]) + "_vs_baseline"] = bench_[kPhases[p]]["fps"].get<double>() / base;
@@ -303,9 +391,10 @@ class Bench {
   static constexpr const char* kPhases[] = {"baseline_empty_window", "playing", "playing_10s_view", "zooming",
                                             "zooming_in"};
   const Options& o_;
+  const BusyLoad& load_;
   int phase_ = 0;
   long phase_frame_ = 0;
-  double t0_ = 0, cpu0_ = 0, ui_s_ = 0, gl_s_ = 0, load0_ = -1;
+  double t0_ = 0, cpu0_ = 0, ui_s_ = 0, gl_s_ = 0, load0_ = -1, load_cpu0_ = 0;
   long vertices_ = 0, spec_partial_ = 0, video_late_ = 0;
   nlohmann::json bench_;
 };
@@ -325,6 +414,7 @@ bool script_done(upperface::viewer::Script& script, upperface::viewer::Viewer& v
 
 int run(const Options& o) {
   const bool headless_run = !o.script.empty() || o.bench_frames > 0;
+  const BusyLoad load(o.bench_load);
   GLFWwindow* win = open_window(o, headless_run);
   struct GlfwGuard {
     ~GlfwGuard() { glfwTerminate(); }
@@ -343,6 +433,7 @@ int run(const Options& o) {
   vo.autosave_every_s = o.autosave_every;
   vo.head_3d = !o.head_2d;
   vo.head_scale = float(o.head_scale);
+  vo.head_lod = o.head_lod;
   vo.profile = o.bench_profile;
   auto viewer = std::make_unique<upperface::viewer::Viewer>(vo);
   g_viewer = viewer.get();
@@ -355,7 +446,7 @@ int run(const Options& o) {
   std::optional<upperface::viewer::Script> script;
   if (!o.script.empty()) script.emplace(o.script, o.shots);
   std::optional<Bench> bench;
-  if (o.bench_frames > 0) bench.emplace(o);
+  if (o.bench_frames > 0) bench.emplace(o, load);
 
   std::string title;
   int rc = 0;

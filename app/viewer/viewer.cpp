@@ -32,7 +32,8 @@ Viewer::Viewer(ViewerOptions options) : options_(options) {
   status_ = playback_->status();
   try {
     head_view_ = std::make_unique<HeadView>(
-        options_.head.empty() ? std::filesystem::path(UPPERFACE_ASSETS_DIR) / "head.glb" : options_.head);
+        options_.head.empty() ? std::filesystem::path(UPPERFACE_ASSETS_DIR) / "head.glb" : options_.head,
+        options_.head_lod);
   } catch (const std::exception& e) {
     head_error_ = describe(e);
     status_ = "3D head unavailable (" + head_error_ + "): showing a 2D schematic";
@@ -773,12 +774,15 @@ void Viewer::draw_head_3d(ImDrawList* dl, const ImVec4& r, const std::vector<Hea
   for (const auto& p : panels) rows.push_back(sample(*p.curves, playhead()));
   std::vector<const float*> values;
   for (const auto& row : rows) values.push_back(row.data());
-  // Software GL draws the head slowly: redraw only when the values shown, the camera or the size
+  // Software GL draws the head slowly: while playing it draws the level-of-detail head, and once
+  // paused the full one. It redraws only when the values shown, the camera, the size or the level
   // changed (the curves are sampled at the playhead, so a paused or slow-moving head costs nothing).
+  const bool lod = playback_->playing();
   std::string key;
   {
     char buf[96];
-    std::snprintf(buf, sizeof buf, "%g %g %g %d %d|", orbit_.yaw, orbit_.pitch, orbit_.zoom, w, h);
+    std::snprintf(buf, sizeof buf, "%g %g %g %d %d %d|", orbit_.yaw, orbit_.pitch, orbit_.zoom, w, h,
+                  int(lod));
     key = buf;
     for (const auto& row : rows)
       key.append(reinterpret_cast<const char*>(row.data()), sizeof(float) * row.size());
@@ -788,11 +792,12 @@ void Viewer::draw_head_3d(ImDrawList* dl, const ImVec4& r, const std::vector<Hea
     if (key != head_key_ || !tex) {
       if (options_.profile) glFinish();
       const double t0 = wall_seconds();
-      tex = head_tex_ = head_view_->draw(values, playhead(), w, h, orbit_);
+      tex = head_tex_ = head_view_->draw(values, playhead(), w, h, orbit_, lod);
       if (options_.profile) {
         glFinish();
         profile_.head_s += wall_seconds() - t0;
         ++profile_.head_draws;
+        profile_.head_lod_draws += lod;
       }
     }
     head_key_ = key;

@@ -76,13 +76,13 @@ struct Drag {
 };
 
 struct ViewerOptions {
-  bool manual_clock = false;  // scripted runs: time advances by Playback::step only
-  double autosave_every_s = 20.0;
-  bool profile = false;        // benchmark: time the head and timeline redraws (glFinish around them)
-  bool head_3d = true;         // false: the 2D schematic (cheap on software GL)
-  float head_scale = 1.0f;     // the 3D heads render at this fraction of the panel's pixels
-  std::filesystem::path head;  // glTF head for the 3D view (default: the bundled assets/head.glb)  // write
-                               // the autosave side file this often while modified
+  bool manual_clock = false;       // scripted runs: time advances by Playback::step only
+  double autosave_every_s = 20.0;  // write the autosave side file this often while modified
+  bool profile = false;            // benchmark: time the head and timeline redraws (glFinish around them)
+  bool head_3d = true;             // false: the 2D schematic (cheap on software GL)
+  float head_scale = 1.0f;         // the 3D heads render at this fraction of the panel's pixels
+  double head_lod = 0.3;           // share of the head's triangles drawn while playing (1: the full head)
+  std::filesystem::path head;      // glTF head for the 3D view (default: the bundled assets/head.glb)
 };
 
 // Where a frame's time goes (ViewerOptions::profile): the GL work of redrawing the heads and the
@@ -90,6 +90,7 @@ struct ViewerOptions {
 struct FrameProfile {
   double head_s = 0, timeline_s = 0;
   long head_draws = 0, timeline_draws = 0;
+  long head_lod_draws = 0;     // of head_draws, those of the level-of-detail head
   long timeline_vertices = 0;  // summed over the timeline's redraws
 };
 
@@ -120,6 +121,10 @@ class Viewer {
   TimeAxis& axis() { return axis_; }
   const PanelRects& rects() const { return rects_; }
   FrameProfile& profile() { return profile_; }
+  // The 3D head's vertices, full and level-of-detail (0 without a 3D head).
+  long head_vertices(bool lod) const {
+    return head_view_ ? (lod ? head_view_->lod_head() : head_view_->head()).vertex_count() : 0;
+  }
   std::array<bool, kNumChannels>& channel_visible() { return visible_; }
   Tool& tool() { return tool_; }
   edit::CurveSet& edit_target() { return edit_target_; }

@@ -298,6 +298,12 @@ TEST_CASE("viewer: bad input gets one clear error and the right exit code") {
   CHECK(r.err.find("--bench-frames needs a SESSION") != std::string::npos);
   r = test::run(viewer() + " --size 10x10");
   CHECK(r.code == 2);
+  r = test::run(viewer() + " --head-lod 0");
+  CHECK(r.code == 2);
+  CHECK(r.err.find("--head-lod needs a share of triangles in 0.05..1, got '0'") != std::string::npos);
+  r = test::run(viewer() + " " + (dir / "x.session.json").string() + " --bench-load 1");
+  CHECK(r.code == 2);
+  CHECK(r.err.find("--bench-load needs --bench-frames") != std::string::npos);
   r = test::run(viewer() + " --no-such-option");
   CHECK(r.code == 2);
   r = test::run(viewer() + " --help");

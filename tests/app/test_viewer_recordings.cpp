@@ -219,7 +219,7 @@ TEST_CASE("viewer: a source video beside the heads, frame-accurate when scrubbin
   // The benchmark on the video session (a few frames: what it reports, not how fast): every phase, with
   // the video and the spectrogram in view.
   auto bn = test::run("HOME=" + dir.string() + " " + on_display() + viewer() + " " +
-                     q(dir / "video.session.json") + " --bench-frames 3 --bench-profile");
+                     q(dir / "video.session.json") + " --bench-frames 3 --bench-profile --bench-load 1");
   REQUIRE_MESSAGE(bn.code == 0, bn.err);
   const auto bench = nlohmann::json::parse(bn.out);
   for (const char* phase : {"baseline_empty_window", "playing", "playing_10s_view", "zooming", "zooming_in"}) {
@@ -235,6 +235,12 @@ TEST_CASE("viewer: a source video beside the heads, frame-accurate when scrubbin
   CHECK(bench["zooming"]["timeline_redraws"].get<long>() == 3);  // every zooming frame redraws the panels
   CHECK(bench["zooming_in"]["timeline_redraws"].get<long>() == 3);
   CHECK(bench["playing"]["frames_video_behind"].is_number());
+  // The busy-loop load it started, and the level-of-detail head drawn while playing.
+  CHECK(bench["busy_load_processes"] == 1);
+  CHECK(bench["playing"]["busy_load_core_share"].get<double>() > 0);
+  CHECK(bench["head_lod_vertices"].get<long>() < bench["head_vertices"].get<long>() / 2);
+  CHECK(bench["playing"]["head_redraws"].get<long>() > 0);
+  CHECK(bench["playing"]["head_lod_redraws"] == bench["playing"]["head_redraws"]);
 
   // The exported video-pred-gt layout: three panels, sound, the length of the cut.
   auto e = test::run(cli("render " + q(dir / "video.session.json") + " -o " + q(dir / "vpg.mp4") +
