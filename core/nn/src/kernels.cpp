@@ -81,6 +81,27 @@ bool attend_head_generic(float* out, float* att, const float* q, const float* k,
   return true;
 }
 
+void attend_head_blocked_generic(float* out, float* att, const float* q, const float* kb, long ldb,
+                                 const float* v, int ldv, int M, int dh, float scale) {
+  std::fill(att, att + M, 0.f);
+  for (int j0 = 0; j0 < M; j0 += 16) {
+    const float* blk = kb + long(j0 / 16) * ldb;
+    const int n = std::min(16, M - j0);
+    for (int e = 0; e < dh; ++e) {
+      const float qe = q[e];
+      for (int i = 0; i < n; ++i) att[j0 + i] += qe * blk[e * 16 + i];
+    }
+  }
+  for (int j = 0; j < M; ++j) att[j] *= scale;
+  std::fill(out, out + dh, 0.f);
+  softmax_inplace(att, M, nullptr);
+  for (int j = 0; j < M; ++j) {
+    const float p = att[j];
+    const float* vj = v + long(j) * ldv;
+    for (int e = 0; e < dh; ++e) out[e] += p * vj[e];
+  }
+}
+
 #ifdef UPPERFACE_X86
 // ---- AVX2 + FMA ----
 __attribute__((target("avx2,fma"))) inline __m128 hsum4(__m256 a0, __m256 a1, __m256 a2, __m256 a3) {
@@ -406,6 +427,87 @@ __attribute__((target("avx2,fma"))) bool attend_head_avx2(float* out, float* att
 #endif
 
 #ifdef UPPERFACE_X86
+// exp(x) for x <= 0, the polynomial of exp256_neg on 16 lanes.
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) inline __m512 exp512_neg(__m512 x) {
+  x = _mm512_max_ps(x, _mm512_set1_ps(-87.0f));
+  const __m512 n = _mm512_roundscale_ps(_mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)),
+                                        _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  __m512 r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693359375f), x);
+  r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.12194440e-4f), r);
+  __m512 p = _mm512_set1_ps(1.9875691500e-4f);
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.3981999507e-3f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(8.3334519073e-3f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(4.1665795894e-2f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.6666665459e-1f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(5.0000001201e-1f));
+  p = _mm512_fmadd_ps(p, _mm512_mul_ps(r, r), _mm512_add_ps(r, _mm512_set1_ps(1.0f)));
+  const __m512i e = _mm512_slli_epi32(_mm512_add_epi32(_mm512_cvtps_epi32(n), _mm512_set1_epi32(127)), 23);
+  return _mm512_mul_ps(p, _mm512_castsi512_ps(e));
+}
+
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) inline __mmask16 lanes(int left) {
+  return left >= 16 ? __mmask16(0xFFFF) : left > 0 ? __mmask16((1u << left) - 1u) : __mmask16(0);
+}
+
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) void attend_head_blocked_avx512(float* out, float* att,
+                                                                                     const float* q,
+                                                                                     const float* kb, long ldb,
+                                                                                     const float* v, int ldv,
+                                                                                     int M, int dh,
+                                                                                     float scale) {
+  // Scores, 64 keys (four blocks) at a time: four independent FMA chains.
+  const __m512 sc = _mm512_set1_ps(scale);
+  __m512 mv = _mm512_set1_ps(-std::numeric_limits<float>::infinity());
+  for (int j = 0; j < M; j += 64) {
+    __mmask16 mk[4];
+    __m512 s[4];
+    for (int u = 0; u < 4; ++u) {
+      mk[u] = lanes(M - (j + 16 * u));
+      s[u] = _mm512_setzero_ps();
+    }
+    const float* blk = kb + long(j / 16) * ldb;
+    for (int e = 0; e < dh; ++e) {
+      const __m512 qe = _mm512_set1_ps(q[e]);
+      for (int u = 0; u < 4; ++u)
+        s[u] = _mm512_fmadd_ps(qe, _mm512_maskz_loadu_ps(mk[u], blk + u * ldb + e * 16), s[u]);
+    }
+    for (int u = 0; u < 4; ++u) {
+      const __m512 y = _mm512_mul_ps(s[u], sc);
+      _mm512_mask_storeu_ps(att + j + 16 * u, mk[u], y);
+      mv = _mm512_mask_max_ps(mv, mk[u], mv, y);
+    }
+  }
+  const __m512 mx = _mm512_set1_ps(_mm512_reduce_max_ps(mv));
+  __m512 sv = _mm512_setzero_ps();
+  for (int j = 0; j < M; j += 16) {
+    const __mmask16 m = lanes(M - j);
+    const __m512 e = exp512_neg(_mm512_sub_ps(_mm512_maskz_loadu_ps(m, att + j), mx));
+    _mm512_mask_storeu_ps(att + j, m, e);
+    sv = _mm512_add_ps(sv, _mm512_maskz_mov_ps(m, e));
+  }
+  const __m512 inv = _mm512_set1_ps(1.0f / _mm512_reduce_add_ps(sv));
+  for (int j = 0; j < M; j += 16) {
+    const __mmask16 m = lanes(M - j);
+    _mm512_mask_storeu_ps(att + j, m, _mm512_mul_ps(_mm512_maskz_loadu_ps(m, att + j), inv));
+  }
+  // out = sum_j att[j] v_j, four keys in flight.
+  for (int e0 = 0; e0 < dh; e0 += 16) {
+    const __mmask16 m = lanes(dh - e0);
+    __m512 a0 = _mm512_setzero_ps(), a1 = a0, a2 = a0, a3 = a0;
+    const float* vp = v + e0;
+    int j = 0;
+    for (; j + 4 <= M; j += 4) {
+      a0 = _mm512_fmadd_ps(_mm512_set1_ps(att[j]), _mm512_maskz_loadu_ps(m, vp + long(j) * ldv), a0);
+      a1 = _mm512_fmadd_ps(_mm512_set1_ps(att[j + 1]), _mm512_maskz_loadu_ps(m, vp + long(j + 1) * ldv), a1);
+      a2 = _mm512_fmadd_ps(_mm512_set1_ps(att[j + 2]), _mm512_maskz_loadu_ps(m, vp + long(j + 2) * ldv), a2);
+      a3 = _mm512_fmadd_ps(_mm512_set1_ps(att[j + 3]), _mm512_maskz_loadu_ps(m, vp + long(j + 3) * ldv), a3);
+    }
+    for (; j < M; ++j)
+      a0 = _mm512_fmadd_ps(_mm512_set1_ps(att[j]), _mm512_maskz_loadu_ps(m, vp + long(j) * ldv), a0);
+    _mm512_mask_storeu_ps(out + e0, m, _mm512_add_ps(_mm512_add_ps(a0, a1), _mm512_add_ps(a2, a3)));
+  }
+}
+
 // One tile of c: MR rows x (16 or 32) columns, masks k0 / k1 for a partial last column block.
 template <int MR, bool TWO>
 __attribute__((target("avx512f,avx512dq,avx2,fma"))) inline void gemm_tile_avx512(float* c, int ldc,
@@ -481,7 +583,7 @@ bool detect_avx512() {
 #ifdef UPPERFACE_X86
   __builtin_cpu_init();
   return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512dq") &&
-         __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+         __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && __builtin_cpu_supports("f16c");
 #else
   return false;
 #endif
@@ -490,7 +592,8 @@ bool detect_avx512() {
 bool detect_avx2() {
 #ifdef UPPERFACE_X86
   __builtin_cpu_init();
-  return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  // F16C too: the packed F16 kernels widen weights with it (every AVX2 processor has it).
+  return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && __builtin_cpu_supports("f16c");
 #else
   return false;
 #endif
@@ -548,6 +651,14 @@ bool gemm_nn(float* c, int ldc, const float* a, int lda, const float* b, int ldb
 #endif
   (void)c, (void)ldc, (void)a, (void)lda, (void)b, (void)ldb, (void)M, (void)N, (void)K, (void)accumulate;
   return false;
+}
+
+void attend_head_blocked(float* out, float* att, const float* q, const float* kb, long ldb, const float* v,
+                         int ldv, int M, int dh, float scale) {
+#ifdef UPPERFACE_X86
+  if (kernels_use_avx512()) return attend_head_blocked_avx512(out, att, q, kb, ldb, v, ldv, M, dh, scale);
+#endif
+  attend_head_blocked_generic(out, att, q, kb, ldb, v, ldv, M, dh, scale);
 }
 
 bool attend_head(float* out, float* att, const float* q, const float* k, int ldk, const float* v, int ldv,

@@ -14,6 +14,13 @@ void matmul_bt(float* out, const float* x, const float* w, const float* b, int N
 bool attend_head(float* out, float* att, const float* q, const float* k, int ldk, const float* v, int ldv,
                  int M, int dh, float scale, const float* key_mask);
 
+// The same for a decoding step's self-attention over a cache whose keys are kept in blocks of 16:
+// key j's element e is at kb[(j / 16) * ldb + e * 16 + j % 16] (ldb >= 16 * dh), so 16 keys' scores
+// are 16 lanes of one FMA chain over contiguous memory, with no horizontal sums; value j is the row
+// v + j * ldv. All M >= 1 keys are visible.
+void attend_head_blocked(float* out, float* att, const float* q, const float* kb, long ldb, const float* v,
+                         int ldv, int M, int dh, float scale);
+
 // c (M,N) = a (M,K) * b (K,N), or c += a * b with accumulate; row-major with leading dimensions
 // lda, ldb, ldc. Register-blocked outer products (6 rows x 32 columns of c in registers), the GEMM of
 // the training backward and of long forwards. AVX-512 only: returns false, touching nothing, on a
