@@ -5,6 +5,7 @@
 #include <memory>
 #include <numeric>
 
+#include "decode_pack.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/model/model.hpp"
 #include "upperface/nn/activation.hpp"
@@ -13,6 +14,7 @@
 #include "upperface/nn/kernels.hpp"
 #include "upperface/nn/layernorm.hpp"
 #include "upperface/nn/linear.hpp"
+#include "upperface/nn/packed.hpp"
 
 namespace upperface {
 
@@ -98,10 +100,10 @@ namespace {
 struct LockstepState {
   const std::vector<const IpuInputs*>& ipus;
   const std::vector<int>& act;
-  nn::LayerDims dims;
   int C, L, H, d, dh, Tmax;
   float scale;
-  long kv_block, cache_block;  // (W, 2d) cross blocks; K then V, each (H, Tmax, dh), cache blocks
+  int T16;                     // Tmax rounded up to 16
+  long kv_block, cache_block;  // (W, 2d) cross blocks; cache blocks: K (T16/16, H, dh, 16), then V (T16, d)
   float* cross;
   float* cache;
   RowMat &qkv, &a, &o, &hidden;
@@ -111,42 +113,61 @@ struct LockstepState {
   float* cache_at(int b, int c, int l) const { return cache + ((long(b) * C + c) * L + l) * cache_block; }
 };
 
+// x (Ba, d) = LN(x + o) in place.
+void add_norm(RowMat& x, const RowMat& o, const nn::LayerNormW& n, int Ba, int d) {
+  nn::residual_forward(x.data(), x.data(), o.data(), long(Ba) * d);
+  nn::layernorm_forward(x.data(), x.data(), n.g, n.b, Ba, d);
+}
+
 // Decoder layer l of channel c at step t on the Ba active rows of x (Ba, d), in place: causal
 // self-attention over the cache rows 0..t (row t written here), cross-attention to M with the word
-// padding mask, then the FFN block.
-void decoder_layer_step(const LockstepState& s, RowMat& x, const nn::DecoderLayerW& lw, int c, int l, int t,
-                        int Ba) {
-  const int d = s.d, H = s.H, dh = s.dh, Tmax = s.Tmax;
-  nn::linear_forward(s.qkv.data(), x.data(), lw.self_attn.in_w, lw.self_attn.in_b, Ba, d, 3 * d);
+// padding mask, then the FFN block. Every projection is one packed product over the Ba rows, so each
+// weight is read once per step for the whole batch.
+void decoder_layer_step(const LockstepState& s, RowMat& x, const nn::DecoderLayerW& lw,
+                        const DecoderLayerPack& pk, int c, int l, int t, int Ba) {
+  const int d = s.d, H = s.H, dh = s.dh, T16 = s.T16;
+  nn::packed_linear_forward(s.qkv.data(), 3 * d, x.data(), d, Ba, pk.qkv);
+  // Key t goes to lane t % 16 of block t / 16: element e of head h at (t/16)*16d + (h*dh + e)*16.
+  const long blk = 16L * d, at = long(t / 16) * blk + t % 16;
   for (int r = 0; r < Ba; ++r) {
     const int b = s.act[size_t(r)];
     float* K = s.cache_at(b, c, l);
-    float* Vc = K + long(Tmax) * d;
-    const float* q = s.qkv.data() + long(r) * 3 * d;
-    for (int h = 0; h < H; ++h) {
-      const long row = (long(h) * Tmax + t) * dh;
-      std::copy(q + d + h * dh, q + d + (h + 1) * dh, K + row);
-      std::copy(q + 2 * d + h * dh, q + 2 * d + (h + 1) * dh, Vc + row);
+    float* Vc = K + long(T16) * d;
+    if (r + 1 < Ba) {  // the next IPU's keys and values of this layer (steps 0..t) into L2 meanwhile
+      const float* nk = s.cache_at(s.act[size_t(r + 1)], c, l);
+      const long kn = long(t / 16 + 1) * blk, vn = long(t + 1) * d;  // floats
+      for (long i = 0; i < kn; i += 16) __builtin_prefetch(nk + i, 0, 2);
+      for (long i = 0; i < vn; i += 16) __builtin_prefetch(nk + long(T16) * d + i, 0, 2);
     }
+    const float* q = s.qkv.data() + long(r) * 3 * d;
+    for (int e = 0; e < d; ++e) K[at + e * 16] = q[d + e];
+    std::copy(q + 2 * d, q + 3 * d, Vc + long(t) * d);
     for (int h = 0; h < H; ++h)
-      nn::attend_head(s.a.data() + long(r) * d + h * dh, s.scratch.data(), q + h * dh,
-                      K + long(h) * Tmax * dh, dh, Vc + long(h) * Tmax * dh, dh, t + 1, dh, s.scale, nullptr);
+      nn::attend_head_blocked(s.a.data() + long(r) * d + h * dh, s.scratch.data(), q + h * dh,
+                              K + h * dh * 16, blk, Vc + h * dh, d, t + 1, dh, s.scale);
   }
-  nn::linear_forward(s.o.data(), s.a.data(), lw.self_attn.out_w, lw.self_attn.out_b, Ba, d, d);
-  nn::residual_forward(x.data(), x.data(), s.o.data(), long(Ba) * d);
-  nn::layernorm_forward(x.data(), x.data(), lw.norm1.g, lw.norm1.b, Ba, d);
-  nn::linear_forward(s.qkv.data(), x.data(), lw.cross_attn.in_w, lw.cross_attn.in_b, Ba, d, d);
+  nn::packed_linear_forward(s.o.data(), d, s.a.data(), d, Ba, pk.self_out);
+  add_norm(x, s.o, lw.norm1, Ba, d);
+  nn::packed_linear_forward(s.qkv.data(), d, x.data(), d, Ba, pk.cross_q);
   for (int r = 0; r < Ba; ++r) {
     const int b = s.act[size_t(r)];
     const float* kv = s.cross_at(b, c, l);
+    if (r + 1 < Ba) {
+      const int nb = s.act[size_t(r + 1)];
+      const float* nkv = s.cross_at(nb, c, l);
+      for (long i = 0; i < long(s.ipus[size_t(nb)]->words()) * 2 * d; i += 16)
+        __builtin_prefetch(nkv + i, 0, 2);
+    }
     nn::attention_step(s.a.data() + long(r) * d, s.qkv.data() + long(r) * d, kv, 2 * d, kv + d, 2 * d,
                        s.ipus[size_t(b)]->words(), d, H, s.ipus[size_t(b)]->word_mask.data(),
                        s.scratch.data());
   }
-  nn::linear_forward(s.o.data(), s.a.data(), lw.cross_attn.out_w, lw.cross_attn.out_b, Ba, d, d);
-  nn::residual_forward(x.data(), x.data(), s.o.data(), long(Ba) * d);
-  nn::layernorm_forward(x.data(), x.data(), lw.norm2.g, lw.norm2.b, Ba, d);
-  nn::ffn_block_forward(x.data(), Ba, lw.linear1, lw.linear2, lw.norm3, s.dims, s.hidden.data(), s.o.data());
+  nn::packed_linear_forward(s.o.data(), d, s.a.data(), d, Ba, pk.cross_out);
+  add_norm(x, s.o, lw.norm2, Ba, d);
+  const int F = pk.ff1.OC;
+  nn::packed_linear_forward(s.hidden.data(), F, x.data(), d, Ba, pk.ff1, true);
+  nn::packed_linear_forward(s.o.data(), d, s.hidden.data(), F, Ba, pk.ff2);
+  add_norm(x, s.o, lw.norm3, Ba, d);
 }
 
 // The frame_decoder extension: every frame of an IPU scored at once, then chosen like the LSTM's.
@@ -160,7 +181,8 @@ std::vector<Tokens> decode_frames(const Model& m, const std::vector<const IpuInp
   for (int b = 0; b < B; ++b) {
     const IpuInputs& in = *ipus[size_t(b)];
     const RowMat lg = forward_frame_logits(m, in, forward_memory(m, in));
-    out[size_t(b)] = choose_tokens(lg.data(), in.frames, V, opt, streams.empty() ? uint64_t(b) : streams[size_t(b)]);
+    out[size_t(b)] =
+        choose_tokens(lg.data(), in.frames, V, opt, streams.empty() ? uint64_t(b) : streams[size_t(b)]);
     if (probs) {
       RowMat& pr = (*probs)[size_t(b)];
       pr.resize(lg.rows(), V);
@@ -178,7 +200,6 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
   if (m.config().frame_decoder()) return decode_frames(m, ipus, opt, streams, probs);
   const auto& cfg = m.config();
   const auto& w = m.weights();
-  const auto dims = m.dims();
   const int B = int(ipus.size()), C = kNumChannels, d = cfg.d_model, L = cfg.dec_layers, V = cfg.bins;
   const int H = cfg.n_heads, A = kAurFilters, Cd = C * d, dh = d / H;
   const float scale = 1.0f / std::sqrt(float(dh));
@@ -193,11 +214,13 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
     Wmax = std::max(Wmax, in->words());
   }
   // Cross-attention keys/values of M, once per IPU, decoder and layer: (W, 2d) blocks.
-  const long kv_block = long(Wmax) * 2 * d, cache_block = long(Tmax) * 2 * d;
+  const int T16 = (Tmax + 15) / 16 * 16;
+  const long kv_block = long(Wmax) * 2 * d, cache_block = long(T16) * 2 * d;
   std::vector<float> cross(size_t(long(B) * C * L * kv_block));
-  // Self-attention caches, per IPU, decoder and layer: K then V, each (H, Tmax, dh), so that one head's
-  // keys are contiguous rows that the prefetcher streams. Left uninitialised: row t is written at step t
-  // before anything reads it.
+  // Self-attention caches, per IPU, decoder and layer: the keys in blocks of 16 steps, (H, dh, 16) each,
+  // so that 16 keys' scores are one vector FMA chain (nn::attend_head_blocked), then the values as
+  // (T16, d) rows; steps 0..t of every head are one contiguous prefix of each. Left uninitialised: key
+  // and value t are written at step t before anything reads them.
   std::unique_ptr<float[]> cache(new float[size_t(long(B) * C * L * cache_block)]);
   auto cross_at = [&](int b, int c, int l) { return cross.data() + ((long(b) * C + c) * L + l) * kv_block; };
   for (int b = 0; b < B; ++b) {
@@ -213,22 +236,40 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
     for (int b = 0; b < B; ++b) (*probs)[size_t(b)] = RowMat::Zero(long(C) * ipus[size_t(b)]->frames, V);
   }
 
+  // Packed weights: the model's own (prepared at load), or F32 copies when its parameters were
+  // handed out for writing.
+  std::shared_ptr<const DecodePack> own;
+  const DecodePack* pk = m.decode_pack();
+  if (!pk) {
+    own = std::make_shared<const DecodePack>(
+        make_decode_pack(cfg, w, [](const std::string&) { return nn::WeightType::f32; }));
+    pk = own.get();
+  }
+  // PE rows of every step, once.
+  RowMat pe = RowMat::Zero(Tmax, d);
+  for (int t = 0; t < Tmax; ++t) {
+    const float pos = float(t);
+    nn::add_positional_encoding(pe.data() + long(t) * d, &pos, 1, d);
+  }
+
   // Step buffers for the Ba active IPUs (rows).
   RowMat x(B, d), qkv(B, 3 * d), a(B, d), o(B, d), hidden(B, cfg.d_ff), Hc(B, Cd), cols(B, 3 * Cd);
-  RowMat y(B, A), logits(B, V);
+  RowMat y0(B, A), y1(B, A), y2(B, A), logits(B, V);
   // Conv histories per IPU: the inputs at t-2 and t-1 of each causal conv (zeros before t = 0).
   RowMat hist0 = RowMat::Zero(B, 2 * Cd), hist1 = RowMat::Zero(B, 2 * A), hist2 = RowMat::Zero(B, 2 * A);
   std::vector<int32_t> prev(size_t(B) * C, int32_t(cfg.bos()));
-  std::vector<float> scratch(size_t(std::max(Tmax, Wmax)));
+  std::vector<float> scratch(size_t(std::max(Tmax, Wmax)) + 16);
   std::vector<int> act;
   Chooser choose;
   const float emb_scale = std::sqrt(float(d));
   const LockstepState state{
-      ipus,     act,         dims,         C,           L,   H, d, dh,     Tmax,   scale,
-      kv_block, cache_block, cross.data(), cache.get(), qkv, a, o, hidden, scratch};
+      ipus,        act,          C,           L,   H, d, dh,     Tmax,   scale, T16, kv_block,
+      cache_block, cross.data(), cache.get(), qkv, a, o, hidden, scratch};
 
-  // conv step: rows r of `in_now` (Ba, IC) with history (B, 2*IC) -> out (Ba, OC), then the history shifts.
-  auto conv_step = [&](const float* in_now, int IC, RowMat& hist, const nn::LinearW& cw, int Ba) {
+  // conv step: rows r of `in_now` (Ba, IC) with history (B, 2*IC) -> relu(conv) in res (Ba, A), then
+  // the history shifts.
+  auto conv_step = [&](const float* in_now, int IC, RowMat& hist, const nn::PackedLinear& cw, RowMat& res,
+                       int Ba) {
     for (int r = 0; r < Ba; ++r) {
       const int b = act[size_t(r)];
       float* col = cols.data() + long(r) * 3 * IC;
@@ -243,8 +284,7 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
       std::copy(h1, h1 + IC, hist.data() + long(b) * 2 * IC);
       std::copy(h0, h0 + IC, hist.data() + long(b) * 2 * IC + IC);
     }
-    nn::linear_forward(y.data(), cols.data(), cw.w, cw.b, Ba, 3 * IC, A);
-    nn::relu_forward(y.data(), long(Ba) * A);
+    nn::packed_linear_forward(res.data(), A, cols.data(), 3 * IC, Ba, cw, true);
   };
 
   int t = 0;
@@ -267,32 +307,30 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
     for (int b = 0; b < B; ++b)
       if (t < ipus[size_t(b)]->frames) act.push_back(b);
     const int Ba = int(act.size());
-    const float pos = float(t);
     for (int c = 0; c < C; ++c) {
       const auto& D = w.decoders[size_t(c)];
       for (int r = 0; r < Ba; ++r) {
-        nn::embedding_forward(x.data() + long(r) * d, &prev[size_t(act[size_t(r)]) * C + size_t(c)], D.embed,
-                              1, V + 1, d, emb_scale);
-        nn::add_positional_encoding(x.data() + long(r) * d, &pos, 1, d);
+        float* xr = x.data() + long(r) * d;
+        nn::embedding_forward(xr, &prev[size_t(act[size_t(r)]) * C + size_t(c)], D.embed, 1, V + 1, d,
+                              emb_scale);
+        const float* pr = pe.data() + long(t) * d;
+        for (int e = 0; e < d; ++e) xr[e] += pr[e];
       }
-      for (int l = 0; l < L; ++l) decoder_layer_step(state, x, D.layers[size_t(l)], c, l, t, Ba);
+      for (int l = 0; l < L; ++l)
+        decoder_layer_step(state, x, D.layers[size_t(l)], pk->layers[size_t(c)][size_t(l)], c, l, t, Ba);
       for (int r = 0; r < Ba; ++r) Hc.block(r, c * d, 1, d) = x.row(r);
       if (cfg.ablate_aur) {  // the channel's own head on H_c; its token feeds only its own next step
-        nn::linear_forward(logits.data(), x.data(), w.aur_heads[size_t(c)].w, w.aur_heads[size_t(c)].b, Ba, d,
-                           V);
+        nn::packed_linear_forward(logits.data(), V, x.data(), d, Ba, pk->heads[size_t(c)]);
         choose_channel(c, Ba);
       }
     }
     if (cfg.ablate_aur) continue;
     // AU/R decoder, one step.
-    conv_step(Hc.data(), Cd, hist0, w.aur_conv[0], Ba);
-    RowMat y1 = y.topRows(Ba);
-    conv_step(y1.data(), A, hist1, w.aur_conv[1], Ba);
-    y1 = y.topRows(Ba);
-    conv_step(y1.data(), A, hist2, w.aur_conv[2], Ba);
+    conv_step(Hc.data(), Cd, hist0, pk->aur_conv[0], y0, Ba);
+    conv_step(y0.data(), A, hist1, pk->aur_conv[1], y1, Ba);
+    conv_step(y1.data(), A, hist2, pk->aur_conv[2], y2, Ba);
     for (int c = 0; c < C; ++c) {
-      nn::linear_forward(logits.data(), y.data(), w.aur_heads[size_t(c)].w, w.aur_heads[size_t(c)].b, Ba, A,
-                         V);
+      nn::packed_linear_forward(logits.data(), V, y2.data(), A, Ba, pk->heads[size_t(c)]);
       choose_channel(c, Ba);
     }
   }

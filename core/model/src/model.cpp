@@ -10,6 +10,7 @@
 #include "upperface/base/error.hpp"
 #include "upperface/base/json.hpp"
 #include "upperface/text/embeddings.hpp"
+#include "decode_pack.hpp"
 
 namespace upperface {
 
@@ -403,7 +404,28 @@ Model Model::from_safetensors(const SafeTensors& st) {
       for (const auto& p : table)
         if (i >= p.offset && i < p.offset + size_t(numel(p.shape)))
           throw FileError(path, p.name + ": non-finite value at element " + std::to_string(i - p.offset));
+  std::map<std::string, DType> stored;
+  for (const auto& p : table) stored[p.name] = st.find(p.name)->dtype;
+  m.pack_for_decoding(stored);
   return m;
+}
+
+void Model::pack_for_decoding(const std::map<std::string, DType>& stored) {
+  pack_.reset();
+  pack_dtype_ = "F32";
+  if (cfg_.frame_decoder()) return;  // no step-by-step decoding
+  std::set<std::string> types;
+  auto type_of = [&](const std::string& name) {
+    const auto it = stored.find(name);
+    const DType t = it == stored.end() ? DType::F32 : it->second;
+    const nn::WeightType wt = t == DType::F16    ? nn::WeightType::f16
+                              : t == DType::BF16 ? nn::WeightType::bf16
+                                                 : nn::WeightType::f32;
+    types.insert(nn::weight_type_name(wt));
+    return wt;
+  };
+  pack_ = std::make_shared<const DecodePack>(make_decode_pack(cfg_, w_, type_of));
+  pack_dtype_ = types.size() == 1 ? *types.begin() : types.empty() ? "F32" : "mixed";
 }
 
 Model Model::load(const std::filesystem::path& path) { return from_safetensors(SafeTensors::read(path)); }
@@ -449,6 +471,7 @@ Model Model::random(const ModelConfig& cfg, uint64_t seed) {
       for (size_t i = 0; i < n; ++i) x[i] = ud(rng);
     }
   }
+  m.pack_for_decoding({});
   return m;
 }
 

@@ -7,7 +7,9 @@
 #pragma once
 #include <array>
 #include <cstdint>
+#include <map>
 #include <filesystem>
+#include <memory>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -23,6 +25,7 @@
 namespace upperface {
 
 class WordEmbeddings;
+struct DecodePack;
 
 inline constexpr const char* kModelFormat = "upperface-transformer";
 inline constexpr int kModelVersion = 1;
@@ -130,16 +133,31 @@ class Model {
   const ModelConfig& config() const { return cfg_; }
   nn::LayerDims dims() const { return {cfg_.d_model, cfg_.n_heads, cfg_.d_ff}; }
   const std::vector<float>& params() const { return params_; }
-  std::vector<float>& params() { return params_; }
+  // Writable parameters. Handing them out drops the packed decoding weights (decode_pack()), which
+  // could no longer follow them: decoding then packs F32 copies per call.
+  std::vector<float>& params() {
+    pack_.reset();
+    pack_dtype_ = "F32";
+    return params_;
+  }
+  // The weights decoding reads, packed at load in each tensor's stored dtype (F16 and BF16 kept as
+  // such, widened in registers; F32 as F32); null once params() was handed out for writing.
+  const DecodePack* decode_pack() const { return pack_.get(); }
+  // "F32", "F16", "BF16" or "mixed": the dtype the packed decoding weights are kept in ("F32" when
+  // there are none).
+  const std::string& decode_dtype() const { return pack_dtype_; }
   const ModelWeights& weights() const { return w_; }
   // check_embeddings(config(), emb, model_name).
   void check_embeddings(const WordEmbeddings& emb, const std::string& model_name = "model") const;
 
  private:
   explicit Model(ModelConfig cfg);
+  void pack_for_decoding(const std::map<std::string, DType>& stored);
   ModelConfig cfg_;
   std::vector<float> params_;
   ModelWeights w_;
+  std::shared_ptr<const DecodePack> pack_;
+  std::string pack_dtype_ = "F32";
 };
 
 // Token matrix: one row per channel (AU01..RZ), one column per output frame.

@@ -1,0 +1,122 @@
+// Lockstep decoding with packed weights: a batch equals its IPUs decoded one by one, on every kernel
+// path, for models stored as F32, F16 and BF16; F16/BF16 weights widened in registers decode like
+// their F32 values; handing out the parameters drops the packed copy without changing results.
+#include <doctest/doctest.h>
+
+#include <cmath>
+#include <filesystem>
+#include <random>
+#include <string>
+
+#include "core/small_model.hpp"
+#include "upperface/model/model.hpp"
+#include "upperface/nn/kernels.hpp"
+
+using namespace upperface;
+
+namespace {
+IpuInputs random_ipu(const ModelConfig& cfg, int words, int frames, std::mt19937& rng) {
+  std::normal_distribution<float> nd(0.f, 1.f);
+  IpuInputs in;
+  in.frames = frames;
+  in.f0 = nn::RowMat::Zero(words, cfg.f0_frames_per_word);
+  in.f0_mask = nn::RowMat::Zero(words, cfg.f0_frames_per_word);
+  in.text.resize(words, cfg.text_dim);
+  in.word_pos.resize(words);
+  in.word_mask = Eigen::VectorXf::Ones(words);
+  for (int w = 0; w < words; ++w) {
+    in.word_pos(w) = float(frames * w) / float(words);
+    for (int i = 0; i < 30; ++i) {
+      in.f0(w, i) = 0.3f + 0.1f * nd(rng);
+      in.f0_mask(w, i) = 1.f;
+    }
+    for (int e = 0; e < cfg.text_dim; ++e) in.text(w, e) = nd(rng);
+  }
+  if (words > 2) in.word_mask(words - 1) = 0.f;  // a padding word
+  return in;
+}
+
+// d 64 with 4 heads of 16 (the default head size), d_ff 200 and 40 bins (panel tails), 2 decoder layers.
+ModelConfig lockstep_config() {
+  ModelConfig c = test::small_model_config(64, 200, 40, 24);
+  c.n_heads = 4;
+  c.dec_layers = 2;
+  return c;
+}
+
+Model stored_as(const Model& m, DType t, const std::string& tag) {
+  const auto path = std::filesystem::path(UPPERFACE_TEST_TMP) / ("lockstep_" + tag + ".safetensors");
+  m.save(path, t);
+  Model back = Model::load(path);
+  std::filesystem::remove(path);
+  return back;
+}
+}  // namespace
+
+TEST_CASE("lockstep batch equals one-by-one decoding, every kernel path, F32 / F16 / BF16 checkpoints") {
+  const ModelConfig cfg = lockstep_config();
+  const Model base = Model::random(cfg, 3);
+  std::mt19937 rng(4);
+  std::vector<IpuInputs> ipus;
+  for (const auto& [w, t] : {std::pair{5, 37}, std::pair{3, 9}, std::pair{7, 50}, std::pair{1, 1},
+                             std::pair{4, 17}, std::pair{6, 33}, std::pair{2, 16}})
+    ipus.push_back(random_ipu(cfg, w, t, rng));
+  std::vector<const IpuInputs*> ptrs;
+  for (const auto& in : ipus) ptrs.push_back(&in);
+  for (const auto& [dtype, name_c] :
+       {std::pair{DType::F32, "F32"}, std::pair{DType::F16, "F16"}, std::pair{DType::BF16, "BF16"}}) {
+    const std::string name = name_c;
+    CAPTURE(name);
+    const Model m = stored_as(base, dtype, name);
+    CHECK(m.decode_pack() != nullptr);
+    CHECK(m.decode_dtype() == name);
+    for (const auto set : {nn::KernelSet::best, nn::KernelSet::avx2, nn::KernelSet::portable}) {
+      nn::limit_kernels(set);
+      const std::string kernels = nn::kernels_use_avx512() ? "avx512"
+                                  : nn::kernels_use_avx2() ? "avx2"
+                                                           : "portable";
+      CAPTURE(kernels);
+      for (const bool sample : {false, true}) {
+        CAPTURE(sample);
+        const DecodeOptions opt{sample, 1.0f, 0.95f, 9};
+        std::vector<nn::RowMat> probs;
+        const auto batch = decode_batch(m, ptrs, opt, {}, &probs);
+        REQUIRE(batch.size() == ipus.size());
+        for (size_t i = 0; i < ipus.size(); ++i) {
+          std::vector<nn::RowMat> one_p;
+          const auto one = decode_batch(m, {ptrs[i]}, opt, {uint64_t(i)}, &one_p);
+          CHECK(one[0] == batch[i]);
+          CHECK((one_p[0] - probs[i]).cwiseAbs().maxCoeff() < 1e-6f);
+        }
+      }
+    }
+    nn::limit_kernels(nn::KernelSet::best);
+  }
+}
+
+TEST_CASE(
+    "F16 and BF16 weights widened in registers decode as their F32 values; writable params drop the pack") {
+  const ModelConfig cfg = lockstep_config();
+  const Model base = Model::random(cfg, 8);
+  std::mt19937 rng(2);
+  const IpuInputs a = random_ipu(cfg, 6, 60, rng), b = random_ipu(cfg, 3, 21, rng);
+  for (const auto& [dtype, name_c] : {std::pair{DType::F16, "F16"}, std::pair{DType::BF16, "BF16"}}) {
+    const std::string name = name_c;
+    CAPTURE(name);
+    const Model half = stored_as(base, dtype, name);
+    Model full = stored_as(base, dtype, name + "_f32");  // the same rounded values ...
+    REQUIRE(full.params() == half.params());             // ... and handing them out drops its packed copy
+    CHECK(full.decode_pack() == nullptr);
+    CHECK(full.decode_dtype() == "F32");
+    std::vector<nn::RowMat> ph, pf;
+    const auto th = decode_batch(half, {&a, &b}, {}, {}, &ph);
+    const auto tf = decode_batch(full, {&a, &b}, {}, {}, &pf);  // F32 copies packed per call
+    for (int i = 0; i < 2; ++i) {
+      CHECK(th[size_t(i)] == tf[size_t(i)]);
+      CHECK((ph[size_t(i)] - pf[size_t(i)]).cwiseAbs().maxCoeff() < 1e-5f);
+    }
+    // The packed copy does not outlive a change of the parameters.
+    full.params()[full.params().size() / 2] += 0.5f;
+    CHECK(full.decode_pack() == nullptr);
+  }
+}
