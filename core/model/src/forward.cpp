@@ -1,13 +1,18 @@
 // The teacher-forced forward pass: F0 encoder, encoder, CMAM, nine channel decoders, AU/R decoder.
 #include <cmath>
 
+#include "decode_pack.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/base/normalise.hpp"
 #include "upperface/model/model.hpp"
 #include "upperface/nn/activation.hpp"
+#include "upperface/nn/attention.hpp"
 #include "upperface/nn/conv1d.hpp"
 #include "upperface/nn/embedding.hpp"
+#include "upperface/nn/kernels.hpp"
+#include "upperface/nn/layernorm.hpp"
 #include "upperface/nn/linear.hpp"
+#include "upperface/nn/packed.hpp"
 #include "upperface/nn/transformer.hpp"
 
 namespace upperface {
@@ -47,6 +52,59 @@ RowMat f0_encoder_forward(const ModelWeights& w, const IpuInputs& in, bool zero_
     out.row(wd) /= std::max(n, 1.0f);  // padding words have no frame: keep them finite
   }
   return out;
+}
+
+// Buffers of one packed decoder layer over T rows.
+struct LayerBuffers {
+  std::vector<float> qkv, kb, a, o, hidden, kv, scratch;
+  void size(int T, int W, int d, int F) {
+    const int T16 = (T + 15) / 16 * 16;
+    qkv.resize(size_t(T) * 3 * d);
+    kb.resize(size_t(T16) * d);
+    a.resize(size_t(T) * d);
+    o.resize(size_t(T) * d);
+    hidden.resize(size_t(T) * F);
+    kv.resize(size_t(W) * 2 * d);
+    scratch.resize(size_t(std::max(T, W)) + 16);
+  }
+};
+
+// nn::decoder_layer_forward (causal self-attention, cross-attention to mem (W, d) with its mask, FFN)
+// on x (T, d) in place, with the packed weights of a decoding step: the projections as packed
+// products over all T rows, the causal attention over keys copied once into blocks of 16.
+void decoder_layer_forward_packed(float* x, int T, const float* mem, int W, const float* mem_mask,
+                                  const nn::DecoderLayerW& lw, const DecoderLayerPack& pk,
+                                  const nn::LayerDims& dims, LayerBuffers& b) {
+  const int d = dims.d, H = dims.heads, dh = d / H, F = pk.ff1.OC;
+  const float scale = 1.0f / std::sqrt(float(dh));
+  const long blk = 16L * d;
+  auto add_norm = [&](const nn::LayerNormW& n) {
+    nn::residual_forward(x, x, b.o.data(), long(T) * d);
+    nn::layernorm_forward(x, x, n.g, n.b, T, d);
+  };
+  nn::packed_linear_forward(b.qkv.data(), 3 * d, x, d, T, pk.qkv);
+  for (int j = 0; j < T; ++j) {
+    const float* k = b.qkv.data() + long(j) * 3 * d + d;
+    float* dst = b.kb.data() + long(j / 16) * blk + j % 16;
+    for (int e = 0; e < d; ++e) dst[e * 16] = k[e];
+  }
+  for (int i = 0; i < T; ++i)
+    for (int h = 0; h < H; ++h)
+      nn::attend_head_blocked(b.a.data() + long(i) * d + h * dh, b.scratch.data(),
+                              b.qkv.data() + long(i) * 3 * d + h * dh, b.kb.data() + h * dh * 16, blk,
+                              b.qkv.data() + 2 * d + h * dh, 3 * d, i + 1, dh, scale);
+  nn::packed_linear_forward(b.o.data(), d, b.a.data(), d, T, pk.self_out);
+  add_norm(lw.norm1);
+  nn::cross_kv_forward(b.kv.data(), mem, W, lw.cross_attn, d);
+  nn::packed_linear_forward(b.qkv.data(), d, x, d, T, pk.cross_q);
+  for (int i = 0; i < T; ++i)
+    nn::attention_step(b.a.data() + long(i) * d, b.qkv.data() + long(i) * d, b.kv.data(), 2 * d,
+                       b.kv.data() + d, 2 * d, W, d, H, mem_mask, b.scratch.data());
+  nn::packed_linear_forward(b.o.data(), d, b.a.data(), d, T, pk.cross_out);
+  add_norm(lw.norm2);
+  nn::packed_linear_forward(b.hidden.data(), F, x, d, T, pk.ff1, true);
+  nn::packed_linear_forward(b.o.data(), d, b.hidden.data(), F, T, pk.ff2);
+  add_norm(lw.norm3);
 }
 }  // namespace
 
@@ -88,8 +146,8 @@ RowMat forward_frame_logits(const Model& m, const IpuInputs& in, const RowMat& m
   RowMat logits(long(kNumChannels) * T, cfg.bins);
   RowMat text;  // frame_text: the embeddings as the text stream got them (zeros with ablate text)
   if (cfg.frame_text) text = cfg.ablate_text ? RowMat(RowMat::Zero(W, cfg.text_dim)) : RowMat(in.text);
-  frame_decoder_forward(logits.data(), memory.data(), cfg.frame_text ? text.data() : nullptr, m.weights().frame,
-                        frame_dims(cfg), 1, T, cache);
+  frame_decoder_forward(logits.data(), memory.data(), cfg.frame_text ? text.data() : nullptr,
+                        m.weights().frame, frame_dims(cfg), 1, T, cache);
   return logits;
 }
 
@@ -110,21 +168,38 @@ RowMat forward_logits(const Model& m, const IpuInputs& in, const RowMat& memory,
     throw Error("tokens_in has " + std::to_string(tokens_in.rows()) + " rows, expected 9");
   if (memory.rows() != W || memory.cols() != d) throw Error("memory shape does not match the IPU");
   // Channel decoders: H (T, 9d), channel c in columns [c*d, (c+1)*d).
+  // With the packed decoding weights (a loaded or random model whose parameters were not handed out
+  // for writing) the layers run as a decoding step does over all T rows; otherwise through nn's layers.
+  const DecodePack* pk = m.decode_pack();
   RowMat H(T, C * d), x(T, d);
   std::vector<float> pos(static_cast<size_t>(T));
   for (int t = 0; t < T; ++t) pos[size_t(t)] = float(t);
+  RowMat pe = RowMat::Zero(T, d);  // the same rows for every channel: once
+  nn::add_positional_encoding(pe.data(), pos.data(), T, d);
+  LayerBuffers buf;
+  if (pk) buf.size(T, W, d, cfg.d_ff);
   for (int c = 0; c < C; ++c) {
     const auto& D = w.decoders[size_t(c)];
     nn::embedding_forward(x.data(), tokens_in.row(c).data(), D.embed, T, V + 1, d, std::sqrt(float(d)));
-    nn::add_positional_encoding(x.data(), pos.data(), T, d);
-    for (const auto& layer : D.layers)
-      nn::decoder_layer_forward(x.data(), T, nullptr, true, memory.data(), W, in.word_mask.data(), layer,
-                                dims);
+    x += pe;
+    for (size_t l = 0; l < D.layers.size(); ++l) {
+      if (pk)
+        decoder_layer_forward_packed(x.data(), T, memory.data(), W, in.word_mask.data(), D.layers[l],
+                                     pk->layers[size_t(c)][l], dims, buf);
+      else
+        nn::decoder_layer_forward(x.data(), T, nullptr, true, memory.data(), W, in.word_mask.data(),
+                                  D.layers[l], dims);
+    }
     H.middleCols(c * d, d) = x;
   }
   RowMat logits(long(C) * T, V);
   if (cfg.ablate_aur) {  // a dense head on each channel decoder, no coupling convolutions
     for (int c = 0; c < C; ++c) {
+      if (pk) {
+        nn::packed_linear_forward(logits.data() + long(c) * T * V, V, H.data() + long(c) * d, C * d, T,
+                                  pk->heads[size_t(c)]);
+        continue;
+      }
       const RowMat Hc = H.middleCols(c * d, d);
       nn::linear_forward(logits.data() + long(c) * T * V, Hc.data(), w.aur_heads[size_t(c)].w,
                          w.aur_heads[size_t(c)].b, T, d, V);
@@ -135,15 +210,26 @@ RowMat forward_logits(const Model& m, const IpuInputs& in, const RowMat& memory,
   RowMat a = H, b(T, kAurFilters), cols(T, 3 * C * d);
   int ic = C * d;
   for (int layer = 0; layer < 3; ++layer) {
-    nn::conv1d_forward(b.data(), a.data(), w.aur_conv[size_t(layer)].w, w.aur_conv[size_t(layer)].b, T, ic,
-                       kAurFilters, 3, 2, cols.data());
-    nn::relu_forward(b.data(), long(T) * kAurFilters);
+    if (pk) {
+      nn::conv1d_im2col(cols.data(), a.data(), T, ic, 3, 2);
+      nn::packed_linear_forward(b.data(), kAurFilters, cols.data(), 3 * ic, T, pk->aur_conv[size_t(layer)],
+                                true);
+    } else {
+      nn::conv1d_forward(b.data(), a.data(), w.aur_conv[size_t(layer)].w, w.aur_conv[size_t(layer)].b, T, ic,
+                         kAurFilters, 3, 2, cols.data());
+      nn::relu_forward(b.data(), long(T) * kAurFilters);
+    }
     a = b;
     ic = kAurFilters;
   }
-  for (int c = 0; c < C; ++c)
-    nn::linear_forward(logits.data() + long(c) * T * V, a.data(), w.aur_heads[size_t(c)].w,
-                       w.aur_heads[size_t(c)].b, T, kAurFilters, V);
+  for (int c = 0; c < C; ++c) {
+    if (pk)
+      nn::packed_linear_forward(logits.data() + long(c) * T * V, V, a.data(), kAurFilters, T,
+                                pk->heads[size_t(c)]);
+    else
+      nn::linear_forward(logits.data() + long(c) * T * V, a.data(), w.aur_heads[size_t(c)].w,
+                         w.aur_heads[size_t(c)].b, T, kAurFilters, V);
+  }
   return logits;
 }
 

@@ -120,3 +120,24 @@ TEST_CASE(
     CHECK(full.decode_pack() == nullptr);
   }
 }
+
+TEST_CASE("teacher-forced logits with packed weights equal nn's layers (AU/R decoder and ablate aur)") {
+  for (const bool ablate_aur : {false, true}) {
+    CAPTURE(ablate_aur);
+    ModelConfig cfg = lockstep_config();
+    cfg.ablate_aur = ablate_aur;
+    const Model packed = stored_as(Model::random(cfg, 12), DType::F16, "forward");
+    Model plain = stored_as(Model::random(cfg, 12), DType::F16, "forward_plain");
+    REQUIRE(plain.params() == packed.params());  // drops plain's packed copy
+    std::mt19937 rng(6);
+    const IpuInputs in = random_ipu(cfg, 7, 45, rng);
+    Tokens tok(kNumChannels, in.frames);
+    for (int c = 0; c < kNumChannels; ++c)
+      for (int t = 0; t < in.frames; ++t) tok(c, t) = t == 0 ? cfg.bos() : int(rng() % uint32_t(cfg.bins));
+    const nn::RowMat M = forward_memory(packed, in);
+    const nn::RowMat a = forward_logits(packed, in, M, tok), b = forward_logits(plain, in, M, tok);
+    REQUIRE(a.rows() == b.rows());
+    CHECK((a - b).cwiseAbs().maxCoeff() < 1e-5f * std::max(1.0f, b.cwiseAbs().maxCoeff()));
+    CHECK(b.cwiseAbs().maxCoeff() > 0.1f);
+  }
+}
