@@ -2,13 +2,16 @@
 // IPUs with random weights, against the re-run-the-prefix decoding baseline measured in the same run.
 #include <sys/resource.h>
 #include <time.h>
+#include <unistd.h>
 
 #include <Eigen/Core>
 #include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
 #include <fstream>
+#include <optional>
 #include <random>
 #include <string>
 
@@ -126,8 +129,23 @@ std::vector<PlacedIpu> synthetic_utterance(const ModelConfig& cfg, double second
 void run_model_bench(const BenchOptions& opt, nlohmann::json& out) {
   Eigen::setNbThreads(1);  // parallelism is over IPUs, never inside one
   ModelConfig cfg;         // the default (paper-sized) model
-  const Predictor predictor(Model::random(cfg, 1));  // utterances go through the prediction entry point
-  const Model& model = *predictor.transformer();     // one IPU's forward and decode: the model layer
+  // Random weights stored as F16 (what `checkpoint convert --dtype F16` writes) and loaded back, so
+  // that decoding reads them as a loaded F16 checkpoint does: packed in F16, widened in registers.
+  // The F32 model of the same seed is timed beside it.
+  const Model model32 = Model::random(cfg, 1);
+  const auto tmp = std::filesystem::temp_directory_path() /
+                   ("upperface-bench-model-" + std::to_string(::getpid()) + ".safetensors");
+  model32.save(tmp, DType::F16);
+  std::optional<Predictor> loaded;
+  try {
+    loaded.emplace(Model::load(tmp));
+  } catch (...) {
+    std::filesystem::remove(tmp);
+    throw;
+  }
+  std::filesystem::remove(tmp);
+  const Predictor& predictor = *loaded;           // utterances go through the prediction entry point
+  const Model& model = *predictor.transformer();  // one IPU's forward and decode: the model layer
   std::mt19937 rng(7);
   const int reps = opt.quick ? 2 : 9;
 
@@ -176,6 +194,16 @@ void run_model_bench(const BenchOptions& opt, nlohmann::json& out) {
     volatile int s = decode(model, ipu, greedy)(0, 0);
     (void)s;
   });
+  const Timing dec32 = best_of(reps, false, [&] {
+    volatile int s = decode(model32, ipu, greedy)(0, 0);
+    (void)s;
+  });
+  // A lockstep batch of 8 IPUs on this one thread, against 8 single decodes: the weight reuse.
+  const std::vector<const IpuInputs*> eight(8, &ipu);
+  const Timing dec8 = best_of(opt.quick ? 1 : 3, false, [&] {
+    volatile int s = decode_batch(model, eight, greedy)[7](0, 0);
+    (void)s;
+  });
   DecodeOptions samp{true, 1.0f, 0.9f, 5};
   const Timing dec_s = best_of(reps, false, [&] {
     volatile int s = decode(model, ipu, samp)(0, 0);
@@ -186,15 +214,22 @@ void run_model_bench(const BenchOptions& opt, nlohmann::json& out) {
     (void)s;
   });
   out["model_params"] = model.params().size();
-  out["model_ipu"] = "synthetic inputs: 16 words, 124 frames; random weights; default config; 1 thread";
+  out["model_ipu"] =
+      "synthetic inputs: 16 words, 124 frames; random weights stored as F16; default config; 1 thread";
   out["model_kernels"] = nn::kernels_use_avx512() ? "avx512"
                          : nn::kernels_use_avx2() ? "avx2+fma"
                                                   : "portable";
   out["forward_ipu_ms"] = fwd.wall_ms;
   out["forward_ipu_cpu_ms"] = fwd.cpu_ms;
   out["memory_ipu_ms"] = mem.wall_ms;
+  out["model_weights_dtype"] = model.decode_dtype();
   out["decode_ipu_ms"] = dec.wall_ms;
   out["decode_ipu_cpu_ms"] = dec.cpu_ms;
+  out["decode_ipu_f32_ms"] = dec32.wall_ms;
+  out["decode_ipu_f32_cpu_ms"] = dec32.cpu_ms;
+  out["decode_batch8_per_ipu_ms"] = dec8.wall_ms / 8.0;
+  out["decode_batch8_per_ipu_cpu_ms"] = dec8.cpu_ms / 8.0;
+  out["decode_batch8_cost_vs_single"] = (dec8.cpu_ms / 8.0) / dec.cpu_ms;
   out["decode_sampled_ipu_ms"] = dec_s.wall_ms;
   out["decode_naive_ipu_ms"] = naive.wall_ms;
   out["decode_naive_ipu_cpu_ms"] = naive.cpu_ms;
@@ -203,10 +238,11 @@ void run_model_bench(const BenchOptions& opt, nlohmann::json& out) {
       stderr,
       "  one IPU (16 words, 124 frames, synthetic), 1 thread, best of %d (wall / cpu ms): forward %.1f / "
       "%.1f "
-      "(memory %.1f), decode greedy %.1f / %.1f, sampled %.1f; naive re-run decode %.0f / %.0f = %.1fx the "
-      "CPU time\n",
-      reps, fwd.wall_ms, fwd.cpu_ms, mem.wall_ms, dec.wall_ms, dec.cpu_ms, dec_s.wall_ms, naive.wall_ms,
-      naive.cpu_ms, naive.cpu_ms / dec.cpu_ms);
+      "(memory %.1f), decode greedy %.1f / %.1f (%s weights; F32 %.1f / %.1f), sampled %.1f; lockstep batch of "
+      "8 %.1f / %.1f per IPU (%.2f of one alone); naive re-run decode %.0f / %.0f = %.1fx the CPU time\n",
+      reps, fwd.wall_ms, fwd.cpu_ms, mem.wall_ms, dec.wall_ms, dec.cpu_ms, model.decode_dtype().c_str(),
+      dec32.wall_ms, dec32.cpu_ms, dec_s.wall_ms, dec8.wall_ms / 8.0, dec8.cpu_ms / 8.0,
+      (dec8.cpu_ms / 8.0) / dec.cpu_ms, naive.wall_ms, naive.cpu_ms, naive.cpu_ms / dec.cpu_ms);
 
   // Whole utterance: 60 s, ~12 IPUs, on opt.threads threads; lockstep batches vs one IPU per task.
   long frames = 0;

@@ -183,11 +183,13 @@ TEST_CASE("bench --only model --quick reports the model's speed and memory keys"
   REQUIRE(r.code == 0);
   const auto j = nlohmann::json::parse(r.out);
   for (const char* k : {"forward_ipu_ms", "decode_ipu_ms", "decode_naive_ipu_ms", "decode_speedup_vs_naive",
-                        "utterance_realtime_factor", "model_long_utterance_peak_rss_beyond_weights_mb"}) {
+                        "utterance_realtime_factor", "model_long_utterance_peak_rss_beyond_weights_mb",
+                        "decode_ipu_f32_ms", "decode_batch8_per_ipu_cpu_ms", "decode_batch8_cost_vs_single"}) {
     CAPTURE(k);
     REQUIRE(j.contains(k));
     CHECK(j[k].get<double>() > 0);
   }
+  CHECK(j["model_weights_dtype"] == "F16");  // the bench decodes a checkpoint stored as F16
   CHECK(j["model_params"] == 3975936);  // the default config, as MODEL.md counts it
 }
 
