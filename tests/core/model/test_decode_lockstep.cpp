@@ -95,7 +95,7 @@ TEST_CASE("lockstep batch equals one-by-one decoding, every kernel path, F32 / F
 }
 
 TEST_CASE(
-    "F16 and BF16 weights widened in registers decode as their F32 values; writable params drop the pack") {
+    "F16 and BF16 weights widened in registers decode as their F32 values - writable params drop the pack") {
   const ModelConfig cfg = lockstep_config();
   const Model base = Model::random(cfg, 8);
   std::mt19937 rng(2);
