@@ -573,6 +573,7 @@ const Expectation kExpectations[] = {
        e.close_to(e.f.v.playhead(), 2, "playhead");
      }},
     {"playing", true, [](const Expect& e) { e.flag(e.f.v.playback().playing(), "playing"); }},
+    {"head-lod", true, [](const Expect& e) { e.flag(e.f.v.head_lod_shown(), "head-lod"); }},
     {"modified", true, [](const Expect& e) { e.flag(e.f.v.modified(), "modified"); }},
     {"title-modified", true,
      [](const Expect& e) {

@@ -23,7 +23,8 @@
 //   screenshot NAME [PANEL]      PANEL: window head video toolbar timeline ruler waveform spectrogram f0 words ipus
 //                                annotations status metrics AU01..RZ (default window)
 // Assertions (a failure stops the run with the line number and exit code 1):
-//   expect playhead T TOL | expect playing 0|1 | expect modified 0|1 | expect title-modified 0|1
+//   expect playhead T TOL | expect playing 0|1 | expect head-lod 0|1 (the LOD head is shown)
+//   expect modified 0|1 | expect title-modified 0|1
 //   expect boundary TIER ITEM start|end T TOL | expect label TIER ITEM TEXT | expect count TIER N
 //   expect curve truth|prediction CH T V TOL | expect undo-depth N | expect synthetic 0|1
 //   expect file PATH | expect status-contains TEXT | expect no-error | expect session-open 0|1

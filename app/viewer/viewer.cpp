@@ -793,6 +793,7 @@ void Viewer::draw_head_3d(ImDrawList* dl, const ImVec4& r, const std::vector<Hea
       if (options_.profile) glFinish();
       const double t0 = wall_seconds();
       tex = head_tex_ = head_view_->draw(values, playhead(), w, h, orbit_, lod);
+      head_lod_shown_ = lod && head_view_->lod_head().vertex_count() < head_view_->head().vertex_count();
       if (options_.profile) {
         glFinish();
         profile_.head_s += wall_seconds() - t0;

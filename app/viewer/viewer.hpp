@@ -121,6 +121,8 @@ class Viewer {
   TimeAxis& axis() { return axis_; }
   const PanelRects& rects() const { return rects_; }
   FrameProfile& profile() { return profile_; }
+  // True when the 3D heads on screen are the level-of-detail head (drawn while playing).
+  bool head_lod_shown() const { return head_lod_shown_; }
   // The 3D head's vertices, full and level-of-detail (0 without a 3D head).
   long head_vertices(bool lod) const {
     return head_view_ ? (lod ? head_view_->lod_head() : head_view_->head()).vertex_count() : 0;
@@ -298,6 +300,7 @@ class Viewer {
   double last_autosave_ = 0;
   float hover_t_ = -1;                   // time under the mouse in the timeline (< 0: none)
   Orbit orbit_;                          // camera of the head view
+  bool head_lod_shown_ = false;          // what head_tex_ shows
   std::unique_ptr<HeadView> head_view_;  // the 3D head; null: the 2D schematic stands in
   std::string head_error_;
   std::string head_key_;  // what the head texture shows (redrawn when it changes)

@@ -105,6 +105,16 @@ zoom 0 4
 play 0.5
 expect playhead 0.5 0.04
 expect playing 0
+expect head-lod 0
+key space
+wait 2
+expect playing 1
+expect head-lod 1
+screenshot head-playing head
+key space
+wait 2
+expect playing 0
+expect head-lod 0
 scrub 1.0 2.0
 expect playhead 2.0 0.02
 key right
