@@ -9,6 +9,7 @@
 #include <limits>
 
 #if defined(__x86_64__) || defined(__i386__)
+#include <cpuid.h>
 #include <immintrin.h>
 #define UPPERFACE_X86 1
 #endif
@@ -579,11 +580,19 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) void gemm_nn_avx512(float* 
 }
 #endif
 
+#ifdef UPPERFACE_X86
+// CPUID leaf 1, ECX bit 29 (clang's __builtin_cpu_supports has no "f16c").
+bool has_f16c() {
+  unsigned a = 0, b = 0, c = 0, d = 0;
+  return __get_cpuid(1, &a, &b, &c, &d) && (c & bit_F16C);
+}
+#endif
+
 bool detect_avx512() {
 #ifdef UPPERFACE_X86
   __builtin_cpu_init();
   return __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512dq") &&
-         __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && __builtin_cpu_supports("f16c");
+         __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && has_f16c();
 #else
   return false;
 #endif
@@ -593,7 +602,7 @@ bool detect_avx2() {
 #ifdef UPPERFACE_X86
   __builtin_cpu_init();
   // F16C too: the packed F16 kernels widen weights with it (every AVX2 processor has it).
-  return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && __builtin_cpu_supports("f16c");
+  return __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") && has_f16c();
 #else
   return false;
 #endif
