@@ -103,7 +103,9 @@ struct LockstepState {
   int C, L, H, d, dh, Tmax;
   float scale;
   int T16;                     // Tmax rounded up to 16
-  long kv_block, cache_block;  // (W, 2d) cross blocks; cache blocks: K (T16/16, H, dh, 16), then V (T16, d)
+  int W16;                     // the most words of an IPU rounded up to 16
+  long kv_block, cache_block;  // blocks of K then V: cross (W16/16, H, dh, 16), (W, d); cache (T16/16, H, dh,
+                               // 16), (T16, d)
   float* cross;
   float* cache;
   RowMat &qkv, &a, &o, &hidden;
@@ -153,14 +155,15 @@ void decoder_layer_step(const LockstepState& s, RowMat& x, const nn::DecoderLaye
     const int b = s.act[size_t(r)];
     const float* kv = s.cross_at(b, c, l);
     if (r + 1 < Ba) {
-      const int nb = s.act[size_t(r + 1)];
-      const float* nkv = s.cross_at(nb, c, l);
-      for (long i = 0; i < long(s.ipus[size_t(nb)]->words()) * 2 * d; i += 16)
-        __builtin_prefetch(nkv + i, 0, 2);
+      const float* nkv = s.cross_at(s.act[size_t(r + 1)], c, l);
+      for (long i = 0; i < s.kv_block; i += 16) __builtin_prefetch(nkv + i, 0, 2);
     }
-    nn::attention_step(s.a.data() + long(r) * d, s.qkv.data() + long(r) * d, kv, 2 * d, kv + d, 2 * d,
-                       s.ipus[size_t(b)]->words(), d, H, s.ipus[size_t(b)]->word_mask.data(),
-                       s.scratch.data());
+    const IpuInputs& in = *s.ipus[size_t(b)];
+    const float* q = s.qkv.data() + long(r) * d;
+    for (int h = 0; h < H; ++h)
+      nn::attend_head_blocked(s.a.data() + long(r) * d + h * dh, s.scratch.data(), q + h * dh,
+                              kv + h * dh * 16, 16L * d, kv + long(s.W16) * d + h * dh, d, in.words(), dh,
+                              s.scale, in.word_mask.data());
   }
   nn::packed_linear_forward(s.o.data(), d, s.a.data(), d, Ba, pk.cross_out);
   add_norm(x, s.o, lw.norm2, Ba, d);
@@ -213,9 +216,10 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
     Tmax = std::max(Tmax, in->frames);
     Wmax = std::max(Wmax, in->words());
   }
-  // Cross-attention keys/values of M, once per IPU, decoder and layer: (W, 2d) blocks.
-  const int T16 = (Tmax + 15) / 16 * 16;
-  const long kv_block = long(Wmax) * 2 * d, cache_block = long(T16) * 2 * d;
+  // Cross-attention keys/values of M, once per IPU, decoder and layer: keys in blocks of 16 words (as
+  // the self-attention cache's), then values as (W, d) rows.
+  const int T16 = (Tmax + 15) / 16 * 16, W16 = (Wmax + 15) / 16 * 16;
+  const long kv_block = long(W16 + Wmax) * d, cache_block = long(T16) * 2 * d;
   std::vector<float> cross(size_t(long(B) * C * L * kv_block));
   // Self-attention caches, per IPU, decoder and layer: the keys in blocks of 16 steps, (H, dh, 16) each,
   // so that 16 keys' scores are one vector FMA chain (nn::attend_head_blocked), then the values as
@@ -223,12 +227,20 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
   // and value t are written at step t before anything reads them.
   std::unique_ptr<float[]> cache(new float[size_t(long(B) * C * L * cache_block)]);
   auto cross_at = [&](int b, int c, int l) { return cross.data() + ((long(b) * C + c) * L + l) * kv_block; };
+  std::vector<float> kv_rows(size_t(Wmax) * 2 * d);
   for (int b = 0; b < B; ++b) {
     const RowMat M = forward_memory(m, *ipus[size_t(b)]);
+    const int W = int(M.rows());
     for (int c = 0; c < C; ++c)
-      for (int l = 0; l < L; ++l)
-        nn::cross_kv_forward(cross_at(b, c, l), M.data(), int(M.rows()),
-                             w.decoders[size_t(c)].layers[size_t(l)].cross_attn, d);
+      for (int l = 0; l < L; ++l) {
+        float* dst = cross_at(b, c, l);
+        nn::cross_kv_forward(kv_rows.data(), M.data(), W, w.decoders[size_t(c)].layers[size_t(l)].cross_attn,
+                             d);
+        nn::block_keys(dst, 16L * d, kv_rows.data(), 2 * d, W, d);
+        for (int j = 0; j < W; ++j)
+          std::copy(kv_rows.data() + long(j) * 2 * d + d, kv_rows.data() + long(j + 1) * 2 * d,
+                    dst + long(W16) * d + long(j) * d);
+      }
     out[size_t(b)] = Tokens::Zero(C, ipus[size_t(b)]->frames);
   }
   if (probs) {
@@ -262,9 +274,9 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
   std::vector<int> act;
   Chooser choose;
   const float emb_scale = std::sqrt(float(d));
-  const LockstepState state{
-      ipus,        act,          C,           L,   H, d, dh,     Tmax,   scale, T16, kv_block,
-      cache_block, cross.data(), cache.get(), qkv, a, o, hidden, scratch};
+  const LockstepState state{ipus,        act,   C,   L,   H,        d,           dh,
+                            Tmax,        scale, T16, W16, kv_block, cache_block, cross.data(),
+                            cache.get(), qkv,   a,   o,   hidden,   scratch};
 
   // conv step: rows r of `in_now` (Ba, IC) with history (B, 2*IC) -> relu(conv) in res (Ba, A), then
   // the history shifts.

@@ -58,9 +58,9 @@ RowMat f0_encoder_forward(const ModelWeights& w, const IpuInputs& in, bool zero_
 struct LayerBuffers {
   std::vector<float> qkv, kb, a, o, hidden, kv, scratch;
   void size(int T, int W, int d, int F) {
-    const int T16 = (T + 15) / 16 * 16;
+    const int T16 = (std::max(T, W) + 15) / 16 * 16;
     qkv.resize(size_t(T) * 3 * d);
-    kb.resize(size_t(T16) * d);
+    kb.resize(size_t(T16) * d);  // blocked keys: the self-attention's, then the cross-attention's
     a.resize(size_t(T) * d);
     o.resize(size_t(T) * d);
     hidden.resize(size_t(T) * F);
@@ -83,11 +83,7 @@ void decoder_layer_forward_packed(float* x, int T, const float* mem, int W, cons
     nn::layernorm_forward(x, x, n.g, n.b, T, d);
   };
   nn::packed_linear_forward(b.qkv.data(), 3 * d, x, d, T, pk.qkv);
-  for (int j = 0; j < T; ++j) {
-    const float* k = b.qkv.data() + long(j) * 3 * d + d;
-    float* dst = b.kb.data() + long(j / 16) * blk + j % 16;
-    for (int e = 0; e < d; ++e) dst[e * 16] = k[e];
-  }
+  nn::block_keys(b.kb.data(), blk, b.qkv.data() + d, 3 * d, T, d);
   for (int i = 0; i < T; ++i)
     for (int h = 0; h < H; ++h)
       nn::attend_head_blocked(b.a.data() + long(i) * d + h * dh, b.scratch.data(),
@@ -96,10 +92,13 @@ void decoder_layer_forward_packed(float* x, int T, const float* mem, int W, cons
   nn::packed_linear_forward(b.o.data(), d, b.a.data(), d, T, pk.self_out);
   add_norm(lw.norm1);
   nn::cross_kv_forward(b.kv.data(), mem, W, lw.cross_attn, d);
+  nn::block_keys(b.kb.data(), blk, b.kv.data(), 2 * d, W, d);  // the buffer again: self-attention is done
   nn::packed_linear_forward(b.qkv.data(), d, x, d, T, pk.cross_q);
   for (int i = 0; i < T; ++i)
-    nn::attention_step(b.a.data() + long(i) * d, b.qkv.data() + long(i) * d, b.kv.data(), 2 * d,
-                       b.kv.data() + d, 2 * d, W, d, H, mem_mask, b.scratch.data());
+    for (int h = 0; h < H; ++h)
+      nn::attend_head_blocked(b.a.data() + long(i) * d + h * dh, b.scratch.data(),
+                              b.qkv.data() + long(i) * d + h * dh, b.kb.data() + h * dh * 16, blk,
+                              b.kv.data() + d + h * dh, 2 * d, W, dh, scale, mem_mask);
   nn::packed_linear_forward(b.o.data(), d, b.a.data(), d, T, pk.cross_out);
   add_norm(lw.norm2);
   nn::packed_linear_forward(b.hidden.data(), F, x, d, T, pk.ff1, true);

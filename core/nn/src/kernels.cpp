@@ -82,8 +82,8 @@ bool attend_head_generic(float* out, float* att, const float* q, const float* k,
   return true;
 }
 
-void attend_head_blocked_generic(float* out, float* att, const float* q, const float* kb, long ldb,
-                                 const float* v, int ldv, int M, int dh, float scale) {
+bool attend_head_blocked_generic(float* out, float* att, const float* q, const float* kb, long ldb,
+                                 const float* v, int ldv, int M, int dh, float scale, const float* key_mask) {
   std::fill(att, att + M, 0.f);
   for (int j0 = 0; j0 < M; j0 += 16) {
     const float* blk = kb + long(j0 / 16) * ldb;
@@ -95,12 +95,13 @@ void attend_head_blocked_generic(float* out, float* att, const float* q, const f
   }
   for (int j = 0; j < M; ++j) att[j] *= scale;
   std::fill(out, out + dh, 0.f);
-  softmax_inplace(att, M, nullptr);
+  if (!softmax_inplace(att, M, key_mask)) return false;
   for (int j = 0; j < M; ++j) {
     const float p = att[j];
     const float* vj = v + long(j) * ldv;
     for (int e = 0; e < dh; ++e) out[e] += p * vj[e];
   }
+  return true;
 }
 
 #ifdef UPPERFACE_X86
@@ -450,12 +451,16 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) inline __mmask16 lanes(int 
   return left >= 16 ? __mmask16(0xFFFF) : left > 0 ? __mmask16((1u << left) - 1u) : __mmask16(0);
 }
 
-__attribute__((target("avx512f,avx512dq,avx2,fma"))) void attend_head_blocked_avx512(float* out, float* att,
-                                                                                     const float* q,
-                                                                                     const float* kb, long ldb,
-                                                                                     const float* v, int ldv,
-                                                                                     int M, int dh,
-                                                                                     float scale) {
+// The lanes of m whose key_mask[j + lane] > 0.5 (all of m without a mask).
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) inline __mmask16 visible(__mmask16 m,
+                                                                              const float* key_mask, int j) {
+  if (!key_mask || !m) return m;
+  return _mm512_mask_cmp_ps_mask(m, _mm512_maskz_loadu_ps(m, key_mask + j), _mm512_set1_ps(0.5f), _CMP_GT_OQ);
+}
+
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) bool attend_head_blocked_avx512(
+    float* out, float* att, const float* q, const float* kb, long ldb, const float* v, int ldv, int M, int dh,
+    float scale, const float* key_mask) {
   // Scores, 64 keys (four blocks) at a time: four independent FMA chains.
   const __m512 sc = _mm512_set1_ps(scale);
   __m512 mv = _mm512_set1_ps(-std::numeric_limits<float>::infinity());
@@ -475,16 +480,25 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) void attend_head_blocked_av
     for (int u = 0; u < 4; ++u) {
       const __m512 y = _mm512_mul_ps(s[u], sc);
       _mm512_mask_storeu_ps(att + j + 16 * u, mk[u], y);
-      mv = _mm512_mask_max_ps(mv, mk[u], mv, y);
+      mv = _mm512_mask_max_ps(mv, visible(mk[u], key_mask, j + 16 * u), mv, y);
     }
   }
-  const __m512 mx = _mm512_set1_ps(_mm512_reduce_max_ps(mv));
+  alignas(64) float lane_max[16];
+  _mm512_store_ps(lane_max, mv);
+  const float mxs = *std::max_element(lane_max, lane_max + 16);
+  if (mxs == -std::numeric_limits<float>::infinity()) {  // no visible key
+    std::fill(att, att + M, 0.f);
+    std::fill(out, out + dh, 0.f);
+    return false;
+  }
+  const __m512 mx = _mm512_set1_ps(mxs);
   __m512 sv = _mm512_setzero_ps();
   for (int j = 0; j < M; j += 16) {
-    const __mmask16 m = lanes(M - j);
-    const __m512 e = exp512_neg(_mm512_sub_ps(_mm512_maskz_loadu_ps(m, att + j), mx));
-    _mm512_mask_storeu_ps(att + j, m, e);
-    sv = _mm512_add_ps(sv, _mm512_maskz_mov_ps(m, e));
+    const __mmask16 m = lanes(M - j), vis = visible(m, key_mask, j);
+    const __m512 e =
+        _mm512_maskz_mov_ps(vis, exp512_neg(_mm512_sub_ps(_mm512_maskz_loadu_ps(m, att + j), mx)));
+    _mm512_mask_storeu_ps(att + j, m, e);  // masked keys: exactly 0
+    sv = _mm512_add_ps(sv, e);
   }
   const __m512 inv = _mm512_set1_ps(1.0f / _mm512_reduce_add_ps(sv));
   for (int j = 0; j < M; j += 16) {
@@ -507,6 +521,7 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) void attend_head_blocked_av
       a0 = _mm512_fmadd_ps(_mm512_set1_ps(att[j]), _mm512_maskz_loadu_ps(m, vp + long(j) * ldv), a0);
     _mm512_mask_storeu_ps(out + e0, m, _mm512_add_ps(_mm512_add_ps(a0, a1), _mm512_add_ps(a2, a3)));
   }
+  return true;
 }
 
 // One tile of c: MR rows x (16 or 32) columns, masks k0 / k1 for a partial last column block.
@@ -662,12 +677,21 @@ bool gemm_nn(float* c, int ldc, const float* a, int lda, const float* b, int ldb
   return false;
 }
 
-void attend_head_blocked(float* out, float* att, const float* q, const float* kb, long ldb, const float* v,
-                         int ldv, int M, int dh, float scale) {
+void block_keys(float* kb, long ldb, const float* k, int ldk, int M, int d) {
+  for (int j = 0; j < M; ++j) {
+    const float* kj = k + long(j) * ldk;
+    float* dst = kb + long(j / 16) * ldb + j % 16;
+    for (int e = 0; e < d; ++e) dst[e * 16] = kj[e];
+  }
+}
+
+bool attend_head_blocked(float* out, float* att, const float* q, const float* kb, long ldb, const float* v,
+                         int ldv, int M, int dh, float scale, const float* key_mask) {
 #ifdef UPPERFACE_X86
-  if (kernels_use_avx512()) return attend_head_blocked_avx512(out, att, q, kb, ldb, v, ldv, M, dh, scale);
+  if (kernels_use_avx512())
+    return attend_head_blocked_avx512(out, att, q, kb, ldb, v, ldv, M, dh, scale, key_mask);
 #endif
-  attend_head_blocked_generic(out, att, q, kb, ldb, v, ldv, M, dh, scale);
+  return attend_head_blocked_generic(out, att, q, kb, ldb, v, ldv, M, dh, scale, key_mask);
 }
 
 bool attend_head(float* out, float* att, const float* q, const float* k, int ldk, const float* v, int ldv,

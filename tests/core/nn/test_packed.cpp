@@ -110,7 +110,8 @@ TEST_CASE("packed linear: F32/F16/BF16 in registers against the F32 reference, t
   nn::limit_kernels(nn::KernelSet::best);
 }
 
-TEST_CASE("attention head over blocked keys equals the row-layout head (any length, head sizes 8 to 64)") {
+TEST_CASE(
+    "attention head over blocked keys equals the row-layout head (any length, head sizes 8 to 64, masks)") {
   train::Rng r(5);
   for (const auto set : kSets) {
     nn::limit_kernels(set);
@@ -130,16 +131,28 @@ TEST_CASE("attention head over blocked keys equals the row-layout head (any leng
             vs[size_t(j) * ldv + e] = v[size_t(j) * dh + e];
           }
         const float scale = 1.0f / std::sqrt(float(dh));
-        Vec want = Vec(size_t(dh)), got = want, att = Vec(size_t(M) + 16), att2 = att;
-        nn::attend_head(want.data(), att.data(), q.data(), k.data(), dh, v.data(), dh, M, dh, scale, nullptr);
-        nn::attend_head_blocked(got.data(), att2.data(), q.data(), kb.data(), ldb, vs.data(), ldv, M, dh,
-                                scale);
-        double worst = 0, wa = 0;
-        for (int e = 0; e < dh; ++e)
-          worst = std::max(worst, double(std::abs(want[size_t(e)] - got[size_t(e)])));
-        for (int j = 0; j < M; ++j) wa = std::max(wa, double(std::abs(att[size_t(j)] - att2[size_t(j)])));
-        CHECK(worst < 1e-5);
-        CHECK(wa < 1e-6);
+        // No mask, a word mask, and a mask that hides every key.
+        Vec some = Vec(size_t(M)), none = Vec(size_t(M), 0.f);
+        for (int j = 0; j < M; ++j) some[size_t(j)] = (j % 3 == 1 || j == M - 1) ? 1.f : 0.f;
+        for (const Vec* mask : std::initializer_list<const Vec*>{nullptr, &some, &none}) {
+          const float* km = mask ? mask->data() : nullptr;
+          Vec want = Vec(size_t(dh)), got = Vec(size_t(dh), 9.f), att = Vec(size_t(M) + 16), att2 = att;
+          const bool a1 = nn::attend_head(want.data(), att.data(), q.data(), k.data(), dh, v.data(), dh, M,
+                                          dh, scale, km);
+          const bool a2 = nn::attend_head_blocked(got.data(), att2.data(), q.data(), kb.data(), ldb,
+                                                  vs.data(), ldv, M, dh, scale, km);
+          CHECK(a1 == (mask != &none));
+          CHECK(a2 == a1);
+          double worst = 0, wa = 0;
+          for (int e = 0; e < dh; ++e)
+            worst = std::max(worst, double(std::abs(want[size_t(e)] - got[size_t(e)])));
+          for (int j = 0; j < M; ++j) {
+            wa = std::max(wa, double(std::abs(att[size_t(j)] - att2[size_t(j)])));
+            if (km && km[j] < 0.5f) CHECK(att2[size_t(j)] == 0.f);  // hidden keys: exactly no weight
+          }
+          CHECK(worst < 1e-5);
+          CHECK(wa < 1e-6);
+        }
       }
   }
   nn::limit_kernels(nn::KernelSet::best);

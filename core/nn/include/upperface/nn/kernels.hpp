@@ -17,9 +17,13 @@ bool attend_head(float* out, float* att, const float* q, const float* k, int ldk
 // The same for a decoding step's self-attention over a cache whose keys are kept in blocks of 16:
 // key j's element e is at kb[(j / 16) * ldb + e * 16 + j % 16] (ldb >= 16 * dh), so 16 keys' scores
 // are 16 lanes of one FMA chain over contiguous memory, with no horizontal sums; value j is the row
-// v + j * ldv. All M >= 1 keys are visible.
-void attend_head_blocked(float* out, float* att, const float* q, const float* kb, long ldb, const float* v,
-                         int ldv, int M, int dh, float scale);
+// v + j * ldv. key_mask (M) as attend_head's (null: all keys visible); returns false, with zeros,
+// when no key is visible.
+bool attend_head_blocked(float* out, float* att, const float* q, const float* kb, long ldb, const float* v,
+                         int ldv, int M, int dh, float scale, const float* key_mask = nullptr);
+// Keys k (M, d) with row stride ldk into that layout for every head at once: block j / 16 at
+// kb + (j / 16) * ldb holds (d, 16), head h's part starting at h * dh * 16 (lanes past M untouched).
+void block_keys(float* kb, long ldb, const float* k, int ldk, int M, int d);
 
 // c (M,N) = a (M,K) * b (K,N), or c += a * b with accumulate; row-major with leading dimensions
 // lda, ldb, ldc. Register-blocked outer products (6 rows x 32 columns of c in registers), the GEMM of
