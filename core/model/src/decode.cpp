@@ -127,7 +127,7 @@ void add_norm(RowMat& x, const RowMat& o, const nn::LayerNormW& n, int Ba, int d
 // weight is read once per step for the whole batch.
 void decoder_layer_step(const LockstepState& s, RowMat& x, const nn::DecoderLayerW& lw,
                         const DecoderLayerPack& pk, int c, int l, int t, int Ba) {
-  const int d = s.d, H = s.H, dh = s.dh, T16 = s.T16;
+  const int d = s.d, H = s.H, T16 = s.T16;
   nn::packed_linear_forward(s.qkv.data(), 3 * d, x.data(), d, Ba, pk.qkv);
   // Key t goes to lane t % 16 of block t / 16: element e of head h at (t/16)*16d + (h*dh + e)*16.
   const long blk = 16L * d, at = long(t / 16) * blk + t % 16;
@@ -144,9 +144,8 @@ void decoder_layer_step(const LockstepState& s, RowMat& x, const nn::DecoderLaye
     const float* q = s.qkv.data() + long(r) * 3 * d;
     for (int e = 0; e < d; ++e) K[at + e * 16] = q[d + e];
     std::copy(q + 2 * d, q + 3 * d, Vc + long(t) * d);
-    for (int h = 0; h < H; ++h)
-      nn::attend_head_blocked(s.a.data() + long(r) * d + h * dh, s.scratch.data(), q + h * dh,
-                              K + h * dh * 16, blk, Vc + h * dh, d, t + 1, dh, s.scale);
+    nn::attend_heads_blocked(s.a.data() + long(r) * d, s.scratch.data(), q, K, blk, Vc, d, t + 1, d, H,
+                             s.scale);
   }
   nn::packed_linear_forward(s.o.data(), d, s.a.data(), d, Ba, pk.self_out);
   add_norm(x, s.o, lw.norm1, Ba, d);
@@ -160,10 +159,8 @@ void decoder_layer_step(const LockstepState& s, RowMat& x, const nn::DecoderLaye
     }
     const IpuInputs& in = *s.ipus[size_t(b)];
     const float* q = s.qkv.data() + long(r) * d;
-    for (int h = 0; h < H; ++h)
-      nn::attend_head_blocked(s.a.data() + long(r) * d + h * dh, s.scratch.data(), q + h * dh,
-                              kv + h * dh * 16, 16L * d, kv + long(s.W16) * d + h * dh, d, in.words(), dh,
-                              s.scale, in.word_mask.data());
+    nn::attend_heads_blocked(s.a.data() + long(r) * d, s.scratch.data(), q, kv, 16L * d, kv + long(s.W16) * d,
+                             d, in.words(), d, H, s.scale, in.word_mask.data());
   }
   nn::packed_linear_forward(s.o.data(), d, s.a.data(), d, Ba, pk.cross_out);
   add_norm(x, s.o, lw.norm2, Ba, d);
@@ -222,7 +219,7 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
   const long kv_block = long(W16 + Wmax) * d, cache_block = long(T16) * 2 * d;
   std::vector<float> cross(size_t(long(B) * C * L * kv_block));
   // Self-attention caches, per IPU, decoder and layer: the keys in blocks of 16 steps, (H, dh, 16) each,
-  // so that 16 keys' scores are one vector FMA chain (nn::attend_head_blocked), then the values as
+  // so that 16 keys' scores are one vector FMA chain (nn::attend_heads_blocked), then the values as
   // (T16, d) rows; steps 0..t of every head are one contiguous prefix of each. Left uninitialised: key
   // and value t are written at step t before anything reads them.
   std::unique_ptr<float[]> cache(new float[size_t(long(B) * C * L * cache_block)]);
@@ -270,7 +267,7 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
   // Conv histories per IPU: the inputs at t-2 and t-1 of each causal conv (zeros before t = 0).
   RowMat hist0 = RowMat::Zero(B, 2 * Cd), hist1 = RowMat::Zero(B, 2 * A), hist2 = RowMat::Zero(B, 2 * A);
   std::vector<int32_t> prev(size_t(B) * C, int32_t(cfg.bos()));
-  std::vector<float> scratch(size_t(std::max(Tmax, Wmax)) + 16);
+  std::vector<float> scratch(size_t(H) * size_t(std::max(Tmax, Wmax)) + 16);  // H rows of weights
   std::vector<int> act;
   Chooser choose;
   const float emb_scale = std::sqrt(float(d));

@@ -57,7 +57,7 @@ RowMat f0_encoder_forward(const ModelWeights& w, const IpuInputs& in, bool zero_
 // Buffers of one packed decoder layer over T rows.
 struct LayerBuffers {
   std::vector<float> qkv, kb, a, o, hidden, kv, scratch;
-  void size(int T, int W, int d, int F) {
+  void size(int T, int W, int d, int H, int F) {
     const int T16 = (std::max(T, W) + 15) / 16 * 16;
     qkv.resize(size_t(T) * 3 * d);
     kb.resize(size_t(T16) * d);  // blocked keys: the self-attention's, then the cross-attention's
@@ -65,7 +65,7 @@ struct LayerBuffers {
     o.resize(size_t(T) * d);
     hidden.resize(size_t(T) * F);
     kv.resize(size_t(W) * 2 * d);
-    scratch.resize(size_t(std::max(T, W)) + 16);
+    scratch.resize(size_t(H) * size_t(std::max(T, W)) + 16);
   }
 };
 
@@ -85,20 +85,16 @@ void decoder_layer_forward_packed(float* x, int T, const float* mem, int W, cons
   nn::packed_linear_forward(b.qkv.data(), 3 * d, x, d, T, pk.qkv);
   nn::block_keys(b.kb.data(), blk, b.qkv.data() + d, 3 * d, T, d);
   for (int i = 0; i < T; ++i)
-    for (int h = 0; h < H; ++h)
-      nn::attend_head_blocked(b.a.data() + long(i) * d + h * dh, b.scratch.data(),
-                              b.qkv.data() + long(i) * 3 * d + h * dh, b.kb.data() + h * dh * 16, blk,
-                              b.qkv.data() + 2 * d + h * dh, 3 * d, i + 1, dh, scale);
+    nn::attend_heads_blocked(b.a.data() + long(i) * d, b.scratch.data(), b.qkv.data() + long(i) * 3 * d,
+                             b.kb.data(), blk, b.qkv.data() + 2 * d, 3 * d, i + 1, d, H, scale);
   nn::packed_linear_forward(b.o.data(), d, b.a.data(), d, T, pk.self_out);
   add_norm(lw.norm1);
   nn::cross_kv_forward(b.kv.data(), mem, W, lw.cross_attn, d);
   nn::block_keys(b.kb.data(), blk, b.kv.data(), 2 * d, W, d);  // the buffer again: self-attention is done
   nn::packed_linear_forward(b.qkv.data(), d, x, d, T, pk.cross_q);
   for (int i = 0; i < T; ++i)
-    for (int h = 0; h < H; ++h)
-      nn::attend_head_blocked(b.a.data() + long(i) * d + h * dh, b.scratch.data(),
-                              b.qkv.data() + long(i) * d + h * dh, b.kb.data() + h * dh * 16, blk,
-                              b.kv.data() + d + h * dh, 2 * d, W, dh, scale, mem_mask);
+    nn::attend_heads_blocked(b.a.data() + long(i) * d, b.scratch.data(), b.qkv.data() + long(i) * d,
+                             b.kb.data(), blk, b.kv.data() + d, 2 * d, W, d, H, scale, mem_mask);
   nn::packed_linear_forward(b.o.data(), d, b.a.data(), d, T, pk.cross_out);
   add_norm(lw.norm2);
   nn::packed_linear_forward(b.hidden.data(), F, x, d, T, pk.ff1, true);
@@ -176,7 +172,7 @@ RowMat forward_logits(const Model& m, const IpuInputs& in, const RowMat& memory,
   RowMat pe = RowMat::Zero(T, d);  // the same rows for every channel: once
   nn::add_positional_encoding(pe.data(), pos.data(), T, d);
   LayerBuffers buf;
-  if (pk) buf.size(T, W, d, cfg.d_ff);
+  if (pk) buf.size(T, W, d, cfg.n_heads, cfg.d_ff);
   for (int c = 0; c < C; ++c) {
     const auto& D = w.decoders[size_t(c)];
     nn::embedding_forward(x.data(), tokens_in.row(c).data(), D.embed, T, V + 1, d, std::sqrt(float(d)));

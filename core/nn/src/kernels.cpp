@@ -524,6 +524,80 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) bool attend_head_blocked_av
   return true;
 }
 
+// attend_heads_blocked for 4 heads of 16: the scores of a block for all heads from its 4 KB in
+// order, then every value row once; per head the same operations in the same order as
+// attend_head_blocked_avx512.
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) bool attend_4x16_avx512(float* out, float* att,
+                                                                             const float* q, const float* kb,
+                                                                             long ldb, const float* v,
+                                                                             int ldv, int M, float scale,
+                                                                             const float* key_mask) {
+  constexpr int H = 4, dh = 16;
+  const __m512 sc = _mm512_set1_ps(scale);
+  __m512 mv[H];
+  for (int h = 0; h < H; ++h) mv[h] = _mm512_set1_ps(-std::numeric_limits<float>::infinity());
+  for (int j = 0; j < M; j += 16) {
+    const __mmask16 mk = lanes(M - j), vis = visible(mk, key_mask, j);
+    const float* blk = kb + long(j / 16) * ldb;
+    __m512 s[H];
+    for (int h = 0; h < H; ++h) s[h] = _mm512_setzero_ps();
+    for (int e = 0; e < dh; ++e)
+      for (int h = 0; h < H; ++h)
+        s[h] = _mm512_fmadd_ps(_mm512_set1_ps(q[h * dh + e]),
+                               _mm512_maskz_loadu_ps(mk, blk + (h * dh + e) * 16), s[h]);
+    for (int h = 0; h < H; ++h) {
+      const __m512 y = _mm512_mul_ps(s[h], sc);
+      _mm512_mask_storeu_ps(att + long(h) * M + j, mk, y);
+      mv[h] = _mm512_mask_max_ps(mv[h], vis, mv[h], y);
+    }
+  }
+  for (int h = 0; h < H; ++h) {
+    float* ah = att + long(h) * M;
+    alignas(64) float lane_max[16];
+    _mm512_store_ps(lane_max, mv[h]);
+    const float mxs = *std::max_element(lane_max, lane_max + 16);
+    if (mxs == -std::numeric_limits<float>::infinity()) {  // no visible key (the same for every head)
+      std::fill(att, att + long(H) * M, 0.f);
+      std::fill(out, out + H * dh, 0.f);
+      return false;
+    }
+    const __m512 mx = _mm512_set1_ps(mxs);
+    __m512 sv = _mm512_setzero_ps();
+    for (int j = 0; j < M; j += 16) {
+      const __mmask16 m = lanes(M - j), vis = visible(m, key_mask, j);
+      const __m512 e =
+          _mm512_maskz_mov_ps(vis, exp512_neg(_mm512_sub_ps(_mm512_maskz_loadu_ps(m, ah + j), mx)));
+      _mm512_mask_storeu_ps(ah + j, m, e);
+      sv = _mm512_add_ps(sv, e);
+    }
+    const __m512 inv = _mm512_set1_ps(1.0f / _mm512_reduce_add_ps(sv));
+    for (int j = 0; j < M; j += 16) {
+      const __mmask16 m = lanes(M - j);
+      _mm512_mask_storeu_ps(ah + j, m, _mm512_mul_ps(_mm512_maskz_loadu_ps(m, ah + j), inv));
+    }
+  }
+  __m512 a[H][4];
+  for (int h = 0; h < H; ++h)
+    for (int u = 0; u < 4; ++u) a[h][u] = _mm512_setzero_ps();
+  int j = 0;
+  for (; j + 4 <= M; j += 4)
+    for (int u = 0; u < 4; ++u) {
+      const float* row = v + long(j + u) * ldv;
+      for (int h = 0; h < H; ++h)
+        a[h][u] =
+            _mm512_fmadd_ps(_mm512_set1_ps(att[long(h) * M + j + u]), _mm512_loadu_ps(row + h * dh), a[h][u]);
+    }
+  for (; j < M; ++j) {
+    const float* row = v + long(j) * ldv;
+    for (int h = 0; h < H; ++h)
+      a[h][0] = _mm512_fmadd_ps(_mm512_set1_ps(att[long(h) * M + j]), _mm512_loadu_ps(row + h * dh), a[h][0]);
+  }
+  for (int h = 0; h < H; ++h)
+    _mm512_storeu_ps(out + h * dh,
+                     _mm512_add_ps(_mm512_add_ps(a[h][0], a[h][1]), _mm512_add_ps(a[h][2], a[h][3])));
+  return true;
+}
+
 // One tile of c: MR rows x (16 or 32) columns, masks k0 / k1 for a partial last column block.
 template <int MR, bool TWO>
 __attribute__((target("avx512f,avx512dq,avx2,fma"))) inline void gemm_tile_avx512(float* c, int ldc,
@@ -675,6 +749,20 @@ bool gemm_nn(float* c, int ldc, const float* a, int lda, const float* b, int ldb
 #endif
   (void)c, (void)ldc, (void)a, (void)lda, (void)b, (void)ldb, (void)M, (void)N, (void)K, (void)accumulate;
   return false;
+}
+
+bool attend_heads_blocked(float* out, float* att, const float* q, const float* kb, long ldb, const float* v,
+                          int ldv, int M, int d, int H, float scale, const float* key_mask) {
+  const int dh = d / H;
+#ifdef UPPERFACE_X86
+  if (H == 4 && dh == 16 && kernels_use_avx512())
+    return attend_4x16_avx512(out, att, q, kb, ldb, v, ldv, M, scale, key_mask);
+#endif
+  bool any = false;
+  for (int h = 0; h < H; ++h)
+    any = attend_head_blocked(out + h * dh, att + long(h) * M, q + h * dh, kb + h * dh * 16, ldb, v + h * dh,
+                              ldv, M, dh, scale, key_mask);
+  return any;
 }
 
 void block_keys(float* kb, long ldb, const float* k, int ldk, int M, int d) {

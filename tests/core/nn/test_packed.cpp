@@ -157,3 +157,40 @@ TEST_CASE(
   }
   nn::limit_kernels(nn::KernelSet::best);
 }
+
+TEST_CASE("all heads of a query at once equal the heads one by one (4 heads of 16, 2 of 8, masks)") {
+  train::Rng r(9);
+  for (const auto set : kSets) {
+    nn::limit_kernels(set);
+    const std::string kernels = set_name();
+    CAPTURE(kernels);
+    for (const auto& [d, H] : {std::pair{64, 4}, std::pair{16, 2}})
+      for (const int M : {1, 7, 16, 33, 124}) {
+        CAPTURE(d);
+        CAPTURE(M);
+        const int dh = d / H, blocks = (M + 15) / 16, ldb = 16 * d + 16, ldv = d + 3;
+        const Vec q = test::randv<float>(size_t(d), r, 2.0),
+                  kb = test::randv<float>(size_t(blocks) * ldb, r, 2.0),
+                  v = test::randv<float>(size_t(M) * ldv, r);
+        Vec some = Vec(size_t(M)), none = Vec(size_t(M), 0.f);
+        for (int j = 0; j < M; ++j) some[size_t(j)] = (j % 4 == 2 || j == 0) ? 1.f : 0.f;
+        for (const Vec* mask : std::initializer_list<const Vec*>{nullptr, &some, &none}) {
+          const float* km = mask ? mask->data() : nullptr;
+          const float scale = 1.0f / std::sqrt(float(dh));
+          Vec one = Vec(size_t(d), 5.f), all = Vec(size_t(d), 7.f), att = Vec(size_t(M) + 16),
+              atts = Vec(size_t(H) * M + 16);
+          bool any1 = false;
+          for (int h = 0; h < H; ++h)
+            any1 = nn::attend_head_blocked(one.data() + h * dh, att.data(), q.data() + h * dh,
+                                           kb.data() + h * dh * 16, ldb, v.data() + h * dh, ldv, M, dh, scale,
+                                           km);
+          const bool any = nn::attend_heads_blocked(all.data(), atts.data(), q.data(), kb.data(), ldb,
+                                                    v.data(), ldv, M, d, H, scale, km);
+          CHECK(any == any1);
+          CHECK(any == (mask != &none));
+          CHECK(all == one);  // the same operations in the same order: equal, not close
+        }
+      }
+  }
+  nn::limit_kernels(nn::KernelSet::best);
+}

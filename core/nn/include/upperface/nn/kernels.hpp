@@ -21,6 +21,12 @@ bool attend_head(float* out, float* att, const float* q, const float* k, int ldk
 // when no key is visible.
 bool attend_head_blocked(float* out, float* att, const float* q, const float* kb, long ldb, const float* v,
                          int ldv, int M, int dh, float scale, const float* key_mask = nullptr);
+// All H heads of one query at once (head h: q, keys and values in columns [h*dh, (h+1)*dh), dh =
+// d / H): one pass over the key blocks and one over the value rows instead of H strided ones.
+// att holds H * M floats. Results equal attend_head_blocked's head by head.
+bool attend_heads_blocked(float* out, float* att, const float* q, const float* kb, long ldb, const float* v,
+                          int ldv, int M, int d, int H, float scale, const float* key_mask = nullptr);
+
 // Keys k (M, d) with row stride ldk into that layout for every head at once: block j / 16 at
 // kb + (j / 16) * ldb holds (d, 16), head h's part starting at h * dh * 16 (lanes past M untouched).
 void block_keys(float* kb, long ldb, const float* k, int ldk, int M, int d);
