@@ -1,6 +1,7 @@
 #!/usr/bin/python3
 # Independent PyTorch implementation of the upper-face transformer of ../shared/spec/MODEL.md:
-# checks it against a parity fixture, writes ablation fixtures, and times training (the bench).
+# checks it against a parity fixture, writes ablation fixtures, and times training (the bench) of
+# the transformer and of the LSTM baseline (nn.LSTM, the shapes of upperface/model/lstm.hpp).
 #
 # Optional: needs only python3-torch (Debian's, 1.13) and, for honest speed, libopenblas0-pthread.
 # Nothing in the project needs Python to build, run or test; this script makes fixtures and
@@ -9,6 +10,7 @@
 #   tools/torch_reference.py check ../shared/fixtures/parity/small
 #   tools/torch_reference.py make-fixture --ablate cmam --out tests/fixtures/parity_ablate_cmam
 #   tools/torch_reference.py bench --threads 2 --batch 32 --words 16 --frames 124 --json
+#   tools/torch_reference.py bench --arch lstm --threads 2 --json
 import argparse
 import json
 import math
@@ -354,6 +356,56 @@ def compute_expected(model, inp):
 
 
 # ---------------------------------------------------------------------------------------------
+# [SECTION] the LSTM baseline (upperface/model/lstm.hpp; names as its checkpoint's)
+
+
+class BiLstmStack(nn.Module):
+    """Per layer: nn.LSTM(bidirectional) of one layer -> LeakyReLU -> dropout, as the C++ baseline."""
+
+    def __init__(self, d_in, units, alpha, dropout):
+        super().__init__()
+        self.lstm = nn.ModuleList()
+        for u in units:
+            self.lstm.append(nn.LSTM(d_in, u, num_layers=1, batch_first=True, bidirectional=True))
+            d_in = 2 * u
+        self.alpha, self.p = alpha, dropout
+
+    def forward(self, x):
+        for layer in self.lstm:
+            x = F.dropout(F.leaky_relu(layer(x)[0], self.alpha), self.p, self.training)
+        return x
+
+
+class LstmBaseline(nn.Module):
+    """Encoder BiLSTMs over words [B,W,2L+E], frames take their word's encoding, one decoder of
+    BiLSTMs per channel over frames and a Linear head: logits [B,C,T,V]."""
+
+    def __init__(self, cfg):
+        super().__init__()
+        L, E = cfg["f0_frames_per_word"], cfg["text_dim"]
+        a, p = cfg["leaky_alpha"], cfg["dropout"]
+        self.encoder = BiLstmStack(2 * L + E, cfg["enc_units"], a, p)
+        K = 2 * cfg["enc_units"][-1]
+        self.decoders = nn.ModuleList()
+        for _ in cfg["channels"]:
+            dec = BiLstmStack(K, cfg["dec_units"], a, p)
+            dec.head = nn.Linear(2 * cfg["dec_units"][-1], cfg["bins"])
+            self.decoders.append(dec)
+
+    def forward(self, x, word_of):
+        """x [B,W,2L+E], word_of [B,T] (I64, every frame in a word) -> logits [B,C,T,V]."""
+        enc = self.encoder(x)  # [B,W,K]
+        frames = torch.gather(enc, 1, word_of.unsqueeze(-1).expand(-1, -1, enc.shape[-1]))  # [B,T,K]
+        return torch.stack([dec.head(dec(frames)) for dec in self.decoders], dim=1)
+
+
+def lstm_default_config():
+    """LstmConfig's defaults: 200/100 units, 64 bins, 100 F0 frames per word, 768-dim text."""
+    return {"enc_units": [200, 100], "dec_units": [200, 100], "leaky_alpha": 0.01, "dropout": 0.1,
+            "bins": 64, "f0_frames_per_word": 100, "text_dim": 768, "channels": CHANNELS}
+
+
+# ---------------------------------------------------------------------------------------------
 # [SECTION] commands
 
 
@@ -434,20 +486,42 @@ def cmd_make_fixture(args):
     return cmd_check(argparse.Namespace(fixture=args.out))
 
 
+def bench_transformer(args, gen):
+    """(model, optimiser, step inputs, loss of one forward) for the transformer's default config."""
+    cfg = default_config(args.text_dim)
+    model = UpperFace(cfg)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-4, betas=(0.9, 0.98), eps=1e-9)
+    inp = random_inputs(cfg, [args.words] * args.batch, [args.frames] * args.batch, gen)
+    return model, opt, lambda: loss_fn(model(inp)[1], inp["targets"], inp["frame_mask"])
+
+
+def bench_lstm(args, gen):
+    """The same for the LSTM baseline: the C++ bench's shapes (every word and frame real, so no
+    packing), its RMSprop (Keras' defaults) and its loss, the mean cross-entropy."""
+    cfg = lstm_default_config()
+    model = LstmBaseline(cfg)
+    opt = torch.optim.RMSprop(model.parameters(), lr=1e-3, alpha=0.9, eps=1e-7)
+    B, W, T, L, E = args.batch, args.words, args.frames, cfg["f0_frames_per_word"], cfg["text_dim"]
+    C, V = len(cfg["channels"]), cfg["bins"]
+    n = torch.randint(20, L, (B, W), generator=gen)  # F0 frames per word, as the C++ bench
+    f0_mask = (torch.arange(L).expand(B, W, L) < n.unsqueeze(-1)).float()
+    x = torch.cat([torch.rand(B, W, L, generator=gen) * f0_mask, f0_mask, torch.randn(B, W, E, generator=gen)], -1)
+    word_of = (torch.arange(T) * W // T).expand(B, T).contiguous()  # word w starts at frame w*T/W
+    targets = torch.randint(0, V, (B, C, T), generator=gen)
+    frame_mask = torch.ones(B, T)
+    return model, opt, lambda: loss_fn(model(x, word_of), targets, frame_mask)
+
+
 def cmd_bench(args):
     torch.set_num_threads(args.threads)
     torch.manual_seed(1)
     gen = torch.Generator().manual_seed(1)
-    cfg = default_config(args.text_dim)
-    model = UpperFace(cfg)
+    model, opt, forward = (bench_lstm if args.arch == "lstm" else bench_transformer)(args, gen)
     model.train()  # dropout 0.1 as in training
-    opt = torch.optim.Adam(model.parameters(), lr=1e-4, betas=(0.9, 0.98), eps=1e-9)
-    inp = random_inputs(cfg, [args.words] * args.batch, [args.frames] * args.batch, gen)
 
     def step():
         opt.zero_grad(set_to_none=True)
-        _, logits = model(inp)
-        loss = loss_fn(logits, inp["targets"], inp["frame_mask"])
+        loss = forward()
         loss.backward()
         opt.step()
         return loss.item()
@@ -458,7 +532,7 @@ def cmd_bench(args):
     for _ in range(args.steps):
         step()
     secs, cpu = time.perf_counter() - t0, time.process_time() - cpu0
-    res = {"ipus_per_s": args.batch * args.steps / secs, "seconds": secs,
+    res = {"arch": args.arch, "ipus_per_s": args.batch * args.steps / secs, "seconds": secs,
            "cpu_s_per_ipu": cpu / (args.batch * args.steps), "steps": args.steps,
            "warmup_steps": args.warmup, "batch": args.batch, "words": args.words, "frames": args.frames,
            "threads": torch.get_num_threads(), "params": sum(p.numel() for p in model.parameters()),
@@ -466,7 +540,7 @@ def cmd_bench(args):
     if args.json:
         print(json.dumps(res))
     else:
-        print(f"PyTorch {torch.__version__} ({res['blas']}), {res['threads']} threads: "
+        print(f"PyTorch {torch.__version__} ({res['blas']}), {args.arch}, {res['threads']} threads: "
               f"{res['ipus_per_s']:.2f} IPUs/s ({args.steps} steps of {args.batch} IPUs, {secs:.1f} s)")
     return 0
 
@@ -493,12 +567,14 @@ def main():
     m.add_argument("--out", required=True)
     m.add_argument("--ablate", action="append", default=[], choices=ABLATIONS)
     m.add_argument("--seed", type=int, default=4)
-    b = sub.add_parser("bench", help="training IPUs/s of the default config (forward+backward+Adam)")
+    b = sub.add_parser("bench", help="training IPUs/s of the default config (forward+backward+optimiser)")
+    b.add_argument("--arch", choices=("transformer", "lstm"), default="transformer",
+                   help="transformer (Adam) or the LSTM baseline (RMSprop)")
     b.add_argument("--threads", type=int, default=2)
     b.add_argument("--batch", type=int, default=32)
     b.add_argument("--words", type=int, default=16)
     b.add_argument("--frames", type=int, default=124)
-    b.add_argument("--text-dim", type=int, default=100)
+    b.add_argument("--text-dim", type=int, default=100, help="the transformer's (the LSTM's is 768)")
     b.add_argument("--steps", type=int, default=3)
     b.add_argument("--warmup", type=int, default=1)
     b.add_argument("--json", action="store_true")

@@ -1,7 +1,7 @@
 // Bench `train`: training throughput (IPUs per second, forward + backward + optimiser step) on
-// synthetic batches of a typical IPU's shapes: the LSTM baseline (one thread as the same-run baseline
-// for the threading ratio) and the transformer, with PyTorch running the same shapes in the same
-// run (tools/torch_reference.py bench) as the transformer's baseline.
+// synthetic batches of a typical IPU's shapes: the LSTM baseline and the transformer, each also with
+// one thread (the same-run baseline of the threading ratio), and PyTorch running the same shapes in
+// the same run (tools/torch_reference.py bench, nn.LSTM for the baseline) as each one's baseline.
 #include <sys/wait.h>
 #include <time.h>
 
@@ -91,16 +91,20 @@ double load_1min() {
   return getloadavg(l, 1) == 1 ? l[0] : -1;
 }
 
+// The LSTM baseline's bench shapes (the PyTorch run gets the same).
+constexpr int kLstmBatch = 32, kLstmWords = 16, kLstmFrames = 124;
+
 void bench_lstm(const BenchOptions& opt, nlohmann::json& out) {
   LstmConfig cfg;  // the baseline's default sizes: 200/100 units, 64 bins, 100 F0 frames, 768-dim text
   LstmModel model(cfg, 1);
-  const int B = 32, W = 16, T = 124;
+  const int B = kLstmBatch, W = kLstmWords, T = kLstmFrames;
   const Batch batch = synthetic_batch(B, W, cfg.f0_frames_per_word, cfg.text_dim, T, cfg.bins, 7);
   const int steps = opt.quick ? 1 : 2;  // one step of 32 full-size IPUs is ~7 GFLOP per IPU
   RmsProp opt1(model.num_params(), RmsPropConfig{}), optn(model.num_params(), RmsPropConfig{});
   const double one = measure(model, opt1, batch, 1, 0, steps).ipus_per_s;
   const double many = measure(model, optn, batch, opt.threads, 0, steps).ipus_per_s;
   out["train_lstm_ipus_per_s"] = many;
+  out["train_lstm_thread_speedup"] = many / one;
   out["train_lstm"] = {{"data", "synthetic batches"},
                        {"batch", B},
                        {"words", W},
@@ -150,6 +154,15 @@ double bench_transformer(const BenchOptions& opt, nlohmann::json& out) {
   const double load0 = load_1min();
   const Speed sp = measure(*model, adam, batch, opt.threads, warmup, steps);
   const double ips = sp.ipus_per_s;
+  // The same steps with one thread (a fresh model and optimiser from the same seed), for the
+  // threading ratio in the same run.
+  auto model1 = make_model(to, cc);
+  Adam adam1(model1->num_params(), ac);
+  const Speed sp1 = measure(*model1, adam1, batch, 1, warmup, steps);
+  j.update({{"one_thread_ipus_per_s", sp1.ipus_per_s},
+            {"one_thread_cpu_s_per_ipu", sp1.cpu_s_per_ipu},
+            {"thread_speedup", ips / sp1.ipus_per_s}});
+  out["train_thread_speedup"] = ips / sp1.ipus_per_s;
   j.update({{"params", model->num_params()},
             {"cpu_s_per_ipu", sp.cpu_s_per_ipu},
             {"d_model", cfg.value("d_model", 0)},
@@ -161,8 +174,9 @@ double bench_transformer(const BenchOptions& opt, nlohmann::json& out) {
   out["train_ipus_per_s"] = ips;
   std::fprintf(stderr,
                "  transformer training (synthetic batches of %d IPUs, %d words, %d frames, %zu params): "
-               "%.2f IPUs/s with %d threads (%.2f CPU s per IPU)\n",
-               kBatch, kWords, kFrames, model->num_params(), ips, opt.threads, sp.cpu_s_per_ipu);
+               "%.2f IPUs/s with %d threads (%.2f CPU s per IPU), %.2f with 1 (x%.2f)\n",
+               kBatch, kWords, kFrames, model->num_params(), ips, opt.threads, sp.cpu_s_per_ipu, sp1.ipus_per_s,
+               ips / sp1.ipus_per_s);
   return ips;
 }
 
@@ -196,27 +210,30 @@ std::variant<nlohmann::json, std::string> run_pytorch(const std::string& env, co
     return script_name + " bench printed no result line";
   r["load_1min_before"] = load0;
   r["load_1min_after"] = load_1min();
-  std::fprintf(stderr, "  PyTorch %s training (%s BLAS), same shapes: %.2f IPUs/s with %d threads\n",
-               r.value("torch", std::string("?")).c_str(), r.value("blas", std::string("?")).c_str(),
+  std::fprintf(stderr, "  PyTorch %s %s training (%s BLAS), same shapes: %.2f IPUs/s with %d threads\n",
+               r.value("torch", std::string("?")).c_str(), r.value("arch", std::string("?")).c_str(), r.value("blas", std::string("?")).c_str(),
                r["ipus_per_s"].get<double>(), r.value("threads", 0));
   return r;
 }
 
-// PyTorch on the same shapes, through tools/torch_reference.py in child processes. Returns the best
-// IPUs/s, or 0 with `train_pytorch.skipped` saying why (no python3-torch, no script, it failed).
+// PyTorch on the same shapes, through tools/torch_reference.py in child processes: `arch`
+// "transformer" (key train_pytorch) or "lstm" (nn.LSTM, key train_pytorch_lstm). Returns the best
+// IPUs/s, or 0 with `<key>.skipped` saying why (no python3-torch, no script, it failed).
 // It runs twice: with OpenMP's default wait policy and with OMP_WAIT_POLICY=PASSIVE. On a loaded
 // machine the default (spinning at every barrier while the partner thread is descheduled) made
 // PyTorch's two threads ~4x slower than passive waiting; the baseline is the faster of the two, so
 // that the ratio is against the best PyTorch we can configure, not against a scheduling accident.
-double bench_pytorch(const BenchOptions& opt, nlohmann::json& out) {
+double bench_pytorch(const BenchOptions& opt, const std::string& arch, nlohmann::json& out) {
   const std::string python = "/usr/bin/python3";
   const std::filesystem::path script =
       std::filesystem::path(UPPERFACE_ASSETS_DIR).parent_path() / "tools" / "torch_reference.py";
-  nlohmann::json& j = out["train_pytorch"];
+  const bool lstm = arch == "lstm";
+  const std::string key = lstm ? "train_pytorch_lstm" : "train_pytorch";
+  nlohmann::json& j = out[key];
   j = nlohmann::json::object();
   auto skip = [&](const std::string& why) {
     j["skipped"] = why;
-    std::fprintf(stderr, "  PyTorch training: skipped (%s)\n", why.c_str());
+    std::fprintf(stderr, "  PyTorch %s training: skipped (%s)\n", arch.c_str(), why.c_str());
     return 0.0;
   };
   if (!std::filesystem::exists(script)) return skip(script.string() + " not found");
@@ -224,12 +241,17 @@ double bench_pytorch(const BenchOptions& opt, nlohmann::json& out) {
     return skip(python +
                 " -c 'import torch' failed: install Debian's python3-torch and libopenblas0-pthread "
                 "(optional, for this baseline only)");
-  const int warmup = 1, steps = opt.quick ? 1 : 3;
-  const std::string args = python + " " + shell_quote(script.string()) + " bench --json --threads " +
-                           std::to_string(opt.threads) + " --batch " + std::to_string(kBatch) + " --words " +
-                           std::to_string(kWords) + " --frames " + std::to_string(kFrames) + " --text-dim " +
-                           std::to_string(kTextDim) + " --warmup " + std::to_string(warmup) + " --steps " +
-                           std::to_string(steps);
+  // One warm-up step; the LSTM's steps are long (~7 GFLOP per IPU), so it times as many as the C++ run.
+  const int warmup = 1, steps = opt.quick ? 1 : lstm ? 2 : 3;
+  std::string args = python + " " + shell_quote(script.string()) + " bench --json --arch " + arch + " --threads " +
+                     std::to_string(opt.threads) + " --warmup " + std::to_string(warmup) + " --steps " +
+                     std::to_string(steps);
+  if (lstm)
+    args += " --batch " + std::to_string(kLstmBatch) + " --words " + std::to_string(kLstmWords) + " --frames " +
+            std::to_string(kLstmFrames);
+  else
+    args += " --batch " + std::to_string(kBatch) + " --words " + std::to_string(kWords) + " --frames " +
+            std::to_string(kFrames) + " --text-dim " + std::to_string(kTextDim);
   nlohmann::json runs = nlohmann::json::array(), best;
   for (const auto& [policy, env] : {std::pair<std::string, std::string>{"default", "env -u OMP_WAIT_POLICY"},
                                     {"PASSIVE", "env OMP_WAIT_POLICY=PASSIVE"}}) {
@@ -244,14 +266,20 @@ double bench_pytorch(const BenchOptions& opt, nlohmann::json& out) {
   j["data"] = "synthetic batches";
   j["runs"] = runs;
   const double ips = best["ipus_per_s"].get<double>();
-  out["train_pytorch_ipus_per_s"] = ips;
+  out[key + "_ipus_per_s"] = ips;
   return ips;
 }
 
 void run(const BenchOptions& opt, nlohmann::json& out) {
   bench_lstm(opt, out);
+  const double lstm_torch = bench_pytorch(opt, "lstm", out);
+  if (lstm_torch > 0) {
+    const double ours = out["train_lstm_ipus_per_s"].get<double>();
+    out["train_lstm_speedup_vs_pytorch"] = ours / lstm_torch;
+    std::fprintf(stderr, "  LSTM baseline training vs PyTorch's nn.LSTM: x%.2f in IPUs/s\n", ours / lstm_torch);
+  }
   const double ours = bench_transformer(opt, out);
-  const double torch = bench_pytorch(opt, out);
+  const double torch = bench_pytorch(opt, "transformer", out);
   if (ours > 0 && torch > 0) {
     out["train_speedup_vs_pytorch"] = ours / torch;
     const double cpu_ours = out["train_transformer"]["cpu_s_per_ipu"].get<double>();
@@ -266,8 +294,8 @@ void run(const BenchOptions& opt, nlohmann::json& out) {
 }
 
 const BenchRegistration reg{{"train",
-                             "training throughput (synthetic batches): LSTM baseline, transformer, and "
-                             "PyTorch on the same shapes when /usr/bin/python3 has torch",
+                             "training throughput (synthetic batches): LSTM baseline and transformer, with "
+                             "1 and N threads, and PyTorch on the same shapes when /usr/bin/python3 has torch",
                              &run}};
 
 }  // namespace
