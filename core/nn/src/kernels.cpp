@@ -599,24 +599,31 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) bool attend_4x16_avx512(flo
 }
 
 // One tile of c: MR rows x (16 or 32) columns, masks k0 / k1 for a partial last column block.
-template <int MR, bool TWO>
+// Row i of op(a) at k is a[i * lda + k], or a[k * lda + i] when TA (a stored transposed).
+template <int MR, bool TWO, bool TA>
 __attribute__((target("avx512f,avx512dq,avx2,fma"))) inline void gemm_tile_avx512(float* c, int ldc,
                                                                                   const float* a, int lda,
                                                                                   const float* b, int ldb,
                                                                                   int K, __mmask16 k0,
                                                                                   __mmask16 k1, bool acc) {
+  // The loops over the rows are unrolled (the pragmas): without that GCC keeps the
+  // accumulator arrays in memory and stores all 2·MR of them on every k (twice the kernel's time).
   __m512 c0[MR], c1[MR];
+#pragma GCC unroll 8
   for (int i = 0; i < MR; ++i) c0[i] = c1[i] = _mm512_setzero_ps();
   for (int k = 0; k < K; ++k) {
     const float* bk = b + long(k) * ldb;
     const __m512 b0 = _mm512_maskz_loadu_ps(k0, bk);
     const __m512 b1 = TWO ? _mm512_maskz_loadu_ps(k1, bk + 16) : _mm512_setzero_ps();
+    const float* ak = TA ? a + long(k) * lda : a + k;
+#pragma GCC unroll 8
     for (int i = 0; i < MR; ++i) {
-      const __m512 ai = _mm512_set1_ps(a[long(i) * lda + k]);
+      const __m512 ai = _mm512_set1_ps(TA ? ak[i] : ak[long(i) * lda]);
       c0[i] = _mm512_fmadd_ps(ai, b0, c0[i]);
       if (TWO) c1[i] = _mm512_fmadd_ps(ai, b1, c1[i]);
     }
   }
+#pragma GCC unroll 8
   for (int i = 0; i < MR; ++i) {
     float* ci = c + long(i) * ldc;
     if (acc) c0[i] = _mm512_add_ps(c0[i], _mm512_maskz_loadu_ps(k0, ci));
@@ -628,43 +635,45 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) inline void gemm_tile_avx51
   }
 }
 
-template <bool TWO>
+template <bool TWO, bool TA>
 __attribute__((target("avx512f,avx512dq,avx2,fma"))) void gemm_rows_avx512(float* c, int ldc, const float* a,
                                                                            int lda, const float* b, int ldb,
                                                                            int M, int K, __mmask16 k0,
                                                                            __mmask16 k1, bool acc) {
+  auto arow = [&](int m) { return TA ? a + m : a + long(m) * lda; };
   int m = 0;
   for (; m + 6 <= M; m += 6)
-    gemm_tile_avx512<6, TWO>(c + long(m) * ldc, ldc, a + long(m) * lda, lda, b, ldb, K, k0, k1, acc);
+    gemm_tile_avx512<6, TWO, TA>(c + long(m) * ldc, ldc, arow(m), lda, b, ldb, K, k0, k1, acc);
   float* cm = c + long(m) * ldc;
-  const float* am = a + long(m) * lda;
+  const float* am = arow(m);
   switch (M - m) {
     case 5:
-      return gemm_tile_avx512<5, TWO>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
+      return gemm_tile_avx512<5, TWO, TA>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
     case 4:
-      return gemm_tile_avx512<4, TWO>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
+      return gemm_tile_avx512<4, TWO, TA>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
     case 3:
-      return gemm_tile_avx512<3, TWO>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
+      return gemm_tile_avx512<3, TWO, TA>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
     case 2:
-      return gemm_tile_avx512<2, TWO>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
+      return gemm_tile_avx512<2, TWO, TA>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
     case 1:
-      return gemm_tile_avx512<1, TWO>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
+      return gemm_tile_avx512<1, TWO, TA>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
     default:
       return;
   }
 }
 
-__attribute__((target("avx512f,avx512dq,avx2,fma"))) void gemm_nn_avx512(float* c, int ldc, const float* a,
-                                                                         int lda, const float* b, int ldb,
-                                                                         int M, int N, int K, bool acc) {
+template <bool TA>
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) void gemm_avx512(float* c, int ldc, const float* a,
+                                                                      int lda, const float* b, int ldb, int M,
+                                                                      int N, int K, bool acc) {
   auto mask = [](int n) { return n >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << n) - 1u); };
   // Column blocks of 32 outer: the (K, 32) panel of b stays in cache while every row block passes.
   for (int n = 0; n < N; n += 32) {
     const int w = std::min(32, N - n);
     if (w > 16)
-      gemm_rows_avx512<true>(c + n, ldc, a, lda, b + n, ldb, M, K, mask(16), mask(w - 16), acc);
+      gemm_rows_avx512<true, TA>(c + n, ldc, a, lda, b + n, ldb, M, K, mask(16), mask(w - 16), acc);
     else
-      gemm_rows_avx512<false>(c + n, ldc, a, lda, b + n, ldb, M, K, mask(w), 0, acc);
+      gemm_rows_avx512<false, TA>(c + n, ldc, a, lda, b + n, ldb, M, K, mask(w), 0, acc);
   }
 }
 #endif
@@ -736,19 +745,32 @@ void matmul_bt(float* out, const float* x, const float* w, const float* b, int N
   matmul_bt_generic(out, x, w, b, N, C, OC);
 }
 
-bool gemm_nn(float* c, int ldc, const float* a, int lda, const float* b, int ldb, int M, int N, int K,
-             bool accumulate) {
+namespace {
+template <bool TA>
+bool gemm(float* c, int ldc, const float* a, int lda, const float* b, int ldb, int M, int N, int K,
+          bool accumulate) {
 #ifdef UPPERFACE_X86
   if (kernels_use_avx512()) {
     if (!accumulate && K == 0)
       for (int m = 0; m < M; ++m) std::fill(c + long(m) * ldc, c + long(m) * ldc + N, 0.f);
     else
-      gemm_nn_avx512(c, ldc, a, lda, b, ldb, M, N, K, accumulate);
+      gemm_avx512<TA>(c, ldc, a, lda, b, ldb, M, N, K, accumulate);
     return true;
   }
 #endif
   (void)c, (void)ldc, (void)a, (void)lda, (void)b, (void)ldb, (void)M, (void)N, (void)K, (void)accumulate;
   return false;
+}
+}  // namespace
+
+bool gemm_nn(float* c, int ldc, const float* a, int lda, const float* b, int ldb, int M, int N, int K,
+             bool accumulate) {
+  return gemm<false>(c, ldc, a, lda, b, ldb, M, N, K, accumulate);
+}
+
+bool gemm_tn(float* c, int ldc, const float* a, int lda, const float* b, int ldb, int M, int N, int K,
+             bool accumulate) {
+  return gemm<true>(c, ldc, a, lda, b, ldb, M, N, K, accumulate);
 }
 
 bool attend_heads_blocked(float* out, float* att, const float* q, const float* kb, long ldb, const float* v,

@@ -41,12 +41,8 @@ void linear_backward(float* dinp, float* dw, float* db, const float* dout, const
                      int N, int C, int OC) {
   const CMatMap dY(dout, N, OC);
   if (N > kLinearKernelMaxRows && kernels_use_avx512()) {
-    thread_local std::vector<float> dyt;
     if (dinp) gemm_nn(dinp, C, dout, OC, w, C, N, C, OC, true);  // dinp += dY (N,OC) * W (OC,C)
-    if (dw) {                                                    // dw += dY^T (OC,N) * X (N,C)
-      MatMap(grow(dyt, long(OC) * N), OC, N) = dY.transpose();
-      gemm_nn(dw, C, dyt.data(), N, inp, C, OC, C, N, true);
-    }
+    if (dw) gemm_tn(dw, C, dout, OC, inp, C, OC, C, N, true);    // dw += dY^T (OC,N) * X (N,C)
     if (db) Eigen::Map<Eigen::RowVectorXf>(db, OC) += dY.colwise().sum();
     return;
   }

@@ -282,7 +282,7 @@ TEST_CASE(
   }
 }
 
-TEST_CASE("nn gemm_nn: register-blocked tiles with row and column tails - strides - accumulate") {
+TEST_CASE("nn gemm_nn / gemm_tn: register-blocked tiles with row and column tails - strides - accumulate") {
   if (!nn::kernels_use_avx512()) {
     UPPERFACE_SKIP_UNSUPPORTED(
         "no AVX-512 on this machine (gemm_nn returns false and callers use other paths)");
@@ -291,25 +291,30 @@ TEST_CASE("nn gemm_nn: register-blocked tiles with row and column tails - stride
   struct Dims {
     int M, N, K;
   };
-  for (const Dims s : {Dims{1, 1, 1}, Dims{7, 16, 5}, Dims{13, 33, 64}, Dims{6, 50, 3}, Dims{20, 400, 17}}) {
-    CAPTURE(s.M);
-    CAPTURE(s.N);
-    const int lda = s.K + 3, ldb = s.N + 5, ldc = s.N + 2;  // strides wider than the rows
-    auto a = randv(size_t(s.M) * lda, r), b = randv(size_t(s.K) * ldb, r), c0 = randv(size_t(s.M) * ldc, r);
-    for (const bool acc : {false, true}) {
-      Vec c = c0;
-      REQUIRE(nn::gemm_nn(c.data(), ldc, a.data(), lda, b.data(), ldb, s.M, s.N, s.K, acc));
-      double worst = 0;
-      for (int m = 0; m < s.M; ++m)
-        for (int n = 0; n < ldc; ++n) {
-          double want = n < s.N ? 0.0 : c0[size_t(m * ldc + n)];  // beyond N: untouched
-          if (n < s.N) {
-            for (int k = 0; k < s.K; ++k) want += double(a[size_t(m * lda + k)]) * b[size_t(k * ldb + n)];
-            if (acc) want += c0[size_t(m * ldc + n)];
+  for (const bool ta : {false, true})
+    for (const Dims s : {Dims{1, 1, 1}, Dims{7, 16, 5}, Dims{13, 33, 64}, Dims{6, 50, 3}, Dims{20, 400, 17}}) {
+      CAPTURE(ta);
+      CAPTURE(s.M);
+      CAPTURE(s.N);
+      // a is (M,K), or (K,M) when stored transposed; strides wider than the rows.
+      const int lda = (ta ? s.M : s.K) + 3, ldb = s.N + 5, ldc = s.N + 2;
+      auto a = randv(size_t(ta ? s.K : s.M) * lda, r), b = randv(size_t(s.K) * ldb, r),
+           c0 = randv(size_t(s.M) * ldc, r);
+      auto a_at = [&](int m, int k) { return double(ta ? a[size_t(k * lda + m)] : a[size_t(m * lda + k)]); };
+      for (const bool acc : {false, true}) {
+        Vec c = c0;
+        REQUIRE((ta ? nn::gemm_tn : nn::gemm_nn)(c.data(), ldc, a.data(), lda, b.data(), ldb, s.M, s.N, s.K, acc));
+        double worst = 0;
+        for (int m = 0; m < s.M; ++m)
+          for (int n = 0; n < ldc; ++n) {
+            double want = n < s.N ? 0.0 : c0[size_t(m * ldc + n)];  // beyond N: untouched
+            if (n < s.N) {
+              for (int k = 0; k < s.K; ++k) want += a_at(m, k) * b[size_t(k * ldb + n)];
+              if (acc) want += c0[size_t(m * ldc + n)];
+            }
+            worst = std::max(worst, std::abs(want - c[size_t(m * ldc + n)]));
           }
-          worst = std::max(worst, std::abs(want - c[size_t(m * ldc + n)]));
-        }
-      CHECK(worst < 1e-4);
+        CHECK(worst < 1e-4);
+      }
     }
-  }
 }

@@ -37,6 +37,10 @@ void block_keys(float* kb, long ldb, const float* k, int ldk, int M, int d);
 // machine without it (or when the kernels are limited), so that callers keep their other path.
 bool gemm_nn(float* c, int ldc, const float* a, int lda, const float* b, int ldb, int M, int N, int K,
              bool accumulate);
+// The same with a stored transposed: c (M,N) = a^T * b (+ c), a (K,M) with leading dimension lda
+// (the weight gradients dW += dY^T X without a transposed copy of dY).
+bool gemm_tn(float* c, int ldc, const float* a, int lda, const float* b, int ldb, int M, int N, int K,
+             bool accumulate);
 
 // True when the AVX2+FMA (resp. AVX-512) kernels are in use on this machine.
 bool kernels_use_avx2();
