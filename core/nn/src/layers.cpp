@@ -4,6 +4,10 @@
 #include <Eigen/Core>
 #include <algorithm>
 #include <cmath>
+#include <type_traits>
+#include <vector>
+
+#include "upperface/nn/kernels.hpp"
 
 namespace upperface::nn {
 
@@ -28,6 +32,23 @@ CMapS<T> rows(const T* p, int r, int c, int stride) {
 template <class T>
 T sigmoid(T x) {
   return T(1) / (T(1) + std::exp(-x));
+}
+
+// The LSTM's products go through the run-time dispatched AVX-512 GEMM in float (Eigen's GEMM is
+// compiled for the build's plain x86-64); double, and machines without AVX-512, keep Eigen's.
+template <class T>
+bool lstm_uses_gemm() {
+  if constexpr (std::is_same_v<T, float>)
+    return kernels_use_avx512();
+  else
+    return false;
+}
+
+// a (R,C) row-major into at (C,R): a per-thread buffer that only grows.
+const float* transposed(std::vector<float>& at, const float* a, int R, int C) {
+  if (at.size() < size_t(R) * C) at.resize(size_t(R) * C);
+  Eigen::Map<Mat<float>>(at.data(), C, R) = Eigen::Map<const Mat<float>>(a, R, C).transpose();
+  return at.data();
 }
 }  // namespace
 
@@ -65,15 +86,32 @@ void lstm_forward(T* y, T* gates, T* c, T* h, const T* x, const T* mask, const T
   const int ys = d.y_stride ? d.y_stride : H;
   // Input projection for every step at once: gates[B*T,4H] = x · w_ih^T + b_ih + b_hh.
   auto Gall = rows(gates, B * Tn, G, G);
-  Gall.noalias() = rows(x, B * Tn, D, D) * rows(w_ih, G, D, D).transpose();
   Vec<T> bias = Eigen::Map<const Vec<T>>(b_ih, G) + Eigen::Map<const Vec<T>>(b_hh, G);
-  Gall.rowwise() += bias.transpose();
+  const bool kern = lstm_uses_gemm<T>();
+  const float* whh_t = nullptr;  // w_hh^T (H,4H) for the kernel path
+  if constexpr (std::is_same_v<T, float>) {
+    if (kern) {
+      thread_local std::vector<float> wt_ih, wt_hh;
+      Gall.rowwise() = bias.transpose();
+      gemm_nn(gates, G, x, D, transposed(wt_ih, w_ih, G, D), G, B * Tn, G, D, true);
+      whh_t = transposed(wt_hh, w_hh, G, H);
+    }
+  }
+  if (!kern) {
+    Gall.noalias() = rows(x, B * Tn, D, D) * rows(w_ih, G, D, D).transpose();
+    Gall.rowwise() += bias.transpose();
+  }
   auto Whh = rows(w_hh, G, H, H);
   for (int s = 0; s < Tn; ++s) {
     const int t = d.reverse ? Tn - 1 - s : s;
     const int tp = d.reverse ? t + 1 : t - 1;  // previous step in processing order
     auto Gt = rows(gates + size_t(t) * G, B, G, Tn * G);
-    if (s > 0) Gt.noalias() += rows(h + size_t(tp) * H, B, H, Tn * H) * Whh.transpose();
+    if (s > 0) {
+      if constexpr (std::is_same_v<T, float>) {
+        if (kern) gemm_nn(gates + size_t(t) * G, Tn * G, h + size_t(tp) * H, Tn * H, whh_t, G, B, G, H, true);
+      }
+      if (!kern) Gt.noalias() += rows(h + size_t(tp) * H, B, H, Tn * H) * Whh.transpose();
+    }
     for (int b = 0; b < B; ++b) {
       T* g = gates + (size_t(b) * Tn + t) * G;
       T* cb = c + (size_t(b) * Tn + t) * H;
@@ -112,6 +150,7 @@ void lstm_backward(T* dx, T* dw_ih, T* dw_hh, T* db_ih, T* db_hh, const T* dy, c
   T* dc_next = scratch + B * H;  // [B,H]
   std::fill(dh_next, dh_next + 2 * size_t(B) * H, T(0));
   auto Whh = rows(w_hh, G, H, H);
+  const bool kern = lstm_uses_gemm<T>();
   Mat<T> pass(B, H);  // pass-through part of dh for masked steps
   for (int s = Tn - 1; s >= 0; --s) {
     const int t = d.reverse ? Tn - 1 - s : s;
@@ -146,14 +185,33 @@ void lstm_backward(T* dx, T* dw_ih, T* dw_hh, T* db_ih, T* db_hh, const T* dy, c
     auto dGt = rows(dgates + size_t(t) * G, B, G, Tn * G);
     auto dHn = rows(dh_next, B, H, H);
     if (s > 0) {
-      dHn.noalias() = dGt * Whh;
+      if constexpr (std::is_same_v<T, float>) {
+        if (kern) gemm_nn(dh_next, H, dgates + size_t(t) * G, Tn * G, w_hh, H, B, H, G, false);
+      }
+      if (!kern) dHn.noalias() = dGt * Whh;
       dHn += pass;
-      rows(dw_hh, G, H, H).noalias() += dGt.transpose() * rows(h + size_t(tp) * H, B, H, Tn * H);
+      if (!kern) rows(dw_hh, G, H, H).noalias() += dGt.transpose() * rows(h + size_t(tp) * H, B, H, Tn * H);
     }
   }
   auto dG = rows(dgates, B * Tn, G, G);
-  if (dx) rows(dx, B * Tn, D, D).noalias() += dG * rows(w_ih, G, D, D);
-  rows(dw_ih, G, D, D).noalias() += dG.transpose() * rows(x, B * Tn, D, D);
+  if constexpr (std::is_same_v<T, float>) {
+    if (kern) {
+      // dw_hh += sum over steps of dG_t^T h_prev: per sequence one product over its T-1 steps
+      // (step t pairs with h at t-1, or t+1 in reverse; masked steps have dG_t = 0).
+      if (Tn > 1)
+        for (int b = 0; b < B; ++b) {
+          const size_t row = size_t(b) * Tn;
+          gemm_tn(dw_hh, H, dgates + (row + (d.reverse ? 0 : 1)) * G, G, h + (row + (d.reverse ? 1 : 0)) * H, H,
+                  G, H, Tn - 1, true);
+        }
+      if (dx) gemm_nn(dx, D, dgates, G, w_ih, D, B * Tn, D, G, true);
+      gemm_tn(dw_ih, D, dgates, G, x, D, G, D, B * Tn, true);
+    }
+  }
+  if (!kern) {
+    if (dx) rows(dx, B * Tn, D, D).noalias() += dG * rows(w_ih, G, D, D);
+    rows(dw_ih, G, D, D).noalias() += dG.transpose() * rows(x, B * Tn, D, D);
+  }
   Vec<T> db = dG.colwise().sum().transpose();
   Eigen::Map<Vec<T>>(db_ih, G) += db;
   Eigen::Map<Vec<T>>(db_hh, G) += db;

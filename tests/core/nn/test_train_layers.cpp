@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "core/grad_check.hpp"
+#include "upperface/nn/kernels.hpp"
 #include "upperface/train/layers.hpp"
 
 using namespace upperface::train;
@@ -133,6 +134,66 @@ TEST_CASE("lstm: gradients by finite differences (masked batch / both directions
   }
 }
 
+
+// The float LSTM runs its products through the AVX-512 GEMM when the machine has it (Eigen's
+// otherwise, and always in double): both float paths must give the double results, with shapes
+// that fill no register tile exactly, padding, both directions and a strided output.
+TEST_CASE("lstm: float forward and backward agree with double (every kernel set / both directions)") {
+  using upperface::nn::KernelSet;
+  using upperface::nn::limit_kernels;
+  Rng r(8);
+  const int B = 3, T = 9, D = 37, H = 21, S = 2 * H, G = 4 * H;
+  std::vector<double> mask(size_t(B) * T, 1.0);
+  for (int t = 6; t < T; ++t) mask[size_t(1) * T + t] = 0;  // sequence 1 has 6 real steps
+  for (int t = 2; t < T; ++t) mask[size_t(2) * T + t] = 0;  // sequence 2 has 2
+  const auto x = randv(size_t(B) * T * D, r), w_ih = randv(size_t(G) * D, r, 0.3),
+             w_hh = randv(size_t(G) * H, r, 0.3), b_ih = randv(G, r), b_hh = randv(G, r),
+             dy = randv(size_t(B) * T * S, r);
+  struct Out {
+    std::vector<double> y, dx, dwi, dwh, dbi, dbh;
+  };
+  auto run = [&](auto zero) {
+    using F = decltype(zero);
+    auto cv = [](const std::vector<double>& v) { return std::vector<F>(v.begin(), v.end()); };
+    const auto xf = cv(x), wif = cv(w_ih), whf = cv(w_hh), bif = cv(b_ih), bhf = cv(b_hh), dyf = cv(dy),
+               mf = cv(mask);
+    std::vector<F> y(size_t(B) * T * S, 0), dx(xf.size(), 0), dwi(wif.size(), 0), dwh(whf.size(), 0),
+        dbi(G, 0), dbh(G, 0);
+    for (bool rev : {false, true}) {
+      std::vector<F> gates(size_t(B) * T * G), c(size_t(B) * T * H), h(c.size()), dg(gates.size()),
+          scratch(size_t(2) * B * H);
+      const LstmDims dims{B, T, D, H, rev, S};
+      F* yd = y.data() + (rev ? H : 0);
+      lstm_forward(yd, gates.data(), c.data(), h.data(), xf.data(), mf.data(), wif.data(), whf.data(),
+                   bif.data(), bhf.data(), dims);
+      lstm_backward(dx.data(), dwi.data(), dwh.data(), dbi.data(), dbh.data(), dyf.data() + (rev ? H : 0),
+                    gates.data(), c.data(), h.data(), xf.data(), mf.data(), wif.data(), whf.data(), dg.data(),
+                    scratch.data(), dims);
+    }
+    auto cd = [](const std::vector<F>& v) { return std::vector<double>(v.begin(), v.end()); };
+    return Out{cd(y), cd(dx), cd(dwi), cd(dwh), cd(dbi), cd(dbh)};
+  };
+  const Out ref = run(0.0);
+  auto close = [](const char* what, const std::vector<double>& got, const std::vector<double>& want) {
+    double scale = 1, worst = 0;
+    for (double v : want) scale = std::max(scale, std::abs(v));
+    for (size_t i = 0; i < want.size(); ++i) worst = std::max(worst, std::abs(got[i] - want[i]) / scale);
+    INFO(what << ": worst scaled |float - double| " << worst);
+    CHECK(worst < 1e-5);
+  };
+  for (KernelSet k : {KernelSet::best, KernelSet::avx2, KernelSet::portable}) {
+    limit_kernels(k);
+    INFO("kernel set " << int(k) << (upperface::nn::kernels_use_avx512() ? " (AVX-512 GEMM)" : " (Eigen)"));
+    const Out f = run(0.f);
+    close("y", f.y, ref.y);
+    close("dx", f.dx, ref.dx);
+    close("dw_ih", f.dwi, ref.dwi);
+    close("dw_hh", f.dwh, ref.dwh);
+    close("db_ih", f.dbi, ref.dbi);
+    close("db_hh", f.dbh, ref.dbh);
+  }
+  limit_kernels(KernelSet::best);
+}
 TEST_CASE("expand_words: frames take their word's encoding - gradients add back per word") {
   Batch bt;
   bt.resize(1, 3, 1, 0, 6);
