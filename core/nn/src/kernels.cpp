@@ -812,4 +812,89 @@ bool attend_head(float* out, float* att, const float* q, const float* k, int ldk
   return attend_head_generic(out, att, q, k, ldk, v, ldv, M, dh, scale, key_mask);
 }
 
+// ---- LSTM cell ----
+
+namespace {
+float sigmoid1(float x) { return 1.f / (1.f + std::exp(-x)); }
+
+void lstm_cell_generic(float* g, float* c, float* h, const float* cprev, int H) {
+  for (int j = 0; j < H; ++j) {
+    const float ig = sigmoid1(g[j]), fg = sigmoid1(g[H + j]), gg = std::tanh(g[2 * H + j]),
+                og = sigmoid1(g[3 * H + j]);
+    g[j] = ig, g[H + j] = fg, g[2 * H + j] = gg, g[3 * H + j] = og;
+    c[j] = fg * (cprev ? cprev[j] : 0.f) + ig * gg;
+    h[j] = og * std::tanh(c[j]);
+  }
+}
+
+#ifdef UPPERFACE_X86
+// exp(x) to about 2 ulp (Cephes' expf: x = n ln2 + r, a degree-5 polynomial in r, then 2^n), with x
+// clamped to [-87.3, 88.3] so that the result stays a finite float.
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) inline __m512 exp_avx512(__m512 x) {
+  x = _mm512_max_ps(_mm512_min_ps(x, _mm512_set1_ps(88.3f)), _mm512_set1_ps(-87.3f));
+  const __m512 n = _mm512_roundscale_ps(_mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)),
+                                        _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  __m512 r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693359375f), x);
+  r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.12194440e-4f), r);
+  __m512 p = _mm512_set1_ps(1.9875691500e-4f);
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.3981999507e-3f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(8.3334519073e-3f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(4.1665795894e-2f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.6666665459e-1f));
+  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(5.0000001201e-1f));
+  const __m512 y = _mm512_add_ps(_mm512_fmadd_ps(_mm512_mul_ps(p, r), r, r), _mm512_set1_ps(1.f));
+  return _mm512_scalef_ps(y, n);
+}
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) inline __m512 sigmoid_avx512(__m512 x) {
+  const __m512 one = _mm512_set1_ps(1.f);
+  return _mm512_div_ps(one, _mm512_add_ps(one, exp_avx512(_mm512_sub_ps(_mm512_setzero_ps(), x))));
+}
+// tanh(x) = 2 sigmoid(2x) - 1: absolute error about 1e-7 (relative error grows only near 0).
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) inline __m512 tanh_avx512(__m512 x) {
+  const __m512 s = sigmoid_avx512(_mm512_add_ps(x, x));
+  return _mm512_fmsub_ps(s, _mm512_set1_ps(2.f), _mm512_set1_ps(1.f));
+}
+
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) void lstm_cell_avx512(float* g, float* c, float* h,
+                                                                           const float* cprev, int H) {
+  for (int j = 0; j < H; j += 16) {
+    const __mmask16 m = H - j >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (H - j)) - 1u);
+    const __m512 ig = sigmoid_avx512(_mm512_maskz_loadu_ps(m, g + j));
+    const __m512 fg = sigmoid_avx512(_mm512_maskz_loadu_ps(m, g + H + j));
+    const __m512 gg = tanh_avx512(_mm512_maskz_loadu_ps(m, g + 2 * H + j));
+    const __m512 og = sigmoid_avx512(_mm512_maskz_loadu_ps(m, g + 3 * H + j));
+    _mm512_mask_storeu_ps(g + j, m, ig);
+    _mm512_mask_storeu_ps(g + H + j, m, fg);
+    _mm512_mask_storeu_ps(g + 2 * H + j, m, gg);
+    _mm512_mask_storeu_ps(g + 3 * H + j, m, og);
+    const __m512 cp = cprev ? _mm512_maskz_loadu_ps(m, cprev + j) : _mm512_setzero_ps();
+    const __m512 cj = _mm512_fmadd_ps(fg, cp, _mm512_mul_ps(ig, gg));
+    _mm512_mask_storeu_ps(c + j, m, cj);
+    _mm512_mask_storeu_ps(h + j, m, _mm512_mul_ps(og, tanh_avx512(cj)));
+  }
+}
+
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) void tanh_rows_avx512(float* out, const float* in, long n) {
+  for (long j = 0; j < n; j += 16) {
+    const __mmask16 m = n - j >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (n - j)) - 1u);
+    _mm512_mask_storeu_ps(out + j, m, tanh_avx512(_mm512_maskz_loadu_ps(m, in + j)));
+  }
+}
+#endif
+}  // namespace
+
+void lstm_cell_forward(float* g, float* c, float* h, const float* cprev, int H) {
+#ifdef UPPERFACE_X86
+  if (kernels_use_avx512()) return lstm_cell_avx512(g, c, h, cprev, H);
+#endif
+  lstm_cell_generic(g, c, h, cprev, H);
+}
+
+void tanh_forward(float* out, const float* in, long n) {
+#ifdef UPPERFACE_X86
+  if (kernels_use_avx512()) return tanh_rows_avx512(out, in, n);
+#endif
+  for (long j = 0; j < n; ++j) out[j] = std::tanh(in[j]);
+}
+
 }  // namespace upperface::nn

@@ -128,13 +128,18 @@ void lstm_forward(T* y, T* gates, T* c, T* h, const T* x, const T* mask, const T
         std::fill(g, g + G, T(0));
         continue;
       }
-      for (int j = 0; j < H; ++j) {
-        const T ig = sigmoid(g[j]), fg = sigmoid(g[H + j]), gg = std::tanh(g[2 * H + j]),
-                og = sigmoid(g[3 * H + j]);
-        g[j] = ig, g[H + j] = fg, g[2 * H + j] = gg, g[3 * H + j] = og;
-        cb[j] = fg * (cprev ? cprev[j] : T(0)) + ig * gg;
-        hb[j] = og * std::tanh(cb[j]);
-        yb[j] = hb[j];
+      if constexpr (std::is_same_v<T, float>) {
+        lstm_cell_forward(g, cb, hb, cprev, H);  // vectorised on AVX-512
+        std::copy(hb, hb + H, yb);
+      } else {
+        for (int j = 0; j < H; ++j) {
+          const T ig = sigmoid(g[j]), fg = sigmoid(g[H + j]), gg = std::tanh(g[2 * H + j]),
+                  og = sigmoid(g[3 * H + j]);
+          g[j] = ig, g[H + j] = fg, g[2 * H + j] = gg, g[3 * H + j] = og;
+          cb[j] = fg * (cprev ? cprev[j] : T(0)) + ig * gg;
+          hb[j] = og * std::tanh(cb[j]);
+          yb[j] = hb[j];
+        }
       }
     }
   }
@@ -152,6 +157,7 @@ void lstm_backward(T* dx, T* dw_ih, T* dw_hh, T* db_ih, T* db_hh, const T* dy, c
   auto Whh = rows(w_hh, G, H, H);
   const bool kern = lstm_uses_gemm<T>();
   Mat<T> pass(B, H);  // pass-through part of dh for masked steps
+  std::vector<T> tanh_c(static_cast<size_t>(H));  // tanh(c_t) of one sequence
   for (int s = Tn - 1; s >= 0; --s) {
     const int t = d.reverse ? Tn - 1 - s : s;
     const int tp = d.reverse ? t + 1 : t - 1;
@@ -169,10 +175,14 @@ void lstm_backward(T* dx, T* dw_ih, T* dw_hh, T* db_ih, T* db_hh, const T* dy, c
       const T* cb = c + (size_t(b) * Tn + t) * H;
       const T* cprev = s > 0 ? c + (size_t(b) * Tn + tp) * H : nullptr;
       const T* dyb = dy + (size_t(b) * Tn + t) * ys;
+      if constexpr (std::is_same_v<T, float>)
+        tanh_forward(tanh_c.data(), cb, H);  // vectorised on AVX-512, the forward's tanh
+      else
+        for (int j = 0; j < H; ++j) tanh_c[size_t(j)] = std::tanh(cb[j]);
       for (int j = 0; j < H; ++j) {
         const T ig = g[j], fg = g[H + j], gg = g[2 * H + j], og = g[3 * H + j];
         const T dh = dyb[j] + dhn[j];
-        const T tc = std::tanh(cb[j]);
+        const T tc = tanh_c[size_t(j)];
         const T dc = dcn[j] + dh * og * (T(1) - tc * tc);
         const T cp = cprev ? cprev[j] : T(0);
         dg[j] = dc * gg * ig * (T(1) - ig);

@@ -1,6 +1,7 @@
 // Trainable layers: hand-computed values and finite-difference gradient checks in double precision.
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <functional>
 #include <vector>
@@ -216,4 +217,40 @@ TEST_CASE("expand_words: frames take their word's encoding - gradients add back 
   expand_words_backward(denc.data(), R.data(), wo.data(), 1, 3, 6, K);
   check_grad("expand denc", enc, denc, f);
   CHECK(out[5 * K] == 0.0);
+}
+
+TEST_CASE("lstm_cell_forward and tanh_forward: libm's values to 1e-6, saturating without NaN (every kernel set)") {
+  using upperface::nn::KernelSet;
+  using upperface::nn::limit_kernels;
+  const int H = 37;  // two full vectors and a tail
+  std::vector<float> pre(size_t(4) * H), cprev(H);
+  for (int j = 0; j < 4 * H; ++j) pre[size_t(j)] = -30.f + 60.f * float(j) / float(4 * H - 1);
+  pre[0] = -1e4f, pre[1] = 1e4f, pre[size_t(2 * H)] = -1e4f, pre[size_t(2 * H + 1)] = 1e4f;  // saturation
+  for (int j = 0; j < H; ++j) cprev[size_t(j)] = -3.f + 6.f * float(j) / float(H - 1);
+  auto sig = [](double x) { return 1 / (1 + std::exp(-x)); };
+  for (KernelSet k : {KernelSet::best, KernelSet::portable}) {
+    limit_kernels(k);
+    INFO("kernel set " << int(k));
+    std::vector<float> g = pre, c(H), h(H), t(size_t(4) * H);
+    upperface::nn::lstm_cell_forward(g.data(), c.data(), h.data(), cprev.data(), H);
+    upperface::nn::tanh_forward(t.data(), pre.data(), 4 * H);
+    double worst = 0;
+    for (int j = 0; j < H; ++j) {
+      const double i = sig(pre[size_t(j)]), f = sig(pre[size_t(H + j)]), gg = std::tanh(double(pre[size_t(2 * H + j)])),
+                   o = sig(pre[size_t(3 * H + j)]), cc = f * cprev[size_t(j)] + i * gg;
+      for (double e : {g[size_t(j)] - i, g[size_t(H + j)] - f, g[size_t(2 * H + j)] - gg, g[size_t(3 * H + j)] - o,
+                       c[size_t(j)] - cc, h[size_t(j)] - o * std::tanh(cc)})
+        worst = std::max(worst, std::isfinite(e) ? std::abs(e) : 1e9);
+    }
+    for (int j = 0; j < 4 * H; ++j) {
+      const double e = t[size_t(j)] - std::tanh(double(pre[size_t(j)]));
+      worst = std::max(worst, std::isfinite(e) ? std::abs(e) : 1e9);
+    }
+    CHECK(worst < 1e-6);
+    CHECK(g[0] < 1e-30f);
+    CHECK(g[1] == 1.f);
+    CHECK(t[0] == -1.f);
+    CHECK(t[1] == 1.f);
+  }
+  limit_kernels(KernelSet::best);
 }

@@ -42,6 +42,14 @@ bool gemm_nn(float* c, int ldc, const float* a, int lda, const float* b, int ldb
 bool gemm_tn(float* c, int ldc, const float* a, int lda, const float* b, int ldb, int M, int N, int K,
              bool accumulate);
 
+// One LSTM cell step of one sequence: g (4H, gates stacked i,f,g,o) holds the pre-activations and
+// receives the activations (sigmoid, sigmoid, tanh, sigmoid); c = f * cprev + i * g and
+// h = o * tanh(c). cprev null: the zero state. The AVX-512 path evaluates exp as a polynomial
+// (about 1e-7 from libm's sigmoid and tanh).
+void lstm_cell_forward(float* g, float* c, float* h, const float* cprev, int H);
+// out[j] = tanh(in[j]) for j < n (the same polynomial on AVX-512; out may be in).
+void tanh_forward(float* out, const float* in, long n);
+
 // True when the AVX2+FMA (resp. AVX-512) kernels are in use on this machine.
 bool kernels_use_avx2();
 bool kernels_use_avx512();
