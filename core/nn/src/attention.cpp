@@ -45,23 +45,24 @@ void attention_backward(float* dq, float* dk, float* dv, const float* dout, cons
   const int dh = d / H;
   const float scale = 1.0f / std::sqrt(static_cast<float>(dh));
   if (kernels_use_avx512()) {
-    // The four products through the register-blocked GEMM on transposed copies (Eigen here is SSE2).
-    thread_local RowMat pt, dP, vt, dSt;
-    pt.resize(M, N), dP.resize(N, M), vt.resize(dh, M), dSt.resize(M, N);
+    // The four products through the register-blocked GEMM (Eigen here is SSE2); P^T and dS^T are
+    // read in place by gemm_tn, V^T is a copy.
+    thread_local RowMat dP, vt;
+    thread_local Eigen::VectorXf rs;
+    dP.resize(N, M), vt.resize(dh, M), rs.resize(N);
     for (int h = 0; h < H; ++h) {
-      const CMatMap P(probs + static_cast<long>(h) * N * M, N, M);
+      const float* Ph = probs + static_cast<long>(h) * N * M;
+      const CMatMap P(Ph, N, M);
       const float* dO = dout + h * dh;
-      pt = P.transpose();
-      gemm_nn(dv + h * dh, ldv, pt.data(), N, dO, d, M, dh, N, true);  // dV += P^T dO
+      gemm_tn(dv + h * dh, ldv, Ph, M, dO, d, M, dh, N, true);  // dV += P^T dO
       for (int j = 0; j < M; ++j)
         for (int i = 0; i < dh; ++i) vt(i, j) = v[static_cast<long>(j) * ldv + h * dh + i];
       gemm_nn(dP.data(), M, dO, d, vt.data(), M, N, M, dh, false);  // dP = dO V^T
       if (dprobs) dP += CMatMap(dprobs + static_cast<long>(h) * N * M, N, M);
-      const Eigen::VectorXf rs = (P.array() * dP.array()).rowwise().sum();
-      dP = (P.array() * (dP.colwise() - rs).array()) * scale;                    // dS, scaled
-      gemm_nn(dq + h * dh, ldq, dP.data(), M, k + h * dh, ldk, N, dh, M, true);  // dQ += dS K
-      dSt = dP.transpose();
-      gemm_nn(dk + h * dh, ldk, dSt.data(), N, q + h * dh, ldq, M, dh, N, true);  // dK += dS^T Q
+      rs = (P.array() * dP.array()).rowwise().sum();
+      dP = (P.array() * (dP.colwise() - rs).array()) * scale;                      // dS, scaled
+      gemm_nn(dq + h * dh, ldq, dP.data(), M, k + h * dh, ldk, N, dh, M, true);    // dQ += dS K
+      gemm_tn(dk + h * dh, ldk, dP.data(), M, q + h * dh, ldq, M, dh, N, true);    // dK += dS^T Q
     }
     return;
   }

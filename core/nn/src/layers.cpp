@@ -68,9 +68,12 @@ void dropout_forward(T* out, T* keep, const T* in, size_t n, double p, Rng& rng)
   // rng.uniform() < p compared as integers: uniform() is (next() >> 11) * 2^-53, exact, so this draws
   // exactly uniform()'s masks without the conversions (the transformer draws millions per step).
   const uint64_t thr = uint64_t(std::ceil(std::ldexp(p, 53)));
+  // The mask as a product with 0 or 1 rather than a branch: one in ten draws drops, and a branch
+  // on each was mispredicted often enough to cost a fifth of this loop.
   for (size_t i = 0; i < n; ++i) {
-    keep[i] = (rng.next() >> 11) < thr ? T(0) : scale;
-    out[i] = in[i] * keep[i];
+    const T k = scale * T((rng.next() >> 11) >= thr);
+    keep[i] = k;
+    out[i] = in[i] * k;
   }
 }
 
@@ -157,7 +160,7 @@ void lstm_backward(T* dx, T* dw_ih, T* dw_hh, T* db_ih, T* db_hh, const T* dy, c
   auto Whh = rows(w_hh, G, H, H);
   const bool kern = lstm_uses_gemm<T>();
   Mat<T> pass(B, H);  // pass-through part of dh for masked steps
-  std::vector<T> tanh_c(static_cast<size_t>(H));  // tanh(c_t) of one sequence
+  std::vector<T> tanh_c(static_cast<size_t>(H)), zero_c(static_cast<size_t>(H), T(0));  // tanh(c_t); c_{-1}
   for (int s = Tn - 1; s >= 0; --s) {
     const int t = d.reverse ? Tn - 1 - s : s;
     const int tp = d.reverse ? t + 1 : t - 1;
@@ -173,7 +176,7 @@ void lstm_backward(T* dx, T* dw_ih, T* dw_hh, T* db_ih, T* db_hh, const T* dy, c
       }
       const T* g = gates + (size_t(b) * Tn + t) * G;
       const T* cb = c + (size_t(b) * Tn + t) * H;
-      const T* cprev = s > 0 ? c + (size_t(b) * Tn + tp) * H : nullptr;
+      const T* cprev = s > 0 ? c + (size_t(b) * Tn + tp) * H : zero_c.data();
       const T* dyb = dy + (size_t(b) * Tn + t) * ys;
       if constexpr (std::is_same_v<T, float>)
         tanh_forward(tanh_c.data(), cb, H);  // vectorised on AVX-512, the forward's tanh
@@ -184,7 +187,7 @@ void lstm_backward(T* dx, T* dw_ih, T* dw_hh, T* db_ih, T* db_hh, const T* dy, c
         const T dh = dyb[j] + dhn[j];
         const T tc = tanh_c[size_t(j)];
         const T dc = dcn[j] + dh * og * (T(1) - tc * tc);
-        const T cp = cprev ? cprev[j] : T(0);
+        const T cp = cprev[j];
         dg[j] = dc * gg * ig * (T(1) - ig);
         dg[H + j] = dc * cp * fg * (T(1) - fg);
         dg[2 * H + j] = dc * ig * (T(1) - gg * gg);

@@ -3,7 +3,9 @@
 #include "upperface/nn/transformer.hpp"
 
 #include <algorithm>
+#include <bit>
 #include <cstddef>
+#include <cstdint>
 #include <vector>
 
 #include "upperface/nn/activation.hpp"
@@ -239,11 +241,16 @@ void ffn_block_backward(float* dx, const LinearW& g1, const LinearW& g2, const L
   float* dh = zeros(s.da, R * F);
   linear_backward(dh, g2.w, g2.b, s.dout.data(), hidden, l2.w, int(R), F, d);
   // Back through dropout and the ReLU in one pass (relu_backward's rule: where its output > 0).
-  const float* y = c.proj.data();
-  if (!c.keep_h.empty())
-    for (long i = 0; i < R * F; ++i) dh[i] = y[i] > 0.f ? dh[i] * c.keep_h[size_t(i)] : 0.f;
-  else
-    for (long i = 0; i < R * F; ++i) dh[i] = y[i] > 0.f ? dh[i] : 0.f;
+  // The select is a bit mask (the value where y > 0, +0 elsewhere), so the loop vectorises
+  // instead of branching on the sign of every hidden unit (mispredicted on about half of them).
+  const float* __restrict y = c.proj.data();
+  float* __restrict g = dh;
+  const float* __restrict keep = c.keep_h.empty() ? nullptr : c.keep_h.data();
+  for (long i = 0; i < R * F; ++i) {
+    const uint32_t m = uint32_t(-int32_t(y[i] > 0.f));
+    const float v = keep ? g[i] * keep[i] : g[i];
+    g[i] = std::bit_cast<float>(std::bit_cast<uint32_t>(v) & m);
+  }
   linear_backward(dx, g1.w, g1.b, dh, c.in.data(), l1.w, int(R), d, F);
 }
 }  // namespace
