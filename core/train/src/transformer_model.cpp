@@ -74,7 +74,23 @@ struct TransformerModel::Work {
   std::array<Buf, C> dx;
   Buf logits, dlogits;                     // (C, B*T, V) channel-major
   Buf dhead, dcur, dpre, dcols, dmem, dmem_terms, dt, dz, dmean, dh, din;
+  // The weights and gradients bound to their buffers: binding builds the parameter table and a
+  // map of its names, which every stage of every chunk would otherwise redo.
+  ModelWeights w, g;
+  const float* w_base = nullptr;
+  const float* g_base = nullptr;
 };
+
+namespace {
+// The bound views of `buf`, rebound when the buffer is not the one they were bound to.
+const ModelWeights& bound(ModelWeights& cache, const float*& base, const ModelConfig& cfg, std::vector<float>& buf) {
+  if (base != buf.data()) {
+    cache = bind_weights(cfg, buf.data());
+    base = buf.data();
+  }
+  return cache;
+}
+}  // namespace
 
 TransformerModel::TransformerModel(const ModelConfig& cfg, uint64_t seed)
     : cfg_(cfg), work_(std::make_shared<Work>()) {
@@ -145,7 +161,7 @@ double TransformerModel::run(const Batch& batch, bool train, bool backward, Rng*
 
 void TransformerModel::forward_memory(const Batch& bt, const nn::Dropout& drop) {
   Work& k = *work_;
-  const ModelWeights w = bind_weights(cfg_, params_.data());
+  const ModelWeights& w = bound(k.w, k.w_base, cfg_, params_);
   const nn::LayerDims dims{cfg_.d_model, cfg_.n_heads, cfg_.d_ff};
   const int B = bt.B, W = bt.W, L = bt.L, E = bt.E, d = cfg_.d_model, F = kF0Filters;
   const long BW = long(B) * W, R0 = BW * L;
@@ -231,7 +247,7 @@ void TransformerModel::prepare_targets(const Batch& bt, double loss_terms, bool 
 double TransformerModel::forward_decoders(const Batch& bt, const nn::Dropout& drop, Outputs* out, int out_b0,
                                           int out_T) {
   Work& k = *work_;
-  const ModelWeights w = bind_weights(cfg_, params_.data());
+  const ModelWeights& w = bound(k.w, k.w_base, cfg_, params_);
   const nn::LayerDims dims{cfg_.d_model, cfg_.n_heads, cfg_.d_ff};
   const int B = bt.B, W = bt.W, T = bt.T, d = cfg_.d_model, V = cfg_.bins, A = kAurFilters;
   const long BT = long(B) * T;
@@ -283,7 +299,7 @@ double TransformerModel::forward_decoders(const Batch& bt, const nn::Dropout& dr
 
 double TransformerModel::forward_frames(const Batch& bt, Outputs* out, int out_b0, int out_T) {
   Work& k = *work_;
-  const ModelWeights w = bind_weights(cfg_, params_.data());
+  const ModelWeights& w = bound(k.w, k.w_base, cfg_, params_);
   const int B = bt.B, T = bt.T, V = cfg_.bins;
   std::vector<int> frames(size_t(B), 0);
   for (int b = 0; b < B; ++b)
@@ -432,15 +448,15 @@ void TransformerModel::channel_loss_backward(const Batch& bt) {
 
 void TransformerModel::backward_frames(const Batch& bt) {
   Work& k = *work_;
-  const ModelWeights w = bind_weights(cfg_, params_.data());
-  const ModelWeights g = bind_weights(cfg_, grads_.data());
+  const ModelWeights& w = bound(k.w, k.w_base, cfg_, params_);
+  const ModelWeights& g = bound(k.g, k.g_base, cfg_, grads_);
   frame_decoder_backward(k.dmem.data(), g.frame, k.dlogits.data(), w.frame, frame_dims(cfg_), bt.B, bt.T, k.frame);
 }
 
 void TransformerModel::backward_decoders(const Batch& bt) {
   Work& k = *work_;
-  const ModelWeights w = bind_weights(cfg_, params_.data());
-  const ModelWeights g = bind_weights(cfg_, grads_.data());
+  const ModelWeights& w = bound(k.w, k.w_base, cfg_, params_);
+  const ModelWeights& g = bound(k.g, k.g_base, cfg_, grads_);
   const nn::LayerDims dims{cfg_.d_model, cfg_.n_heads, cfg_.d_ff};
   const int B = bt.B, W = bt.W, T = bt.T, d = cfg_.d_model, V = cfg_.bins, A = kAurFilters;
   const long BT = long(B) * T;
@@ -487,8 +503,8 @@ void TransformerModel::backward_decoders(const Batch& bt) {
 
 void TransformerModel::backward_memory(const Batch& bt) {
   Work& k = *work_;
-  const ModelWeights w = bind_weights(cfg_, params_.data());
-  const ModelWeights g = bind_weights(cfg_, grads_.data());
+  const ModelWeights& w = bound(k.w, k.w_base, cfg_, params_);
+  const ModelWeights& g = bound(k.g, k.g_base, cfg_, grads_);
   const nn::LayerDims dims{cfg_.d_model, cfg_.n_heads, cfg_.d_ff};
   const int B = bt.B, W = bt.W, L = bt.L, E = bt.E, d = cfg_.d_model, F = kF0Filters;
   const long BW = long(B) * W, R0 = BW * L;
