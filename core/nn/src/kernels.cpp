@@ -609,21 +609,21 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) inline void gemm_tile_avx51
   // The loops over the rows are unrolled (the pragmas): without that GCC keeps the
   // accumulator arrays in memory and stores all 2·MR of them on every k (twice the kernel's time).
   __m512 c0[MR], c1[MR];
-#pragma GCC unroll 8
+#pragma GCC unroll 12
   for (int i = 0; i < MR; ++i) c0[i] = c1[i] = _mm512_setzero_ps();
   for (int k = 0; k < K; ++k) {
     const float* bk = b + long(k) * ldb;
     const __m512 b0 = _mm512_maskz_loadu_ps(k0, bk);
     const __m512 b1 = TWO ? _mm512_maskz_loadu_ps(k1, bk + 16) : _mm512_setzero_ps();
     const float* ak = TA ? a + long(k) * lda : a + k;
-#pragma GCC unroll 8
+#pragma GCC unroll 12
     for (int i = 0; i < MR; ++i) {
       const __m512 ai = _mm512_set1_ps(TA ? ak[i] : ak[long(i) * lda]);
       c0[i] = _mm512_fmadd_ps(ai, b0, c0[i]);
       if (TWO) c1[i] = _mm512_fmadd_ps(ai, b1, c1[i]);
     }
   }
-#pragma GCC unroll 8
+#pragma GCC unroll 12
   for (int i = 0; i < MR; ++i) {
     float* ci = c + long(i) * ldc;
     if (acc) c0[i] = _mm512_add_ps(c0[i], _mm512_maskz_loadu_ps(k0, ci));
@@ -642,6 +642,11 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) void gemm_rows_avx512(float
                                                                            __mmask16 k1, bool acc) {
   auto arow = [&](int m) { return TA ? a + m : a + long(m) * lda; };
   int m = 0;
+  // One column block (N <= 16, the attention heads' products): 12 rows, so that twelve
+  // accumulators hide the FMA latency that six would expose.
+  if constexpr (!TWO)
+    for (; m + 12 <= M; m += 12)
+      gemm_tile_avx512<12, false, TA>(c + long(m) * ldc, ldc, arow(m), lda, b, ldb, K, k0, k1, acc);
   for (; m + 6 <= M; m += 6)
     gemm_tile_avx512<6, TWO, TA>(c + long(m) * ldc, ldc, arow(m), lda, b, ldb, K, k0, k1, acc);
   float* cm = c + long(m) * ldc;
