@@ -101,8 +101,9 @@ void bench_lstm(const BenchOptions& opt, nlohmann::json& out) {
   const Batch batch = synthetic_batch(B, W, cfg.f0_frames_per_word, cfg.text_dim, T, cfg.bins, 7);
   const int steps = opt.quick ? 1 : 2;  // one step of 32 full-size IPUs is ~7 GFLOP per IPU
   RmsProp opt1(model.num_params(), RmsPropConfig{}), optn(model.num_params(), RmsPropConfig{});
-  const double one = measure(model, opt1, batch, 1, 0, steps).ipus_per_s;
-  const double many = measure(model, optn, batch, opt.threads, 0, steps).ipus_per_s;
+  const Speed sp1 = measure(model, opt1, batch, 1, 0, steps);
+  const Speed spn = measure(model, optn, batch, opt.threads, 0, steps);
+  const double one = sp1.ipus_per_s, many = spn.ipus_per_s;
   out["train_lstm_ipus_per_s"] = many;
   out["train_lstm_thread_speedup"] = many / one;
   out["train_lstm"] = {{"data", "synthetic batches"},
@@ -113,7 +114,9 @@ void bench_lstm(const BenchOptions& opt, nlohmann::json& out) {
                        {"params", model.num_params()},
                        {"steps", steps},
                        {"ipus_per_s", many},
+                       {"cpu_s_per_ipu", spn.cpu_s_per_ipu},
                        {"one_thread_ipus_per_s", one},
+                       {"one_thread_cpu_s_per_ipu", sp1.cpu_s_per_ipu},
                        {"thread_speedup", many / one},
                        {"load_1min", load_1min()}};
   std::fprintf(stderr,
@@ -276,7 +279,11 @@ void run(const BenchOptions& opt, nlohmann::json& out) {
   if (lstm_torch > 0) {
     const double ours = out["train_lstm_ipus_per_s"].get<double>();
     out["train_lstm_speedup_vs_pytorch"] = ours / lstm_torch;
-    std::fprintf(stderr, "  LSTM baseline training vs PyTorch's nn.LSTM: x%.2f in IPUs/s\n", ours / lstm_torch);
+    const double cpu_ours = out["train_lstm"]["cpu_s_per_ipu"].get<double>();
+    const double cpu_torch = out["train_pytorch_lstm"].value("cpu_s_per_ipu", 0.0);
+    if (cpu_ours > 0 && cpu_torch > 0) out["train_lstm_cpu_speedup_vs_pytorch"] = cpu_torch / cpu_ours;
+    std::fprintf(stderr, "  LSTM baseline training vs PyTorch's nn.LSTM: x%.2f in IPUs/s, x%.2f in CPU time per IPU\n",
+                 ours / lstm_torch, cpu_ours > 0 && cpu_torch > 0 ? cpu_torch / cpu_ours : 0.0);
   }
   const double ours = bench_transformer(opt, out);
   const double torch = bench_pytorch(opt, "transformer", out);
