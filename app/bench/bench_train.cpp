@@ -99,10 +99,12 @@ void bench_lstm(const BenchOptions& opt, nlohmann::json& out) {
   LstmModel model(cfg, 1);
   const int B = kLstmBatch, W = kLstmWords, T = kLstmFrames;
   const Batch batch = synthetic_batch(B, W, cfg.f0_frames_per_word, cfg.text_dim, T, cfg.bins, 7);
-  const int steps = opt.quick ? 1 : 2;  // one step of 32 full-size IPUs is ~7 GFLOP per IPU
+  // One step of 32 full-size IPUs is ~7 GFLOP per IPU. One warm-up step (as PyTorch's run has)
+  // keeps the first touch of the activations and the replicas out of the timing.
+  const int warmup = opt.quick ? 0 : 1, steps = opt.quick ? 1 : 2;
   RmsProp opt1(model.num_params(), RmsPropConfig{}), optn(model.num_params(), RmsPropConfig{});
-  const Speed sp1 = measure(model, opt1, batch, 1, 0, steps);
-  const Speed spn = measure(model, optn, batch, opt.threads, 0, steps);
+  const Speed sp1 = measure(model, opt1, batch, 1, warmup, steps);
+  const Speed spn = measure(model, optn, batch, opt.threads, warmup, steps);
   const double one = sp1.ipus_per_s, many = spn.ipus_per_s;
   out["train_lstm_ipus_per_s"] = many;
   out["train_lstm_thread_speedup"] = many / one;
@@ -112,6 +114,7 @@ void bench_lstm(const BenchOptions& opt, nlohmann::json& out) {
                        {"frames", T},
                        {"threads", opt.threads},
                        {"params", model.num_params()},
+                       {"warmup_steps", warmup},
                        {"steps", steps},
                        {"ipus_per_s", many},
                        {"cpu_s_per_ipu", spn.cpu_s_per_ipu},
