@@ -152,7 +152,7 @@ int run_train(Args& args) {
   o.frame_kernel = int(args.integer({"--frame-kernel"}, o.frame_kernel));
   o.frame_layers = int(args.integer({"--frame-layers"}, o.frame_layers));
   o.frame_words = int(args.integer({"--frame-words"}, o.frame_words));
-  o.frame_text = args.flag({"--frame-text"}) ? 1 : 0;
+  if (args.flag({"--frame-text"})) o.frame_text = 1;  // on --resume, the run's own setting stands
   auto ablate = args.values({"--ablate"});
   if (!ablate.empty()) o.ablate = ablate;
   if (auto u = args.value({"--enc-units"})) o.enc_units = parse_units(*u, "--enc-units");

@@ -96,6 +96,12 @@ TEST_CASE("train CLI: a transformer run killed with -9 resumes to the parameters
                   " --arch transformer --d-model 16 --heads 2 --d-ff 24 --layers 1,1,1 --warmup 10");
 }
 
+TEST_CASE("train CLI: a frame-decoder run with --frame-text resumes from --out and --resume alone") {
+  kill_and_resume("cli_kill_fd",
+                  " --arch transformer --d-model 16 --heads 2 --d-ff 24 --layers 1,1,1 --warmup 10"
+                  " --extension frame_decoder --frame-channels 8 --frame-layers 1 --frame-words 3 --frame-text");
+}
+
 TEST_CASE("train CLI: SIGTERM saves the state and exits 1 with a resume hint") {
   auto dir = make_corpus("cli_term");
   const auto state = dir / "c.safetensors.state";
