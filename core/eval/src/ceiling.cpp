@@ -6,6 +6,7 @@
 
 #include "upperface/base/error.hpp"
 #include "upperface/base/normalise.hpp"
+#include "upperface/base/rng.hpp"
 #include "upperface/formats/curves.hpp"
 #include "upperface/formats/textgrid.hpp"
 #include "upperface/prosody/generator_truth.hpp"
@@ -51,29 +52,14 @@ GeneratorSources find_generator_sources(const train::Corpus& corpus) {
   return out;
 }
 
-std::vector<std::vector<float>> ceiling_values(const train::CorpusConfig& cfg,
-                                               const train::RecordingFeatures& rec,
-                                               const GeneratorSource& src, int draws, uint64_t seed_offset) {
-  const Curves truth = read_curves_csv(src.truth);
-  auto gen = parse_generator_source(truth.source);
-  if (!gen)
-    throw FileError(src.truth, "its source '" + truth.source + "' does not name the generator (" +
-                                   kProsodyGeneratorName + ") with its style, speaker and seed");
-  gen->seed += seed_offset;
-  gen->draws = draws;
-  const Tier words = read_words(src.words, src.tier);
-  const Audio audio = read_audio(src.audio);
-  Curves c;
-  try {
-    c = generator_truth(audio, words.items, *gen);
-  } catch (const FileError&) {
-    throw;
-  } catch (const Error& e) {
-    throw FileError(src.audio, e.what());
-  }
+namespace {
+
+// Generator curves -> per IPU of `rec`, [T, C] normalised values, as the corpus reads its ground
+// truth (read_openface: rotations centred by the recording's median) and cuts it into IPUs.
+std::vector<std::vector<float>> to_ipu_values(const train::CorpusConfig& cfg, const train::RecordingFeatures& rec,
+                                              const GeneratorSource& src, Curves c) {
   if (c.fps != cfg.fps)
     throw FileError(src.truth, "the generator runs at 24 fps; the corpus uses another rate");
-  // As the corpus reads its ground truth (read_openface): rotations centred by the recording's median.
   const auto centre = rotation_centres(c);
   for (int i = 0; i < 3; ++i) c.values.col(index(Channel::RX) + i).array() -= float(centre[size_t(i)]);
   const NormParams np{cfg.f0_min_hz, cfg.f0_max_hz, cfg.au_max, cfg.rot_range_rad};
@@ -90,6 +76,74 @@ std::vector<std::vector<float>> ceiling_values(const train::CorpusConfig& cfg,
     out.push_back(std::move(v));
   }
   return out;
+}
+
+GeneratorTruthOptions truth_generator(const GeneratorSource& src) {
+  const Curves truth = read_curves_csv(src.truth);
+  auto gen = parse_generator_source(truth.source);
+  if (!gen)
+    throw FileError(src.truth, "its source '" + truth.source + "' does not name the generator (" +
+                                   kProsodyGeneratorName + ") with its style, speaker and seed");
+  return *gen;
+}
+
+}  // namespace
+
+std::vector<std::vector<float>> ceiling_values(const train::CorpusConfig& cfg,
+                                               const train::RecordingFeatures& rec,
+                                               const GeneratorSource& src, int draws, uint64_t seed_offset) {
+  GeneratorTruthOptions gen = truth_generator(src);
+  gen.seed += seed_offset;
+  gen.draws = draws;
+  const Tier words = read_words(src.words, src.tier);
+  const Audio audio = read_audio(src.audio);
+  Curves c;
+  try {
+    c = generator_truth(audio, words.items, gen);
+  } catch (const FileError&) {
+    throw;
+  } catch (const Error& e) {
+    throw FileError(src.audio, e.what());
+  }
+  return to_ipu_values(cfg, rec, src, std::move(c));
+}
+
+GeneratorTruthOptions population_speaker(const std::string& recording_id, int k) {
+  uint64_t h = 0xcbf29ce484222325ull;  // FNV-1a of the id: the draws depend on the recording alone
+  for (unsigned char ch : recording_id) h = (h ^ ch) * 0x100000001b3ull;
+  Rng r(h, 0x7c00, uint64_t(k));
+  const auto styles = speaker_styles();
+  GeneratorTruthOptions g;
+  g.style = styles[size_t(r.below(styles.size()))];
+  g.speaker_seed = 1000 + r.below(1000000000ull);
+  g.seed = r.next();
+  return g;
+}
+
+std::vector<std::vector<float>> population_ceiling_values(const train::CorpusConfig& cfg,
+                                                          const train::RecordingFeatures& rec,
+                                                          const GeneratorSource& src, int draws) {
+  if (draws < 1 || draws > 1000) throw Error("population ceiling: draws must be 1..1000");
+  truth_generator(src);  // the same check as the ceiling's: the ground truth is the generator's
+  const Tier words = read_words(src.words, src.tier);
+  const Audio audio = read_audio(src.audio);
+  Curves mean;
+  try {
+    const F0Track f0 = generator_f0(audio);  // tracked once for all the draws
+    for (int k = 0; k < draws; ++k) {
+      Curves c = generator_truth(words.items, f0, audio.duration_s(), population_speaker(rec.id, k));
+      if (k == 0)
+        mean = std::move(c);
+      else
+        mean.values += c.values;
+    }
+  } catch (const FileError&) {
+    throw;
+  } catch (const Error& e) {
+    throw FileError(src.audio, e.what());
+  }
+  mean.values /= float(draws);
+  return to_ipu_values(cfg, rec, src, std::move(mean));
 }
 
 }  // namespace upperface::eval

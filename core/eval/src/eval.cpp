@@ -545,7 +545,7 @@ void check_options(const Options& opt) {
       return std::isalnum(static_cast<unsigned char>(ch)) || ch == '-' || ch == '_' || ch == '.' || ch == '+';
     });
     if (!ok) throw UsageError("eval: model name '" + m.name + "' must be letters, digits and - _ . + only");
-    if (m.name == kTrainMean || m.name == kOtherIpu || m.name == kCeiling)
+    if (m.name == kTrainMean || m.name == kOtherIpu || m.name == kCeiling || m.name == kPopulationCeiling)
       throw UsageError("eval: model name '" + m.name + "' is reserved for a reference");
   }
   for (size_t i = 0; i < opt.models.size(); ++i)
@@ -625,6 +625,13 @@ void describe_run(const Ctx& ctx, Report& rep) {
                   " draws of the generator (" + kProsodyGeneratorName +
                   ") with the ground truth's style, speaker seed, words and F0 and the "
                   "gesture seeds S+1..S+K (S: the ground truth's seed), normalised as the corpus's targets";
+    if (ctx.sources.available)
+      cj["population"] = {
+          {"system", kPopulationCeiling},
+          {"how", "per recording, the mean of " + std::to_string(opt.ceiling_draws) +
+                      " draws of the generator with the ground truth's words and F0, each by another gesture "
+                      "speaker drawn from the generator's population (a uniform style, a fresh speaker seed): "
+                      "the best a model that is not told the gesture speaker can do"}};
     else
       cj["why_not"] = ctx.sources.why_not;
     meta["ceiling"] = cj;
@@ -646,7 +653,7 @@ long count_units(const Ctx& ctx) {
       }
       total += n * passes;
     }
-    if (ctx.opt.ceiling_draws > 0 && ctx.sources.available) total += n;
+    if (ctx.opt.ceiling_draws > 0 && ctx.sources.available) total += 2 * n;
   }
   return total;
 }
@@ -1042,7 +1049,8 @@ void ceiling_pass(Ctx& ctx, SplitRun& sr) {
   for (const auto& r : test) recs.push_back(r.recording);
   std::sort(recs.begin(), recs.end());
   recs.erase(std::unique(recs.begin(), recs.end()), recs.end());
-  std::vector<std::vector<std::vector<float>>> vals(recs.size());  // [recording slot][ipu][T*C]
+  // [recording slot][ipu][T*C]: the ceiling, then the population ceiling
+  std::vector<std::vector<std::vector<float>>> vals(recs.size()), pop(recs.size());
   try {
     shared_for(
         ctx, recs.size(), ctx.opt.threads,
@@ -1053,35 +1061,43 @@ void ceiling_pass(Ctx& ctx, SplitRun& sr) {
           long ipus = 0;
           for (const auto& r : test) ipus += r.recording == recs[k] ? 1 : 0;
           ctx.count->add(ipus, kCeiling);
+          pop[k] = population_ceiling_values(ctx.cc, rec, ctx.sources.at(rec.id), ctx.opt.ceiling_draws);
+          ctx.count->add(ipus, kPopulationCeiling);
         },
         [&](size_t k, Packer& p) {
-          p.put(uint64_t(vals[k].size()));
-          for (const auto& v : vals[k]) p.put(v);
+          for (const auto* x : {&vals[k], &pop[k]}) {
+            p.put(uint64_t(x->size()));
+            for (const auto& v : *x) p.put(v);
+          }
         },
         [&](size_t k, Unpacker& u) {
-          uint64_t m = 0;
-          u.get(m);
-          vals[k].resize(size_t(m));
-          for (auto& v : vals[k]) u.get(v);
+          for (auto* x : {&vals[k], &pop[k]}) {
+            uint64_t m = 0;
+            u.get(m);
+            x->resize(size_t(m));
+            for (auto& v : *x) u.get(v);
+          }
         });
   } catch (const Error& e) {
     sr.sj["ceiling"] = {{"available", false}, {"why_not", describe(e)}};
     return;
   }
-  SystemPreds cp{kCeiling, "reference", kTeacherForced, {}};
-  for (const auto& r : test) {
-    const size_t slot = size_t(std::lower_bound(recs.begin(), recs.end(), r.recording) - recs.begin());
-    const auto& v = vals[slot][size_t(r.ipu)];
-    const int T = int(v.size() / kNumChannels);
-    Curves9 p;
-    for (int c = 0; c < kNumChannels; ++c) {
-      p[size_t(c)].resize(size_t(T));
-      for (int t = 0; t < T; ++t) p[size_t(c)][size_t(t)] = ctx.units.raw(c, v[size_t(t * kNumChannels + c)]);
-    }
-    cp.pred.push_back(std::move(p));
-  }
   sr.sj["ceiling"] = {{"available", true}, {"recordings", recs.size()}};
-  push_every_mode(ctx, sr, std::move(cp));
+  for (const auto& [system, values] : {std::pair{kCeiling, &vals}, std::pair{kPopulationCeiling, &pop}}) {
+    SystemPreds cp{system, "reference", kTeacherForced, {}};
+    for (const auto& r : test) {
+      const size_t slot = size_t(std::lower_bound(recs.begin(), recs.end(), r.recording) - recs.begin());
+      const auto& v = (*values)[slot][size_t(r.ipu)];
+      const int T = int(v.size() / kNumChannels);
+      Curves9 p;
+      for (int c = 0; c < kNumChannels; ++c) {
+        p[size_t(c)].resize(size_t(T));
+        for (int t = 0; t < T; ++t) p[size_t(c)][size_t(t)] = ctx.units.raw(c, v[size_t(t * kNumChannels + c)]);
+      }
+      cp.pred.push_back(std::move(p));
+    }
+    push_every_mode(ctx, sr, std::move(cp));
+  }
 }
 
 // ---- stage: scores (rows, shares of the ceiling, inputs matter, paired tests) ----
@@ -1165,6 +1181,9 @@ void score_split(const Ctx& ctx, const SplitRun& sr, Report& rep) {
       if (const Row* ceil = find(kCeiling, row.mode))
         for (int c = 0; c < kNumChannels; ++c)
           row.pcc_share_ceiling[size_t(c)] = row.ch[size_t(c)].pcc / ceil->ch[size_t(c)].pcc;
+      if (const Row* pop = find(kPopulationCeiling, row.mode))
+        for (int c = 0; c < kNumChannels; ++c)
+          row.pcc_share_population[size_t(c)] = row.ch[size_t(c)].pcc / pop->ch[size_t(c)].pcc;
       if (row.dropped.empty()) continue;
       const Row* model = find(row.model, row.mode);
       if (!model) continue;
@@ -1334,6 +1353,8 @@ nlohmann::json to_json(const Report& r) {
           {"pcc_ci", {num(row.pcc_ci[size_t(c)].lo), num(row.pcc_ci[size_t(c)].hi)}}};
       if (std::isfinite(row.pcc_share_ceiling[size_t(c)]))
         cj["pcc_share_of_ceiling"] = row.pcc_share_ceiling[size_t(c)];
+      if (std::isfinite(row.pcc_share_population[size_t(c)]))
+        cj["pcc_share_of_population_ceiling"] = row.pcc_share_population[size_t(c)];
       if (is_au(channel_at(c))) {
         cj["ahr"] = num(m.ahr);
         cj["nahr"] = num(m.nahr);
@@ -1536,6 +1557,18 @@ void md_headline_extras(std::ostringstream& s, const Report& r, const std::vecto
       if (row->kind == "reference") continue;
       s << "| " << row->system << " |";
       for (int c = 0; c < kNumChannels; ++c) s << ' ' << fmt(row->pcc_share_ceiling[size_t(c)], 2) << " |";
+      s << '\n';
+    }
+    s << '\n';
+  }
+  if (std::any_of(rows.begin(), rows.end(), [](const Row* x) { return x->system == kPopulationCeiling; })) {
+    s << "**PCC as a share of the population ceiling's PCC** (the generator's expectation when the gesture "
+         "speaker is not known: what a model not told the speaker can at best reach)\n\n";
+    md_channel_header(s, "model", kNumChannels);
+    for (const Row* row : rows) {
+      if (row->kind == "reference") continue;
+      s << "| " << row->system << " |";
+      for (int c = 0; c < kNumChannels; ++c) s << ' ' << fmt(row->pcc_share_population[size_t(c)], 2) << " |";
       s << '\n';
     }
     s << '\n';

@@ -12,6 +12,9 @@
 #include "upperface/base/error.hpp"
 #include "upperface/eval/ceiling.hpp"
 #include "upperface/eval/eval.hpp"
+#include "upperface/formats/curves.hpp"
+#include "upperface/prosody/generator_truth.hpp"
+#include "upperface/prosody/prosody_gen.hpp"
 #include "upperface/model/lstm.hpp"
 #include "upperface/model/predictor.hpp"
 #include "upperface/text/arctic.hpp"
@@ -104,6 +107,38 @@ TEST_CASE("ceiling: the sources re-create the corpus's targets, re-draws are nea
   CHECK(none.why_not.find("recordings.json") != std::string::npos);
 }
 
+TEST_CASE("population ceiling: draws by other speakers, the same whoever the ground truth's speaker is") {
+  const auto corpus = train::Corpus::open(demo_fixture() / "corpus");
+  const auto src = eval::find_generator_sources(corpus);
+  REQUIRE(src.available);
+  const auto& rec = corpus.recordings()[0];
+  const auto& s0 = src.at(rec.id);
+  const auto pop = eval::population_ceiling_values(corpus.config(), rec, s0, 3);
+  REQUIRE(pop.size() == rec.ipus.size());
+  for (size_t i = 0; i < pop.size(); ++i) CHECK(pop[i].size() == rec.ipus[i].values.size());
+  CHECK(eval::population_ceiling_values(corpus.config(), rec, s0, 3) == pop);  // deterministic
+  // The draws' speakers are drawn per recording and draw, not taken from the ground truth.
+  const auto a = eval::population_speaker(rec.id, 0), b = eval::population_speaker(rec.id, 1);
+  CHECK((a.speaker_seed != b.speaker_seed || a.style != b.style));
+  CHECK(eval::population_speaker(rec.id, 1).seed == b.seed);
+  // The same recording with a ground truth by another speaker: the ceiling changes, the population
+  // ceiling does not.
+  Curves truth = read_curves_csv(s0.truth);
+  auto gen = parse_generator_source(truth.source);
+  REQUIRE(gen);
+  gen->style = gen->style == "frowner" ? "expressive" : "frowner";
+  gen->speaker_seed += 17;
+  truth.source = std::string("synthetic:") + kProsodyGeneratorName + " style=" + gen->style +
+                 " speaker=" + std::to_string(gen->speaker_seed) + " seed=" + std::to_string(gen->seed);
+  REQUIRE(parse_generator_source(truth.source));
+  const auto other_truth = test::scratch("eval_population_truth") / "other.gt.csv";
+  write_curves_csv(truth, other_truth);
+  auto s1 = s0;
+  s1.truth = other_truth;
+  CHECK(eval::population_ceiling_values(corpus.config(), rec, s1, 3) == pop);
+  CHECK(eval::ceiling_values(corpus.config(), rec, s1, 3) != eval::ceiling_values(corpus.config(), rec, s0, 3));
+}
+
 TEST_CASE("eval: the ceiling scores far above a random model and below 1, share = PCC / ceiling PCC") {
   auto o = options();
   const auto rep = eval::run(o);
@@ -128,6 +163,17 @@ TEST_CASE("eval: the ceiling scores far above a random model and below 1, share 
         CHECK(r->pcc_share_ceiling[size_t(c)] == doctest::Approx(r->ch[size_t(c)].pcc / ref));
     }
   CHECK(ceil.pcc_share_ceiling[0] == doctest::Approx(1.0));
+  // The population ceiling (speaker not known): well above a random model, short of 1; the share of
+  // it is model PCC / population-ceiling PCC. (Whether it falls short of the ceiling depends on how
+  // much the speakers differ: with 4 draws on these 15 recordings it need not, on AU01.)
+  const auto& pop = row(rep, eval::kPopulationCeiling, eval::kAsSay);
+  for (Channel ch : {Channel::AU01, Channel::RX}) {
+    const size_t c = size_t(index(ch));
+    CAPTURE(name(ch));
+    CHECK(pop.ch[c].pcc < 0.999);
+    CHECK(pop.ch[c].pcc > std::abs(tr.ch[c].pcc) + 0.2);
+    CHECK(tr.pcc_share_population[c] == doctest::Approx(tr.ch[c].pcc / pop.ch[c].pcc));
+  }
   // Inputs matter: model minus dropped, per channel, for each model and each dropped input.
   size_t n = 0;
   for (const auto& x : rep.inputs_matter)
@@ -139,6 +185,7 @@ TEST_CASE("eval: the ceiling scores far above a random model and below 1, share 
   CHECK(rep.inputs_matter.size() == 2 * 3 * 2);  // 2 models x 3 drops x 2 filters
   const std::string md = eval::to_markdown(rep);
   CHECK(md.find("PCC as a share of the ceiling") != std::string::npos);
+  CHECK(md.find("share of the population ceiling") != std::string::npos);
   CHECK(md.find("Inputs matter") != std::string::npos);
   CHECK(md.find("### as-say, raw") < md.find("### free-running, raw"));  // the headline comes first
   CHECK(eval::to_csv(rep).find(",pcc_share_ceiling,ground_truth\n") != std::string::npos);

@@ -16,6 +16,7 @@
 #include <string>
 #include <vector>
 
+#include "upperface/prosody/generator_truth.hpp"
 #include "upperface/train/corpus.hpp"
 
 namespace upperface::eval {
@@ -46,5 +47,18 @@ std::vector<std::vector<float>> ceiling_values(const train::CorpusConfig& cfg,
                                                const train::RecordingFeatures& rec,
                                                const GeneratorSource& src, int draws,
                                                uint64_t seed_offset = 1);
+
+// The population ceiling of one recording: what a model that is not told who the gesture speaker is
+// can at best predict. Per IPU of `rec`, the mean of `draws` generator draws on the same words and
+// F0, draw k by the gesture speaker population_speaker(rec.id, k) (a style drawn uniformly from the
+// generator's styles, a fresh speaker seed and a gesture seed), normalised and cut as
+// ceiling_values. The ground truth's own speaker takes no part (its source is checked only to be the
+// generator's). Throws as ceiling_values, and Error for draws outside 1..1000.
+std::vector<std::vector<float>> population_ceiling_values(const train::CorpusConfig& cfg,
+                                                          const train::RecordingFeatures& rec,
+                                                          const GeneratorSource& src, int draws);
+
+// Draw k of the population ceiling of the recording `recording_id`: the same for the same id and k.
+GeneratorTruthOptions population_speaker(const std::string& recording_id, int k);
 
 }  // namespace upperface::eval

@@ -62,7 +62,9 @@ struct Options {
   // (F0 values zeroed with the masks kept; word embeddings zeroed): systems "NAME:no-inputs",
   // "NAME:no-text", "NAME:no-speech", in the headline mode only (headline_mode()).
   bool drop_inputs = false;
-  // > 0: the ceiling reference with this many generator re-draws (ceiling.hpp), when the corpus is
+  // > 0: the ceiling reference with this many generator re-draws (ceiling.hpp), and beside it the
+  // population ceiling (the same number of draws by speakers drawn from the generator's population,
+  // the best a model not told the gesture speaker can do), when the corpus is
   // synthetic and keeps its sources; otherwise the report says why there is none.
   int ceiling_draws = 0;
 };
@@ -81,6 +83,7 @@ inline constexpr const char* kExpected = "expected";  // Options::expected
 inline constexpr const char* kDraws = "draws";        // Options::draws
 inline constexpr const char* kAsSay = "as-say";       // Options::as_say
 inline constexpr const char* kCeiling = "ceiling";    // the reference of Options::ceiling_draws
+inline constexpr const char* kPopulationCeiling = "ceiling-population";  // ceiling.hpp, same draws
 // Suffixes of the dropped-input systems (Options::drop_inputs): "NAME" + one of these.
 inline constexpr const char* kDropSuffixes[3] = {":no-inputs", ":no-text", ":no-speech"};
 
@@ -101,6 +104,8 @@ struct Row {
   double mean_rmse_norm = 0;                                          // mean over the 9 channels of rmse_norm
   // pcc / the ceiling's pcc on the same split, mode and filter; NaN without a ceiling.
   std::array<double, kNumChannels> pcc_share_ceiling = nan_channels();
+  // pcc / the population ceiling's pcc, likewise.
+  std::array<double, kNumChannels> pcc_share_population = nan_channels();
   std::string dropped;  // for a dropped-input system: "no-inputs", "no-text" or "no-speech"; else empty
   std::string model;    // for a dropped-input system: the model it is; else the system itself
 };
