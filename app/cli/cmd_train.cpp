@@ -70,10 +70,13 @@ constexpr const char* kUsage =
     "  --layers E,M,D      transformer encoder, CMAM and per-channel decoder layers (default 4,4,4)\n"
     "  --checkpoint-every N  steps between state saves besides epoch ends (default 20; 0: epochs only)\n"
     "  --max-steps N       stop (resumably) when the run reaches N steps (default 0: no limit)\n"
+    "  --keep-epochs       also keep each epoch's model as OUT.epochN.safetensors (OUT's own name\n"
+    "                      before .epochN), to evaluate other epochs than the best one\n"
     "  --state FILE        the resumable state (default OUT.state)\n"
     "  --log FILE          the JSON log of every epoch (default OUT.log.json)\n"
     "  --resume            continue the run saved in the state file; its options are reused and\n"
-    "                      only --epochs, --patience, --max-steps, --checkpoint-every may change\n"
+    "                      only --epochs, --patience, --max-steps, --checkpoint-every and\n"
+    "                      --keep-epochs may change\n"
     "  Under `mpirun -np R` (or srun) the ranks share every batch: R ranks with --threads N take the\n"
     "  steps of one process with --threads R*N, bit for bit; rank 0 alone writes the files, and the\n"
     "  corpus and the output folder must be readable by every rank (docs/cluster.md).\n"
@@ -166,6 +169,7 @@ int run_train(Args& args) {
     o.enc_layers = n[0], o.cmam_layers = n[1], o.dec_layers = n[2];
   }
   o.checkpoint_every = args.integer({"--checkpoint-every"}, o.checkpoint_every);
+  if (args.flag({"--keep-epochs"})) o.keep_epochs = true;
   o.max_steps = args.integer({"--max-steps"}, o.max_steps);
   if (auto l = args.value({"--log"})) o.log = *l;
   if (o.checkpoint_every < 0 || o.max_steps < 0)

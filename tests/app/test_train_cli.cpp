@@ -54,6 +54,26 @@ TEST_CASE("train CLI: trains / writes the best model / the state and a JSON log 
   CHECK(j["synthetic"] == true);
 }
 
+TEST_CASE("train CLI: --keep-epochs keeps every epoch's model; the best one is also --out") {
+  auto dir = make_corpus("cli_keep_epochs");
+  auto r = test::run(tiny(dir, "m.safetensors") + " --epochs 3 --keep-epochs");
+  INFO(r.err);
+  REQUIRE(r.code == 0);
+  auto log = nlohmann::json::parse(test::slurp((dir / "m.safetensors.log.json").string()));
+  REQUIRE(log["epochs"].size() == 3);
+  const int best = log["best_epoch"];
+  for (int e = 1; e <= 3; ++e) {
+    const auto p = dir / ("m.epoch" + std::to_string(e) + ".safetensors");
+    REQUIRE(std::filesystem::exists(p));
+    const bool same = test::slurp(p.string()) == test::slurp((dir / "m.safetensors").string());
+    CHECK(same == (e == best));  // each epoch's own parameters; the best is byte-identical to --out
+  }
+  // Without the option, no epoch files.
+  auto plain = test::run(tiny(dir, "n.safetensors") + " --epochs 1");
+  REQUIRE(plain.code == 0);
+  CHECK(!std::filesystem::exists(dir / "n.epoch1.safetensors"));
+}
+
 namespace {
 // Trains 30 steps straight, and again killed with -9 mid-run then resumed: both end with the same state.
 void kill_and_resume(const std::string& name, const std::string& arch_args) {

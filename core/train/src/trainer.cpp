@@ -26,6 +26,13 @@ fs::path TrainOptions::state_path() const {
   return p;
 }
 
+fs::path TrainOptions::epoch_path(int epoch) const {
+  auto p = out;
+  p.replace_extension();
+  p += ".epoch" + std::to_string(epoch) + out.extension().string();
+  return p;
+}
+
 fs::path TrainOptions::log_path() const {
   if (!log.empty()) return log;
   auto p = out;
@@ -338,6 +345,7 @@ nlohmann::json options_json(const TrainOptions& o) {
   j["epochs"] = o.epochs;
   j["patience"] = o.patience;
   j["checkpoint_every"] = o.checkpoint_every;
+  if (o.keep_epochs) j["keep_epochs"] = true;
   return j;
 }
 
@@ -501,6 +509,7 @@ TrainOptions read_state_options(const fs::path& state) {
     o.epochs = s.at("epochs");
     o.patience = s.at("patience");
     o.checkpoint_every = s.at("checkpoint_every");
+    o.keep_epochs = s.value("keep_epochs", false);
   } catch (const std::exception& e) {
     throw FileError(state, std::string("malformed run options: ") + e.what());
   }
@@ -657,20 +666,22 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
     e.seconds = secs;
     e.ipus_per_s = secs > 0 ? double(ipus_this_session) / secs : 0.0;
     e.best = e.val_loss < rs.best_val;
+    const std::vector<std::pair<std::string, std::string>> trained = {
+        {"trained", nlohmann::json({{"epoch", e.epoch},
+                                    {"step", e.step},
+                                    {"val_loss", e.val_loss},
+                                    {"split", opt.split},
+                                    {"synthetic_data", corpus.synthetic()}})
+                        .dump()}};
     if (e.best) {
       rs.best_val = e.val_loss;
       rs.best_epoch = e.epoch;
       rs.bad_epochs = 0;
-      if (writer)
-        model->save(opt.out, {{"trained", nlohmann::json({{"epoch", e.epoch},
-                                                          {"step", e.step},
-                                                          {"val_loss", e.val_loss},
-                                                          {"split", opt.split},
-                                                          {"synthetic_data", corpus.synthetic()}})
-                                              .dump()}});
+      if (writer) model->save(opt.out, trained);
     } else {
       ++rs.bad_epochs;
     }
+    if (writer && opt.keep_epochs) model->save(opt.epoch_path(e.epoch), trained);
     rs.log.push_back(e.to_json());
     ++rs.epoch;
     rs.step_in_epoch = 0;

@@ -65,6 +65,10 @@ struct TrainOptions {
   long checkpoint_every = 20;  // steps between state saves (besides epoch ends); 0: epoch ends only
   long max_steps = 0;          // stop (resumably) once the run's step count reaches this; 0: no limit
   bool resume = false;         // continue from `state`
+  bool keep_epochs = false;    // also write each epoch's model to epoch_path(epoch)
+
+  // OUT with ".epochN" before its extension: "m.safetensors" -> "m.epoch4.safetensors".
+  std::filesystem::path epoch_path(int epoch) const;
 
   std::filesystem::path state_path() const;
   std::filesystem::path log_path() const;
