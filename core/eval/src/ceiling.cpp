@@ -122,14 +122,19 @@ GeneratorTruthOptions population_speaker(const std::string& recording_id, int k)
 
 std::vector<std::vector<float>> population_ceiling_values(const train::CorpusConfig& cfg,
                                                           const train::RecordingFeatures& rec,
-                                                          const GeneratorSource& src, int draws) {
+                                                          const GeneratorSource& src, int draws,
+                                                          bool drop_speech) {
   if (draws < 1 || draws > 1000) throw Error("population ceiling: draws must be 1..1000");
   truth_generator(src);  // the same check as the ceiling's: the ground truth is the generator's
   const Tier words = read_words(src.words, src.tier);
   const Audio audio = read_audio(src.audio);
   Curves mean;
   try {
-    const F0Track f0 = generator_f0(audio);  // tracked once for all the draws
+    F0Track f0 = generator_f0(audio);  // tracked once for all the draws
+    if (drop_speech) {  // no voiced frame: the generator's F0 rules find no peak and no register
+      std::fill(f0.f0_hz.begin(), f0.f0_hz.end(), 0.f);
+      std::fill(f0.voiced.begin(), f0.voiced.end(), uint8_t(0));
+    }
     for (int k = 0; k < draws; ++k) {
       Curves c = generator_truth(words.items, f0, audio.duration_s(), population_speaker(rec.id, k));
       if (k == 0)

@@ -631,7 +631,11 @@ void describe_run(const Ctx& ctx, Report& rep) {
           {"how", "per recording, the mean of " + std::to_string(opt.ceiling_draws) +
                       " draws of the generator with the ground truth's words and F0, each by another gesture "
                       "speaker drawn from the generator's population (a uniform style, a fresh speaker seed): "
-                      "the best a model that is not told the gesture speaker can do"}};
+                      "the best a model that is not told the gesture speaker can do"},
+          {"no_speech", std::string(kPopulationCeiling) +
+                            ":no-speech: the same with every F0 frame unvoiced (only the rules on words and the "
+                            "base rate remain): its difference from the population ceiling is the most dropping "
+                            "the speech can cost a model"}};
     else
       cj["why_not"] = ctx.sources.why_not;
     meta["ceiling"] = cj;
@@ -1050,7 +1054,7 @@ void ceiling_pass(Ctx& ctx, SplitRun& sr) {
   std::sort(recs.begin(), recs.end());
   recs.erase(std::unique(recs.begin(), recs.end()), recs.end());
   // [recording slot][ipu][T*C]: the ceiling, then the population ceiling
-  std::vector<std::vector<std::vector<float>>> vals(recs.size()), pop(recs.size());
+  std::vector<std::vector<std::vector<float>>> vals(recs.size()), pop(recs.size()), pop_ns(recs.size());
   try {
     shared_for(
         ctx, recs.size(), ctx.opt.threads,
@@ -1062,16 +1066,18 @@ void ceiling_pass(Ctx& ctx, SplitRun& sr) {
           for (const auto& r : test) ipus += r.recording == recs[k] ? 1 : 0;
           ctx.count->add(ipus, kCeiling);
           pop[k] = population_ceiling_values(ctx.cc, rec, ctx.sources.at(rec.id), ctx.opt.ceiling_draws);
+          pop_ns[k] =
+              population_ceiling_values(ctx.cc, rec, ctx.sources.at(rec.id), ctx.opt.ceiling_draws, true);
           ctx.count->add(ipus, kPopulationCeiling);
         },
         [&](size_t k, Packer& p) {
-          for (const auto* x : {&vals[k], &pop[k]}) {
+          for (const auto* x : {&vals[k], &pop[k], &pop_ns[k]}) {
             p.put(uint64_t(x->size()));
             for (const auto& v : *x) p.put(v);
           }
         },
         [&](size_t k, Unpacker& u) {
-          for (auto* x : {&vals[k], &pop[k]}) {
+          for (auto* x : {&vals[k], &pop[k], &pop_ns[k]}) {
             uint64_t m = 0;
             u.get(m);
             x->resize(size_t(m));
@@ -1083,7 +1089,10 @@ void ceiling_pass(Ctx& ctx, SplitRun& sr) {
     return;
   }
   sr.sj["ceiling"] = {{"available", true}, {"recordings", recs.size()}};
-  for (const auto& [system, values] : {std::pair{kCeiling, &vals}, std::pair{kPopulationCeiling, &pop}}) {
+  const std::string pop_no_speech = std::string(kPopulationCeiling) + ":no-speech";
+  for (const auto& [system, values] : {std::pair{std::string(kCeiling), &vals},
+                                       std::pair{std::string(kPopulationCeiling), &pop},
+                                       std::pair{pop_no_speech, &pop_ns}}) {
     SystemPreds cp{system, "reference", kTeacherForced, {}};
     for (const auto& r : test) {
       const size_t slot = size_t(std::lower_bound(recs.begin(), recs.end(), r.recording) - recs.begin());

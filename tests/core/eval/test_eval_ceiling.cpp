@@ -182,7 +182,21 @@ TEST_CASE("eval: the ceiling scores far above a random model and below 1, share 
       CHECK(x.pcc_diff[0] == doctest::Approx(tr.ch[0].pcc - row(rep, "tr:no-text", eval::kAsSay).ch[0].pcc));
     }
   CHECK(n == 1);
-  CHECK(rep.inputs_matter.size() == 2 * 3 * 2);  // 2 models x 3 drops x 2 filters
+  size_t models = 0, population = 0;
+  for (const auto& x : rep.inputs_matter) {
+    if (x.model != eval::kPopulationCeiling) {
+      ++models;
+      continue;
+    }
+    // The population ceiling without F0: the brows' accent raises go (an F0 rule), the frowns on
+    // negations and hesitations stay (word rules).
+    ++population;
+    CHECK(x.dropped == "no-speech");
+    CHECK(x.pcc_diff[size_t(index(Channel::AU01))] > 0.2);
+    CHECK(std::abs(x.pcc_diff[size_t(index(Channel::AU04))]) < 0.1);
+  }
+  CHECK(models == 2 * 3 * 2);  // 2 models x 3 drops x 2 filters, in the headline mode
+  CHECK(population >= 2);      // in every mode (references are the same in each), both filters
   const std::string md = eval::to_markdown(rep);
   CHECK(md.find("PCC as a share of the ceiling") != std::string::npos);
   CHECK(md.find("share of the population ceiling") != std::string::npos);

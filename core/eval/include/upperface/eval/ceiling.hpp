@@ -53,10 +53,14 @@ std::vector<std::vector<float>> ceiling_values(const train::CorpusConfig& cfg,
 // F0, draw k by the gesture speaker population_speaker(rec.id, k) (a style drawn uniformly from the
 // generator's styles, a fresh speaker seed and a gesture seed), normalised and cut as
 // ceiling_values. The ground truth's own speaker takes no part (its source is checked only to be the
-// generator's). Throws as ceiling_values, and Error for draws outside 1..1000.
+// generator's). drop_speech: every F0 frame unvoiced, so that only the rules on words and the base
+// rate remain: the population ceiling with the speech dropped, whose difference from the population
+// ceiling is the most that dropping F0 can cost any model. Throws as ceiling_values, and Error for
+// draws outside 1..1000.
 std::vector<std::vector<float>> population_ceiling_values(const train::CorpusConfig& cfg,
                                                           const train::RecordingFeatures& rec,
-                                                          const GeneratorSource& src, int draws);
+                                                          const GeneratorSource& src, int draws,
+                                                          bool drop_speech = false);
 
 // Draw k of the population ceiling of the recording `recording_id`: the same for the same id and k.
 GeneratorTruthOptions population_speaker(const std::string& recording_id, int k);
