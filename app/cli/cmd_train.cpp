@@ -17,7 +17,8 @@ constexpr const char* kUsage =
     "usage: upperface train --corpus DIR --out M.safetensors [options]\n"
     "       upperface train --out M.safetensors --resume [options that may change]\n"
     "  Trains on the corpus's training IPUs (see `upperface corpus build`), computes the validation\n"
-    "  loss every epoch, keeps the best model in --out and stops early when it stops improving.\n"
+    "  loss every epoch, keeps the best model in --out (or the last: --select last)\n"
+    "  and stops early when it stops improving.\n"
     "  Ctrl-C (or SIGTERM) saves the state and stops; --resume continues exactly where it was, also\n"
     "  after a kill: the state is saved every --checkpoint-every steps and at each epoch end.\n"
     "  --arch A            transformer (MODEL.md) | lstm (the paper's LSTM baseline) (default lstm)\n"
@@ -72,11 +73,13 @@ constexpr const char* kUsage =
     "  --max-steps N       stop (resumably) when the run reaches N steps (default 0: no limit)\n"
     "  --keep-epochs       also keep each epoch's model as OUT.epochN.safetensors (OUT's own name\n"
     "                      before .epochN), to evaluate other epochs than the best one\n"
+    "  --select best|last  what --out holds: the epoch with the lowest validation loss (best,\n"
+    "                      the default) or the last epoch's model (a fixed budget)\n"
     "  --state FILE        the resumable state (default OUT.state)\n"
     "  --log FILE          the JSON log of every epoch (default OUT.log.json)\n"
     "  --resume            continue the run saved in the state file; its options are reused and\n"
-    "                      only --epochs, --patience, --max-steps, --checkpoint-every and\n"
-    "                      --keep-epochs may change\n"
+    "                      only --epochs, --patience, --max-steps, --checkpoint-every,\n"
+    "                      --keep-epochs and --select may change\n"
     "  Under `mpirun -np R` (or srun) the ranks share every batch: R ranks with --threads N take the\n"
     "  steps of one process with --threads R*N, bit for bit; rank 0 alone writes the files, and the\n"
     "  corpus and the output folder must be readable by every rank (docs/cluster.md).\n"
@@ -170,6 +173,7 @@ int run_train(Args& args) {
   }
   o.checkpoint_every = args.integer({"--checkpoint-every"}, o.checkpoint_every);
   if (args.flag({"--keep-epochs"})) o.keep_epochs = true;
+  o.select = args.value_or({"--select"}, o.select);
   o.max_steps = args.integer({"--max-steps"}, o.max_steps);
   if (auto l = args.value({"--log"})) o.log = *l;
   if (o.checkpoint_every < 0 || o.max_steps < 0)
@@ -198,7 +202,10 @@ int run_train(Args& args) {
   }();
   std::printf("%s after %d epochs, %ld steps (%s)%s\n", r.finished ? "finished" : "stopped", r.epochs_done,
               r.steps, r.stop_reason.c_str(), synthetic ? " [synthetic data]" : "");
-  if (r.best_epoch > 0)
+  if (r.best_epoch > 0 && o.select == "last")
+    std::printf("the last epoch's model: %s (best validation loss %.5f at epoch %d)\n", o.out.string().c_str(),
+                r.best_val_loss, r.best_epoch);
+  else if (r.best_epoch > 0)
     std::printf("best validation loss %.5f at epoch %d: %s\n", r.best_val_loss, r.best_epoch,
                 o.out.string().c_str());
   std::printf("state: %s\nlog: %s\n", o.state_path().string().c_str(), o.log_path().string().c_str());

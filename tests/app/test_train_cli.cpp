@@ -54,7 +54,7 @@ TEST_CASE("train CLI: trains / writes the best model / the state and a JSON log 
   CHECK(j["synthetic"] == true);
 }
 
-TEST_CASE("train CLI: --keep-epochs keeps every epoch's model; the best one is also --out") {
+TEST_CASE("train CLI: --keep-epochs keeps every epoch's model; --out is the best one, or with --select last the last") {
   auto dir = make_corpus("cli_keep_epochs");
   auto r = test::run(tiny(dir, "m.safetensors") + " --epochs 3 --keep-epochs");
   INFO(r.err);
@@ -68,6 +68,14 @@ TEST_CASE("train CLI: --keep-epochs keeps every epoch's model; the best one is a
     const bool same = test::slurp(p.string()) == test::slurp((dir / "m.safetensors").string());
     CHECK(same == (e == best));  // each epoch's own parameters; the best is byte-identical to --out
   }
+  // --select last: --out is the last epoch's model, whichever had the lowest validation loss.
+  auto last = test::run(tiny(dir, "l.safetensors") + " --epochs 3 --keep-epochs --select last");
+  INFO(last.err);
+  REQUIRE(last.code == 0);
+  CHECK(last.out.find("the last epoch's model") != std::string::npos);
+  CHECK(test::slurp((dir / "l.safetensors").string()) == test::slurp((dir / "l.epoch3.safetensors").string()));
+  CHECK(test::slurp((dir / "l.epoch3.safetensors").string()) == test::slurp((dir / "m.epoch3.safetensors").string()));
+  CHECK(test::run(tiny(dir, "x.safetensors") + " --epochs 1 --select worst").code == 2);
   // Without the option, no epoch files.
   auto plain = test::run(tiny(dir, "n.safetensors") + " --epochs 1");
   REQUIRE(plain.code == 0);

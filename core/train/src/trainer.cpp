@@ -346,6 +346,7 @@ nlohmann::json options_json(const TrainOptions& o) {
   j["patience"] = o.patience;
   j["checkpoint_every"] = o.checkpoint_every;
   if (o.keep_epochs) j["keep_epochs"] = true;
+  if (o.select != "best") j["select"] = o.select;
   return j;
 }
 
@@ -510,6 +511,7 @@ TrainOptions read_state_options(const fs::path& state) {
     o.patience = s.at("patience");
     o.checkpoint_every = s.at("checkpoint_every");
     o.keep_epochs = s.value("keep_epochs", false);
+    o.select = s.value("select", std::string("best"));
   } catch (const std::exception& e) {
     throw FileError(state, std::string("malformed run options: ") + e.what());
   }
@@ -559,6 +561,7 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
   const bool writer = comm.rank() == 0;  // rank 0 alone writes the state, the log and the checkpoint
   if (opt.epochs < 1) throw UsageError("--epochs must be at least 1");
   if (opt.patience < 1) throw UsageError("--patience must be at least 1");
+  if (opt.select != "best" && opt.select != "last") throw UsageError("--select must be best or last");
   if (!(opt.dropout >= 0 && opt.dropout < 1)) throw UsageError("--dropout must be in [0, 1)");
   if (!(opt.lr > 0) || !(opt.lr_scale > 0)) throw UsageError("learning rates must be positive");
   if (opt.warmup < 1) throw UsageError("--warmup must be at least 1");
@@ -677,10 +680,11 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
       rs.best_val = e.val_loss;
       rs.best_epoch = e.epoch;
       rs.bad_epochs = 0;
-      if (writer) model->save(opt.out, trained);
+      if (writer && opt.select == "best") model->save(opt.out, trained);
     } else {
       ++rs.bad_epochs;
     }
+    if (writer && opt.select == "last") model->save(opt.out, trained);
     if (writer && opt.keep_epochs) model->save(opt.epoch_path(e.epoch), trained);
     rs.log.push_back(e.to_json());
     ++rs.epoch;

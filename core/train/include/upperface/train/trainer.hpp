@@ -66,6 +66,7 @@ struct TrainOptions {
   long max_steps = 0;          // stop (resumably) once the run's step count reaches this; 0: no limit
   bool resume = false;         // continue from `state`
   bool keep_epochs = false;    // also write each epoch's model to epoch_path(epoch)
+  std::string select = "best";  // what `out` holds: "best" (lowest validation loss) or "last" epoch
 
   // OUT with ".epochN" before its extension: "m.safetensors" -> "m.epoch4.safetensors".
   std::filesystem::path epoch_path(int epoch) const;
