@@ -54,7 +54,7 @@ TEST_CASE("train CLI: trains / writes the best model / the state and a JSON log 
   CHECK(j["synthetic"] == true);
 }
 
-TEST_CASE("train CLI: --keep-epochs keeps every epoch's model; --out is the best one, or with --select last the last") {
+TEST_CASE("train CLI: --keep-epochs keeps every epoch's model, --out the best one or with --select last the last") {
   auto dir = make_corpus("cli_keep_epochs");
   auto r = test::run(tiny(dir, "m.safetensors") + " --epochs 3 --keep-epochs");
   INFO(r.err);
