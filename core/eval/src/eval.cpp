@@ -1557,31 +1557,26 @@ void md_metric_tables(std::ostringstream& s, const std::vector<const Row*>& rows
 // The headline extras: each PCC as a share of the ceiling's, and model minus dropped inputs.
 void md_headline_extras(std::ostringstream& s, const Report& r, const std::vector<const Row*>& rows,
                         const std::string& sp, const std::string& mode, bool filtered) {
-  const bool ceiling =
-      std::any_of(rows.begin(), rows.end(), [](const Row* x) { return x->system == kCeiling; });
-  if (ceiling) {
-    s << "**PCC as a share of the ceiling's PCC** (model PCC / ceiling PCC per channel)\n\n";
+  // One table per reference present: each model row's PCC over that reference's, per channel.
+  auto share_table = [&](const char* reference, const char* title,
+                         std::array<double, kNumChannels> Row::*share) {
+    if (std::none_of(rows.begin(), rows.end(), [&](const Row* x) { return x->system == reference; })) return;
+    s << title << "\n\n";
     md_channel_header(s, "model", kNumChannels);
     for (const Row* row : rows) {
       if (row->kind == "reference") continue;
       s << "| " << row->system << " |";
-      for (int c = 0; c < kNumChannels; ++c) s << ' ' << fmt(row->pcc_share_ceiling[size_t(c)], 2) << " |";
+      for (int c = 0; c < kNumChannels; ++c) s << ' ' << fmt((row->*share)[size_t(c)], 2) << " |";
       s << '\n';
     }
     s << '\n';
-  }
-  if (std::any_of(rows.begin(), rows.end(), [](const Row* x) { return x->system == kPopulationCeiling; })) {
-    s << "**PCC as a share of the population ceiling's PCC** (the generator's expectation when the gesture "
-         "speaker is not known: what a model not told the speaker can at best reach)\n\n";
-    md_channel_header(s, "model", kNumChannels);
-    for (const Row* row : rows) {
-      if (row->kind == "reference") continue;
-      s << "| " << row->system << " |";
-      for (int c = 0; c < kNumChannels; ++c) s << ' ' << fmt(row->pcc_share_population[size_t(c)], 2) << " |";
-      s << '\n';
-    }
-    s << '\n';
-  }
+  };
+  share_table(kCeiling, "**PCC as a share of the ceiling's PCC** (model PCC / ceiling PCC per channel)",
+              &Row::pcc_share_ceiling);
+  share_table(kPopulationCeiling,
+              "**PCC as a share of the population ceiling's PCC** (the generator's expectation when the gesture "
+              "speaker is not known: what a model not told the speaker can at best reach)",
+              &Row::pcc_share_population);
   bool any = false;
   for (const auto& x : r.inputs_matter) any |= x.split == sp && x.mode == mode && x.filtered == filtered;
   if (!any) return;
