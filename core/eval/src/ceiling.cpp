@@ -87,25 +87,73 @@ GeneratorTruthOptions truth_generator(const GeneratorSource& src) {
   return *gen;
 }
 
-}  // namespace
+// What the generator reads of a recording, read and F0-tracked once for every reference made from it.
+struct GeneratorInputs {
+  GeneratorTruthOptions truth;  // the ground truth's speaker and seed
+  std::vector<Interval> words;
+  F0Track f0;
+  double duration_s = 0;
+};
 
-std::vector<std::vector<float>> ceiling_values(const train::CorpusConfig& cfg,
-                                               const train::RecordingFeatures& rec,
-                                               const GeneratorSource& src, int draws, uint64_t seed_offset) {
-  GeneratorTruthOptions gen = truth_generator(src);
-  gen.seed += seed_offset;
-  gen.draws = draws;
-  const Tier words = read_words(src.words, src.tier);
-  const Audio audio = read_audio(src.audio);
-  Curves c;
+// Runs f (F0 tracking or a generator call) with its errors named after the audio file.
+template <class F>
+auto on_audio(const GeneratorSource& src, F&& f) -> decltype(f()) {
   try {
-    c = generator_truth(audio, words.items, gen);
+    return f();
   } catch (const FileError&) {
     throw;
   } catch (const Error& e) {
     throw FileError(src.audio, e.what());
   }
-  return to_ipu_values(cfg, rec, src, std::move(c));
+}
+
+GeneratorInputs read_inputs(const GeneratorSource& src) {
+  GeneratorInputs in;
+  in.truth = truth_generator(src);
+  in.words = read_words(src.words, src.tier).items;
+  const Audio audio = read_audio(src.audio);
+  in.duration_s = audio.duration_s();
+  in.f0 = on_audio(src, [&] { return generator_f0(audio); });
+  return in;
+}
+
+Curves ceiling_curves(const GeneratorSource& src, const GeneratorInputs& in, int draws, uint64_t seed_offset) {
+  GeneratorTruthOptions gen = in.truth;
+  gen.seed += seed_offset;
+  gen.draws = draws;
+  return on_audio(src, [&] { return generator_truth(in.words, in.f0, in.duration_s, gen); });
+}
+
+// The mean of `draws` draws by population speakers; drop_speech: every F0 frame unvoiced, so that
+// the generator's F0 rules find no peak and no register.
+Curves population_curves(const GeneratorSource& src, const GeneratorInputs& in, const std::string& id, int draws,
+                         bool drop_speech) {
+  if (draws < 1 || draws > 1000) throw Error("population ceiling: draws must be 1..1000");
+  F0Track none;
+  if (drop_speech) {
+    none = in.f0;
+    std::fill(none.f0_hz.begin(), none.f0_hz.end(), 0.f);
+    std::fill(none.voiced.begin(), none.voiced.end(), uint8_t(0));
+  }
+  const F0Track& f0 = drop_speech ? none : in.f0;
+  Curves mean;
+  for (int k = 0; k < draws; ++k) {
+    Curves c = on_audio(src, [&] { return generator_truth(in.words, f0, in.duration_s, population_speaker(id, k)); });
+    if (k == 0)
+      mean = std::move(c);
+    else
+      mean.values += c.values;
+  }
+  mean.values /= float(draws);
+  return mean;
+}
+
+}  // namespace
+
+std::vector<std::vector<float>> ceiling_values(const train::CorpusConfig& cfg,
+                                               const train::RecordingFeatures& rec,
+                                               const GeneratorSource& src, int draws, uint64_t seed_offset) {
+  return to_ipu_values(cfg, rec, src, ceiling_curves(src, read_inputs(src), draws, seed_offset));
 }
 
 GeneratorTruthOptions population_speaker(const std::string& recording_id, int k) {
@@ -125,30 +173,18 @@ std::vector<std::vector<float>> population_ceiling_values(const train::CorpusCon
                                                           const GeneratorSource& src, int draws,
                                                           bool drop_speech) {
   if (draws < 1 || draws > 1000) throw Error("population ceiling: draws must be 1..1000");
-  truth_generator(src);  // the same check as the ceiling's: the ground truth is the generator's
-  const Tier words = read_words(src.words, src.tier);
-  const Audio audio = read_audio(src.audio);
-  Curves mean;
-  try {
-    F0Track f0 = generator_f0(audio);  // tracked once for all the draws
-    if (drop_speech) {  // no voiced frame: the generator's F0 rules find no peak and no register
-      std::fill(f0.f0_hz.begin(), f0.f0_hz.end(), 0.f);
-      std::fill(f0.voiced.begin(), f0.voiced.end(), uint8_t(0));
-    }
-    for (int k = 0; k < draws; ++k) {
-      Curves c = generator_truth(words.items, f0, audio.duration_s(), population_speaker(rec.id, k));
-      if (k == 0)
-        mean = std::move(c);
-      else
-        mean.values += c.values;
-    }
-  } catch (const FileError&) {
-    throw;
-  } catch (const Error& e) {
-    throw FileError(src.audio, e.what());
-  }
-  mean.values /= float(draws);
-  return to_ipu_values(cfg, rec, src, std::move(mean));
+  return to_ipu_values(cfg, rec, src, population_curves(src, read_inputs(src), rec.id, draws, drop_speech));
+}
+
+GeneratorReferences generator_references(const train::CorpusConfig& cfg, const train::RecordingFeatures& rec,
+                                         const GeneratorSource& src, int draws) {
+  if (draws < 1 || draws > 1000) throw Error("ceiling: draws must be 1..1000");
+  const GeneratorInputs in = read_inputs(src);
+  GeneratorReferences r;
+  r.ceiling = to_ipu_values(cfg, rec, src, ceiling_curves(src, in, draws, 1));
+  r.population = to_ipu_values(cfg, rec, src, population_curves(src, in, rec.id, draws, false));
+  r.population_no_speech = to_ipu_values(cfg, rec, src, population_curves(src, in, rec.id, draws, true));
+  return r;
 }
 
 }  // namespace upperface::eval

@@ -1061,13 +1061,13 @@ void ceiling_pass(Ctx& ctx, SplitRun& sr) {
         [&](size_t k, int) {
           ctx.count->check_stop();
           const auto& rec = ctx.corpus.recordings()[size_t(recs[k])];
-          vals[k] = ceiling_values(ctx.cc, rec, ctx.sources.at(rec.id), ctx.opt.ceiling_draws);
+          auto refs = generator_references(ctx.cc, rec, ctx.sources.at(rec.id), ctx.opt.ceiling_draws);
+          vals[k] = std::move(refs.ceiling);
+          pop[k] = std::move(refs.population);
+          pop_ns[k] = std::move(refs.population_no_speech);
           long ipus = 0;
           for (const auto& r : test) ipus += r.recording == recs[k] ? 1 : 0;
           ctx.count->add(ipus, kCeiling);
-          pop[k] = population_ceiling_values(ctx.cc, rec, ctx.sources.at(rec.id), ctx.opt.ceiling_draws);
-          pop_ns[k] =
-              population_ceiling_values(ctx.cc, rec, ctx.sources.at(rec.id), ctx.opt.ceiling_draws, true);
           ctx.count->add(ipus, kPopulationCeiling);
         },
         [&](size_t k, Packer& p) {

@@ -117,6 +117,12 @@ TEST_CASE("population ceiling: draws by other speakers, the same whoever the gro
   REQUIRE(pop.size() == rec.ipus.size());
   for (size_t i = 0; i < pop.size(); ++i) CHECK(pop[i].size() == rec.ipus[i].values.size());
   CHECK(eval::population_ceiling_values(corpus.config(), rec, s0, 3) == pop);  // deterministic
+  // All three references at once (one F0 track) are exactly the three made one by one.
+  const auto refs = eval::generator_references(corpus.config(), rec, s0, 3);
+  CHECK(refs.population == pop);
+  CHECK(refs.ceiling == eval::ceiling_values(corpus.config(), rec, s0, 3));
+  CHECK(refs.population_no_speech == eval::population_ceiling_values(corpus.config(), rec, s0, 3, true));
+  CHECK(refs.population_no_speech != pop);
   // The draws' speakers are drawn per recording and draw, not taken from the ground truth.
   const auto a = eval::population_speaker(rec.id, 0), b = eval::population_speaker(rec.id, 1);
   CHECK((a.speaker_seed != b.speaker_seed || a.style != b.style));

@@ -62,6 +62,15 @@ std::vector<std::vector<float>> population_ceiling_values(const train::CorpusCon
                                                           const GeneratorSource& src, int draws,
                                                           bool drop_speech = false);
 
+// The three references of one recording at once (the sources read and the F0 tracked once): the
+// ceiling (seed offset 1), the population ceiling and the population ceiling with the speech dropped,
+// each exactly what the functions above return. Throws as they do.
+struct GeneratorReferences {
+  std::vector<std::vector<float>> ceiling, population, population_no_speech;
+};
+GeneratorReferences generator_references(const train::CorpusConfig& cfg, const train::RecordingFeatures& rec,
+                                         const GeneratorSource& src, int draws);
+
 // Draw k of the population ceiling of the recording `recording_id`: the same for the same id and k.
 GeneratorTruthOptions population_speaker(const std::string& recording_id, int k);
 
