@@ -276,31 +276,34 @@ double bench_pytorch(const BenchOptions& opt, const std::string& arch, nlohmann:
   return ips;
 }
 
+// The ratios of one model against PyTorch: IPUs/s (key `speedup`) and CPU time per IPU (`cpu_speedup`),
+// from out[ours_key] and out[torch_key] as bench_lstm / bench_transformer / bench_pytorch wrote them.
+void report_ratio(nlohmann::json& out, const char* what, double ours, double torch, const char* ours_key,
+                  const char* torch_key, const char* speedup, const char* cpu_speedup) {
+  out[speedup] = ours / torch;
+  const double cpu_ours = out[ours_key]["cpu_s_per_ipu"].get<double>();
+  const double cpu_torch = out[torch_key].value("cpu_s_per_ipu", 0.0);
+  const bool cpu = cpu_ours > 0 && cpu_torch > 0;
+  if (cpu) out[cpu_speedup] = cpu_torch / cpu_ours;
+  std::fprintf(stderr, "  %s: x%.2f in IPUs/s, x%.2f in CPU time per IPU\n", what, ours / torch,
+               cpu ? cpu_torch / cpu_ours : 0.0);
+}
+
 void run(const BenchOptions& opt, nlohmann::json& out) {
   bench_lstm(opt, out);
   const double lstm_torch = bench_pytorch(opt, "lstm", out);
-  if (lstm_torch > 0) {
-    const double ours = out["train_lstm_ipus_per_s"].get<double>();
-    out["train_lstm_speedup_vs_pytorch"] = ours / lstm_torch;
-    const double cpu_ours = out["train_lstm"]["cpu_s_per_ipu"].get<double>();
-    const double cpu_torch = out["train_pytorch_lstm"].value("cpu_s_per_ipu", 0.0);
-    if (cpu_ours > 0 && cpu_torch > 0) out["train_lstm_cpu_speedup_vs_pytorch"] = cpu_torch / cpu_ours;
-    std::fprintf(stderr, "  LSTM baseline training vs PyTorch's nn.LSTM: x%.2f in IPUs/s, x%.2f in CPU time per IPU\n",
-                 ours / lstm_torch, cpu_ours > 0 && cpu_torch > 0 ? cpu_torch / cpu_ours : 0.0);
-  }
+  if (lstm_torch > 0)
+    report_ratio(out, "LSTM baseline training vs PyTorch's nn.LSTM", out["train_lstm_ipus_per_s"].get<double>(),
+                 lstm_torch, "train_lstm", "train_pytorch_lstm", "train_lstm_speedup_vs_pytorch",
+                 "train_lstm_cpu_speedup_vs_pytorch");
   const double ours = bench_transformer(opt, out);
   const double torch = bench_pytorch(opt, "transformer", out);
-  if (ours > 0 && torch > 0) {
-    out["train_speedup_vs_pytorch"] = ours / torch;
-    const double cpu_ours = out["train_transformer"]["cpu_s_per_ipu"].get<double>();
-    const double cpu_torch = out["train_pytorch"].value("cpu_s_per_ipu", 0.0);
-    if (cpu_ours > 0 && cpu_torch > 0) out["train_cpu_speedup_vs_pytorch"] = cpu_torch / cpu_ours;
-    std::fprintf(stderr, "  transformer training vs PyTorch: x%.2f in IPUs/s, x%.2f in CPU time per IPU\n",
-                 ours / torch, cpu_ours > 0 && cpu_torch > 0 ? cpu_torch / cpu_ours : 0.0);
-  } else {
+  if (ours > 0 && torch > 0)
+    report_ratio(out, "transformer training vs PyTorch", ours, torch, "train_transformer", "train_pytorch",
+                 "train_speedup_vs_pytorch", "train_cpu_speedup_vs_pytorch");
+  else
     std::fprintf(stderr, "  transformer training vs PyTorch: no ratio (%s)\n",
                  ours > 0 ? "PyTorch was skipped" : "the C++ transformer trainer was skipped");
-  }
 }
 
 const BenchRegistration reg{{"train",
