@@ -63,26 +63,6 @@ void leaky_relu_backward(T* din, const T* dout, const T* in, size_t n, T alpha) 
 }
 
 template <class T>
-void dropout_forward(T* out, T* keep, const T* in, size_t n, double p, Rng& rng) {
-  const T scale = T(1.0 / (1.0 - p));
-  // rng.uniform() < p compared as integers: uniform() is (next() >> 11) * 2^-53, exact, so this draws
-  // exactly uniform()'s masks without the conversions (the transformer draws millions per step).
-  const uint64_t thr = uint64_t(std::ceil(std::ldexp(p, 53)));
-  // The mask as a product with 0 or 1 rather than a branch: one in ten draws drops, and a branch
-  // on each was mispredicted often enough to cost a fifth of this loop.
-  for (size_t i = 0; i < n; ++i) {
-    const T k = scale * T((rng.next() >> 11) >= thr);
-    keep[i] = k;
-    out[i] = in[i] * k;
-  }
-}
-
-template <class T>
-void dropout_backward(T* din, const T* dout, const T* keep, size_t n) {
-  for (size_t i = 0; i < n; ++i) din[i] += dout[i] * keep[i];
-}
-
-template <class T>
 void lstm_forward(T* y, T* gates, T* c, T* h, const T* x, const T* mask, const T* w_ih, const T* w_hh,
                   const T* b_ih, const T* b_hh, const LstmDims& d) {
   const int B = d.B, Tn = d.T, D = d.D, H = d.H, G = 4 * H;
@@ -291,8 +271,6 @@ void expand_words_backward(T* denc, const T* dout, const int32_t* word_of, int B
 #define UPPERFACE_INSTANTIATE(T)                                                                            \
   template void leaky_relu_forward<T>(T*, const T*, size_t, T);                                             \
   template void leaky_relu_backward<T>(T*, const T*, const T*, size_t, T);                                  \
-  template void dropout_forward<T>(T*, T*, const T*, size_t, double, Rng&);                                 \
-  template void dropout_backward<T>(T*, const T*, const T*, size_t);                                        \
   template void lstm_forward<T>(T*, T*, T*, T*, const T*, const T*, const T*, const T*, const T*, const T*, \
                                 const LstmDims&);                                                           \
   template void lstm_backward<T>(T*, T*, T*, T*, T*, const T*, const T*, const T*, const T*, const T*,      \

@@ -51,6 +51,36 @@ TEST_CASE("dropout: keeps about 1-p of the units scaled by 1/(1-p) - backward us
   for (size_t i = 0; i < n; i += 997) CHECK(din[i] == doctest::Approx(2.f * keep[i]));
 }
 
+TEST_CASE("dropout: unit i is dropped when the i-th rng.uniform() < p, on every kernel path") {
+  const size_t n = 256 * 3 + 16 * 5 + 7;  // whole blocks, whole registers and a tail
+  const double p = 0.1;
+  std::vector<float> in(n), out(n), keep(n);
+  for (size_t i = 0; i < n; ++i) in[i] = float(i % 13) - 6.f;
+  const float scale = float(1.0 / (1.0 - p));
+  for (auto set : {upperface::nn::KernelSet::best, upperface::nn::KernelSet::portable}) {
+    CAPTURE(int(set));
+    upperface::nn::limit_kernels(set);
+    Rng r(11), ref(11);
+    dropout_forward(out.data(), keep.data(), in.data(), n, p, r);
+    upperface::nn::limit_kernels(upperface::nn::KernelSet::best);
+    size_t bad = 0, dropped = 0;
+    for (size_t i = 0; i < n; ++i) {
+      const float k = ref.uniform() < p ? 0.f : scale;
+      bad += keep[i] != k || out[i] != in[i] * k;
+      dropped += k == 0.f;
+    }
+    CHECK(bad == 0);
+    CHECK(dropped > 0);
+    CHECK(r.next() == ref.next());  // one draw per unit, no more
+  }
+  std::vector<double> ind(in.begin(), in.end()), outd(n), keepd(n);
+  Rng rd(11), ref(11);
+  dropout_forward(outd.data(), keepd.data(), ind.data(), n, p, rd);
+  size_t bad = 0;
+  for (size_t i = 0; i < n; ++i) bad += (keepd[i] == 0) != (ref.uniform() < p);
+  CHECK(bad == 0);
+}
+
 TEST_CASE("softmax_cross_entropy: value by hand / gradients by finite differences / weight-0 rows skipped") {
   // logits (0, ln 3): p = (1/4, 3/4); target 1: loss = -ln(3/4)
   double l[2] = {0, std::log(3.0)}, p[2];
