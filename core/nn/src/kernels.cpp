@@ -642,16 +642,27 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) void gemm_rows_avx512(float
                                                                            __mmask16 k1, bool acc) {
   auto arow = [&](int m) { return TA ? a + m : a + long(m) * lda; };
   int m = 0;
-  // One column block (N <= 16, the attention heads' products): 12 rows, so that twelve
-  // accumulators hide the FMA latency that six would expose.
-  if constexpr (!TWO)
-    for (; m + 12 <= M; m += 12)
-      gemm_tile_avx512<12, false, TA>(c + long(m) * ldc, ldc, arow(m), lda, b, ldb, K, k0, k1, acc);
-  for (; m + 6 <= M; m += 6)
-    gemm_tile_avx512<6, TWO, TA>(c + long(m) * ldc, ldc, arow(m), lda, b, ldb, K, k0, k1, acc);
+  // Tiles of 12 rows: 12 accumulators with one column block (N <= 16, the attention heads' products),
+  // which hide the FMA latency that 6 would expose, and 24 of the 32 registers with two, which
+  // halve the loads of b per FMA (the LSTM's per-step products, M = 32 = 12 + 12 + 8, run 10-20 %
+  // faster than with 6-row tiles).
+  for (; m + 12 <= M; m += 12)
+    gemm_tile_avx512<12, TWO, TA>(c + long(m) * ldc, ldc, arow(m), lda, b, ldb, K, k0, k1, acc);
   float* cm = c + long(m) * ldc;
   const float* am = arow(m);
   switch (M - m) {
+    case 11:
+      return gemm_tile_avx512<11, TWO, TA>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
+    case 10:
+      return gemm_tile_avx512<10, TWO, TA>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
+    case 9:
+      return gemm_tile_avx512<9, TWO, TA>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
+    case 8:
+      return gemm_tile_avx512<8, TWO, TA>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
+    case 7:
+      return gemm_tile_avx512<7, TWO, TA>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
+    case 6:
+      return gemm_tile_avx512<6, TWO, TA>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
     case 5:
       return gemm_tile_avx512<5, TWO, TA>(cm, ldc, am, lda, b, ldb, K, k0, k1, acc);
     case 4:
@@ -672,13 +683,24 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) void gemm_avx512(float* c, 
                                                                       int lda, const float* b, int ldb, int M,
                                                                       int N, int K, bool acc) {
   auto mask = [](int n) { return n >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << n) - 1u); };
-  // Column blocks of 32 outer: the (K, 32) panel of b stays in cache while every row block passes.
-  for (int n = 0; n < N; n += 32) {
-    const int w = std::min(32, N - n);
-    if (w > 16)
-      gemm_rows_avx512<true, TA>(c + n, ldc, a, lda, b + n, ldb, M, K, mask(16), mask(w - 16), acc);
-    else
-      gemm_rows_avx512<false, TA>(c + n, ldc, a, lda, b + n, ldb, M, K, mask(w), 0, acc);
+  // With a stored transposed (the weight gradients dY^T X, K = the batch's rows, thousands), each k
+  // reads one row of a and one of b, rows lda and ldb floats apart: over all of K the panels leave
+  // L1 and the TLB, and the product runs at a quarter of the blocked speed. Blocks of 128 k keep
+  // them in (c is then loaded and stored once per block).
+  const int kc = TA ? 128 : K;
+  for (int k0 = 0; k0 < K; k0 += kc) {
+    const int kn = std::min(kc, K - k0);
+    const float* ak = a + long(k0) * (TA ? lda : 1);
+    const float* bk = b + long(k0) * ldb;
+    const bool ac = acc || k0 > 0;
+    // Column blocks of 32 outer: the (kn, 32) panel of b stays in cache while every row block passes.
+    for (int n = 0; n < N; n += 32) {
+      const int w = std::min(32, N - n);
+      if (w > 16)
+        gemm_rows_avx512<true, TA>(c + n, ldc, ak, lda, bk + n, ldb, M, kn, mask(16), mask(w - 16), ac);
+      else
+        gemm_rows_avx512<false, TA>(c + n, ldc, ak, lda, bk + n, ldb, M, kn, mask(w), 0, ac);
+    }
   }
 }
 #endif

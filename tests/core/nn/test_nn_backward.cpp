@@ -282,7 +282,7 @@ TEST_CASE(
   }
 }
 
-TEST_CASE("nn gemm_nn / gemm_tn: register-blocked tiles with row and column tails - strides - accumulate") {
+TEST_CASE("nn gemm_nn / gemm_tn: register-blocked tiles with row and column tails - blocks of k - strides - accumulate") {
   if (!nn::kernels_use_avx512()) {
     UPPERFACE_SKIP_UNSUPPORTED(
         "no AVX-512 on this machine (gemm_nn returns false and callers use other paths)");
@@ -292,7 +292,9 @@ TEST_CASE("nn gemm_nn / gemm_tn: register-blocked tiles with row and column tail
     int M, N, K;
   };
   for (const bool ta : {false, true})
-    for (const Dims s : {Dims{1, 1, 1}, Dims{7, 16, 5}, Dims{13, 33, 64}, Dims{6, 50, 3}, Dims{20, 400, 17}}) {
+    // 30 and 35 rows: 12-row tiles and a remainder; K 300 and 256: k in blocks of 128 when transposed.
+    for (const Dims s : {Dims{1, 1, 1}, Dims{7, 16, 5}, Dims{13, 33, 64}, Dims{6, 50, 3}, Dims{20, 400, 17},
+                         Dims{30, 40, 300}, Dims{35, 20, 256}}) {
       CAPTURE(ta);
       CAPTURE(s.M);
       CAPTURE(s.N);

@@ -32,7 +32,7 @@ bool attend_heads_blocked(float* out, float* att, const float* q, const float* k
 void block_keys(float* kb, long ldb, const float* k, int ldk, int M, int d);
 
 // c (M,N) = a (M,K) * b (K,N), or c += a * b with accumulate; row-major with leading dimensions
-// lda, ldb, ldc. Register-blocked outer products (6 rows x 32 columns of c in registers), the GEMM of
+// lda, ldb, ldc. Register-blocked outer products (12 rows x 32 columns of c in registers), the GEMM of
 // the training backward and of long forwards. AVX-512 only: returns false, touching nothing, on a
 // machine without it (or when the kernels are limited), so that callers keep their other path.
 bool gemm_nn(float* c, int ldc, const float* a, int lda, const float* b, int ldb, int M, int N, int K,
