@@ -223,6 +223,7 @@ void run_model_bench(const BenchOptions& opt, nlohmann::json& out) {
   out["forward_ipu_cpu_ms"] = fwd.cpu_ms;
   out["memory_ipu_ms"] = mem.wall_ms;
   out["model_weights_dtype"] = model.decode_dtype();
+  out["model_kv_cache_dtype"] = model.decode_cache_dtype();
   out["decode_ipu_ms"] = dec.wall_ms;
   out["decode_ipu_cpu_ms"] = dec.cpu_ms;
   out["decode_ipu_f32_ms"] = dec32.wall_ms;
@@ -238,11 +239,13 @@ void run_model_bench(const BenchOptions& opt, nlohmann::json& out) {
       stderr,
       "  one IPU (16 words, 124 frames, synthetic), 1 thread, best of %d (wall / cpu ms): forward %.1f / "
       "%.1f "
-      "(memory %.1f), decode greedy %.1f / %.1f (%s weights; F32 %.1f / %.1f), sampled %.1f; lockstep batch of "
+      "(memory %.1f), decode greedy %.1f / %.1f (%s weights, %s caches; F32 %.1f / %.1f), sampled %.1f; "
+      "lockstep batch of "
       "8 %.1f / %.1f per IPU (%.2f of one alone); naive re-run decode %.0f / %.0f = %.1fx the CPU time\n",
       reps, fwd.wall_ms, fwd.cpu_ms, mem.wall_ms, dec.wall_ms, dec.cpu_ms, model.decode_dtype().c_str(),
-      dec32.wall_ms, dec32.cpu_ms, dec_s.wall_ms, dec8.wall_ms / 8.0, dec8.cpu_ms / 8.0,
-      (dec8.cpu_ms / 8.0) / dec.cpu_ms, naive.wall_ms, naive.cpu_ms, naive.cpu_ms / dec.cpu_ms);
+      model.decode_cache_dtype().c_str(), dec32.wall_ms, dec32.cpu_ms, dec_s.wall_ms, dec8.wall_ms / 8.0,
+      dec8.cpu_ms / 8.0, (dec8.cpu_ms / 8.0) / dec.cpu_ms, naive.wall_ms, naive.cpu_ms,
+      naive.cpu_ms / dec.cpu_ms);
 
   // Whole utterance: 60 s, ~12 IPUs, on opt.threads threads; lockstep batches vs one IPU per task.
   long frames = 0;

@@ -12,6 +12,7 @@
 #include "upperface/nn/attention.hpp"
 #include "upperface/nn/embedding.hpp"
 #include "upperface/nn/kernels.hpp"
+#include "upperface/nn/kv_cache.hpp"
 #include "upperface/nn/layernorm.hpp"
 #include "upperface/nn/linear.hpp"
 #include "upperface/nn/packed.hpp"
@@ -107,12 +108,16 @@ struct LockstepState {
   long kv_block, cache_block;  // blocks of K then V: cross (W16/16, H, dh, 16), (W, d); cache (T16/16, H, dh,
                                // 16), (T16, d)
   float* cross;
-  float* cache;
+  float* cache;       // F32 caches, or null
+  uint16_t* cache16;  // F16 caches (nn/kv_cache.hpp), or null
   RowMat &qkv, &a, &o, &hidden;
   std::vector<float>& scratch;
 
   float* cross_at(int b, int c, int l) const { return cross + ((long(b) * C + c) * L + l) * kv_block; }
   float* cache_at(int b, int c, int l) const { return cache + ((long(b) * C + c) * L + l) * cache_block; }
+  uint16_t* cache16_at(int b, int c, int l) const {
+    return cache16 + ((long(b) * C + c) * L + l) * cache_block;
+  }
 };
 
 // x (Ba, d) = LN(x + o) in place.
@@ -133,6 +138,15 @@ void decoder_layer_step(const LockstepState& s, RowMat& x, const nn::DecoderLaye
   const long blk = 16L * d, at = long(t / 16) * blk + t % 16;
   for (int r = 0; r < Ba; ++r) {
     const int b = s.act[size_t(r)];
+    const float* q = s.qkv.data() + long(r) * 3 * d;
+    float* out = s.a.data() + long(r) * d;
+    if (s.cache16) {
+      uint16_t* K = s.cache16_at(b, c, l);
+      uint16_t* Vc = K + long(T16) * d;
+      nn::kv_store_f16(K + at, Vc + long(t) * d, q + d, q + 2 * d, d);
+      nn::attend_heads_f16(out, s.scratch.data(), q, K, blk, Vc, d, t + 1, d, H, s.scale);
+      continue;
+    }
     float* K = s.cache_at(b, c, l);
     float* Vc = K + long(T16) * d;
     if (r + 1 < Ba) {  // the next IPU's keys and values of this layer (steps 0..t) into L2 meanwhile
@@ -141,11 +155,9 @@ void decoder_layer_step(const LockstepState& s, RowMat& x, const nn::DecoderLaye
       for (long i = 0; i < kn; i += 16) __builtin_prefetch(nk + i, 0, 2);
       for (long i = 0; i < vn; i += 16) __builtin_prefetch(nk + long(T16) * d + i, 0, 2);
     }
-    const float* q = s.qkv.data() + long(r) * 3 * d;
     for (int e = 0; e < d; ++e) K[at + e * 16] = q[d + e];
     std::copy(q + 2 * d, q + 3 * d, Vc + long(t) * d);
-    nn::attend_heads_blocked(s.a.data() + long(r) * d, s.scratch.data(), q, K, blk, Vc, d, t + 1, d, H,
-                             s.scale);
+    nn::attend_heads_blocked(out, s.scratch.data(), q, K, blk, Vc, d, t + 1, d, H, s.scale);
   }
   nn::packed_linear_forward(s.o.data(), d, s.a.data(), d, Ba, pk.self_out);
   add_norm(x, s.o, lw.norm1, Ba, d);
@@ -222,7 +234,11 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
   // so that 16 keys' scores are one vector FMA chain (nn::attend_heads_blocked), then the values as
   // (T16, d) rows; steps 0..t of every head are one contiguous prefix of each. Left uninitialised: key
   // and value t are written at step t before anything reads them.
-  std::unique_ptr<float[]> cache(new float[size_t(long(B) * C * L * cache_block)]);
+  // Checkpoints stored in F16 or BF16 keep the caches in F16 where the machine has the kernels
+  // (nn/kv_cache.hpp): half the bytes that every step reads back; F32 checkpoints keep them in F32.
+  std::unique_ptr<float[]> cache;
+  std::unique_ptr<uint16_t[]> cache16;
+  const size_t cache_floats = size_t(long(B) * C * L * cache_block);
   auto cross_at = [&](int b, int c, int l) { return cross.data() + ((long(b) * C + c) * L + l) * kv_block; };
   std::vector<float> kv_rows(size_t(Wmax) * 2 * d);
   for (int b = 0; b < B; ++b) {
@@ -254,6 +270,10 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
         make_decode_pack(cfg, w, [](const std::string&) { return nn::WeightType::f32; }));
     pk = own.get();
   }
+  if (!opt.f32_cache && decode_cache_f16(cfg, *pk))
+    cache16.reset(new uint16_t[cache_floats]);
+  else
+    cache.reset(new float[cache_floats]);
   // PE rows of every step, once.
   RowMat pe = RowMat::Zero(Tmax, d);
   for (int t = 0; t < Tmax; ++t) {
@@ -271,9 +291,9 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
   std::vector<int> act;
   Chooser choose;
   const float emb_scale = std::sqrt(float(d));
-  const LockstepState state{ipus,        act,   C,   L,   H,        d,           dh,
-                            Tmax,        scale, T16, W16, kv_block, cache_block, cross.data(),
-                            cache.get(), qkv,   a,   o,   hidden,   scratch};
+  const LockstepState state{ipus,        act,           C,   L,   H,        d,           dh,
+                            Tmax,        scale,         T16, W16, kv_block, cache_block, cross.data(),
+                            cache.get(), cache16.get(), qkv, a,   o,        hidden,      scratch};
 
   // conv step: rows r of `in_now` (Ba, IC) with history (B, 2*IC) -> relu(conv) in res (Ba, A), then
   // the history shifts.
@@ -344,6 +364,10 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
     }
   }
   return out;
+}
+
+std::string Model::decode_cache_dtype() const {
+  return pack_ && decode_cache_f16(cfg_, *pack_) ? "F16" : "F32";
 }
 
 Tokens decode(const Model& m, const IpuInputs& in, const DecodeOptions& opt, uint64_t stream) {

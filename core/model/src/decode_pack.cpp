@@ -2,7 +2,16 @@
 // AU/R convolutions and the heads, each in the dtype its checkpoint stored it in.
 #include "decode_pack.hpp"
 
+#include "upperface/nn/kv_cache.hpp"
+
 namespace upperface {
+
+bool decode_cache_f16(const ModelConfig& cfg, const DecodePack& p) {
+  for (const auto& layers : p.layers)
+    for (const auto& l : layers)
+      if (l.qkv.type == nn::WeightType::f32) return false;
+  return !p.layers[0].empty() && nn::kv_f16_supported(cfg.d_model, cfg.n_heads);
+}
 
 DecodePack make_decode_pack(const ModelConfig& cfg, const ModelWeights& w,
                             const std::function<nn::WeightType(const std::string&)>& type_of) {

@@ -27,6 +27,10 @@ struct DecodePack {
   size_t bytes = 0;
 };
 
+// Whether decoding keeps its self-attention caches in F16 (nn/kv_cache.hpp): when the decoders'
+// self-attention projections are stored in F16 or BF16 and the machine has the kernels; F32 otherwise.
+bool decode_cache_f16(const ModelConfig& cfg, const DecodePack& p);
+
 // type_of(name): the dtype to keep the tensor `name` (a param_table name) in.
 DecodePack make_decode_pack(const ModelConfig& cfg, const ModelWeights& w,
                             const std::function<nn::WeightType(const std::string&)>& type_of);

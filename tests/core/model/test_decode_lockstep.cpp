@@ -11,6 +11,7 @@
 #include "core/small_model.hpp"
 #include "upperface/model/model.hpp"
 #include "upperface/nn/kernels.hpp"
+#include "upperface/nn/kv_cache.hpp"
 
 using namespace upperface;
 
@@ -109,7 +110,9 @@ TEST_CASE(
     CHECK(full.decode_pack() == nullptr);
     CHECK(full.decode_dtype() == "F32");
     std::vector<nn::RowMat> ph, pf;
-    const auto th = decode_batch(half, {&a, &b}, {}, {}, &ph);
+    DecodeOptions exact;
+    exact.f32_cache = true;  // the weights alone: the F16 cache is checked below
+    const auto th = decode_batch(half, {&a, &b}, exact, {}, &ph);
     const auto tf = decode_batch(full, {&a, &b}, {}, {}, &pf);  // F32 copies packed per call
     for (int i = 0; i < 2; ++i) {
       CHECK(th[size_t(i)] == tf[size_t(i)]);
@@ -140,4 +143,54 @@ TEST_CASE("teacher-forced logits with packed weights equal nn's layers (AU/R dec
     CHECK((a - b).cwiseAbs().maxCoeff() < 1e-5f * std::max(1.0f, b.cwiseAbs().maxCoeff()));
     CHECK(b.cwiseAbs().maxCoeff() > 0.1f);
   }
+}
+
+namespace {
+// The first frame at which two token matrices differ in any channel (their length when none).
+long first_difference(const Tokens& a, const Tokens& b) {
+  for (long t = 0; t < a.cols(); ++t)
+    if (a.col(t) != b.col(t)) return t;
+  return a.cols();
+}
+}  // namespace
+
+TEST_CASE(
+    "F16 self-attention caches: the distributions of F32 caches within 1e-4, greedy tokens of the bundled "
+    "model unchanged") {
+  // Heads of 16 (the default), where F16 and BF16 checkpoints keep F16 caches on AVX-512 machines.
+  const bool f16 = nn::kv_f16_supported(64, 4);
+  ModelConfig cfg = lockstep_config();
+  std::mt19937 rng(5);
+  const IpuInputs a = random_ipu(cfg, 6, 80, rng), b = random_ipu(cfg, 9, 124, rng);
+  DecodeOptions exact;
+  exact.f32_cache = true;
+  for (const auto& [dtype, name_c] : {std::pair{DType::F16, "F16"}, std::pair{DType::BF16, "BF16"}}) {
+    const std::string name = name_c;
+    CAPTURE(name);
+    const Model m = stored_as(Model::random(cfg, 31), dtype, name + "_cache");
+    CHECK(m.decode_cache_dtype() == (f16 ? "F16" : "F32"));
+    std::vector<nn::RowMat> p16, p32;
+    const auto t16 = decode_batch(m, {&a, &b}, {}, {}, &p16);
+    const auto t32 = decode_batch(m, {&a, &b}, exact, {}, &p32);
+    for (size_t i = 0; i < 2; ++i) {
+      // Up to the first token that differs both decodings saw the same inputs.
+      const long T = t16[i].cols(), same = first_difference(t16[i], t32[i]);
+      MESSAGE(name << " IPU " << i << ": tokens equal for " << same << " of " << T << " frames");
+      CHECK(same >= T / 2);
+      float worst = 0;
+      for (int c = 0; c < kNumChannels; ++c)
+        for (long t = 0; t < std::min(same + 1, T); ++t)
+          worst = std::max(worst, (p16[i].row(c * T + t) - p32[i].row(c * T + t)).cwiseAbs().maxCoeff());
+      MESSAGE("  max |p16 - p32| " << worst);
+      CHECK(worst < 1e-4f);
+    }
+  }
+  // The bundled autoregressive model stored as F16: greedy tokens as with F32 caches.
+  const auto ar = std::filesystem::path(UPPERFACE_SOURCE_DIR) / "assets" / "transformer-ar.safetensors";
+  const Model loaded = Model::load(ar);
+  const Model m = stored_as(loaded, DType::F16, "ar_cache");
+  CHECK(m.decode_cache_dtype() == (f16 ? "F16" : "F32"));
+  std::mt19937 r2(8);
+  const IpuInputs c = random_ipu(m.config(), 12, 124, r2), d = random_ipu(m.config(), 4, 40, r2);
+  CHECK(decode_batch(m, {&c, &d}, {}) == decode_batch(m, {&c, &d}, exact));
 }

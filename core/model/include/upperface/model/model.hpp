@@ -7,8 +7,8 @@
 #pragma once
 #include <array>
 #include <cstdint>
-#include <map>
 #include <filesystem>
+#include <map>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <string>
@@ -146,6 +146,10 @@ class Model {
   // "F32", "F16", "BF16" or "mixed": the dtype the packed decoding weights are kept in ("F32" when
   // there are none).
   const std::string& decode_dtype() const { return pack_dtype_; }
+  // "F16" or "F32": the dtype decoding keeps its self-attention caches in. F16 when the decoders'
+  // self-attention projections are stored in F16 or BF16 and the machine runs the F16 cache kernels
+  // (AVX-512, heads of 16); F32 otherwise, as with F32 checkpoints, or with DecodeOptions::f32_cache.
+  std::string decode_cache_dtype() const;
   const ModelWeights& weights() const { return w_; }
   // check_embeddings(config(), emb, model_name).
   void check_embeddings(const WordEmbeddings& emb, const std::string& model_name = "model") const;
@@ -192,6 +196,7 @@ struct DecodeOptions {
   float temperature = 1.0f;  // sampling only; > 0
   float top_p = 1.0f;        // sampling only; nucleus mass in (0, 1]
   uint64_t seed = 0;         // sampling only; with the IPU's stream id, fixes every draw
+  bool f32_cache = false;    // keep the self-attention caches in F32 whatever decode_cache_dtype() says
 };
 
 // Free-running decoding of several IPUs in lockstep, one step for all at a time (a batch turns the
