@@ -11,6 +11,7 @@
 #include "upperface/nn/activation.hpp"
 #include "upperface/nn/attention.hpp"
 #include "upperface/nn/embedding.hpp"
+#include "upperface/nn/infer.hpp"
 #include "upperface/nn/kernels.hpp"
 #include "upperface/nn/kv_cache.hpp"
 #include "upperface/nn/layernorm.hpp"
@@ -122,8 +123,7 @@ struct LockstepState {
 
 // x (Ba, d) = LN(x + o) in place.
 void add_norm(RowMat& x, const RowMat& o, const nn::LayerNormW& n, int Ba, int d) {
-  nn::residual_forward(x.data(), x.data(), o.data(), long(Ba) * d);
-  nn::layernorm_forward(x.data(), x.data(), n.g, n.b, Ba, d);
+  nn::add_layernorm(x.data(), o.data(), n.g, n.b, Ba, d);
 }
 
 // Decoder layer l of channel c at step t on the Ba active rows of x (Ba, d), in place: causal

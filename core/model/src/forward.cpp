@@ -9,6 +9,7 @@
 #include "upperface/nn/attention.hpp"
 #include "upperface/nn/conv1d.hpp"
 #include "upperface/nn/embedding.hpp"
+#include "upperface/nn/infer.hpp"
 #include "upperface/nn/kernels.hpp"
 #include "upperface/nn/layernorm.hpp"
 #include "upperface/nn/linear.hpp"
@@ -71,30 +72,35 @@ struct LayerBuffers {
 
 // nn::decoder_layer_forward (causal self-attention, cross-attention to mem (W, d) with its mask, FFN)
 // on x (T, d) in place, with the packed weights of a decoding step: the projections as packed
-// products over all T rows, the causal attention over keys copied once into blocks of 16.
+// products over all T rows; each attention of all T queries through the GEMM (nn::attention_frames),
+// or, where that does not run, query by query over keys copied once into blocks of 16.
 void decoder_layer_forward_packed(float* x, int T, const float* mem, int W, const float* mem_mask,
                                   const nn::DecoderLayerW& lw, const DecoderLayerPack& pk,
                                   const nn::LayerDims& dims, LayerBuffers& b) {
   const int d = dims.d, H = dims.heads, dh = d / H, F = pk.ff1.OC;
   const float scale = 1.0f / std::sqrt(float(dh));
   const long blk = 16L * d;
-  auto add_norm = [&](const nn::LayerNormW& n) {
-    nn::residual_forward(x, x, b.o.data(), long(T) * d);
-    nn::layernorm_forward(x, x, n.g, n.b, T, d);
-  };
+  auto add_norm = [&](const nn::LayerNormW& n) { nn::add_layernorm(x, b.o.data(), n.g, n.b, T, d); };
   nn::packed_linear_forward(b.qkv.data(), 3 * d, x, d, T, pk.qkv);
-  nn::block_keys(b.kb.data(), blk, b.qkv.data() + d, 3 * d, T, d);
-  for (int i = 0; i < T; ++i)
-    nn::attend_heads_blocked(b.a.data() + long(i) * d, b.scratch.data(), b.qkv.data() + long(i) * 3 * d,
-                             b.kb.data(), blk, b.qkv.data() + 2 * d, 3 * d, i + 1, d, H, scale);
+  const float* q = b.qkv.data();
+  if (!nn::attention_frames(b.a.data(), d, q, 3 * d, q + d, 3 * d, q + 2 * d, 3 * d, T, T, d, H, scale, true,
+                            nullptr, b.scratch)) {
+    nn::block_keys(b.kb.data(), blk, q + d, 3 * d, T, d);
+    for (int i = 0; i < T; ++i)
+      nn::attend_heads_blocked(b.a.data() + long(i) * d, b.scratch.data(), q + long(i) * 3 * d, b.kb.data(),
+                               blk, q + 2 * d, 3 * d, i + 1, d, H, scale);
+  }
   nn::packed_linear_forward(b.o.data(), d, b.a.data(), d, T, pk.self_out);
   add_norm(lw.norm1);
   nn::cross_kv_forward(b.kv.data(), mem, W, lw.cross_attn, d);
-  nn::block_keys(b.kb.data(), blk, b.kv.data(), 2 * d, W, d);  // the buffer again: self-attention is done
   nn::packed_linear_forward(b.qkv.data(), d, x, d, T, pk.cross_q);
-  for (int i = 0; i < T; ++i)
-    nn::attend_heads_blocked(b.a.data() + long(i) * d, b.scratch.data(), b.qkv.data() + long(i) * d,
-                             b.kb.data(), blk, b.kv.data() + d, 2 * d, W, d, H, scale, mem_mask);
+  if (!nn::attention_frames(b.a.data(), d, q, d, b.kv.data(), 2 * d, b.kv.data() + d, 2 * d, T, W, d, H,
+                            scale, false, mem_mask, b.scratch)) {
+    nn::block_keys(b.kb.data(), blk, b.kv.data(), 2 * d, W, d);  // the buffer again: self-attention is done
+    for (int i = 0; i < T; ++i)
+      nn::attend_heads_blocked(b.a.data() + long(i) * d, b.scratch.data(), q + long(i) * d, b.kb.data(), blk,
+                               b.kv.data() + d, 2 * d, W, d, H, scale, mem_mask);
+  }
   nn::packed_linear_forward(b.o.data(), d, b.a.data(), d, T, pk.cross_out);
   add_norm(lw.norm2);
   nn::packed_linear_forward(b.hidden.data(), F, x, d, T, pk.ff1, true);
