@@ -11,6 +11,7 @@
 #include "shared_data.hpp"
 #include "upperface/formats/safetensors.hpp"
 #include "upperface/model/model.hpp"
+#include "upperface/nn/kv_cache.hpp"
 
 namespace {
 std::string cli() { return std::string(UPPERFACE_CLI); }
@@ -182,14 +183,17 @@ TEST_CASE("bench --only model --quick reports the model's speed and memory keys"
   auto r = test::run(cli() + " bench --only model --quick --json");
   REQUIRE(r.code == 0);
   const auto j = nlohmann::json::parse(r.out);
-  for (const char* k : {"forward_ipu_ms", "decode_ipu_ms", "decode_naive_ipu_ms", "decode_speedup_vs_naive",
-                        "utterance_realtime_factor", "model_long_utterance_peak_rss_beyond_weights_mb",
-                        "decode_ipu_f32_ms", "decode_batch8_per_ipu_cpu_ms", "decode_batch8_cost_vs_single"}) {
+  for (const char* k :
+       {"forward_ipu_ms", "decode_ipu_ms", "decode_naive_ipu_ms", "decode_speedup_vs_naive",
+        "utterance_realtime_factor", "model_long_utterance_peak_rss_beyond_weights_mb", "decode_ipu_f32_ms",
+        "decode_batch8_per_ipu_cpu_ms", "decode_batch8_cost_vs_single"}) {
     CAPTURE(k);
     REQUIRE(j.contains(k));
     CHECK(j[k].get<double>() > 0);
   }
   CHECK(j["model_weights_dtype"] == "F16");  // the bench decodes a checkpoint stored as F16
+  CHECK(j["model_kv_cache_dtype"] ==
+        (upperface::nn::kv_f16_supported(64, 4) ? "F16" : "F32"));  // and its caches
   CHECK(j["model_params"] == 3975936);  // the default config, as MODEL.md counts it
 }
 
