@@ -225,6 +225,15 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
     Tmax = std::max(Tmax, in->frames);
     Wmax = std::max(Wmax, in->words());
   }
+  // Packed weights: the model's own (prepared at load), or F32 copies when its parameters were
+  // handed out for writing.
+  std::shared_ptr<const DecodePack> own;
+  const DecodePack* pk = m.decode_pack();
+  if (!pk) {
+    own = std::make_shared<const DecodePack>(
+        make_decode_pack(cfg, w, [](const std::string&) { return nn::WeightType::f32; }));
+    pk = own.get();
+  }
   // Cross-attention keys/values of M, once per IPU, decoder and layer: keys in blocks of 16 words (as
   // the self-attention cache's), then values as (W, d) rows.
   const int T16 = (Tmax + 15) / 16 * 16, W16 = (Wmax + 15) / 16 * 16;
@@ -247,8 +256,8 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
     for (int c = 0; c < C; ++c)
       for (int l = 0; l < L; ++l) {
         float* dst = cross_at(b, c, l);
-        nn::cross_kv_forward(kv_rows.data(), M.data(), W, w.decoders[size_t(c)].layers[size_t(l)].cross_attn,
-                             d);
+        nn::packed_linear_forward(kv_rows.data(), 2 * d, M.data(), d, W,
+                                  pk->layers[size_t(c)][size_t(l)].cross_kv);
         nn::block_keys(dst, 16L * d, kv_rows.data(), 2 * d, W, d);
         for (int j = 0; j < W; ++j)
           std::copy(kv_rows.data() + long(j) * 2 * d + d, kv_rows.data() + long(j + 1) * 2 * d,
@@ -261,15 +270,6 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
     for (int b = 0; b < B; ++b) (*probs)[size_t(b)] = RowMat::Zero(long(C) * ipus[size_t(b)]->frames, V);
   }
 
-  // Packed weights: the model's own (prepared at load), or F32 copies when its parameters were
-  // handed out for writing.
-  std::shared_ptr<const DecodePack> own;
-  const DecodePack* pk = m.decode_pack();
-  if (!pk) {
-    own = std::make_shared<const DecodePack>(
-        make_decode_pack(cfg, w, [](const std::string&) { return nn::WeightType::f32; }));
-    pk = own.get();
-  }
   if (!opt.f32_cache && decode_cache_f16(cfg, *pk))
     cache16.reset(new uint16_t[cache_floats]);
   else

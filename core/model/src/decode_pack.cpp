@@ -32,6 +32,8 @@ DecodePack make_decode_pack(const ModelConfig& cfg, const ModelWeights& w,
       add(dst[l].qkv, L.self_attn.in_w, L.self_attn.in_b, 3 * d, d, pre + ".self_attn.in_proj_weight");
       add(dst[l].self_out, L.self_attn.out_w, L.self_attn.out_b, d, d, pre + ".self_attn.out_proj.weight");
       add(dst[l].cross_q, L.cross_attn.in_w, L.cross_attn.in_b, d, d, pre + ".multihead_attn.in_proj_weight");
+      add(dst[l].cross_kv, L.cross_attn.in_w + long(d) * d, L.cross_attn.in_b + d, 2 * d, d,
+          pre + ".multihead_attn.in_proj_weight");
       add(dst[l].cross_out, L.cross_attn.out_w, L.cross_attn.out_b, d, d,
           pre + ".multihead_attn.out_proj.weight");
       add(dst[l].ff1, L.linear1.w, L.linear1.b, F, d, pre + ".linear1.weight");

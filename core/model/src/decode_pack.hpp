@@ -15,6 +15,7 @@ struct DecoderLayerPack {
   nn::PackedLinear qkv;        // self_attn in_proj (3d, d)
   nn::PackedLinear self_out;   // self_attn out_proj (d, d)
   nn::PackedLinear cross_q;    // cross_attn in_proj rows [0, d): the query projection (d, d)
+  nn::PackedLinear cross_kv;   // cross_attn in_proj rows [d, 3d): the keys and values of M (2d, d)
   nn::PackedLinear cross_out;  // cross_attn out_proj (d, d)
   nn::PackedLinear ff1, ff2;   // linear1 (d_ff, d), linear2 (d, d_ff)
 };

@@ -92,7 +92,7 @@ void decoder_layer_forward_packed(float* x, int T, const float* mem, int W, cons
   }
   nn::packed_linear_forward(b.o.data(), d, b.a.data(), d, T, pk.self_out);
   add_norm(lw.norm1);
-  nn::cross_kv_forward(b.kv.data(), mem, W, lw.cross_attn, d);
+  nn::packed_linear_forward(b.kv.data(), 2 * d, mem, d, W, pk.cross_kv);
   nn::packed_linear_forward(b.qkv.data(), d, x, d, T, pk.cross_q);
   if (!nn::attention_frames(b.a.data(), d, q, d, b.kv.data(), 2 * d, b.kv.data() + d, 2 * d, T, W, d, H,
                             scale, false, mem_mask, b.scratch)) {

@@ -122,7 +122,10 @@ bool attention_frames(float* out, int ldo, const float* q, int ldq, const float*
 #ifdef UPPERFACE_X86
   if (!kernels_use_avx512() || N <= 0 || M <= 0 || d % H != 0) return false;
   const int dh = d / H, M16 = (M + 15) / 16 * 16;
-  constexpr int kRows = 48;  // query rows per block: a causal block needs only the keys up to its end
+#ifndef KROWS
+#define KROWS 12
+#endif
+  constexpr int kRows = KROWS;  // query rows per block: a causal block needs only the keys up to its end
   scratch.resize(size_t(d) * M16 + size_t(kRows) * M16);
   float* kt = scratch.data();  // keys transposed, (d, M16)
   float* s = kt + size_t(d) * M16;
