@@ -907,6 +907,33 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) void tanh_rows_avx512(float
     _mm512_mask_storeu_ps(out + j, m, tanh_avx512(_mm512_maskz_loadu_ps(m, in + j)));
   }
 }
+
+// The backward of one cell step, the operations of lstm_cell_backward_generic in the same order
+// (products and sums, no FMA: the same bits as the portable loop, but for tanh(c)).
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) void lstm_cell_backward_avx512(
+    float* dg, float* dc_next, const float* g, const float* c, const float* cprev, const float* dy,
+    const float* dh_next, int H) {
+  const __m512 one = _mm512_set1_ps(1.f);
+  for (int j = 0; j < H; j += 16) {
+    const __mmask16 m = H - j >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (H - j)) - 1u);
+    const __m512 ig = _mm512_maskz_loadu_ps(m, g + j), fg = _mm512_maskz_loadu_ps(m, g + H + j);
+    const __m512 gg = _mm512_maskz_loadu_ps(m, g + 2 * H + j), og = _mm512_maskz_loadu_ps(m, g + 3 * H + j);
+    const __m512 dh = _mm512_add_ps(_mm512_maskz_loadu_ps(m, dy + j), _mm512_maskz_loadu_ps(m, dh_next + j));
+    const __m512 tc = tanh_avx512(_mm512_maskz_loadu_ps(m, c + j));
+    const __m512 dc = _mm512_add_ps(_mm512_maskz_loadu_ps(m, dc_next + j),
+                                    _mm512_mul_ps(_mm512_mul_ps(dh, og), _mm512_sub_ps(one, _mm512_mul_ps(tc, tc))));
+    const __m512 cp = cprev ? _mm512_maskz_loadu_ps(m, cprev + j) : _mm512_setzero_ps();
+    _mm512_mask_storeu_ps(dg + j, m,
+                          _mm512_mul_ps(_mm512_mul_ps(_mm512_mul_ps(dc, gg), ig), _mm512_sub_ps(one, ig)));
+    _mm512_mask_storeu_ps(dg + H + j, m,
+                          _mm512_mul_ps(_mm512_mul_ps(_mm512_mul_ps(dc, cp), fg), _mm512_sub_ps(one, fg)));
+    _mm512_mask_storeu_ps(dg + 2 * H + j, m,
+                          _mm512_mul_ps(_mm512_mul_ps(dc, ig), _mm512_sub_ps(one, _mm512_mul_ps(gg, gg))));
+    _mm512_mask_storeu_ps(dg + 3 * H + j, m,
+                          _mm512_mul_ps(_mm512_mul_ps(_mm512_mul_ps(dh, tc), og), _mm512_sub_ps(one, og)));
+    _mm512_mask_storeu_ps(dc_next + j, m, _mm512_mul_ps(dc, fg));
+  }
+}
 #endif
 }  // namespace
 
@@ -915,6 +942,32 @@ void lstm_cell_forward(float* g, float* c, float* h, const float* cprev, int H) 
   if (kernels_use_avx512()) return lstm_cell_avx512(g, c, h, cprev, H);
 #endif
   lstm_cell_generic(g, c, h, cprev, H);
+}
+
+namespace {
+void lstm_cell_backward_generic(float* dg, float* dc_next, const float* g, const float* c, const float* cprev,
+                                const float* dy, const float* dh_next, int H) {
+  for (int j = 0; j < H; ++j) {
+    const float ig = g[j], fg = g[H + j], gg = g[2 * H + j], og = g[3 * H + j];
+    const float dh = dy[j] + dh_next[j];
+    const float tc = std::tanh(c[j]);
+    const float dc = dc_next[j] + dh * og * (1.f - tc * tc);
+    const float cp = cprev ? cprev[j] : 0.f;
+    dg[j] = dc * gg * ig * (1.f - ig);
+    dg[H + j] = dc * cp * fg * (1.f - fg);
+    dg[2 * H + j] = dc * ig * (1.f - gg * gg);
+    dg[3 * H + j] = dh * tc * og * (1.f - og);
+    dc_next[j] = dc * fg;
+  }
+}
+}  // namespace
+
+void lstm_cell_backward(float* dg, float* dc_next, const float* g, const float* c, const float* cprev,
+                        const float* dy, const float* dh_next, int H) {
+#ifdef UPPERFACE_X86
+  if (kernels_use_avx512()) return lstm_cell_backward_avx512(dg, dc_next, g, c, cprev, dy, dh_next, H);
+#endif
+  lstm_cell_backward_generic(dg, dc_next, g, c, cprev, dy, dh_next, H);
 }
 
 void tanh_forward(float* out, const float* in, long n) {

@@ -158,10 +158,11 @@ void lstm_backward(T* dx, T* dw_ih, T* dw_hh, T* db_ih, T* db_hh, const T* dy, c
       const T* cb = c + (size_t(b) * Tn + t) * H;
       const T* cprev = s > 0 ? c + (size_t(b) * Tn + tp) * H : zero_c.data();
       const T* dyb = dy + (size_t(b) * Tn + t) * ys;
-      if constexpr (std::is_same_v<T, float>)
-        tanh_forward(tanh_c.data(), cb, H);  // vectorised on AVX-512, the forward's tanh
-      else
-        for (int j = 0; j < H; ++j) tanh_c[size_t(j)] = std::tanh(cb[j]);
+      if constexpr (std::is_same_v<T, float>) {
+        lstm_cell_backward(dg, dcn, g, cb, cprev, dyb, dhn, H);  // vectorised on AVX-512
+        continue;
+      }
+      for (int j = 0; j < H; ++j) tanh_c[size_t(j)] = std::tanh(cb[j]);
       for (int j = 0; j < H; ++j) {
         const T ig = g[j], fg = g[H + j], gg = g[2 * H + j], og = g[3 * H + j];
         const T dh = dyb[j] + dhn[j];

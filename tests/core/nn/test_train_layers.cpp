@@ -284,3 +284,38 @@ TEST_CASE("lstm_cell_forward and tanh_forward: libm's values to 1e-6, saturating
   }
   limit_kernels(KernelSet::best);
 }
+
+TEST_CASE("lstm_cell_backward: the chain rule through one cell step in double, to 1e-5 (every kernel set)") {
+  using upperface::nn::KernelSet;
+  using upperface::nn::limit_kernels;
+  const int H = 37;  // two full vectors and a tail
+  Rng r(21);
+  std::vector<float> g(size_t(4) * H), c(H), cprev(H), dy(H), dhn(H), dcn0(H);
+  for (int j = 0; j < 4 * H; ++j) g[size_t(j)] = j >= 2 * H && j < 3 * H ? float(2 * r.uniform() - 1) : float(r.uniform());
+  for (int j = 0; j < H; ++j) {
+    c[size_t(j)] = float(6 * r.uniform() - 3), cprev[size_t(j)] = float(4 * r.uniform() - 2);
+    dy[size_t(j)] = float(2 * r.uniform() - 1), dhn[size_t(j)] = float(2 * r.uniform() - 1);
+    dcn0[size_t(j)] = float(2 * r.uniform() - 1);
+  }
+  for (KernelSet k : {KernelSet::best, KernelSet::portable}) {
+    limit_kernels(k);
+    INFO("kernel set " << int(k));
+    for (const bool first : {false, true}) {  // first: the zero state before the step
+      std::vector<float> dg(size_t(4) * H), dcn = dcn0;
+      upperface::nn::lstm_cell_backward(dg.data(), dcn.data(), g.data(), c.data(), first ? nullptr : cprev.data(),
+                                        dy.data(), dhn.data(), H);
+      double worst = 0;
+      for (int j = 0; j < H; ++j) {
+        const double i = g[size_t(j)], f = g[size_t(H + j)], gg = g[size_t(2 * H + j)], o = g[size_t(3 * H + j)];
+        const double tc = std::tanh(double(c[size_t(j)])), dh = double(dy[size_t(j)]) + dhn[size_t(j)];
+        const double dc = dcn0[size_t(j)] + dh * o * (1 - tc * tc), cp = first ? 0.0 : cprev[size_t(j)];
+        for (double e : {dg[size_t(j)] - dc * gg * i * (1 - i), dg[size_t(H + j)] - dc * cp * f * (1 - f),
+                         dg[size_t(2 * H + j)] - dc * i * (1 - gg * gg), dg[size_t(3 * H + j)] - dh * tc * o * (1 - o),
+                         dcn[size_t(j)] - dc * f})
+          worst = std::max(worst, std::isfinite(e) ? std::abs(e) : 1e9);
+      }
+      CHECK(worst < 1e-5);
+    }
+  }
+  limit_kernels(KernelSet::best);
+}

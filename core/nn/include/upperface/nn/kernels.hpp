@@ -47,6 +47,12 @@ bool gemm_tn(float* c, int ldc, const float* a, int lda, const float* b, int ldb
 // h = o * tanh(c). cprev null: the zero state. The AVX-512 path evaluates exp as a polynomial
 // (about 1e-7 from libm's sigmoid and tanh).
 void lstm_cell_forward(float* g, float* c, float* h, const float* cprev, int H);
+// Its backward: g the forward's activations (4H), c the cell state, cprev the previous one (null: the
+// zero state), dy the gradient of this step's output h and dh_next the gradient reaching h from
+// later steps (H each). Writes dg (4H), the gradient of the pre-activations, and replaces dc_next
+// (H, in: from later steps) by the gradient reaching cprev. tanh(c) as the forward's.
+void lstm_cell_backward(float* dg, float* dc_next, const float* g, const float* c, const float* cprev,
+                        const float* dy, const float* dh_next, int H);
 // out[j] = tanh(in[j]) for j < n (the same polynomial on AVX-512; out may be in).
 void tanh_forward(float* out, const float* in, long n);
 
