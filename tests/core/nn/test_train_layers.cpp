@@ -52,7 +52,10 @@ TEST_CASE("dropout: keeps about 1-p of the units scaled by 1/(1-p) - backward us
 }
 
 TEST_CASE("dropout: unit i is dropped when the i-th rng.uniform() < p, on every kernel path") {
-  const size_t n = 256 * 3 + 16 * 5 + 7;  // whole blocks, whole registers and a tail
+  // Short: whole blocks, whole registers and a tail; long: the stream jumped ahead in 16 segments
+  // (on AVX-512), with a partial last one, and one of exactly 16 x 1024 units.
+  for (const size_t n : {size_t(256 * 3 + 16 * 5 + 7), size_t(100003), size_t(16384)}) {
+  CAPTURE(n);
   const double p = 0.1;
   std::vector<float> in(n), out(n), keep(n);
   for (size_t i = 0; i < n; ++i) in[i] = float(i % 13) - 6.f;
@@ -79,6 +82,7 @@ TEST_CASE("dropout: unit i is dropped when the i-th rng.uniform() < p, on every 
   size_t bad = 0;
   for (size_t i = 0; i < n; ++i) bad += (keepd[i] == 0) != (ref.uniform() < p);
   CHECK(bad == 0);
+  }
 }
 
 TEST_CASE("softmax_cross_entropy: value by hand / gradients by finite differences / weight-0 rows skipped") {

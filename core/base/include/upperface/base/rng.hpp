@@ -30,6 +30,12 @@ class Rng {
   uint64_t below(uint64_t n);            // [0, n)
   std::string state() const;             // 4 hex words
   void set_state(const std::string& s);  // throws upperface::Error on malformed text
+  // The four state words themselves (bulk dropout steps copies of the generator and sets the
+  // state it would have reached one draw at a time).
+  const uint64_t* words() const { return s_; }
+  void set_words(const uint64_t w[4]) {
+    for (int i = 0; i < 4; ++i) s_[i] = w[i];
+  }
 
  private:
   static uint64_t rotl(uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
