@@ -101,7 +101,8 @@ namespace {
 // self-attention caches per IPU, decoder and layer, and the step buffers.
 struct LockstepState {
   const std::vector<const IpuInputs*>& ipus;
-  const std::vector<int>& act;
+  const std::vector<int>& rb;  // per row of the step buffers: its IPU ...
+  const std::vector<int>& rt;  // ... and its step (a row may run one step ahead: see decode_batch)
   int C, L, H, d, dh, Tmax;
   float scale;
   int T16;                     // Tmax rounded up to 16
@@ -126,18 +127,20 @@ void add_norm(RowMat& x, const RowMat& o, const nn::LayerNormW& n, int Ba, int d
   nn::add_layernorm(x.data(), o.data(), n.g, n.b, Ba, d);
 }
 
-// Decoder layer l of channel c at step t on the Ba active rows of x (Ba, d), in place: causal
-// self-attention over the cache rows 0..t (row t written here), cross-attention to M with the word
-// padding mask, then the FFN block. Every projection is one packed product over the Ba rows, so each
-// weight is read once per step for the whole batch.
+// Decoder layer l of channel c on the n rows of x (n, d), in place: row r is IPU rb[r] at step rt[r]
+// (an IPU's rows in increasing steps): causal self-attention over its cache rows 0..rt[r] (row rt[r]
+// written here), cross-attention to M with the word padding mask, then the FFN block. Every
+// projection is one packed product over the n rows, so each weight is read once per step for the
+// whole batch.
 void decoder_layer_step(const LockstepState& s, RowMat& x, const nn::DecoderLayerW& lw,
-                        const DecoderLayerPack& pk, int c, int l, int t, int Ba) {
+                        const DecoderLayerPack& pk, int c, int l, int n) {
   const int d = s.d, H = s.H, T16 = s.T16;
-  nn::packed_linear_forward(s.qkv.data(), 3 * d, x.data(), d, Ba, pk.qkv);
-  // Key t goes to lane t % 16 of block t / 16: element e of head h at (t/16)*16d + (h*dh + e)*16.
-  const long blk = 16L * d, at = long(t / 16) * blk + t % 16;
-  for (int r = 0; r < Ba; ++r) {
-    const int b = s.act[size_t(r)];
+  nn::packed_linear_forward(s.qkv.data(), 3 * d, x.data(), d, n, pk.qkv);
+  const long blk = 16L * d;
+  for (int r = 0; r < n; ++r) {
+    const int b = s.rb[size_t(r)], t = s.rt[size_t(r)];
+    // Key t goes to lane t % 16 of block t / 16: element e of head h at (t/16)*16d + (h*dh + e)*16.
+    const long at = long(t / 16) * blk + t % 16;
     const float* q = s.qkv.data() + long(r) * 3 * d;
     float* out = s.a.data() + long(r) * d;
     if (s.cache16) {
@@ -149,9 +152,10 @@ void decoder_layer_step(const LockstepState& s, RowMat& x, const nn::DecoderLaye
     }
     float* K = s.cache_at(b, c, l);
     float* Vc = K + long(T16) * d;
-    if (r + 1 < Ba) {  // the next IPU's keys and values of this layer (steps 0..t) into L2 meanwhile
-      const float* nk = s.cache_at(s.act[size_t(r + 1)], c, l);
-      const long kn = long(t / 16 + 1) * blk, vn = long(t + 1) * d;  // floats
+    if (r + 1 < n && s.rb[size_t(r + 1)] != b) {  // the next IPU's keys and values (steps 0..t) into L2
+      const float* nk = s.cache_at(s.rb[size_t(r + 1)], c, l);
+      const int tn = s.rt[size_t(r + 1)];
+      const long kn = long(tn / 16 + 1) * blk, vn = long(tn + 1) * d;  // floats
       for (long i = 0; i < kn; i += 16) __builtin_prefetch(nk + i, 0, 2);
       for (long i = 0; i < vn; i += 16) __builtin_prefetch(nk + long(T16) * d + i, 0, 2);
     }
@@ -159,14 +163,14 @@ void decoder_layer_step(const LockstepState& s, RowMat& x, const nn::DecoderLaye
     std::copy(q + 2 * d, q + 3 * d, Vc + long(t) * d);
     nn::attend_heads_blocked(out, s.scratch.data(), q, K, blk, Vc, d, t + 1, d, H, s.scale);
   }
-  nn::packed_linear_forward(s.o.data(), d, s.a.data(), d, Ba, pk.self_out);
-  add_norm(x, s.o, lw.norm1, Ba, d);
-  nn::packed_linear_forward(s.qkv.data(), d, x.data(), d, Ba, pk.cross_q);
-  for (int r = 0; r < Ba; ++r) {
-    const int b = s.act[size_t(r)];
+  nn::packed_linear_forward(s.o.data(), d, s.a.data(), d, n, pk.self_out);
+  add_norm(x, s.o, lw.norm1, n, d);
+  nn::packed_linear_forward(s.qkv.data(), d, x.data(), d, n, pk.cross_q);
+  for (int r = 0; r < n; ++r) {
+    const int b = s.rb[size_t(r)];
     const float* kv = s.cross_at(b, c, l);
-    if (r + 1 < Ba) {
-      const float* nkv = s.cross_at(s.act[size_t(r + 1)], c, l);
+    if (r + 1 < n && s.rb[size_t(r + 1)] != b) {
+      const float* nkv = s.cross_at(s.rb[size_t(r + 1)], c, l);
       for (long i = 0; i < s.kv_block; i += 16) __builtin_prefetch(nkv + i, 0, 2);
     }
     const IpuInputs& in = *s.ipus[size_t(b)];
@@ -174,12 +178,12 @@ void decoder_layer_step(const LockstepState& s, RowMat& x, const nn::DecoderLaye
     nn::attend_heads_blocked(s.a.data() + long(r) * d, s.scratch.data(), q, kv, 16L * d, kv + long(s.W16) * d,
                              d, in.words(), d, H, s.scale, in.word_mask.data());
   }
-  nn::packed_linear_forward(s.o.data(), d, s.a.data(), d, Ba, pk.cross_out);
-  add_norm(x, s.o, lw.norm2, Ba, d);
+  nn::packed_linear_forward(s.o.data(), d, s.a.data(), d, n, pk.cross_out);
+  add_norm(x, s.o, lw.norm2, n, d);
   const int F = pk.ff1.OC;
-  nn::packed_linear_forward(s.hidden.data(), F, x.data(), d, Ba, pk.ff1, true);
-  nn::packed_linear_forward(s.o.data(), d, s.hidden.data(), F, Ba, pk.ff2);
-  add_norm(x, s.o, lw.norm3, Ba, d);
+  nn::packed_linear_forward(s.hidden.data(), F, x.data(), d, n, pk.ff1, true);
+  nn::packed_linear_forward(s.o.data(), d, s.hidden.data(), F, n, pk.ff2);
+  add_norm(x, s.o, lw.norm3, n, d);
 }
 
 // The frame_decoder extension: every frame of an IPU scored at once, then chosen like the LSTM's.
@@ -281,19 +285,47 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
     nn::add_positional_encoding(pe.data() + long(t) * d, &pos, 1, d);
   }
 
-  // Step buffers for the Ba active IPUs (rows).
-  RowMat x(B, d), qkv(B, 3 * d), a(B, d), o(B, d), hidden(B, cfg.d_ff), Hc(B, Cd), cols(B, 3 * Cd);
+  // Step buffers: up to two rows per IPU in the channel decoders (its step and the next one), one
+  // per active IPU after them.
+  RowMat x(2 * B, d), qkv(2 * B, 3 * d), a(2 * B, d), o(2 * B, d), hidden(2 * B, cfg.d_ff), Hc(B, Cd),
+      cols(B, 3 * Cd);
   RowMat y0(B, A), y1(B, A), y2(B, A), logits(B, V);
   // Conv histories per IPU: the inputs at t-2 and t-1 of each causal conv (zeros before t = 0).
   RowMat hist0 = RowMat::Zero(B, 2 * Cd), hist1 = RowMat::Zero(B, 2 * A), hist2 = RowMat::Zero(B, 2 * A);
   std::vector<int32_t> prev(size_t(B) * C, int32_t(cfg.bos()));
+  // A channel decoder whose token repeated at the last step also runs the next step with the same
+  // token as input; when the token chosen next is that one again, the row is exactly the one the
+  // next step would compute (the same operations on the same inputs, its cache rows included), so
+  // that step skips the channel's weights. spec_in (B*C): the input that row used, -1 for none.
+  std::vector<int32_t> prev2(size_t(B) * C, -1), spec_in(size_t(B) * C, -1);
+  RowMat spec(long(B) * C, d);
+  std::vector<int> rb, rt;
   std::vector<float> scratch(size_t(H) * size_t(std::max(Tmax, Wmax)) + 16);  // H rows of weights
   std::vector<int> act;
   Chooser choose;
   const float emb_scale = std::sqrt(float(d));
-  const LockstepState state{ipus,        act,           C,   L,   H,        d,           dh,
-                            Tmax,        scale,         T16, W16, kv_block, cache_block, cross.data(),
-                            cache.get(), cache16.get(), qkv, a,   o,        hidden,      scratch};
+  const LockstepState state{ipus,
+                            rb,
+                            rt,
+                            C,
+                            L,
+                            H,
+                            d,
+                            dh,
+                            Tmax,
+                            scale,
+                            T16,
+                            W16,
+                            kv_block,
+                            cache_block,
+                            cross.data(),
+                            cache.get(),
+                            cache16.get(),
+                            qkv,
+                            a,
+                            o,
+                            hidden,
+                            scratch};
 
   // conv step: rows r of `in_now` (Ba, IC) with history (B, 2*IC) -> relu(conv) in res (Ba, A), then
   // the history shifts.
@@ -324,6 +356,7 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
       const uint64_t stream = streams.empty() ? uint64_t(b) : streams[size_t(b)];
       const int k = choose(logits.data() + long(r) * V, V, opt, stream, t, c);
       out[size_t(b)](c, t) = k;
+      prev2[size_t(b) * C + size_t(c)] = prev[size_t(b) * C + size_t(c)];
       prev[size_t(b) * C + size_t(c)] = k;
       if (probs)
         softmax_row((*probs)[size_t(b)].row(long(c) * ipus[size_t(b)]->frames + t).data(),
@@ -338,17 +371,49 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
     const int Ba = int(act.size());
     for (int c = 0; c < C; ++c) {
       const auto& D = w.decoders[size_t(c)];
+      rb.clear();
+      rt.clear();
       for (int r = 0; r < Ba; ++r) {
+        const int b = act[size_t(r)];
+        const size_t bc = size_t(b) * C + size_t(c);
+        if (spec_in[bc] >= 0 && spec_in[bc] == prev[bc]) {  // computed at the last step: H_c(t) as is
+          Hc.block(r, c * d, 1, d) = spec.row(long(bc));
+          spec_in[bc] = -1;
+          continue;
+        }
+        spec_in[bc] = -1;
+        rb.push_back(b);
+        rt.push_back(t);
+        if (prev[bc] == prev2[bc] && t + 1 < ipus[size_t(b)]->frames) {  // and step t + 1, same token
+          rb.push_back(b);
+          rt.push_back(t + 1);
+        }
+      }
+      const int n = int(rb.size());
+      for (int r = 0; r < n; ++r) {
         float* xr = x.data() + long(r) * d;
-        nn::embedding_forward(xr, &prev[size_t(act[size_t(r)]) * C + size_t(c)], D.embed, 1, V + 1, d,
+        nn::embedding_forward(xr, &prev[size_t(rb[size_t(r)]) * C + size_t(c)], D.embed, 1, V + 1, d,
                               emb_scale);
-        const float* pr = pe.data() + long(t) * d;
+        const float* pr = pe.data() + long(rt[size_t(r)]) * d;
         for (int e = 0; e < d; ++e) xr[e] += pr[e];
       }
-      for (int l = 0; l < L; ++l)
-        decoder_layer_step(state, x, D.layers[size_t(l)], pk->layers[size_t(c)][size_t(l)], c, l, t, Ba);
-      for (int r = 0; r < Ba; ++r) Hc.block(r, c * d, 1, d) = x.row(r);
+      if (n > 0)
+        for (int l = 0; l < L; ++l)
+          decoder_layer_step(state, x, D.layers[size_t(l)], pk->layers[size_t(c)][size_t(l)], c, l, n);
+      for (int r = 0, k = 0; r < Ba; ++r) {
+        const int b = act[size_t(r)];
+        const size_t bc = size_t(b) * C + size_t(c);
+        if (k >= n || rb[size_t(k)] != b) continue;  // taken from spec above
+        Hc.block(r, c * d, 1, d) = x.row(k);
+        ++k;
+        if (k < n && rb[size_t(k)] == b) {  // the row of step t + 1
+          spec.row(long(bc)) = x.row(k);
+          spec_in[bc] = prev[bc];
+          ++k;
+        }
+      }
       if (cfg.ablate_aur) {  // the channel's own head on H_c; its token feeds only its own next step
+        for (int r = 0; r < Ba; ++r) x.row(r) = Hc.block(r, c * d, 1, d);
         nn::packed_linear_forward(logits.data(), V, x.data(), d, Ba, pk->heads[size_t(c)]);
         choose_channel(c, Ba);
       }

@@ -194,3 +194,40 @@ TEST_CASE(
   const IpuInputs c = random_ipu(m.config(), 12, 124, r2), d = random_ipu(m.config(), 4, 40, r2);
   CHECK(decode_batch(m, {&c, &d}, {}) == decode_batch(m, {&c, &d}, exact));
 }
+
+TEST_CASE(
+    "channels that repeat their token run one step ahead: decoding still equals re-running the prefix") {
+  // The bundled autoregressive model's greedy tokens mostly repeat, so its channel decoders run the
+  // next step ahead nearly everywhere and take that row at the next step.
+  const auto ar = std::filesystem::path(UPPERFACE_SOURCE_DIR) / "assets" / "transformer-ar.safetensors";
+  const Model m = Model::load(ar);
+  std::mt19937 rng(12);
+  const IpuInputs a = random_ipu(m.config(), 5, 40, rng), b = random_ipu(m.config(), 3, 23, rng);
+  DecodeOptions exact;
+  exact.f32_cache = true;  // as the teacher-forced pass that decode_naive re-runs
+  std::vector<nn::RowMat> probs;
+  const auto batch = decode_batch(m, {&a, &b}, exact, {}, &probs);
+  long repeats = 0, steps = 0;
+  for (long t = 1; t < batch[0].cols(); ++t, ++steps) repeats += batch[0].col(t) == batch[0].col(t - 1);
+  MESSAGE("steps repeating all nine tokens: " << repeats << " of " << steps);
+  CHECK(repeats * 2 > steps);
+  CHECK(decode_naive(m, a, exact) == batch[0]);
+  CHECK(decode_naive(m, b, exact, 1) == batch[1]);
+  CHECK(decode(m, b, exact, 1) == batch[1]);
+  // The distributions of every step against the teacher-forced pass on the decoded tokens.
+  for (size_t i = 0; i < 2; ++i) {
+    const IpuInputs& in = i == 0 ? a : b;
+    Tokens tin(kNumChannels, in.frames);
+    tin.col(0).setConstant(m.config().bos());
+    tin.rightCols(in.frames - 1) = batch[i].leftCols(in.frames - 1);
+    const nn::RowMat lg = forward_logits(m, in, forward_memory(m, in), tin);
+    float worst = 0;
+    for (long r = 0; r < lg.rows(); ++r) {
+      Eigen::RowVectorXf p = (lg.row(r).array() - lg.row(r).maxCoeff()).exp();
+      p /= p.sum();
+      worst = std::max(worst, (p - probs[i].row(r)).cwiseAbs().maxCoeff());
+    }
+    MESSAGE("IPU " << i << ": max |p - teacher-forced p| " << worst);
+    CHECK(worst < 1e-5f);
+  }
+}
