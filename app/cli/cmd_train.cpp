@@ -45,6 +45,9 @@ constexpr const char* kUsage =
     "                      the word (deep supervision of the memory; default 0)\n"
     "  --embed-init-sd X  transformer: draw the decoders' token embeddings N(0, X^2) instead of\n"
     "                      N(0, 1), so that Embedding * sqrt(d) starts at PE's scale (default: 1)\n"
+    "  --text-noise SD     transformer: add N(0, SD^2) to every dimension of every word's text\n"
+    "                      embedding in training, so that unseen words get what their neighbours in\n"
+    "                      the embedding space get (default 0)\n"
     "  --token-dropout P   transformer: replace each previous-frame input token by BOS with\n"
     "                      probability P in training, so the model must use speech and text (default 0)\n"
     "  --init M.safetensors  start from this checkpoint's parameters (same architecture and sizes)\n"
@@ -151,6 +154,7 @@ int run_train(Args& args) {
   o.memory_variance = args.number({"--memory-variance"}, o.memory_variance);
   o.guided_attention = args.number({"--guided-attention"}, o.guided_attention);
   o.memory_supervision = args.number({"--memory-supervision"}, o.memory_supervision);
+  o.text_noise = args.number({"--text-noise"}, o.text_noise);
   o.decoder_embed_init_sd = args.number({"--embed-init-sd"}, o.decoder_embed_init_sd);
   if (auto i = args.value({"--init"})) o.init = *i;
   if (auto e = args.values({"--extension"}); !e.empty()) o.extensions = e;

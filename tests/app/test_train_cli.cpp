@@ -168,6 +168,12 @@ TEST_CASE("train and corpus CLI: bad inputs give one clear error and the right e
   CHECK(r.err.find("--memory-variance applies to the transformer only") != std::string::npos);
   r = test::run(tiny(dir, "m.safetensors") + " --arch transformer --memory-variance -1");
   CHECK(r.code == 2);
+  r = test::run(tiny(dir, "m.safetensors") + " --text-noise 0.3");  // the LSTM has none
+  CHECK(r.code == 2);
+  CHECK(r.err.find("--text-noise applies to the transformer only") != std::string::npos);
+  r = test::run(tiny(dir, "m.safetensors") + " --arch transformer --text-noise -0.1");
+  CHECK(r.code == 2);
+  CHECK(r.err.find("--text-noise must be in [0, 10]") != std::string::npos);
   r = test::run(tiny(dir, "m.safetensors") + " --arch transformer --heads 3");
   CHECK(r.code == 2);
   CHECK(r.err.find("not a multiple of n_heads") != std::string::npos);

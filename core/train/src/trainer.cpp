@@ -53,6 +53,7 @@ nlohmann::json TrainOptions::trajectory_json() const {
   if (memory_variance > 0) j["memory_variance"] = memory_variance;
   if (guided_attention > 0) j["guided_attention"] = guided_attention;
   if (memory_supervision > 0) j["memory_supervision"] = memory_supervision;
+  if (text_noise > 0) j["text_noise"] = text_noise;
   if (decoder_embed_init_sd > 0) j["decoder_embed_init_sd"] = decoder_embed_init_sd;
   if (!init.empty()) j["init"] = init.string();
   if (!extensions.empty()) {
@@ -116,6 +117,7 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
       throw UsageError(
           "--token-dropout applies to the transformer only (the LSTM baseline does not feed "
           "its previous tokens)");
+    if (opt.text_noise > 0) throw UsageError("--text-noise applies to the transformer only");
     const auto lstm_ext = lstm_known_extensions();
     for (const auto& e : opt.extensions)
       if (std::find(lstm_ext.begin(), lstm_ext.end(), e) == lstm_ext.end())
@@ -168,6 +170,8 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
     if (opt.guided_attention > 0) c.extra["guided_attention"] = opt.guided_attention;
     if (opt.memory_supervision < 0) throw UsageError("--memory-supervision must be >= 0");
     if (opt.memory_supervision > 0) c.extra["memory_supervision"] = opt.memory_supervision;
+    if (!(opt.text_noise >= 0 && opt.text_noise <= 10)) throw UsageError("--text-noise must be in [0, 10]");
+    if (opt.text_noise > 0) c.extra["text_noise"] = opt.text_noise;
     if (opt.decoder_embed_init_sd < 0)
       throw UsageError("--embed-init-sd must be >= 0 (0: PyTorch's N(0, 1))");
     if (opt.decoder_embed_init_sd > 0) c.extra["decoder_embed_init_sd"] = opt.decoder_embed_init_sd;
@@ -483,6 +487,7 @@ TrainOptions read_state_options(const fs::path& state) {
     if (s.contains("memory_variance")) o.memory_variance = s.at("memory_variance");
     if (s.contains("guided_attention")) o.guided_attention = s.at("guided_attention");
     if (s.contains("memory_supervision")) o.memory_supervision = s.at("memory_supervision");
+    if (s.contains("text_noise")) o.text_noise = s.at("text_noise");
     if (s.contains("decoder_embed_init_sd")) o.decoder_embed_init_sd = s.at("decoder_embed_init_sd");
     if (s.contains("init")) o.init = s.at("init").get<std::string>();
     if (s.contains("extensions")) {

@@ -159,7 +159,7 @@ double TransformerModel::run(const Batch& batch, bool train, bool backward, Rng*
 
 // [SECTION] forward
 
-void TransformerModel::forward_memory(const Batch& bt, const nn::Dropout& drop) {
+void TransformerModel::forward_memory(const Batch& bt, const nn::Dropout& drop, Rng* noise_rng) {
   Work& k = *work_;
   const ModelWeights& w = bound(k.w, k.w_base, cfg_, params_);
   const nn::LayerDims dims{cfg_.d_model, cfg_.n_heads, cfg_.d_ff};
@@ -203,6 +203,16 @@ void TransformerModel::forward_memory(const Batch& bt, const nn::Dropout& drop) 
     k.text_in.assign(size_t(BW * E), 0.f);
   else
     k.text_in = bt.text;
+  // Text noise (training only, config key "text_noise" = SD): N(0, SD^2) is added to every
+  // dimension of every real word's embedding, so that the model answers a neighbourhood of the
+  // embedding space rather than the exact vectors of the words it trained on, and a word it never
+  // saw gets what its neighbours get. The frame decoder's own read of the embedding (frame_text)
+  // sees the same noisy vector.
+  const double text_sd = noise_rng && !cfg_.ablate_text ? cfg_.extra.value("text_noise", 0.0) : 0.0;
+  if (text_sd > 0)
+    for (long r = 0; r < BW; ++r)
+      if (wmask[r] > 0)
+        for (int e = 0; e < E; ++e) k.text_in[size_t(r * E + e)] += float(text_sd) * noise_rng->normal();
   k.t.resize(size_t(BW * d));
   nn::linear_forward(k.t.data(), k.text_in.data(), w.text_proj.w, w.text_proj.b, int(BW), E, d);
   nn::add_positional_encoding(k.t.data(), bt.word_pos.data(), int(BW), d);
@@ -407,7 +417,7 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
   Work& k = *work_;
   const int B = bt.B, W = bt.W, d = cfg_.d_model;
   const nn::Dropout drop{train ? rng : nullptr, train ? cfg_.dropout : 0.0};
-  forward_memory(bt, drop);
+  forward_memory(bt, drop, train ? rng : nullptr);
   if (out)
     for (int b = 0; b < B; ++b)
       for (int i = 0; i < W; ++i)

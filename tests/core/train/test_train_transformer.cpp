@@ -398,3 +398,49 @@ TEST_CASE("guided attention term: training only, and its gradient matches finite
         "decoders.0.layers." + std::to_string(cfg.dec_layers - 1) + ".multihead_attn.in_proj_weight"};
   });
 }
+
+TEST_CASE("text noise: Gaussian noise on the real words' embeddings in training only") {
+  REQUIRE_SHARED("fixtures/parity/small/expected.safetensors");
+  auto p = load_grad_parity();  // dropout 0: the noise is the only random draw of a training step
+  const auto& s = p.batch;
+  const double eval = p.model->outputs(s).loss;
+  const double sd = 0.3;
+  ModelConfig cfg = p.cfg;
+  cfg.extra["text_noise"] = sd;
+  train::TransformerModel m(cfg, 0);
+  m.params() = p.model->params();
+  train::Rng rng(11);
+  m.zero_grads();
+  const double noisy = m.forward_backward(s, true, rng);
+  const auto g_noisy = m.grads();
+  CHECK(noisy != doctest::Approx(eval).epsilon(1e-5));              // the noise changes the step
+  CHECK(m.outputs(s).loss == doctest::Approx(eval).epsilon(1e-7));  // evaluation never adds it
+
+  // The same draws, added by hand to the real words of the batch, give the same loss and gradients
+  // in a model without the key: the noise goes where it says and nowhere else (padding untouched).
+  train::Rng draw(11);
+  train::Batch by_hand = s;
+  for (long r = 0; r < long(s.B) * s.W; ++r)
+    if (s.word_mask[size_t(r)] > 0)
+      for (int e = 0; e < s.E; ++e) by_hand.text[size_t(r * s.E + e)] += float(sd) * draw.normal();
+  train::Rng unused(0);
+  p.model->zero_grads();
+  CHECK(p.model->forward_backward(by_hand, true, unused) == doctest::Approx(noisy).epsilon(1e-6));
+  const auto g_hand = p.model->grads();
+  REQUIRE(g_hand.size() == g_noisy.size());
+  double worst = 0, scale = 0;
+  for (size_t i = 0; i < g_hand.size(); ++i) {
+    worst = std::max(worst, double(std::abs(g_hand[i] - g_noisy[i])));
+    scale = std::max(scale, double(std::abs(g_hand[i])));
+  }
+  CHECK(worst <= 1e-5 * std::max(1.0, scale));
+
+  // With the text ablated there is nothing to add noise to.
+  ModelConfig ab = cfg;
+  ab.ablate_text = true;
+  train::TransformerModel ma(ab, 0);
+  ma.params() = p.model->params();
+  train::Rng r1(11);
+  ma.zero_grads();
+  CHECK(ma.forward_backward(s, true, r1) == doctest::Approx(ma.outputs(s).loss).epsilon(1e-7));
+}

@@ -48,6 +48,7 @@ struct TrainOptions {
   // Transformer: weight of the memory variance term (train/src/transformer_model.cpp; 0: off).
   double memory_variance = 0.0;
   double memory_supervision = 0.0;     // lambda of the per-word loss on M's first nine dimensions
+  double text_noise = 0.0;             // SD of the Gaussian noise on the text embeddings in training
   double decoder_embed_init_sd = 0.0;  // > 0: the decoders' token embeddings start N(0, sd^2)
   double guided_attention = 0.0;       // lambda of the guided-attention loss (transformer, training only)
   // Start from this checkpoint's parameters (same architecture and sizes) instead of a random

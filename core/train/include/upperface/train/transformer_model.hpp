@@ -67,7 +67,7 @@ class TransformerModel : public TrainableModel {
   //   memory_terms     training-only terms on M                        -> dmem_terms
   // and the backward in reverse: channel_loss_backward (dlogits), backward_decoders or backward_frames
   // (dmem), backward_memory (every parameter below M).
-  void forward_memory(const Batch& bt, const nn::Dropout& drop);
+  void forward_memory(const Batch& bt, const nn::Dropout& drop, Rng* noise_rng);
   void prepare_targets(const Batch& bt, double loss_terms, bool train, Rng* rng);
   double forward_decoders(const Batch& bt, const nn::Dropout& drop, Outputs* out, int out_b0, int out_T);
   double forward_frames(const Batch& bt, Outputs* out, int out_b0, int out_T);
