@@ -14,6 +14,8 @@
 #define UPPERFACE_X86 1
 #endif
 
+#include "simd_exp.hpp"
+
 // The vector helpers below are internal and inlined: the ABI note about passing vectors does not apply.
 #pragma GCC diagnostic ignored "-Wpsabi"
 // GCC 12 flags the _mm256_undefined_*() placeholders inside its own AVX-512 extract intrinsics
@@ -429,27 +431,10 @@ __attribute__((target("avx2,fma"))) bool attend_head_avx2(float* out, float* att
 #endif
 
 #ifdef UPPERFACE_X86
-// exp(x) for x <= 0, the polynomial of exp256_neg on 16 lanes.
-__attribute__((target("avx512f,avx512dq,avx2,fma"))) inline __m512 exp512_neg(__m512 x) {
-  x = _mm512_max_ps(x, _mm512_set1_ps(-87.0f));
-  const __m512 n = _mm512_roundscale_ps(_mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)),
-                                        _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
-  __m512 r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693359375f), x);
-  r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.12194440e-4f), r);
-  __m512 p = _mm512_set1_ps(1.9875691500e-4f);
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.3981999507e-3f));
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(8.3334519073e-3f));
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(4.1665795894e-2f));
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.6666665459e-1f));
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(5.0000001201e-1f));
-  p = _mm512_fmadd_ps(p, _mm512_mul_ps(r, r), _mm512_add_ps(r, _mm512_set1_ps(1.0f)));
-  const __m512i e = _mm512_slli_epi32(_mm512_add_epi32(_mm512_cvtps_epi32(n), _mm512_set1_epi32(127)), 23);
-  return _mm512_mul_ps(p, _mm512_castsi512_ps(e));
-}
-
-__attribute__((target("avx512f,avx512dq,avx2,fma"))) inline __mmask16 lanes(int left) {
-  return left >= 16 ? __mmask16(0xFFFF) : left > 0 ? __mmask16((1u << left) - 1u) : __mmask16(0);
-}
+// exp(x) for x <= 0 (the polynomial of exp256_neg on 16 lanes) and the first `left` lanes: shared
+// with the inference kernels.
+using simd::exp_neg;
+using simd::lanes;
 
 // The lanes of m whose key_mask[j + lane] > 0.5 (all of m without a mask).
 __attribute__((target("avx512f,avx512dq,avx2,fma"))) inline __mmask16 visible(__mmask16 m,
@@ -496,7 +481,7 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) bool attend_head_blocked_av
   for (int j = 0; j < M; j += 16) {
     const __mmask16 m = lanes(M - j), vis = visible(m, key_mask, j);
     const __m512 e =
-        _mm512_maskz_mov_ps(vis, exp512_neg(_mm512_sub_ps(_mm512_maskz_loadu_ps(m, att + j), mx)));
+        _mm512_maskz_mov_ps(vis, exp_neg(_mm512_sub_ps(_mm512_maskz_loadu_ps(m, att + j), mx)));
     _mm512_mask_storeu_ps(att + j, m, e);  // masked keys: exactly 0
     sv = _mm512_add_ps(sv, e);
   }
@@ -566,7 +551,7 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) bool attend_4x16_avx512(flo
     for (int j = 0; j < M; j += 16) {
       const __mmask16 m = lanes(M - j), vis = visible(m, key_mask, j);
       const __m512 e =
-          _mm512_maskz_mov_ps(vis, exp512_neg(_mm512_sub_ps(_mm512_maskz_loadu_ps(m, ah + j), mx)));
+          _mm512_maskz_mov_ps(vis, exp_neg(_mm512_sub_ps(_mm512_maskz_loadu_ps(m, ah + j), mx)));
       _mm512_mask_storeu_ps(ah + j, m, e);
       sv = _mm512_add_ps(sv, e);
     }

@@ -1,12 +1,13 @@
-// exp for softmax arguments (x <= 0) in AVX-512 registers, Cephes' expf as in kernels.cpp: shared by
-// the inference kernels (kv_cache.cpp, infer.cpp).
+// exp for softmax arguments (x <= 0) in AVX-512 registers (Cephes' expf), and a mask of the first
+// lanes: shared by the kernels (kernels.cpp, kv_cache.cpp, infer.cpp). The target list is the
+// smallest of their callers', so that every caller can inline them.
 #pragma once
 #if defined(__x86_64__) || defined(__i386__)
 #include <immintrin.h>
 
 namespace upperface::nn::simd {
 
-__attribute__((target("avx512f,avx512dq,avx2,fma,f16c"))) inline __m512 exp_neg(__m512 x) {
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) inline __m512 exp_neg(__m512 x) {
   x = _mm512_max_ps(x, _mm512_set1_ps(-87.0f));
   const __m512 n = _mm512_roundscale_ps(_mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)),
                                         _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
@@ -23,7 +24,7 @@ __attribute__((target("avx512f,avx512dq,avx2,fma,f16c"))) inline __m512 exp_neg(
   return _mm512_mul_ps(p, _mm512_castsi512_ps(e));
 }
 
-__attribute__((target("avx512f,avx512dq,avx2,fma,f16c"))) inline __mmask16 lanes(int left) {
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) inline __mmask16 lanes(int left) {
   return left >= 16 ? __mmask16(0xFFFF) : left > 0 ? __mmask16((1u << left) - 1u) : __mmask16(0);
 }
 
