@@ -16,16 +16,7 @@
 #include "upperface/nn/kernels.hpp"
 #include "upperface/nn/layers.hpp"
 
-#if defined(__x86_64__) || defined(__i386__)
-#include <immintrin.h>
-#define UPPERFACE_X86 1
-#endif
-
-#pragma GCC diagnostic ignored "-Wpsabi"
-// GCC 12 flags the _mm256_undefined_*() placeholders inside its own AVX-512 intrinsics.
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
-#endif
+#include "simd.hpp"
 
 namespace upperface::nn {
 

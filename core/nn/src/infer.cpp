@@ -11,15 +11,7 @@
 #include "upperface/nn/kernels.hpp"
 #include "upperface/nn/layernorm.hpp"
 
-#if defined(__x86_64__) || defined(__i386__)
-#define UPPERFACE_X86 1
-#endif
-
-#pragma GCC diagnostic ignored "-Wpsabi"
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
-#pragma GCC diagnostic ignored "-Wuninitialized"
-#endif
+#include "simd.hpp"
 
 namespace upperface::nn {
 

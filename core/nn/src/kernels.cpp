@@ -10,19 +10,9 @@
 
 #if defined(__x86_64__) || defined(__i386__)
 #include <cpuid.h>
-#include <immintrin.h>
-#define UPPERFACE_X86 1
 #endif
-
+#include "simd.hpp"
 #include "simd_exp.hpp"
-
-// The vector helpers below are internal and inlined: the ABI note about passing vectors does not apply.
-#pragma GCC diagnostic ignored "-Wpsabi"
-// GCC 12 flags the _mm256_undefined_*() placeholders inside its own AVX-512 extract intrinsics
-// (clang, which builds the fuzz harnesses, has no such warning).
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
-#endif
 
 namespace upperface::nn {
 

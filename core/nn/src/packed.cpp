@@ -7,17 +7,7 @@
 
 #include "upperface/nn/kernels.hpp"
 
-#if defined(__x86_64__) || defined(__i386__)
-#include <immintrin.h>
-#define UPPERFACE_X86 1
-#endif
-
-// The vector helpers below are internal and inlined: the ABI note about passing vectors does not apply.
-#pragma GCC diagnostic ignored "-Wpsabi"
-// GCC 12 flags the undefined placeholders inside its own AVX-512 intrinsics (as in kernels.cpp).
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
-#endif
+#include "simd.hpp"
 
 namespace upperface::nn {
 

@@ -2,8 +2,8 @@
 // lanes: shared by the kernels (kernels.cpp, kv_cache.cpp, infer.cpp). The target list is the
 // smallest of their callers', so that every caller can inline them.
 #pragma once
-#if defined(__x86_64__) || defined(__i386__)
-#include <immintrin.h>
+#include "simd.hpp"
+#ifdef UPPERFACE_X86
 
 namespace upperface::nn::simd {
 
