@@ -1,16 +1,94 @@
-// Multi-head attention: forward (scores, masked softmax, weighted sum of values, per head) and backward.
+// Multi-head attention: forward (scores, masked softmax, weighted sum of values, per head) and backward;
+// with probs kept (training) on AVX-512, both as products of the register-blocked GEMM.
 #include "upperface/nn/attention.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <vector>
 
+#include "simd.hpp"
+#include "simd_exp.hpp"
 #include "upperface/nn/kernels.hpp"
 #include "upperface/nn/tensor.hpp"
 
 namespace upperface::nn {
 
 namespace {
+// Query rows per block of the GEMM paths: the register tile's height, so that a causal block needs
+// only the keys up to its last query, and key blocks of the same width line up with it.
+constexpr int kRows = 12;
+
+#ifdef UPPERFACE_X86
+using simd::lanes;
+
+// Row i of S (its first n of M columns computed): scaled, softmax over the first `vis` columns whose
+// key_mask > 0.5 (null: all), weight 0 for the others and for columns n..M. All zeros when no key
+// is visible.
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) void softmax_row_train(float* s, int n, int M, int vis,
+                                                                            float scale,
+                                                                            const float* key_mask) {
+  const __m512 sc = _mm512_set1_ps(scale), ninf = _mm512_set1_ps(-std::numeric_limits<float>::infinity());
+  __m512 mv = ninf;
+  for (int j = 0; j < n; j += 16) {
+    const __mmask16 m = lanes(n - j);
+    __mmask16 v = lanes(vis - j);
+    if (key_mask && v)
+      v = _mm512_mask_cmp_ps_mask(v, _mm512_maskz_loadu_ps(v, key_mask + j), _mm512_set1_ps(0.5f),
+                                  _CMP_GT_OQ);
+    const __m512 y = _mm512_mask_blend_ps(v, ninf, _mm512_mul_ps(_mm512_maskz_loadu_ps(m, s + j), sc));
+    _mm512_mask_storeu_ps(s + j, m, y);
+    mv = _mm512_max_ps(mv, y);
+  }
+  std::fill(s + n, s + M, 0.f);
+  const float mx = _mm512_reduce_max_ps(mv);
+  if (mx == -std::numeric_limits<float>::infinity()) {
+    std::fill(s, s + n, 0.f);
+    return;
+  }
+  const __m512 mxv = _mm512_set1_ps(mx);
+  __m512 sum = _mm512_setzero_ps();
+  for (int j = 0; j < n; j += 16) {
+    const __mmask16 m = lanes(n - j);
+    const __m512 y = _mm512_maskz_loadu_ps(m, s + j);
+    // Invisible lanes hold -inf: zero them exactly rather than through exp's clamp.
+    const __mmask16 fin = _mm512_mask_cmp_ps_mask(m, y, ninf, _CMP_NEQ_OQ);
+    const __m512 e = _mm512_maskz_mov_ps(fin, simd::exp_neg(_mm512_sub_ps(y, mxv)));
+    _mm512_mask_storeu_ps(s + j, m, e);
+    sum = _mm512_add_ps(sum, e);
+  }
+  const __m512 inv = _mm512_set1_ps(1.0f / _mm512_reduce_add_ps(sum));
+  for (int j = 0; j < n; j += 16) {
+    const __mmask16 m = lanes(n - j);
+    _mm512_mask_storeu_ps(s + j, m, _mm512_mul_ps(_mm512_maskz_loadu_ps(m, s + j), inv));
+  }
+}
+
+// The softmax's backward on one row, in place: dp (n) holds dL/dP (plus dprobs' row when not null)
+// and receives dS = scale * P * (dP - sum_j P_j dP_j). Keys with P = 0 get 0.
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) void softmax_backward_row(float* dp, const float* p,
+                                                                               const float* dprob, int n,
+                                                                               float scale) {
+  __m512 acc = _mm512_setzero_ps();
+  for (int j = 0; j < n; j += 16) {
+    const __mmask16 m = lanes(n - j);
+    __m512 g = _mm512_maskz_loadu_ps(m, dp + j);
+    if (dprob) {
+      g = _mm512_add_ps(g, _mm512_maskz_loadu_ps(m, dprob + j));
+      _mm512_mask_storeu_ps(dp + j, m, g);
+    }
+    acc = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(m, p + j), g, acc);
+  }
+  const __m512 rs = _mm512_set1_ps(_mm512_reduce_add_ps(acc)), sc = _mm512_set1_ps(scale);
+  for (int j = 0; j < n; j += 16) {
+    const __mmask16 m = lanes(n - j);
+    const __m512 pv = _mm512_maskz_loadu_ps(m, p + j);
+    const __m512 g = _mm512_sub_ps(_mm512_maskz_loadu_ps(m, dp + j), rs);
+    _mm512_mask_storeu_ps(dp + j, m, _mm512_mul_ps(_mm512_mul_ps(pv, g), sc));
+  }
+}
+#endif
+
 inline void one_query(float* o, const float* qi, const float* k, int ldk, const float* v, int ldv,
                       int visible, int d, int H, const float* key_mask, float* att_all, int M) {
   const int dh = d / H;
@@ -25,6 +103,30 @@ inline void one_query(float* o, const float* qi, const float* k, int ldk, const 
 
 void attention_forward(float* out, const float* q, int ldq, const float* k, int ldk, const float* v, int ldv,
                        int N, int M, int d, int H, const float* key_mask, bool causal, float* probs) {
+#ifdef UPPERFACE_X86
+  if (probs && kernels_use_avx512() && N > 0 && M > 0) {
+    // Training: each head's scores straight into probs through the GEMM (keys transposed once),
+    // the softmax on each row, then out_h = P_h V_h. Causal query blocks stop at their last key.
+    const int dh = d / H;
+    const float scale = 1.0f / std::sqrt(static_cast<float>(dh));
+    thread_local std::vector<float> kt;
+    if (kt.size() < size_t(d) * M) kt.resize(size_t(d) * M);
+    for (int j = 0; j < M; ++j)
+      for (int e = 0; e < d; ++e) kt[size_t(e) * M + j] = k[long(j) * ldk + e];
+    for (int h = 0; h < H; ++h) {
+      float* P = probs + long(h) * N * M;
+      for (int r0 = 0; r0 < N; r0 += kRows) {
+        const int m = std::min(kRows, N - r0), n = causal ? std::min(M, r0 + m) : M;
+        float* s = P + long(r0) * M;
+        gemm_nn(s, M, q + long(r0) * ldq + h * dh, ldq, kt.data() + long(h) * dh * M, M, m, n, dh, false);
+        for (int i = 0; i < m; ++i)
+          softmax_row_train(s + long(i) * M, n, M, causal ? std::min(n, r0 + i + 1) : n, scale, key_mask);
+        gemm_nn(out + long(r0) * d + h * dh, d, s, M, v + h * dh, ldv, m, dh, n, false);
+      }
+    }
+    return;
+  }
+#endif
   std::vector<float> row(static_cast<size_t>(H) * M);
   for (int i = 0; i < N; ++i) {
     const int visible = causal ? std::min(M, i + 1) : M;
@@ -39,33 +141,51 @@ void attention_forward(float* out, const float* q, int ldq, const float* k, int 
 
 void attention_backward(float* dq, float* dk, float* dv, const float* dout, const float* q, int ldq,
                         const float* k, int ldk, const float* v, int ldv, const float* probs, int N, int M,
-                        int d, int H, const float* dprobs) {
+                        int d, int H, const float* dprobs, bool causal) {
   using SMap = Eigen::Map<RowMat, 0, Eigen::OuterStride<>>;
   using CSMap = Eigen::Map<const RowMat, 0, Eigen::OuterStride<>>;
   const int dh = d / H;
   const float scale = 1.0f / std::sqrt(static_cast<float>(dh));
-  if (kernels_use_avx512()) {
-    // The four products through the register-blocked GEMM (Eigen here is SSE2); P^T and dS^T are
-    // read in place by gemm_tn, V^T is a copy.
-    thread_local RowMat dP, vt;
-    thread_local Eigen::VectorXf rs;
-    dP.resize(N, M), vt.resize(dh, M), rs.resize(N);
+#ifdef UPPERFACE_X86
+  if (kernels_use_avx512() && N > 0 && M > 0) {
+    // The four products through the register-blocked GEMM (Eigen here is SSE2), the softmax's
+    // backward fused per row. Causal: query block [r0, r0+m) needs keys < r0+m (dP, dQ), and key
+    // block [j0, j0+mj) gets gradient from queries >= j0 only (dK, dV): the triangle above the
+    // diagonal blocks, where P and dS are 0, is never computed.
+    thread_local std::vector<float> ds, vt;
+    if (ds.size() < size_t(N) * M) ds.resize(size_t(N) * M);
+    if (vt.size() < size_t(d) * M) vt.resize(size_t(d) * M);
+    for (int j = 0; j < M; ++j)
+      for (int e = 0; e < d; ++e) vt[size_t(e) * M + j] = v[long(j) * ldv + e];
     for (int h = 0; h < H; ++h) {
       const float* Ph = probs + static_cast<long>(h) * N * M;
-      const CMatMap P(Ph, N, M);
+      const float* dPh = dprobs ? dprobs + static_cast<long>(h) * N * M : nullptr;
       const float* dO = dout + h * dh;
-      gemm_tn(dv + h * dh, ldv, Ph, M, dO, d, M, dh, N, true);  // dV += P^T dO
-      for (int j = 0; j < M; ++j)
-        for (int i = 0; i < dh; ++i) vt(i, j) = v[static_cast<long>(j) * ldv + h * dh + i];
-      gemm_nn(dP.data(), M, dO, d, vt.data(), M, N, M, dh, false);  // dP = dO V^T
-      if (dprobs) dP += CMatMap(dprobs + static_cast<long>(h) * N * M, N, M);
-      rs = (P.array() * dP.array()).rowwise().sum();
-      dP = (P.array() * (dP.colwise() - rs).array()) * scale;                      // dS, scaled
-      gemm_nn(dq + h * dh, ldq, dP.data(), M, k + h * dh, ldk, N, dh, M, true);    // dQ += dS K
-      gemm_tn(dk + h * dh, ldk, dP.data(), M, q + h * dh, ldq, M, dh, N, true);    // dK += dS^T Q
+      for (int r0 = 0; r0 < N; r0 += kRows) {
+        const int m = std::min(kRows, N - r0), n = causal ? std::min(M, r0 + m) : M;
+        float* s = ds.data() + long(r0) * M;
+        gemm_nn(s, M, dO + long(r0) * d, d, vt.data() + long(h) * dh * M, M, m, n, dh, false);  // dP = dO V^T
+        for (int i = 0; i < m; ++i)
+          softmax_backward_row(s + long(i) * M, Ph + long(r0 + i) * M, dPh ? dPh + long(r0 + i) * M : nullptr,
+                               n, scale);                                                   // dS, scaled
+        gemm_nn(dq + long(r0) * ldq + h * dh, ldq, s, M, k + h * dh, ldk, m, dh, n, true);  // dQ += dS K
+      }
+      if (!causal) {
+        gemm_tn(dv + h * dh, ldv, Ph, M, dO, d, M, dh, N, true);                   // dV += P^T dO
+        gemm_tn(dk + h * dh, ldk, ds.data(), M, q + h * dh, ldq, M, dh, N, true);  // dK += dS^T Q
+        continue;
+      }
+      for (int j0 = 0; j0 < std::min(M, N); j0 += kRows) {
+        const int mj = std::min(kRows, M - j0), rows = N - j0;
+        gemm_tn(dv + long(j0) * ldv + h * dh, ldv, Ph + long(j0) * M + j0, M, dO + long(j0) * d, d, mj, dh,
+                rows, true);
+        gemm_tn(dk + long(j0) * ldk + h * dh, ldk, ds.data() + long(j0) * M + j0, M,
+                q + long(j0) * ldq + h * dh, ldq, mj, dh, rows, true);
+      }
     }
     return;
   }
+#endif
   RowMat dP(N, M);
   for (int h = 0; h < H; ++h) {
     const CSMap Q(q + h * dh, N, dh, Eigen::OuterStride<>(ldq)),

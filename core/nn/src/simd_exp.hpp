@@ -1,6 +1,6 @@
 // exp for softmax arguments (x <= 0) in AVX-512 registers (Cephes' expf), and a mask of the first
-// lanes: shared by the kernels (kernels.cpp, kv_cache.cpp, infer.cpp). The target list is the
-// smallest of their callers', so that every caller can inline them.
+// lanes: shared by the kernels (kernels.cpp, kv_cache.cpp, infer.cpp, attention.cpp). The target
+// list is the smallest of their callers', so that every caller can inline them.
 #pragma once
 #include "simd.hpp"
 #ifdef UPPERFACE_X86

@@ -131,6 +131,7 @@ void self_block_train(float* x, int B, int N, const float* mask, bool causal, co
   const int d = dims.d, H = dims.heads;
   const long R = long(B) * N;
   c.in.assign(x, x + R * d);
+  c.causal = causal;
   c.proj.resize(size_t(R * 3 * d));
   linear_forward(c.proj.data(), x, w.in_w, w.in_b, int(R), d, 3 * d);
   c.probs.resize(size_t(long(B) * H * N * N));
@@ -158,7 +159,7 @@ void self_block_backward(float* dx, const AttentionW& g, const AttentionW& w, co
     const long o3 = long(b) * N * 3 * d;
     attention_backward(dqkv + o3, dqkv + o3 + d, dqkv + o3 + 2 * d, da + long(b) * N * d, c.proj.data() + o3,
                        3 * d, c.proj.data() + o3 + d, 3 * d, c.proj.data() + o3 + 2 * d, 3 * d,
-                       c.probs.data() + long(b) * H * N * N, N, N, d, H);
+                       c.probs.data() + long(b) * H * N * N, N, N, d, H, nullptr, c.causal);
   }
   linear_backward(dx, g.in_w, g.in_b, dqkv, c.in.data(), w.in_w, int(R), d, 3 * d);
 }

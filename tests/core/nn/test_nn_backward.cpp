@@ -2,6 +2,7 @@
 // transformer encoder/decoder layers with dropout) against central finite differences of their forwards.
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <functional>
 #include <vector>
@@ -282,7 +283,9 @@ TEST_CASE(
   }
 }
 
-TEST_CASE("nn gemm_nn / gemm_tn: register-blocked tiles with row and column tails - blocks of k - strides - accumulate") {
+TEST_CASE(
+    "nn gemm_nn / gemm_tn: register-blocked tiles with row and column tails - blocks of k - strides - "
+    "accumulate") {
   if (!nn::kernels_use_avx512()) {
     UPPERFACE_SKIP_UNSUPPORTED(
         "no AVX-512 on this machine (gemm_nn returns false and callers use other paths)");
@@ -305,7 +308,8 @@ TEST_CASE("nn gemm_nn / gemm_tn: register-blocked tiles with row and column tail
       auto a_at = [&](int m, int k) { return double(ta ? a[size_t(k * lda + m)] : a[size_t(m * lda + k)]); };
       for (const bool acc : {false, true}) {
         Vec c = c0;
-        REQUIRE((ta ? nn::gemm_tn : nn::gemm_nn)(c.data(), ldc, a.data(), lda, b.data(), ldb, s.M, s.N, s.K, acc));
+        REQUIRE((ta ? nn::gemm_tn : nn::gemm_nn)(c.data(), ldc, a.data(), lda, b.data(), ldb, s.M, s.N, s.K,
+                                                 acc));
         double worst = 0;
         for (int m = 0; m < s.M; ++m)
           for (int n = 0; n < ldc; ++n) {
@@ -319,4 +323,151 @@ TEST_CASE("nn gemm_nn / gemm_tn: register-blocked tiles with row and column tail
         CHECK(worst < 1e-4);
       }
     }
+}
+
+namespace {
+// Attention forward and backward in double, straight from the definitions (the reference of the
+// GEMM paths below): probs (H,N,M); dq, dk, dv added into.
+struct AttnRef {
+  std::vector<double> out, probs, dq, dk, dv;
+};
+AttnRef attention_reference(const Vec& q, int ldq, const Vec& k, int ldk, const Vec& v, int ldv,
+                            const Vec& dout, const float* dprobs, int N, int M, int d, int H,
+                            const float* mask, bool causal) {
+  const int dh = d / H;
+  const double scale = 1.0 / std::sqrt(double(dh));
+  AttnRef r;
+  r.out.assign(size_t(N) * d, 0.0);
+  r.probs.assign(size_t(H) * N * M, 0.0);
+  r.dq.assign(size_t(N) * ldq, 0.0);
+  r.dk.assign(size_t(M) * ldk, 0.0);
+  r.dv.assign(size_t(M) * ldv, 0.0);
+  for (int h = 0; h < H; ++h)
+    for (int i = 0; i < N; ++i) {
+      double* p = r.probs.data() + (size_t(h) * N + i) * M;
+      double mx = -1e300;
+      std::vector<bool> vis(static_cast<size_t>(M));
+      for (int j = 0; j < M; ++j) {
+        vis[size_t(j)] = (!causal || j <= i) && (!mask || mask[j] > 0.5f);
+        if (!vis[size_t(j)]) continue;
+        double s = 0;
+        for (int e = 0; e < dh; ++e)
+          s += double(q[size_t(i) * ldq + h * dh + e]) * k[size_t(j) * ldk + h * dh + e];
+        p[j] = s * scale;
+        mx = std::max(mx, p[j]);
+      }
+      double sum = 0;
+      for (int j = 0; j < M; ++j) sum += p[j] = vis[size_t(j)] ? std::exp(p[j] - mx) : 0.0;
+      for (int j = 0; j < M; ++j) {
+        if (sum > 0) p[j] /= sum;
+        for (int e = 0; e < dh; ++e)
+          r.out[size_t(i) * d + h * dh + e] += p[j] * v[size_t(j) * ldv + h * dh + e];
+      }
+      std::vector<double> ds(static_cast<size_t>(M));
+      double rs = 0;
+      for (int j = 0; j < M; ++j) {
+        double g = dprobs ? dprobs[(size_t(h) * N + i) * M + j] : 0.0;
+        for (int e = 0; e < dh; ++e)
+          g += double(dout[size_t(i) * d + h * dh + e]) * v[size_t(j) * ldv + h * dh + e];
+        ds[size_t(j)] = g;
+        rs += p[j] * g;
+      }
+      for (int j = 0; j < M; ++j) {
+        const double s = p[j] * (ds[size_t(j)] - rs) * scale;
+        for (int e = 0; e < dh; ++e) {
+          r.dq[size_t(i) * ldq + h * dh + e] += s * k[size_t(j) * ldk + h * dh + e];
+          r.dk[size_t(j) * ldk + h * dh + e] += s * q[size_t(i) * ldq + h * dh + e];
+          r.dv[size_t(j) * ldv + h * dh + e] += p[j] * dout[size_t(i) * d + h * dh + e];
+        }
+      }
+    }
+  return r;
+}
+// max |a - b| over max |b| (1 when b is all zeros).
+double rel_err(const Vec& a, const std::vector<double>& b) {
+  double e = 0, m = 0;
+  for (size_t i = 0; i < b.size(); ++i)
+    e = std::max(e, std::abs(double(a[i]) - b[i])), m = std::max(m, std::abs(b[i]));
+  return e / std::max(m, 1e-30);
+}
+}  // namespace
+
+TEST_CASE("nn attention: the training shapes (GEMM paths on AVX-512) against a double reference") {
+  // The decoders' causal self-attention over a stacked qkv (N = M = 124, and 29: blocks of 12 queries
+  // that do not divide N), and the cross-attention to 16 memory rows with masked keys, a query row
+  // that sees none (all keys masked) and a gradient on the weights themselves. Tolerance: 2e-5 of
+  // the largest value, for float sums of up to 124 terms and exp to about 1e-7.
+  MESSAGE("AVX-512 kernels in use: " << nn::kernels_use_avx512());
+  train::Rng r(11);
+  const int d = 64, H = 4;
+  struct Case {
+    int N, M;
+    bool causal, stacked, masked, all_masked, dprobs;
+  };
+  for (const Case cs :
+       {Case{124, 124, true, true, false, false, false}, Case{29, 29, true, true, false, false, false},
+        Case{124, 16, false, false, true, false, true}, Case{30, 16, false, false, true, true, false},
+        Case{16, 16, false, true, true, false, false}}) {
+    CAPTURE(cs.N);
+    CAPTURE(cs.M);
+    CAPTURE(cs.causal);
+    const int N = cs.N, M = cs.M;
+    const int ld = cs.stacked ? 3 * d : 2 * d;  // q, k, v in one (N, 3d) buffer, or q (N, d) and kv (M, 2d)
+    const int ldq = cs.stacked ? ld : d;
+    Vec q = randv(size_t(N) * ldq, r, 2.0), kv = cs.stacked ? Vec() : randv(size_t(M) * ld, r, 2.0);
+    const float* kp = cs.stacked ? q.data() + d : kv.data();
+    const float* vp = cs.stacked ? q.data() + 2 * d : kv.data() + d;
+    Vec kcopy(size_t(M) * ld);  // k and v with their strides, for the reference
+    std::copy(kp - (cs.stacked ? d : 0), kp - (cs.stacked ? d : 0) + size_t(M) * ld, kcopy.begin());
+    Vec mask(size_t(M), 1.f);
+    if (cs.masked) mask[1] = mask[size_t(M) - 2] = 0.f;
+    if (cs.all_masked) std::fill(mask.begin(), mask.end(), 0.f);
+    const Vec dout = randv(size_t(N) * d, r), dpr = randv(size_t(H) * N * M, r, 0.5);
+    // References read k and v as (M, ld) rows starting at column offsets.
+    const int koff = cs.stacked ? d : 0, voff = cs.stacked ? 2 * d : d;
+    Vec kref(size_t(M) * d), vref(size_t(M) * d);
+    for (int j = 0; j < M; ++j)
+      for (int e = 0; e < d; ++e)
+        kref[size_t(j) * d + e] = kcopy[size_t(j) * ld + koff + e],
+                             vref[size_t(j) * d + e] = kcopy[size_t(j) * ld + voff + e];
+    const float* mk = cs.masked ? mask.data() : nullptr;
+    const AttnRef ref = attention_reference(q, ldq, kref, d, vref, d, dout, cs.dprobs ? dpr.data() : nullptr,
+                                            N, M, d, H, mk, cs.causal);
+    Vec out(size_t(N) * d, 7.f), probs(size_t(H) * N * M, 7.f);  // 7: every value is written
+    nn::attention_forward(out.data(), q.data(), ldq, kp, ld, vp, ld, N, M, d, H, mk, cs.causal, probs.data());
+    CHECK(rel_err(out, ref.out) < 2e-5);
+    CHECK(rel_err(probs, ref.probs) < 2e-5);
+    if (cs.causal)  // the weights above the diagonal are exactly 0
+      for (int i = 0; i < N - 1; ++i) CHECK(probs[size_t(i) * M + size_t(i) + 1] == 0.f);
+    // The gradients are added: start from random values and compare the increments.
+    const Vec g0 = randv(size_t(std::max(N, M)) * ld, r);
+    Vec dq(g0.begin(), g0.begin() + long(N) * ldq), dkv(g0.begin(), g0.begin() + long(M) * ld);
+    nn::attention_backward(dq.data(), cs.stacked ? dq.data() + d : dkv.data(),
+                           cs.stacked ? dq.data() + 2 * d : dkv.data() + d, dout.data(), q.data(), ldq, kp,
+                           ld, vp, ld, probs.data(), N, M, d, H, cs.dprobs ? dpr.data() : nullptr, cs.causal);
+    Vec gq(size_t(N) * ldq, 0.f), gk(size_t(M) * d), gv(size_t(M) * d);
+    const Vec& gkv = cs.stacked ? dq : dkv;
+    for (size_t i = 0; i < gq.size(); ++i) gq[i] = dq[i] - g0[i];
+    for (int j = 0; j < M; ++j)
+      for (int e = 0; e < d; ++e) {
+        gk[size_t(j) * d + e] = gkv[size_t(j) * ld + koff + e] - g0[size_t(j) * ld + koff + e];
+        gv[size_t(j) * d + e] = gkv[size_t(j) * ld + voff + e] - g0[size_t(j) * ld + voff + e];
+      }
+    std::vector<double> rq(size_t(N) * ldq, 0.0), rk(size_t(M) * d), rv(size_t(M) * d);
+    for (int i = 0; i < N; ++i)
+      for (int e = 0; e < d; ++e) rq[size_t(i) * ldq + e] = ref.dq[size_t(i) * ldq + e];
+    for (int j = 0; j < M; ++j)
+      for (int e = 0; e < d; ++e)
+        rk[size_t(j) * d + e] = ref.dk[size_t(j) * d + e], rv[size_t(j) * d + e] = ref.dv[size_t(j) * d + e];
+    if (cs.stacked)  // k and v's gradient columns of the stacked buffer hold dk, dv, not dq's
+      for (int i = 0; i < N; ++i)
+        for (int e = d; e < 3 * d; ++e) gq[size_t(i) * ldq + e] = 0.f;
+    if (cs.all_masked) {
+      CHECK(*std::max_element(out.begin(), out.end()) == 0.f);
+      CHECK(*std::max_element(probs.begin(), probs.end()) == 0.f);
+    }
+    CHECK(rel_err(gq, rq) < 2e-5);
+    CHECK(rel_err(gk, rk) < 2e-5);
+    CHECK(rel_err(gv, rv) < 2e-5);
+  }
 }

@@ -80,6 +80,7 @@ struct BlockCache {
   std::vector<float> keep;        // dropout mask of the sublayer output (empty: none)
   std::vector<float> r;           // (R, d) residual sum, the LayerNorm's input
   std::vector<float> mean, rstd;  // (R) LayerNorm statistics
+  bool causal = false;            // self-attention: query i saw keys j <= i only
 };
 struct EncoderLayerCache {
   BlockCache self, ffn;
