@@ -3,13 +3,13 @@
 #include "upperface/nn/transformer.hpp"
 
 #include <algorithm>
-#include <bit>
 #include <cstddef>
 #include <cstdint>
 #include <vector>
 
 #include "upperface/nn/activation.hpp"
 #include "upperface/nn/attention.hpp"
+#include "upperface/nn/kernels.hpp"
 #include "upperface/nn/layernorm.hpp"
 #include "upperface/nn/layers.hpp"
 #include "upperface/nn/linear.hpp"
@@ -95,6 +95,18 @@ float* zeros(Buf& v, long n) {
   std::fill(p, p + n, 0.f);
   return p;
 }
+// linear_backward with dinp (N,C) WRITTEN rather than added to: the GEMM overwrites it, where the
+// adding form would first need it zeroed.
+void linear_backward_set(float* dinp, float* dw, float* db, const float* dout, const float* inp,
+                         const float* w, int N, int C, int OC) {
+  if (gemm_nn(dinp, C, dout, OC, w, C, N, C, OC, false)) {
+    linear_backward(nullptr, dw, db, dout, inp, w, N, C, OC);
+    return;
+  }
+  std::fill(dinp, dinp + long(N) * C, 0.f);
+  linear_backward(dinp, dw, db, dout, inp, w, N, C, OC);
+}
+
 void dropout_inplace(float* x, std::vector<float>& keep, long n, const Dropout& drop) {
   if (!drop.on()) {
     keep.clear();
@@ -109,21 +121,18 @@ void residual_norm_forward(float* x, float* o, BlockCache& c, const LayerNormW& 
                            const Dropout& drop) {
   dropout_inplace(o, c.keep, R * d, drop);
   c.r.resize(size_t(R * d));
-  residual_forward(c.r.data(), c.in.data(), o, R * d);
   c.mean.resize(size_t(R));
   c.rstd.resize(size_t(R));
-  layernorm_forward(x, c.r.data(), norm.g, norm.b, int(R), d, c.mean.data(), c.rstd.data());
+  residual_layernorm_forward(x, c.r.data(), c.in.data(), o, norm.g, norm.b, int(R), d, c.mean.data(),
+                             c.rstd.data());
 }
 
 // Backward of that tail: dx holds dL/dy; returns do (R,d) in `dout` and leaves dL/d(in) from the residual
 // path in dx.
 void residual_norm_backward(float* dx, Buf& dout, const BlockCache& c, const LayerNormW& g,
                             const LayerNormW& w, long R, int d) {
-  dout.assign(size_t(R * d), 0.f);
-  layernorm_backward(dout.data(), g.g, g.b, dx, c.r.data(), w.g, c.mean.data(), c.rstd.data(), int(R), d);
-  std::copy(dout.begin(), dout.end(), dx);  // the residual carries dr to the input unchanged
-  if (!c.keep.empty())
-    for (size_t i = 0; i < dout.size(); ++i) dout[i] *= c.keep[i];
+  residual_layernorm_backward(dx, grow(dout, R * d), c.keep.empty() ? nullptr : c.keep.data(), g.g, g.b,
+                              c.r.data(), w.g, c.mean.data(), c.rstd.data(), int(R), d);
 }
 
 void self_block_train(float* x, int B, int N, const float* mask, bool causal, const AttentionW& w,
@@ -152,9 +161,9 @@ void self_block_backward(float* dx, const AttentionW& g, const AttentionW& w, co
   const long R = long(B) * N;
   Scratch& s = scratch();
   residual_norm_backward(dx, s.dout, c, gn, wn, R, d);
-  float* da = zeros(s.da, R * d);
+  float* da = grow(s.da, R * d);
   float* dqkv = zeros(s.dq, R * 3 * d);
-  linear_backward(da, g.out_w, g.out_b, s.dout.data(), c.a.data(), w.out_w, int(R), d, d);
+  linear_backward_set(da, g.out_w, g.out_b, s.dout.data(), c.a.data(), w.out_w, int(R), d, d);
   for (int b = 0; b < B; ++b) {
     const long o3 = long(b) * N * 3 * d;
     attention_backward(dqkv + o3, dqkv + o3 + d, dqkv + o3 + 2 * d, da + long(b) * N * d, c.proj.data() + o3,
@@ -194,10 +203,10 @@ void cross_block_backward(float* dx, float* dmem, const float* mem, int M, const
   const long R = long(B) * N;
   Scratch& s = scratch();
   residual_norm_backward(dx, s.dout, c, gn, wn, R, d);
-  float* da = zeros(s.da, R * d);
+  float* da = grow(s.da, R * d);
   float* dq = zeros(s.dq, R * d);
   float* dkv = zeros(s.dkv, long(B) * M * 2 * d);
-  linear_backward(da, g.out_w, g.out_b, s.dout.data(), c.a.data(), w.out_w, int(R), d, d);
+  linear_backward_set(da, g.out_w, g.out_b, s.dout.data(), c.a.data(), w.out_w, int(R), d, d);
   for (int b = 0; b < B; ++b) {
     const long okv = long(b) * M * 2 * d;
     attention_backward(dq + long(b) * N * d, dkv + okv, dkv + okv + d, da + long(b) * N * d,
@@ -239,19 +248,9 @@ void ffn_block_backward(float* dx, const LinearW& g1, const LinearW& g2, const L
   Scratch& s = scratch();
   residual_norm_backward(dx, s.dout, c, gn, wn, R, d);
   const float* hidden = c.keep_h.empty() ? c.proj.data() : c.a.data();
-  float* dh = zeros(s.da, R * F);
-  linear_backward(dh, g2.w, g2.b, s.dout.data(), hidden, l2.w, int(R), F, d);
-  // Back through dropout and the ReLU in one pass (relu_backward's rule: where its output > 0).
-  // The select is a bit mask (the value where y > 0, +0 elsewhere), so the loop vectorises
-  // instead of branching on the sign of every hidden unit (mispredicted on about half of them).
-  const float* __restrict y = c.proj.data();
-  float* __restrict g = dh;
-  const float* __restrict keep = c.keep_h.empty() ? nullptr : c.keep_h.data();
-  for (long i = 0; i < R * F; ++i) {
-    const uint32_t m = uint32_t(-int32_t(y[i] > 0.f));
-    const float v = keep ? g[i] * keep[i] : g[i];
-    g[i] = std::bit_cast<float>(std::bit_cast<uint32_t>(v) & m);
-  }
+  float* dh = grow(s.da, R * F);
+  linear_backward_set(dh, g2.w, g2.b, s.dout.data(), hidden, l2.w, int(R), F, d);
+  relu_dropout_backward(dh, c.proj.data(), c.keep_h.empty() ? nullptr : c.keep_h.data(), R * F);
   linear_backward(dx, g1.w, g1.b, dh, c.in.data(), l1.w, int(R), d, F);
 }
 }  // namespace

@@ -471,3 +471,72 @@ TEST_CASE("nn attention: the training shapes (GEMM paths on AVX-512) against a d
     CHECK(rel_err(gv, rv) < 2e-5);
   }
 }
+
+TEST_CASE("nn residual + LayerNorm and ReLU + dropout backward: AVX-512 kernels against the portable path") {
+  // Widths in registers (32, 64, 256) and one the portable path takes (48); 31 rows. Tolerance:
+  // 1e-5 of the largest value (float sums of up to 256 terms in another order).
+  MESSAGE("AVX-512 kernels in use: " << nn::kernels_use_avx512());
+  train::Rng r(12);
+  auto err = [](const Vec& a, const Vec& b) {
+    double e = 0, m = 0;
+    for (size_t i = 0; i < a.size(); ++i)
+      e = std::max(e, double(std::abs(a[i] - b[i]))), m = std::max(m, double(std::abs(b[i])));
+    return e / std::max(m, 1e-30);
+  };
+  for (const int C : {32, 64, 256, 48}) {
+    CAPTURE(C);
+    const int N = 31;
+    const Vec a = randv(size_t(N) * C, r, 2.0), o = randv(size_t(N) * C, r), g = randv(size_t(C), r),
+              b = randv(size_t(C), r), dy = randv(size_t(N) * C, r), keep = randv(size_t(N) * C, r),
+              dg0 = randv(size_t(C), r), db0 = randv(size_t(C), r);
+    struct Out {
+      Vec y, res, mean, rstd, dr, dsub, dg, db;
+    };
+    auto run = [&](nn::KernelSet set, bool with_keep) {
+      nn::limit_kernels(set);
+      Out u{Vec(a.size()), Vec(a.size()), Vec(size_t(N)), Vec(size_t(N)), dy, Vec(a.size()), dg0, db0};
+      nn::residual_layernorm_forward(u.y.data(), u.res.data(), a.data(), o.data(), g.data(), b.data(), N, C,
+                                     u.mean.data(), u.rstd.data());
+      nn::residual_layernorm_backward(u.dr.data(), u.dsub.data(), with_keep ? keep.data() : nullptr,
+                                      u.dg.data(), u.db.data(), u.res.data(), g.data(), u.mean.data(),
+                                      u.rstd.data(), N, C);
+      nn::limit_kernels(nn::KernelSet::best);
+      return u;
+    };
+    for (const bool with_keep : {true, false}) {
+      const Out f = run(nn::KernelSet::best, with_keep), p = run(nn::KernelSet::portable, with_keep);
+      CHECK(err(f.y, p.y) < 1e-5);
+      CHECK(err(f.res, p.res) == 0);
+      CHECK(err(f.mean, p.mean) < 1e-5);
+      CHECK(err(f.rstd, p.rstd) < 1e-5);
+      CHECK(err(f.dr, p.dr) < 1e-5);
+      CHECK(err(f.dsub, p.dsub) < 1e-5);
+      CHECK(err(f.dg, p.dg) < 1e-5);
+      CHECK(err(f.db, p.db) < 1e-5);
+    }
+    // The portable path is layernorm_backward's (checked by finite differences above): dr = that
+    // gradient, dsub = dr * keep.
+    const Out p = run(nn::KernelSet::portable, true);
+    Vec dr(a.size(), 0.f), dg(dg0), db(db0);
+    nn::layernorm_backward(dr.data(), dg.data(), db.data(), dy.data(), p.res.data(), g.data(), p.mean.data(),
+                           p.rstd.data(), N, C);
+    CHECK(err(p.dr, dr) == 0);
+    for (size_t i = 0; i < dr.size(); ++i) dr[i] *= keep[i];
+    CHECK(err(p.dsub, dr) == 0);
+  }
+  for (const long n : {16L * 400, 1001L}) {  // whole vectors and a tail
+    const Vec y0 = randv(size_t(n), r), keep = randv(size_t(n), r), g0 = randv(size_t(n), r);
+    Vec y(y0);
+    nn::relu_forward(y.data(), n);
+    for (const bool with_keep : {true, false}) {
+      Vec g(g0);
+      nn::relu_dropout_backward(g.data(), y.data(), with_keep ? keep.data() : nullptr, n);
+      for (long i = 0; i < n; ++i) {
+        const float want =
+            y[size_t(i)] > 0.f ? (with_keep ? g0[size_t(i)] * keep[size_t(i)] : g0[size_t(i)]) : 0.f;
+        REQUIRE(g[size_t(i)] == want);
+        if (y[size_t(i)] <= 0.f) REQUIRE(!std::signbit(g[size_t(i)]));  // +0, as the bit-mask form gives
+      }
+    }
+  }
+}

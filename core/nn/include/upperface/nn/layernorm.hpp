@@ -15,4 +15,17 @@ void layernorm_forward(float* out, const float* inp, const float* g, const float
 void layernorm_backward(float* dinp, float* dg, float* db, const float* dout, const float* inp,
                         const float* g, const float* mean, const float* rstd, int N, int C);
 
+// The post-norm block's tail in one pass, for training: r (N,C) = a + o, out = LayerNorm(r) with
+// its mean and rstd (N) saved. out may alias a or o; r may not. In registers on AVX-512 for C of
+// 32, 64, 128 or 256; otherwise as residual_forward then layernorm_forward.
+void residual_layernorm_forward(float* out, float* r, const float* a, const float* o, const float* g,
+                                const float* b, int N, int C, float* mean, float* rstd);
+
+// Its backward: dy (N,C) holds dL/d(out) and is replaced by dL/dr (WRITTEN, not added: the residual
+// carries it to a unchanged); dsub (N,C) receives dL/dr * keep (keep null: dL/dr), the gradient of o
+// through a dropout mask. ADDS into dg, db (C). r, mean, rstd from the forward.
+void residual_layernorm_backward(float* dy, float* dsub, const float* keep, float* dg, float* db,
+                                 const float* r, const float* g, const float* mean, const float* rstd, int N,
+                                 int C);
+
 }  // namespace upperface::nn
