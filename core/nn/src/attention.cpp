@@ -25,9 +25,9 @@ using simd::lanes;
 // Row i of S (its first n of M columns computed): scaled, softmax over the first `vis` columns whose
 // key_mask > 0.5 (null: all), weight 0 for the others and for columns n..M. All zeros when no key
 // is visible.
-__attribute__((target("avx512f,avx512dq,avx2,fma"))) void softmax_row_train(float* s, int n, int M, int vis,
-                                                                            float scale,
-                                                                            const float* key_mask) {
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) void softmax_row_any(float* s, int n, int M, int vis,
+                                                                          float scale,
+                                                                          const float* key_mask) {
   const __m512 sc = _mm512_set1_ps(scale), ninf = _mm512_set1_ps(-std::numeric_limits<float>::infinity());
   __m512 mv = ninf;
   for (int j = 0; j < n; j += 16) {
@@ -66,9 +66,9 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) void softmax_row_train(floa
 
 // The softmax's backward on one row, in place: dp (n) holds dL/dP (plus dprobs' row when not null)
 // and receives dS = scale * P * (dP - sum_j P_j dP_j). Keys with P = 0 get 0.
-__attribute__((target("avx512f,avx512dq,avx2,fma"))) void softmax_backward_row(float* dp, const float* p,
-                                                                               const float* dprob, int n,
-                                                                               float scale) {
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) void softmax_backward_row_any(float* dp, const float* p,
+                                                                                   const float* dprob, int n,
+                                                                                   float scale) {
   __m512 acc = _mm512_setzero_ps();
   for (int j = 0; j < n; j += 16) {
     const __mmask16 m = lanes(n - j);
@@ -85,6 +85,105 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) void softmax_backward_row(f
     const __m512 pv = _mm512_maskz_loadu_ps(m, p + j);
     const __m512 g = _mm512_sub_ps(_mm512_maskz_loadu_ps(m, dp + j), rs);
     _mm512_mask_storeu_ps(dp + j, m, _mm512_mul_ps(_mm512_mul_ps(pv, g), sc));
+  }
+}
+
+// The same two with a row of up to 16 * NV columns held in NV registers: one load and one store
+// per value instead of three passes over memory. The same operations in the same order, so the
+// results equal the general versions' bit for bit.
+template <int NV>
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) void softmax_row_nv(float* s, int n, int M, int vis,
+                                                                         float scale, const float* key_mask) {
+  const __m512 sc = _mm512_set1_ps(scale), ninf = _mm512_set1_ps(-std::numeric_limits<float>::infinity());
+  __m512 y[NV], mv = ninf;
+  for (int t = 0; t < NV; ++t) {
+    const int j = 16 * t;
+    const __mmask16 m = lanes(n - j);
+    __mmask16 v = lanes(vis - j);
+    if (key_mask && v)
+      v = _mm512_mask_cmp_ps_mask(v, _mm512_maskz_loadu_ps(v, key_mask + j), _mm512_set1_ps(0.5f),
+                                  _CMP_GT_OQ);
+    y[t] = _mm512_mask_blend_ps(v, ninf, _mm512_mul_ps(_mm512_maskz_loadu_ps(m, s + j), sc));
+    mv = _mm512_max_ps(mv, y[t]);
+  }
+  std::fill(s + n, s + M, 0.f);
+  const float mx = _mm512_reduce_max_ps(mv);
+  if (mx == -std::numeric_limits<float>::infinity()) {
+    std::fill(s, s + n, 0.f);
+    return;
+  }
+  const __m512 mxv = _mm512_set1_ps(mx);
+  __m512 sum = _mm512_setzero_ps();
+  for (int t = 0; t < NV; ++t) {
+    const __mmask16 fin = _mm512_mask_cmp_ps_mask(lanes(n - 16 * t), y[t], ninf, _CMP_NEQ_OQ);
+    y[t] = _mm512_maskz_mov_ps(fin, simd::exp_neg(_mm512_sub_ps(y[t], mxv)));
+    sum = _mm512_add_ps(sum, y[t]);
+  }
+  const __m512 inv = _mm512_set1_ps(1.0f / _mm512_reduce_add_ps(sum));
+  for (int t = 0; t < NV; ++t) _mm512_mask_storeu_ps(s + 16 * t, lanes(n - 16 * t), _mm512_mul_ps(y[t], inv));
+}
+
+template <int NV>
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) void softmax_backward_row_nv(float* dp, const float* p,
+                                                                                  const float* dprob, int n,
+                                                                                  float scale) {
+  __m512 g[NV], pv[NV], acc = _mm512_setzero_ps();
+  for (int t = 0; t < NV; ++t) {
+    const __mmask16 m = lanes(n - 16 * t);
+    g[t] = _mm512_maskz_loadu_ps(m, dp + 16 * t);
+    if (dprob) g[t] = _mm512_add_ps(g[t], _mm512_maskz_loadu_ps(m, dprob + 16 * t));
+    pv[t] = _mm512_maskz_loadu_ps(m, p + 16 * t);
+    acc = _mm512_fmadd_ps(pv[t], g[t], acc);
+  }
+  const __m512 rs = _mm512_set1_ps(_mm512_reduce_add_ps(acc)), sc = _mm512_set1_ps(scale);
+  for (int t = 0; t < NV; ++t)
+    _mm512_mask_storeu_ps(dp + 16 * t, lanes(n - 16 * t),
+                          _mm512_mul_ps(_mm512_mul_ps(pv[t], _mm512_sub_ps(g[t], rs)), sc));
+}
+
+void softmax_row_train(float* s, int n, int M, int vis, float scale, const float* key_mask) {
+  switch ((n + 15) / 16) {
+    case 1:
+      return softmax_row_nv<1>(s, n, M, vis, scale, key_mask);
+    case 2:
+      return softmax_row_nv<2>(s, n, M, vis, scale, key_mask);
+    case 3:
+      return softmax_row_nv<3>(s, n, M, vis, scale, key_mask);
+    case 4:
+      return softmax_row_nv<4>(s, n, M, vis, scale, key_mask);
+    case 5:
+      return softmax_row_nv<5>(s, n, M, vis, scale, key_mask);
+    case 6:
+      return softmax_row_nv<6>(s, n, M, vis, scale, key_mask);
+    case 7:
+      return softmax_row_nv<7>(s, n, M, vis, scale, key_mask);
+    case 8:
+      return softmax_row_nv<8>(s, n, M, vis, scale, key_mask);
+    default:
+      return softmax_row_any(s, n, M, vis, scale, key_mask);
+  }
+}
+
+void softmax_backward_row(float* dp, const float* p, const float* dprob, int n, float scale) {
+  switch ((n + 15) / 16) {
+    case 1:
+      return softmax_backward_row_nv<1>(dp, p, dprob, n, scale);
+    case 2:
+      return softmax_backward_row_nv<2>(dp, p, dprob, n, scale);
+    case 3:
+      return softmax_backward_row_nv<3>(dp, p, dprob, n, scale);
+    case 4:
+      return softmax_backward_row_nv<4>(dp, p, dprob, n, scale);
+    case 5:
+      return softmax_backward_row_nv<5>(dp, p, dprob, n, scale);
+    case 6:
+      return softmax_backward_row_nv<6>(dp, p, dprob, n, scale);
+    case 7:
+      return softmax_backward_row_nv<7>(dp, p, dprob, n, scale);
+    case 8:
+      return softmax_backward_row_nv<8>(dp, p, dprob, n, scale);
+    default:
+      return softmax_backward_row_any(dp, p, dprob, n, scale);
   }
 }
 #endif

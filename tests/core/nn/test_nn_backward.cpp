@@ -395,8 +395,9 @@ double rel_err(const Vec& a, const std::vector<double>& b) {
 TEST_CASE("nn attention: the training shapes (GEMM paths on AVX-512) against a double reference") {
   // The decoders' causal self-attention over a stacked qkv (N = M = 124, and 29: blocks of 12 queries
   // that do not divide N), and the cross-attention to 16 memory rows with masked keys, a query row
-  // that sees none (all keys masked) and a gradient on the weights themselves. Tolerance: 2e-5 of
-  // the largest value, for float sums of up to 124 terms and exp to about 1e-7.
+  // that sees none (all keys masked) and a gradient on the weights themselves; rows of 150 keys take
+  // the softmax kernels' general path (more than 128 columns). Tolerance: 2e-5 of the largest
+  // value, for float sums of up to 150 terms and exp to about 1e-7.
   MESSAGE("AVX-512 kernels in use: " << nn::kernels_use_avx512());
   train::Rng r(11);
   const int d = 64, H = 4;
@@ -407,7 +408,8 @@ TEST_CASE("nn attention: the training shapes (GEMM paths on AVX-512) against a d
   for (const Case cs :
        {Case{124, 124, true, true, false, false, false}, Case{29, 29, true, true, false, false, false},
         Case{124, 16, false, false, true, false, true}, Case{30, 16, false, false, true, true, false},
-        Case{16, 16, false, true, true, false, false}}) {
+        Case{16, 16, false, true, true, false, false}, Case{150, 150, true, true, false, false, false},
+        Case{20, 150, false, false, true, false, true}}) {
     CAPTURE(cs.N);
     CAPTURE(cs.M);
     CAPTURE(cs.causal);
