@@ -240,7 +240,7 @@ void attention_forward(float* out, const float* q, int ldq, const float* k, int 
 
 void attention_backward(float* dq, float* dk, float* dv, const float* dout, const float* q, int ldq,
                         const float* k, int ldk, const float* v, int ldv, const float* probs, int N, int M,
-                        int d, int H, const float* dprobs, bool causal) {
+                        int d, int H, const float* dprobs, bool causal, bool accumulate) {
   using SMap = Eigen::Map<RowMat, 0, Eigen::OuterStride<>>;
   using CSMap = Eigen::Map<const RowMat, 0, Eigen::OuterStride<>>;
   const int dh = d / H;
@@ -266,25 +266,39 @@ void attention_backward(float* dq, float* dk, float* dv, const float* dout, cons
         gemm_nn(s, M, dO + long(r0) * d, d, vt.data() + long(h) * dh * M, M, m, n, dh, false);  // dP = dO V^T
         for (int i = 0; i < m; ++i)
           softmax_backward_row(s + long(i) * M, Ph + long(r0 + i) * M, dPh ? dPh + long(r0 + i) * M : nullptr,
-                               n, scale);                                                   // dS, scaled
-        gemm_nn(dq + long(r0) * ldq + h * dh, ldq, s, M, k + h * dh, ldk, m, dh, n, true);  // dQ += dS K
+                               n, scale);  // dS, scaled
+        gemm_nn(dq + long(r0) * ldq + h * dh, ldq, s, M, k + h * dh, ldk, m, dh, n,
+                accumulate);  // dQ += dS K
       }
+      // Each block of dq, dk and dv is one product's output, so without accumulate it is written.
       if (!causal) {
-        gemm_tn(dv + h * dh, ldv, Ph, M, dO, d, M, dh, N, true);                   // dV += P^T dO
-        gemm_tn(dk + h * dh, ldk, ds.data(), M, q + h * dh, ldq, M, dh, N, true);  // dK += dS^T Q
+        gemm_tn(dv + h * dh, ldv, Ph, M, dO, d, M, dh, N, accumulate);                   // dV += P^T dO
+        gemm_tn(dk + h * dh, ldk, ds.data(), M, q + h * dh, ldq, M, dh, N, accumulate);  // dK += dS^T Q
         continue;
       }
       for (int j0 = 0; j0 < std::min(M, N); j0 += kRows) {
-        const int mj = std::min(kRows, M - j0), rows = N - j0;
+        const int mj = std::min(kRows, std::min(M, N) - j0), rows = N - j0;
         gemm_tn(dv + long(j0) * ldv + h * dh, ldv, Ph + long(j0) * M + j0, M, dO + long(j0) * d, d, mj, dh,
-                rows, true);
+                rows, accumulate);
         gemm_tn(dk + long(j0) * ldk + h * dh, ldk, ds.data() + long(j0) * M + j0, M,
-                q + long(j0) * ldq + h * dh, ldq, mj, dh, rows, true);
+                q + long(j0) * ldq + h * dh, ldq, mj, dh, rows, accumulate);
       }
+      if (!accumulate)  // keys after the last query (M > N) get nothing
+        for (int j = N; j < M; ++j) {
+          std::fill(dk + long(j) * ldk + h * dh, dk + long(j) * ldk + (h + 1) * dh, 0.f);
+          std::fill(dv + long(j) * ldv + h * dh, dv + long(j) * ldv + (h + 1) * dh, 0.f);
+        }
     }
     return;
   }
 #endif
+  if (!accumulate) {
+    for (int i = 0; i < N; ++i) std::fill(dq + long(i) * ldq, dq + long(i) * ldq + d, 0.f);
+    for (int j = 0; j < M; ++j) {
+      std::fill(dk + long(j) * ldk, dk + long(j) * ldk + d, 0.f);
+      std::fill(dv + long(j) * ldv, dv + long(j) * ldv + d, 0.f);
+    }
+  }
   RowMat dP(N, M);
   for (int h = 0; h < H; ++h) {
     const CSMap Q(q + h * dh, N, dh, Eigen::OuterStride<>(ldq)),

@@ -5,12 +5,37 @@
 #include <algorithm>
 #include <vector>
 
+#include "simd.hpp"
 #include "upperface/nn/kernels.hpp"
 #include "upperface/nn/tensor.hpp"
 
 namespace upperface::nn {
 
 namespace {
+#ifdef UPPERFACE_X86
+// db (OC) += the column sums of dy (N, OC): one pass over dy's rows, the sums in a row of OC
+// floats that stays in L1, then added to db (the order of Eigen's colwise().sum() then +=).
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) void add_column_sums_avx512(float* db, const float* dy,
+                                                                                 int N, int OC) {
+  thread_local std::vector<float> acc;
+  acc.assign(size_t(OC), 0.f);
+  float* a = acc.data();
+  for (int n = 0; n < N; ++n) {
+    const float* row = dy + long(n) * OC;
+    for (int j = 0; j < OC; j += 16) {
+      const __mmask16 m = OC - j >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (OC - j)) - 1u);
+      _mm512_mask_storeu_ps(
+          a + j, m, _mm512_add_ps(_mm512_maskz_loadu_ps(m, a + j), _mm512_maskz_loadu_ps(m, row + j)));
+    }
+  }
+  for (int j = 0; j < OC; j += 16) {
+    const __mmask16 m = OC - j >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (OC - j)) - 1u);
+    _mm512_mask_storeu_ps(db + j, m,
+                          _mm512_add_ps(_mm512_maskz_loadu_ps(m, db + j), _mm512_maskz_loadu_ps(m, a + j)));
+  }
+}
+#endif
+
 // Scratch that only grows: fresh large buffers per call would cost page faults and zeroing.
 float* grow(std::vector<float>& v, long n) {
   if (long(v.size()) < n) v.resize(size_t(n));
@@ -43,7 +68,9 @@ void linear_backward(float* dinp, float* dw, float* db, const float* dout, const
   if (N > kLinearKernelMaxRows && kernels_use_avx512()) {
     if (dinp) gemm_nn(dinp, C, dout, OC, w, C, N, C, OC, true);  // dinp += dY (N,OC) * W (OC,C)
     if (dw) gemm_tn(dw, C, dout, OC, inp, C, OC, C, N, true);    // dw += dY^T (OC,N) * X (N,C)
-    if (db) Eigen::Map<Eigen::RowVectorXf>(db, OC) += dY.colwise().sum();
+#ifdef UPPERFACE_X86
+    if (db) add_column_sums_avx512(db, dout, N, OC);
+#endif
     return;
   }
   if (N > kLinearKernelMaxRows && kernels_use_avx2()) {

@@ -90,11 +90,6 @@ float* grow(Buf& v, long n) {
   if (long(v.size()) < n) v.resize(size_t(n));
   return v.data();
 }
-float* zeros(Buf& v, long n) {
-  float* p = grow(v, n);
-  std::fill(p, p + n, 0.f);
-  return p;
-}
 // linear_backward with dinp (N,C) WRITTEN rather than added to: the GEMM overwrites it, where the
 // adding form would first need it zeroed.
 void linear_backward_set(float* dinp, float* dw, float* db, const float* dout, const float* inp,
@@ -162,13 +157,13 @@ void self_block_backward(float* dx, const AttentionW& g, const AttentionW& w, co
   Scratch& s = scratch();
   residual_norm_backward(dx, s.dout, c, gn, wn, R, d);
   float* da = grow(s.da, R * d);
-  float* dqkv = zeros(s.dq, R * 3 * d);
+  float* dqkv = grow(s.dq, R * 3 * d);
   linear_backward_set(da, g.out_w, g.out_b, s.dout.data(), c.a.data(), w.out_w, int(R), d, d);
   for (int b = 0; b < B; ++b) {
     const long o3 = long(b) * N * 3 * d;
     attention_backward(dqkv + o3, dqkv + o3 + d, dqkv + o3 + 2 * d, da + long(b) * N * d, c.proj.data() + o3,
                        3 * d, c.proj.data() + o3 + d, 3 * d, c.proj.data() + o3 + 2 * d, 3 * d,
-                       c.probs.data() + long(b) * H * N * N, N, N, d, H, nullptr, c.causal);
+                       c.probs.data() + long(b) * H * N * N, N, N, d, H, nullptr, c.causal, false);
   }
   linear_backward(dx, g.in_w, g.in_b, dqkv, c.in.data(), w.in_w, int(R), d, 3 * d);
 }
@@ -204,15 +199,15 @@ void cross_block_backward(float* dx, float* dmem, const float* mem, int M, const
   Scratch& s = scratch();
   residual_norm_backward(dx, s.dout, c, gn, wn, R, d);
   float* da = grow(s.da, R * d);
-  float* dq = zeros(s.dq, R * d);
-  float* dkv = zeros(s.dkv, long(B) * M * 2 * d);
+  float* dq = grow(s.dq, R * d);
+  float* dkv = grow(s.dkv, long(B) * M * 2 * d);
   linear_backward_set(da, g.out_w, g.out_b, s.dout.data(), c.a.data(), w.out_w, int(R), d, d);
   for (int b = 0; b < B; ++b) {
     const long okv = long(b) * M * 2 * d;
     attention_backward(dq + long(b) * N * d, dkv + okv, dkv + okv + d, da + long(b) * N * d,
                        c.proj.data() + long(b) * N * d, d, c.kv.data() + okv, 2 * d, c.kv.data() + okv + d,
                        2 * d, c.probs.data() + long(b) * H * N * M, N, M, d, H,
-                       c.dprobs.empty() ? nullptr : c.dprobs.data() + long(b) * H * N * M);
+                       c.dprobs.empty() ? nullptr : c.dprobs.data() + long(b) * H * N * M, false, false);
   }
   linear_backward(dx, g.in_w, g.in_b, dq, c.in.data(), w.in_w, int(R), d, d);
   const long dd = long(d) * d;

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <functional>
+#include <utility>
 #include <vector>
 
 #include "core/grad_check.hpp"
@@ -33,8 +34,10 @@ TEST_CASE("nn linear: forward by hand and gradients by finite differences") {
   nn::linear_forward(out1, in1, w1, b1, 1, 2, 1);
   CHECK(out1[0] == doctest::Approx(11.5));
   train::Rng r(1);
-  for (const int N : {3, 40}) {  // few rows take the dot-product kernel, many the GEMM
-    const int C = 5, O = 7;
+  for (const auto& no : {std::pair{3, 7}, std::pair{40, 7}, std::pair{40, 70}}) {
+    const int N = no.first, O = no.second;
+    // few rows take the dot-product kernel, many the GEMM; 70 outputs: db's sums in two blocks
+    const int C = 5;
     auto in = randv(size_t(N) * C, r), w = randv(size_t(O) * C, r), b = randv(O, r),
          R = randv(size_t(N) * O, r);
     Vec out(size_t(N) * O);
@@ -397,7 +400,8 @@ TEST_CASE("nn attention: the training shapes (GEMM paths on AVX-512) against a d
   // that do not divide N), and the cross-attention to 16 memory rows with masked keys, a query row
   // that sees none (all keys masked) and a gradient on the weights themselves; rows of 150 keys take
   // the softmax kernels' general path (more than 128 columns). Tolerance: 2e-5 of the largest
-  // value, for float sums of up to 150 terms and exp to about 1e-7.
+  // value, for float sums of up to 150 terms and exp to about 1e-7. Causal with more keys than
+  // queries: the keys after the last query get no gradient.
   MESSAGE("AVX-512 kernels in use: " << nn::kernels_use_avx512());
   train::Rng r(11);
   const int d = 64, H = 4;
@@ -409,7 +413,7 @@ TEST_CASE("nn attention: the training shapes (GEMM paths on AVX-512) against a d
        {Case{124, 124, true, true, false, false, false}, Case{29, 29, true, true, false, false, false},
         Case{124, 16, false, false, true, false, true}, Case{30, 16, false, false, true, true, false},
         Case{16, 16, false, true, true, false, false}, Case{150, 150, true, true, false, false, false},
-        Case{20, 150, false, false, true, false, true}}) {
+        Case{20, 150, false, false, true, false, true}, Case{20, 30, true, false, false, false, false}}) {
     CAPTURE(cs.N);
     CAPTURE(cs.M);
     CAPTURE(cs.causal);
@@ -441,36 +445,45 @@ TEST_CASE("nn attention: the training shapes (GEMM paths on AVX-512) against a d
     CHECK(rel_err(probs, ref.probs) < 2e-5);
     if (cs.causal)  // the weights above the diagonal are exactly 0
       for (int i = 0; i < N - 1; ++i) CHECK(probs[size_t(i) * M + size_t(i) + 1] == 0.f);
-    // The gradients are added: start from random values and compare the increments.
-    const Vec g0 = randv(size_t(std::max(N, M)) * ld, r);
-    Vec dq(g0.begin(), g0.begin() + long(N) * ldq), dkv(g0.begin(), g0.begin() + long(M) * ld);
-    nn::attention_backward(dq.data(), cs.stacked ? dq.data() + d : dkv.data(),
-                           cs.stacked ? dq.data() + 2 * d : dkv.data() + d, dout.data(), q.data(), ldq, kp,
-                           ld, vp, ld, probs.data(), N, M, d, H, cs.dprobs ? dpr.data() : nullptr, cs.causal);
-    Vec gq(size_t(N) * ldq, 0.f), gk(size_t(M) * d), gv(size_t(M) * d);
-    const Vec& gkv = cs.stacked ? dq : dkv;
-    for (size_t i = 0; i < gq.size(); ++i) gq[i] = dq[i] - g0[i];
-    for (int j = 0; j < M; ++j)
-      for (int e = 0; e < d; ++e) {
-        gk[size_t(j) * d + e] = gkv[size_t(j) * ld + koff + e] - g0[size_t(j) * ld + koff + e];
-        gv[size_t(j) * d + e] = gkv[size_t(j) * ld + voff + e] - g0[size_t(j) * ld + voff + e];
-      }
+    if (cs.all_masked) {
+      CHECK(*std::max_element(out.begin(), out.end()) == 0.f);
+      CHECK(*std::max_element(probs.begin(), probs.end()) == 0.f);
+    }
     std::vector<double> rq(size_t(N) * ldq, 0.0), rk(size_t(M) * d), rv(size_t(M) * d);
     for (int i = 0; i < N; ++i)
       for (int e = 0; e < d; ++e) rq[size_t(i) * ldq + e] = ref.dq[size_t(i) * ldq + e];
     for (int j = 0; j < M; ++j)
       for (int e = 0; e < d; ++e)
         rk[size_t(j) * d + e] = ref.dk[size_t(j) * d + e], rv[size_t(j) * d + e] = ref.dv[size_t(j) * d + e];
-    if (cs.stacked)  // k and v's gradient columns of the stacked buffer hold dk, dv, not dq's
-      for (int i = 0; i < N; ++i)
-        for (int e = d; e < 3 * d; ++e) gq[size_t(i) * ldq + e] = 0.f;
-    if (cs.all_masked) {
-      CHECK(*std::max_element(out.begin(), out.end()) == 0.f);
-      CHECK(*std::max_element(probs.begin(), probs.end()) == 0.f);
+    // Added to random values (compare the increments), and written over NaNs without accumulate.
+    for (const bool accumulate : {true, false}) {
+      CAPTURE(accumulate);
+      const size_t n0 = size_t(std::max(N, M)) * ld;
+      const Vec g0 = accumulate ? randv(n0, r) : Vec(n0, std::nanf(""));
+      const Vec base = accumulate ? g0 : Vec(n0, 0.f);
+      Vec dq(g0.begin(), g0.begin() + long(N) * ldq), dkv(g0.begin(), g0.begin() + long(M) * ld);
+      nn::attention_backward(dq.data(), cs.stacked ? dq.data() + d : dkv.data(),
+                             cs.stacked ? dq.data() + 2 * d : dkv.data() + d, dout.data(), q.data(), ldq, kp,
+                             ld, vp, ld, probs.data(), N, M, d, H, cs.dprobs ? dpr.data() : nullptr,
+                             cs.causal, accumulate);
+      Vec gq(size_t(N) * ldq, 0.f), gk(size_t(M) * d), gv(size_t(M) * d);
+      const Vec& gkv = cs.stacked ? dq : dkv;
+      for (size_t i = 0; i < gq.size(); ++i) gq[i] = dq[i] - base[i];
+      for (int j = 0; j < M; ++j)
+        for (int e = 0; e < d; ++e) {
+          gk[size_t(j) * d + e] = gkv[size_t(j) * ld + koff + e] - base[size_t(j) * ld + koff + e];
+          gv[size_t(j) * d + e] = gkv[size_t(j) * ld + voff + e] - base[size_t(j) * ld + voff + e];
+        }
+      if (cs.stacked)  // k and v's gradient columns of the stacked buffer hold dk, dv, not dq's
+        for (int i = 0; i < N; ++i)
+          for (int e = d; e < 3 * d; ++e) gq[size_t(i) * ldq + e] = 0.f;
+      for (int i = 0; i < N; ++i)  // rel_err is NaN-blind: every written value must be finite
+        for (int e = 0; e < d; ++e) REQUIRE(std::isfinite(gq[size_t(i) * ldq + e]));
+      for (size_t i = 0; i < gk.size(); ++i) REQUIRE((std::isfinite(gk[i]) && std::isfinite(gv[i])));
+      CHECK(rel_err(gq, rq) < 2e-5);
+      CHECK(rel_err(gk, rk) < 2e-5);
+      CHECK(rel_err(gv, rv) < 2e-5);
     }
-    CHECK(rel_err(gq, rq) < 2e-5);
-    CHECK(rel_err(gk, rk) < 2e-5);
-    CHECK(rel_err(gv, rv) < 2e-5);
   }
 }
 

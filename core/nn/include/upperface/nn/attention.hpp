@@ -14,13 +14,15 @@ void attention_forward(float* out, const float* q, int ldq, const float* k, int 
                        float* probs = nullptr);
 
 // Backward of attention_forward from its probs (H,N,M). ADDS into dq, dk, dv, laid out as q, k, v (with
-// the same strides, so one (N, 3d) buffer can take the gradient of a stacked qkv). dout (N,d).
+// the same strides, so one (N, 3d) buffer can take the gradient of a stacked qkv), or with
+// accumulate false WRITES them (their first d columns; no zeroing needed). dout (N,d).
 // dprobs (H,N,M), when non-null, is a gradient on the softmax weights themselves from a loss on them
 // (guided attention), added to the one that comes through dout. causal: the forward was causal, so
 // that the products skip the keys a query does not see (the result is the same either way).
 void attention_backward(float* dq, float* dk, float* dv, const float* dout, const float* q, int ldq,
                         const float* k, int ldk, const float* v, int ldv, const float* probs, int N, int M,
-                        int d, int H, const float* dprobs = nullptr, bool causal = false);
+                        int d, int H, const float* dprobs = nullptr, bool causal = false,
+                        bool accumulate = true);
 
 // One query against the first M keys (a decoding step): q (d), k/v rows of stride ldk / ldv.
 // scratch holds M floats.
