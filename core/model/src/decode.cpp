@@ -43,6 +43,17 @@ void check_options(const DecodeOptions& o) {
     if (!(o.top_p > 0.0f && o.top_p <= 1.0f))
       throw Error("decoding: top_p must be in (0, 1] (got " + std::to_string(o.top_p) + ")");
   }
+  if (o.run_ahead < -1 || o.run_ahead > kMaxRunAhead)
+    throw Error("decoding: run_ahead must be -1 (the default) or 0.." + std::to_string(kMaxRunAhead) +
+                " (got " + std::to_string(o.run_ahead) + ")");
+}
+
+// How many steps at most a channel whose token repeats runs ahead (each channel of each IPU runs ahead
+// no further than its token has already held, see decode_batch). Measured on the bench's model, one
+// IPU and a lockstep batch of 8 gain about equally from 8, and neither gains from more.
+int run_ahead_steps(const DecodeOptions& o, int Tmax) {
+  const int k = o.run_ahead < 0 ? 8 : o.run_ahead;
+  return std::max(0, std::min(k, Tmax - 1));
 }
 
 struct Chooser {
@@ -285,20 +296,29 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
     nn::add_positional_encoding(pe.data() + long(t) * d, &pos, 1, d);
   }
 
-  // Step buffers: up to two rows per IPU in the channel decoders (its step and the next one), one
-  // per active IPU after them.
-  RowMat x(2 * B, d), qkv(2 * B, 3 * d), a(2 * B, d), o(2 * B, d), hidden(2 * B, cfg.d_ff), Hc(B, Cd),
-      cols(B, 3 * Cd);
+  // A channel decoder whose token repeated at the last step also runs the next steps with that token
+  // as their input, as many as the token has held already and at most K (rows of the same products:
+  // each weight is read once for all of them). The
+  // row of step t + j is exactly the one step t + j computes when the inputs of steps t + 1 .. t + j
+  // are that token again (the same operations on the same inputs, its cache rows included), so those
+  // steps take the rows as they are and skip the channel's weights; the first other token drops the
+  // rest, and the steps they stood for write their cache rows again before anything reads them.
+  const int K = run_ahead_steps(opt, Tmax);
+  // Step buffers: up to 1 + K rows per IPU in the channel decoders, one per active IPU after them.
+  const long R = long(B) * (1 + K);
+  RowMat x(R, d), qkv(R, 3 * d), a(R, d), o(R, d), hidden(R, cfg.d_ff), Hc(B, Cd), cols(B, 3 * Cd);
   RowMat y0(B, A), y1(B, A), y2(B, A), logits(B, V);
   // Conv histories per IPU: the inputs at t-2 and t-1 of each causal conv (zeros before t = 0).
   RowMat hist0 = RowMat::Zero(B, 2 * Cd), hist1 = RowMat::Zero(B, 2 * A), hist2 = RowMat::Zero(B, 2 * A);
   std::vector<int32_t> prev(size_t(B) * C, int32_t(cfg.bos()));
-  // A channel decoder whose token repeated at the last step also runs the next step with the same
-  // token as input; when the token chosen next is that one again, the row is exactly the one the
-  // next step would compute (the same operations on the same inputs, its cache rows included), so
-  // that step skips the channel's weights. spec_in (B*C): the input that row used, -1 for none.
+  // Per IPU and channel (b * C + c): the token of the step before (prev2), and the rows run ahead:
+  // spec_n rows for the steps spec_t0 .., all with the input spec_in (spec rows bc * K + j).
   std::vector<int32_t> prev2(size_t(B) * C, -1), spec_in(size_t(B) * C, -1);
-  RowMat spec(long(B) * C, d);
+  std::vector<int> spec_t0(size_t(B) * C, 0), spec_n(size_t(B) * C, 0);
+  // How many steps in a row each channel's token has repeated: a channel runs ahead at most that far
+  // (a token that has held long tends to hold on; one that just repeated may not).
+  std::vector<int> held(size_t(B) * C, 0);
+  RowMat spec(long(B) * C * std::max(K, 1), d);
   std::vector<int> rb, rt;
   std::vector<float> scratch(size_t(H) * size_t(std::max(Tmax, Wmax)) + 16);  // H rows of weights
   std::vector<int> act;
@@ -356,8 +376,10 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
       const uint64_t stream = streams.empty() ? uint64_t(b) : streams[size_t(b)];
       const int k = choose(logits.data() + long(r) * V, V, opt, stream, t, c);
       out[size_t(b)](c, t) = k;
-      prev2[size_t(b) * C + size_t(c)] = prev[size_t(b) * C + size_t(c)];
-      prev[size_t(b) * C + size_t(c)] = k;
+      const size_t bc = size_t(b) * C + size_t(c);
+      held[bc] = k == prev[bc] ? held[bc] + 1 : 0;
+      prev2[bc] = prev[bc];
+      prev[bc] = k;
       if (probs)
         softmax_row((*probs)[size_t(b)].row(long(c) * ipus[size_t(b)]->frames + t).data(),
                     logits.data() + long(r) * V, V);
@@ -376,17 +398,19 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
       for (int r = 0; r < Ba; ++r) {
         const int b = act[size_t(r)];
         const size_t bc = size_t(b) * C + size_t(c);
-        if (spec_in[bc] >= 0 && spec_in[bc] == prev[bc]) {  // computed at the last step: H_c(t) as is
-          Hc.block(r, c * d, 1, d) = spec.row(long(bc));
-          spec_in[bc] = -1;
+        if (spec_n[bc] > 0 && spec_in[bc] == prev[bc] && t < spec_t0[bc] + spec_n[bc]) {
+          Hc.block(r, c * d, 1, d) = spec.row(long(bc) * K + (t - spec_t0[bc]));  // run ahead: H_c(t) as is
           continue;
         }
-        spec_in[bc] = -1;
+        spec_n[bc] = 0;
         rb.push_back(b);
         rt.push_back(t);
-        if (prev[bc] == prev2[bc] && t + 1 < ipus[size_t(b)]->frames) {  // and step t + 1, same token
-          rb.push_back(b);
-          rt.push_back(t + 1);
+        if (prev[bc] == prev2[bc]) {  // and steps t + 1 .. t + K with the same token
+          const int k = std::min({K, held[bc], ipus[size_t(b)]->frames - 1 - t});
+          for (int j = 1; j <= k; ++j) {
+            rb.push_back(b);
+            rt.push_back(t + j);
+          }
         }
       }
       const int n = int(rb.size());
@@ -406,10 +430,12 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
         if (k >= n || rb[size_t(k)] != b) continue;  // taken from spec above
         Hc.block(r, c * d, 1, d) = x.row(k);
         ++k;
-        if (k < n && rb[size_t(k)] == b) {  // the row of step t + 1
-          spec.row(long(bc)) = x.row(k);
+        int j = 0;
+        for (; k < n && rb[size_t(k)] == b; ++k, ++j) spec.row(long(bc) * K + j) = x.row(k);  // steps t + 1 ..
+        if (j > 0) {
           spec_in[bc] = prev[bc];
-          ++k;
+          spec_t0[bc] = t + 1;
+          spec_n[bc] = j;
         }
       }
       if (cfg.ablate_aur) {  // the channel's own head on H_c; its token feeds only its own next step

@@ -9,6 +9,7 @@
 #include <string>
 
 #include "core/small_model.hpp"
+#include "upperface/base/error.hpp"
 #include "upperface/model/model.hpp"
 #include "upperface/nn/kernels.hpp"
 #include "upperface/nn/kv_cache.hpp"
@@ -230,4 +231,52 @@ TEST_CASE(
     MESSAGE("IPU " << i << ": max |p - teacher-forced p| " << worst);
     CHECK(worst < 1e-5f);
   }
+}
+
+TEST_CASE("running several steps ahead on repeated tokens gives bit for bit the tokens and distributions "
+          "of never running ahead") {
+  // The bundled autoregressive model (its greedy tokens hold for many steps), as F32 and stored as F16
+  // (F16 weights and caches): every run-ahead length, in batches and alone, greedy and sampled, equals
+  // plain step-by-step decoding exactly.
+  const auto ar = std::filesystem::path(UPPERFACE_SOURCE_DIR) / "assets" / "transformer-ar.safetensors";
+  const Model loaded = Model::load(ar);
+  std::mt19937 rng(21);
+  const IpuInputs a = random_ipu(loaded.config(), 9, 124, rng), b = random_ipu(loaded.config(), 3, 23, rng),
+                  c = random_ipu(loaded.config(), 6, 70, rng);
+  for (const bool f16 : {false, true}) {
+    CAPTURE(f16);
+    const Model m = f16 ? stored_as(loaded, DType::F16, "runahead") : Model::load(ar);
+    for (const bool sample : {false, true}) {
+      CAPTURE(sample);
+      DecodeOptions plain{sample, 1.0f, 0.9f, 3};
+      plain.run_ahead = 0;
+      std::vector<nn::RowMat> p0;
+      const auto t0 = decode_batch(m, {&a, &b, &c}, plain, {}, &p0);
+      if (!sample) {
+        long held = 0, steps = 0;  // steps at which a channel's input token repeats its previous one
+        for (int ch = 0; ch < kNumChannels; ++ch)
+          for (long t = 2; t < t0[0].cols(); ++t, ++steps) held += t0[0](ch, t - 1) == t0[0](ch, t - 2);
+        MESSAGE("steps with a repeated input token: " << held << " of " << steps);
+        CHECK(held * 2 > steps);
+      }
+      for (const int k : {1, 2, 5, 32, -1}) {
+        CAPTURE(k);
+        DecodeOptions o = plain;
+        o.run_ahead = k;
+        std::vector<nn::RowMat> pk;
+        const auto tk = decode_batch(m, {&a, &b, &c}, o, {}, &pk);
+        for (size_t i = 0; i < 3; ++i) {
+          CHECK(tk[i] == t0[i]);
+          CHECK(pk[i] == p0[i]);  // exact: the same operations on the same inputs
+        }
+        std::vector<nn::RowMat> p1;
+        const auto t1 = decode_batch(m, {&c}, o, {2}, &p1);  // alone
+        CHECK(t1[0] == t0[2]);
+        CHECK(p1[0] == p0[2]);
+      }
+    }
+  }
+  DecodeOptions bad;
+  bad.run_ahead = kMaxRunAhead + 1;
+  CHECK_THROWS_WITH_AS(decode(loaded, a, bad), doctest::Contains("run_ahead"), Error);
 }

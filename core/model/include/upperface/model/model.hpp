@@ -197,7 +197,12 @@ struct DecodeOptions {
   float top_p = 1.0f;        // sampling only; nucleus mass in (0, 1]
   uint64_t seed = 0;         // sampling only; with the IPU's stream id, fixes every draw
   bool f32_cache = false;    // keep the self-attention caches in F32 whatever decode_cache_dtype() says
+  // At most how many steps a channel decoder whose token repeated runs ahead with that token (no
+  // further than the token has held; exact whatever the value: see decode_batch): -1 the default
+  // (8), 0 never, else 1..kMaxRunAhead.
+  int run_ahead = -1;
 };
+inline constexpr int kMaxRunAhead = 32;
 
 // Free-running decoding of several IPUs in lockstep, one step for all at a time (a batch turns the
 // per-step matrix-vector products into matrix products). KV caches for self-attention, cross-attention
