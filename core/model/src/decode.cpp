@@ -155,10 +155,19 @@ void decoder_layer_step(const LockstepState& s, RowMat& x, const nn::DecoderLaye
     const float* q = s.qkv.data() + long(r) * 3 * d;
     float* out = s.a.data() + long(r) * d;
     if (s.cache16) {
+      // This IPU's rows r .. r + m - 1 (steps t .. t + m - 1: the ones run ahead): their keys and
+      // values first, then their queries together, each key and value widened once for all.
+      int m = 1;
+      while (r + m < n && s.rb[size_t(r + m)] == b) ++m;
       uint16_t* K = s.cache16_at(b, c, l);
       uint16_t* Vc = K + long(T16) * d;
-      nn::kv_store_f16(K + at, Vc + long(t) * d, q + d, q + 2 * d, d);
-      nn::attend_heads_f16(out, s.scratch.data(), q, K, blk, Vc, d, t + 1, d, H, s.scale);
+      for (int i = 0; i < m; ++i) {
+        const int ti = t + i;
+        const float* qi = q + long(i) * 3 * d;
+        nn::kv_store_f16(K + long(ti / 16) * blk + ti % 16, Vc + long(ti) * d, qi + d, qi + 2 * d, d);
+      }
+      nn::attend_rows_f16(out, d, s.scratch.data(), q, 3 * d, K, blk, Vc, d, t + 1, m, d, H, s.scale);
+      r += m - 1;
       continue;
     }
     float* K = s.cache_at(b, c, l);
@@ -320,7 +329,8 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
   std::vector<int> held(size_t(B) * C, 0);
   RowMat spec(long(B) * C * std::max(K, 1), d);
   std::vector<int> rb, rt;
-  std::vector<float> scratch(size_t(H) * size_t(std::max(Tmax, Wmax)) + 16);  // H rows of weights
+  // Attention weights: H rows for each of up to 2 queries at once (nn::attend_rows_f16).
+  std::vector<float> scratch(2 * size_t(H) * size_t(std::max(Tmax, Wmax)) + 16);
   std::vector<int> act;
   Chooser choose;
   const float emb_scale = std::sqrt(float(d));

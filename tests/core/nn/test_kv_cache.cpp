@@ -85,3 +85,43 @@ TEST_CASE("F16 KV cache: refused where the kernels are not run") {
                   Error);
   nn::limit_kernels(nn::KernelSet::best);
 }
+
+TEST_CASE("F16 KV cache: several queries at once give bit for bit each query alone") {
+  if (!nn::kernels_use_avx512()) {
+    MESSAGE("no AVX-512 on this machine: the F16 cache kernels are not offered");
+    return;
+  }
+  train::Rng r(8);
+  for (const auto& [d, H] : {std::pair{64, 4}, std::pair{32, 2}, std::pair{128, 8}})
+    for (const int M0 : {1, 2, 15, 16, 17, 63, 100})
+      for (const int R : {1, 2, 3, 4, 7}) {
+        CAPTURE(d);
+        CAPTURE(M0);
+        CAPTURE(R);
+        const int Mx = M0 + R - 1, T16 = (Mx + 15) / 16 * 16 + 16;
+        const long ldb = 16L * d;
+        std::vector<uint16_t> K(size_t(T16) * d, 0x7E00), V(size_t(T16) * d, 0x7E00);  // NaN where unwritten
+        for (int j = 0; j < Mx; ++j) {
+          const Vec k = test::randv<float>(size_t(d), r, 3.0), v = test::randv<float>(size_t(d), r, 2.0);
+          nn::kv_store_f16(K.data() + long(j / 16) * ldb + j % 16, V.data() + long(j) * d, k.data(), v.data(), d);
+        }
+        const int ldq = 3 * d, ldo = d + 5;
+        const Vec q = test::randv<float>(size_t(R) * ldq, r, 1.0);
+        Vec out(size_t(R) * ldo, 7.f), att(size_t(2 * H) * Mx + 16), one(static_cast<size_t>(d)), att1(size_t(H) * Mx + 16);
+        nn::attend_rows_f16(out.data(), ldo, att.data(), q.data(), ldq, K.data(), ldb, V.data(), d, M0, R, d, H,
+                            0.25f);
+        int differ = 0;
+        for (int i = 0; i < R; ++i) {
+          nn::attend_heads_f16(one.data(), att1.data(), q.data() + long(i) * ldq, K.data(), ldb, V.data(), d,
+                               M0 + i, d, H, 0.25f);
+          for (int e = 0; e < d; ++e) differ += !(one[size_t(e)] == out[size_t(i) * ldo + e]);
+          for (int e = d; e < ldo; ++e) CHECK(out[size_t(i) * ldo + e] == 7.f);  // beyond d: untouched
+        }
+        CHECK(differ == 0);
+      }
+  Vec q(64), out(64), att(64);
+  std::vector<uint16_t> K(16 * 64), V(16 * 64);
+  CHECK_THROWS_AS(nn::attend_rows_f16(out.data(), 64, att.data(), q.data(), 64, K.data(), 16 * 64, V.data(), 64, 0,
+                                      1, 64, 4, 0.25f),
+                  Error);
+}

@@ -25,4 +25,11 @@ void kv_store_f16(uint16_t* kb, uint16_t* vrow, const float* k, const float* v, 
 void attend_heads_f16(float* out, float* att, const float* q, const uint16_t* kb, long ldb, const uint16_t* v,
                       int ldv, int M, int d, int H, float scale);
 
+// R queries of the same cache, query i (q + i * ldq) against the first M0 + i cached steps, out + i *
+// ldo its result: each key and value is widened once for all of them, and each result is bit for bit
+// what attend_heads_f16 gives that query alone. att holds 2 * H * (M0 + R - 1) floats (scratch).
+// Requires kv_f16_supported(d, H), M0 >= 1 and R >= 1.
+void attend_rows_f16(float* out, int ldo, float* att, const float* q, int ldq, const uint16_t* kb, long ldb,
+                     const uint16_t* v, int ldv, int M0, int R, int d, int H, float scale);
+
 }  // namespace upperface::nn
