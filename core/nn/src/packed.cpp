@@ -4,7 +4,6 @@
 
 #include <algorithm>
 #include <cstring>
-#include <vector>
 
 #include "upperface/nn/kernels.hpp"
 
@@ -211,59 +210,10 @@ __attribute__((target(UPPERFACE_AVX512))) void group512(float* out, int ldo, con
 }
 
 template <WeightType T>
-__attribute__((target(UPPERFACE_AVX512))) void rows512(int R, float* o, int ldo, const float* xr, int ldx,
-                                                       const void* grp, int C, int np, const float* bias,
-                                                       int o0, int OC, bool relu) {
-  switch (R) {
-    case 6:
-      return group512<T, 6>(o, ldo, xr, ldx, grp, C, np, bias, o0, OC, relu);
-    case 5:
-      return group512<T, 5>(o, ldo, xr, ldx, grp, C, np, bias, o0, OC, relu);
-    case 4:
-      return group512<T, 4>(o, ldo, xr, ldx, grp, C, np, bias, o0, OC, relu);
-    case 3:
-      return group512<T, 3>(o, ldo, xr, ldx, grp, C, np, bias, o0, OC, relu);
-    case 2:
-      return group512<T, 2>(o, ldo, xr, ldx, grp, C, np, bias, o0, OC, relu);
-    default:
-      return group512<T, 1>(o, ldo, xr, ldx, grp, C, np, bias, o0, OC, relu);
-  }
-}
-
-// Rows beyond which an F16/BF16 group is widened once per call (see packed_avx512).
-// (A lockstep batch's few row blocks gained nothing from it; a teacher-forced pass's 21 do.)
-constexpr int kWidenRows = 24;
-
-template <WeightType T>
 __attribute__((target(UPPERFACE_AVX512))) void packed_avx512(float* out, int ldo, const float* x, int ldx,
                                                              int N, const PackedLinear& w, const void* data,
                                                              bool relu) {
   const int C = w.C, P = w.panels();
-  if constexpr (T != WeightType::f32) {
-    // Many rows (a teacher-forced pass): each group is widened once into an F32 copy that the row
-    // blocks then read, rather than converted again for every block of rows. The same values in the
-    // same order of sums: the results do not change.
-    if (N > kWidenRows) {
-      thread_local std::vector<float> wide;
-      wide.resize(size_t(C) * 64);
-      const int blocks = (N + 5) / 6;
-      for (int g = 0; g * 4 < P; ++g) {
-        const int np = std::min(4, P - 4 * g), o0 = 64 * g;
-        const uint16_t* src = static_cast<const uint16_t*>(data) + size_t(4 * g) * 16 * size_t(C);
-        const size_t cnt = size_t(C) * size_t(np) * 16;
-        for (size_t i = 0; i < cnt; i += 16) _mm512_storeu_ps(wide.data() + i, load16<T>(src, i));
-        int n = 0;
-        for (int k = 0; k < blocks; ++k) {
-          const int R = (N - n + (blocks - k) - 1) / (blocks - k);
-          float* o = out + long(n) * ldo;
-          const float* xr = x + long(n) * ldx;
-          rows512<WeightType::f32>(R, o, ldo, xr, ldx, wide.data(), C, np, w.bias.data(), o0, w.OC, relu);
-          n += R;
-        }
-      }
-      return;
-    }
-  }
   // Row blocks of at most 6 (24 accumulators, 4 weight vectors and a broadcast fit the 32 registers),
   // balanced so that 8 rows run as 4 + 4 rather than 6 + 2.
   const int blocks = (N + 5) / 6;

@@ -62,8 +62,7 @@ TEST_CASE("packed linear: F32/F16/BF16 in registers against the F32 reference, t
     const std::string kernels = set_name();
     CAPTURE(kernels);
     for (const Dims s : {Dims{1, 64, 192}, Dims{8, 64, 400}, Dims{3, 400, 64}, Dims{13, 77, 65},
-                         Dims{6, 1, 1}, Dims{5, 3, 17}, Dims{2, 1728, 64}, Dims{7, 64, 40},
-                         Dims{124, 64, 200}, Dims{31, 400, 65}}) {
+                         Dims{6, 1, 1}, Dims{5, 3, 17}, Dims{2, 1728, 64}, Dims{7, 64, 40}}) {
       CAPTURE(s.N);
       CAPTURE(s.C);
       CAPTURE(s.OC);
@@ -106,31 +105,6 @@ TEST_CASE("packed linear: F32/F16/BF16 in registers against the F32 reference, t
           CHECK(scale > 0.0);
         }
       }
-    }
-  }
-  nn::limit_kernels(nn::KernelSet::best);
-}
-
-TEST_CASE("packed linear: many rows (weights widened once per call) give bit for bit the rows one at a time") {
-  train::Rng r(5);
-  const int N = 124, C = 72, OC = 200, ldx = C + 1;
-  const Vec w = test::randv<float>(size_t(OC) * C, r), b = test::randv<float>(size_t(OC), r),
-            x = test::randv<float>(size_t(N) * ldx, r);
-  for (const auto set : kSets) {
-    nn::limit_kernels(set);
-    const std::string kernels = set_name();
-    CAPTURE(kernels);
-    for (const auto type : {nn::WeightType::f16, nn::WeightType::bf16, nn::WeightType::f32}) {
-      CAPTURE(nn::weight_type_name(type));
-      const nn::PackedLinear p = nn::pack_linear(w.data(), b.data(), OC, C, type);
-      Vec all(size_t(N) * OC), one(static_cast<size_t>(OC));
-      nn::packed_linear_forward(all.data(), OC, x.data(), ldx, N, p, true);
-      int differ = 0;
-      for (int n = 0; n < N; ++n) {
-        nn::packed_linear_forward(one.data(), OC, x.data() + size_t(n) * ldx, ldx, 1, p, true);
-        for (int o = 0; o < OC; ++o) differ += one[size_t(o)] != all[size_t(n) * OC + o];
-      }
-      CHECK(differ == 0);
     }
   }
   nn::limit_kernels(nn::KernelSet::best);
