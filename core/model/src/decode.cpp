@@ -49,8 +49,9 @@ void check_options(const DecodeOptions& o) {
 }
 
 // How many steps at most a channel whose token repeats runs ahead (each channel of each IPU runs ahead
-// no further than its token has already held, see decode_batch). Measured on the bench's model, one
-// IPU and a lockstep batch of 8 gain about equally from 8, and neither gains from more.
+// no further than its token has already held, see decode_batch). On the bench's model 8 makes one IPU
+// decode in 0.82 of the time of one step ahead and leaves a lockstep batch of 8 as it was (its rows
+// already share each weight read); longer runs gain nothing.
 int run_ahead_steps(const DecodeOptions& o, int Tmax) {
   const int k = o.run_ahead < 0 ? 8 : o.run_ahead;
   return std::max(0, std::min(k, Tmax - 1));
