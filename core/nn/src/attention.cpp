@@ -28,40 +28,8 @@ using simd::lanes;
 __attribute__((target("avx512f,avx512dq,avx2,fma"))) void softmax_row_any(float* s, int n, int M, int vis,
                                                                           float scale,
                                                                           const float* key_mask) {
-  const __m512 sc = _mm512_set1_ps(scale), ninf = _mm512_set1_ps(-std::numeric_limits<float>::infinity());
-  __m512 mv = ninf;
-  for (int j = 0; j < n; j += 16) {
-    const __mmask16 m = lanes(n - j);
-    __mmask16 v = lanes(vis - j);
-    if (key_mask && v)
-      v = _mm512_mask_cmp_ps_mask(v, _mm512_maskz_loadu_ps(v, key_mask + j), _mm512_set1_ps(0.5f),
-                                  _CMP_GT_OQ);
-    const __m512 y = _mm512_mask_blend_ps(v, ninf, _mm512_mul_ps(_mm512_maskz_loadu_ps(m, s + j), sc));
-    _mm512_mask_storeu_ps(s + j, m, y);
-    mv = _mm512_max_ps(mv, y);
-  }
+  simd::softmax_row(s, n, vis, scale, key_mask);
   std::fill(s + n, s + M, 0.f);
-  const float mx = _mm512_reduce_max_ps(mv);
-  if (mx == -std::numeric_limits<float>::infinity()) {
-    std::fill(s, s + n, 0.f);
-    return;
-  }
-  const __m512 mxv = _mm512_set1_ps(mx);
-  __m512 sum = _mm512_setzero_ps();
-  for (int j = 0; j < n; j += 16) {
-    const __mmask16 m = lanes(n - j);
-    const __m512 y = _mm512_maskz_loadu_ps(m, s + j);
-    // Invisible lanes hold -inf: zero them exactly rather than through exp's clamp.
-    const __mmask16 fin = _mm512_mask_cmp_ps_mask(m, y, ninf, _CMP_NEQ_OQ);
-    const __m512 e = _mm512_maskz_mov_ps(fin, simd::exp_neg(_mm512_sub_ps(y, mxv)));
-    _mm512_mask_storeu_ps(s + j, m, e);
-    sum = _mm512_add_ps(sum, e);
-  }
-  const __m512 inv = _mm512_set1_ps(1.0f / _mm512_reduce_add_ps(sum));
-  for (int j = 0; j < n; j += 16) {
-    const __mmask16 m = lanes(n - j);
-    _mm512_mask_storeu_ps(s + j, m, _mm512_mul_ps(_mm512_maskz_loadu_ps(m, s + j), inv));
-  }
 }
 
 // The softmax's backward on one row, in place: dp (n) holds dL/dP (plus dprobs' row when not null)

@@ -46,46 +46,6 @@ __attribute__((target("avx512f,avx512dq,avx2,fma,f16c"))) void add_ln_avx512(flo
   }
 }
 
-// A row of S (its first n columns; the first `vis` of them visible unless key_mask hides them, the
-// others weight 0) scaled, then softmax in place; all zeros when no key is visible.
-__attribute__((target("avx512f,avx512dq,avx2,fma,f16c"))) void softmax_row(float* s, int n, int vis,
-                                                                           float scale,
-                                                                           const float* key_mask) {
-  using simd::lanes;
-  const __m512 sc = _mm512_set1_ps(scale), ninf = _mm512_set1_ps(-std::numeric_limits<float>::infinity());
-  __m512 mv = ninf;
-  for (int j = 0; j < n; j += 16) {
-    const __mmask16 m = lanes(n - j);
-    __mmask16 v = lanes(vis - j);
-    if (key_mask && v)
-      v = _mm512_mask_cmp_ps_mask(v, _mm512_maskz_loadu_ps(v, key_mask + j), _mm512_set1_ps(0.5f),
-                                  _CMP_GT_OQ);
-    const __m512 y = _mm512_mask_blend_ps(v, ninf, _mm512_mul_ps(_mm512_maskz_loadu_ps(m, s + j), sc));
-    _mm512_mask_storeu_ps(s + j, m, y);
-    mv = _mm512_max_ps(mv, y);
-  }
-  const float mx = _mm512_reduce_max_ps(mv);
-  if (mx == -std::numeric_limits<float>::infinity()) {
-    std::fill(s, s + n, 0.f);
-    return;
-  }
-  const __m512 mxv = _mm512_set1_ps(mx);
-  __m512 sum = _mm512_setzero_ps();
-  for (int j = 0; j < n; j += 16) {
-    const __mmask16 m = lanes(n - j);
-    const __m512 y = _mm512_maskz_loadu_ps(m, s + j);
-    // exp(-inf - mx) is 0 through the clamp only approximately: zero the invisible lanes exactly.
-    const __mmask16 fin = _mm512_mask_cmp_ps_mask(m, y, ninf, _CMP_NEQ_OQ);
-    const __m512 e = _mm512_maskz_mov_ps(fin, simd::exp_neg(_mm512_sub_ps(y, mxv)));
-    _mm512_mask_storeu_ps(s + j, m, e);
-    sum = _mm512_add_ps(sum, e);
-  }
-  const __m512 inv = _mm512_set1_ps(1.0f / _mm512_reduce_add_ps(sum));
-  for (int j = 0; j < n; j += 16) {
-    const __mmask16 m = lanes(n - j);
-    _mm512_mask_storeu_ps(s + j, m, _mm512_mul_ps(_mm512_maskz_loadu_ps(m, s + j), inv));
-  }
-}
 }  // namespace
 #endif
 
@@ -128,7 +88,7 @@ bool attention_frames(float* out, int ldo, const float* q, int ldq, const float*
       const int m = std::min(kRows, N - r0), n = causal ? std::min(M, r0 + m) : M;
       gemm_nn(s, M16, q + long(r0) * ldq + h * dh, ldq, kt + long(h) * dh * M16, M16, m, n, dh, false);
       for (int i = 0; i < m; ++i)
-        softmax_row(s + long(i) * M16, n, causal ? std::min(n, r0 + i + 1) : n, scale, key_mask);
+        simd::softmax_row(s + long(i) * M16, n, causal ? std::min(n, r0 + i + 1) : n, scale, key_mask);
       gemm_nn(out + long(r0) * ldo + h * dh, ldo, s, M16, v + h * dh, ldv, m, dh, n, false);
     }
   return true;
