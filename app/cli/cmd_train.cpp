@@ -7,6 +7,7 @@
 #include "command.hpp"
 #include "mpi_run.hpp"
 #include "progress_line.hpp"
+#include "upperface/text/embedding_table.hpp"
 #include "upperface/train/trainer.hpp"
 
 namespace upperface::cli {
@@ -48,6 +49,12 @@ constexpr const char* kUsage =
     "  --text-noise SD     transformer: add N(0, SD^2) to every dimension of every word's text\n"
     "                      embedding in training, so that unseen words get what their neighbours in\n"
     "                      the embedding space get (default 0)\n"
+    "  --text-swap P       transformer: replace each training word's text embedding, with\n"
+    "                      probability P, by one of its K nearest words in the built-in embedding\n"
+    "                      table (its targets stay), so that words it never trained on get what\n"
+    "                      their nearest trained words get (default 0)\n"
+    "  --text-swap-k K     the neighbours per word (default 10), among the table's\n"
+    "  --text-swap-vocab N N most frequent words (default 20000)\n"
     "  --token-dropout P   transformer: replace each previous-frame input token by BOS with\n"
     "                      probability P in training, so the model must use speech and text (default 0)\n"
     "  --init M.safetensors  start from this checkpoint's parameters (same architecture and sizes)\n"
@@ -155,6 +162,10 @@ int run_train(Args& args) {
   o.guided_attention = args.number({"--guided-attention"}, o.guided_attention);
   o.memory_supervision = args.number({"--memory-supervision"}, o.memory_supervision);
   o.text_noise = args.number({"--text-noise"}, o.text_noise);
+  o.text_swap = args.number({"--text-swap"}, o.text_swap);
+  o.text_swap_k = int(args.integer({"--text-swap-k"}, o.text_swap_k));
+  o.text_swap_vocab = args.integer({"--text-swap-vocab"}, o.text_swap_vocab);
+  o.embedding_table = std::filesystem::path(UPPERFACE_ASSETS_DIR) / kBuiltinEmbeddingFile;
   o.decoder_embed_init_sd = args.number({"--embed-init-sd"}, o.decoder_embed_init_sd);
   if (auto i = args.value({"--init"})) o.init = *i;
   if (auto e = args.values({"--extension"}); !e.empty()) o.extensions = e;

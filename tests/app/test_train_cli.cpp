@@ -174,6 +174,20 @@ TEST_CASE("train and corpus CLI: bad inputs give one clear error and the right e
   r = test::run(tiny(dir, "m.safetensors") + " --arch transformer --text-noise -0.1");
   CHECK(r.code == 2);
   CHECK(r.err.find("--text-noise must be in [0, 10]") != std::string::npos);
+  r = test::run(tiny(dir, "m.safetensors") + " --text-swap 0.5");  // the LSTM has no text stream to swap
+  CHECK(r.code == 2);
+  CHECK(r.err.find("--text-swap applies to the transformer only") != std::string::npos);
+  r = test::run(tiny(dir, "m.safetensors") + " --arch transformer --text-swap 1.5");
+  CHECK(r.code == 2);
+  CHECK(r.err.find("--text-swap must be in [0, 1]") != std::string::npos);
+  r = test::run(tiny(dir, "m.safetensors") + " --arch transformer --text-swap 0.5 --text-swap-k 0");
+  CHECK(r.code == 2);
+  CHECK(r.err.find("--text-swap-k must be in [1, 100]") != std::string::npos);
+  // This corpus's text does not come from the built-in table, so it has no neighbours to draw.
+  r = test::run(tiny(dir, "m.safetensors") + " --arch transformer --text-swap 0.5");
+  CHECK(r.code == 1);
+  CHECK(r.err.find("not the table 'wink-glove-100d-50k'") != std::string::npos);
+  CHECK(r.err.find("corpus") != std::string::npos);
   r = test::run(tiny(dir, "m.safetensors") + " --arch transformer --heads 3");
   CHECK(r.code == 2);
   CHECK(r.err.find("not a multiple of n_heads") != std::string::npos);

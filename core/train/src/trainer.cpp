@@ -13,6 +13,7 @@
 #include "upperface/base/parallel.hpp"
 #include "upperface/train/lstm_model.hpp"
 #include "upperface/train/optim.hpp"
+#include "upperface/train/text_neighbours.hpp"
 #include "upperface/train/transformer_model.hpp"
 
 namespace upperface::train {
@@ -54,6 +55,7 @@ nlohmann::json TrainOptions::trajectory_json() const {
   if (guided_attention > 0) j["guided_attention"] = guided_attention;
   if (memory_supervision > 0) j["memory_supervision"] = memory_supervision;
   if (text_noise > 0) j["text_noise"] = text_noise;
+  if (text_swap > 0) j["text_swap"] = {{"p", text_swap}, {"k", text_swap_k}, {"vocab", text_swap_vocab}};
   if (decoder_embed_init_sd > 0) j["decoder_embed_init_sd"] = decoder_embed_init_sd;
   if (!init.empty()) j["init"] = init.string();
   if (!extensions.empty()) {
@@ -118,6 +120,7 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
           "--token-dropout applies to the transformer only (the LSTM baseline does not feed "
           "its previous tokens)");
     if (opt.text_noise > 0) throw UsageError("--text-noise applies to the transformer only");
+    if (opt.text_swap > 0) throw UsageError("--text-swap applies to the transformer only");
     const auto lstm_ext = lstm_known_extensions();
     for (const auto& e : opt.extensions)
       if (std::find(lstm_ext.begin(), lstm_ext.end(), e) == lstm_ext.end())
@@ -172,6 +175,14 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
     if (opt.memory_supervision > 0) c.extra["memory_supervision"] = opt.memory_supervision;
     if (!(opt.text_noise >= 0 && opt.text_noise <= 10)) throw UsageError("--text-noise must be in [0, 10]");
     if (opt.text_noise > 0) c.extra["text_noise"] = opt.text_noise;
+    if (!(opt.text_swap >= 0 && opt.text_swap <= 1)) throw UsageError("--text-swap must be in [0, 1]");
+    if (opt.text_swap > 0) {
+      if (opt.text_swap_k < 1 || opt.text_swap_k > 100) throw UsageError("--text-swap-k must be in [1, 100]");
+      if (opt.text_swap_vocab < 100 || opt.text_swap_vocab > 10'000'000)
+        throw UsageError("--text-swap-vocab must be in [100, 10000000]");
+      c.extra["text_swap"] = opt.text_swap;
+      c.extra["text_swap_k"] = opt.text_swap_k;
+    }
     if (opt.decoder_embed_init_sd < 0)
       throw UsageError("--embed-init-sd must be >= 0 (0: PyTorch's N(0, 1))");
     if (opt.decoder_embed_init_sd > 0) c.extra["decoder_embed_init_sd"] = opt.decoder_embed_init_sd;
@@ -488,6 +499,12 @@ TrainOptions read_state_options(const fs::path& state) {
     if (s.contains("guided_attention")) o.guided_attention = s.at("guided_attention");
     if (s.contains("memory_supervision")) o.memory_supervision = s.at("memory_supervision");
     if (s.contains("text_noise")) o.text_noise = s.at("text_noise");
+    if (s.contains("text_swap")) {
+      const auto& t = s.at("text_swap");
+      o.text_swap = t.at("p");
+      o.text_swap_k = t.at("k");
+      o.text_swap_vocab = t.at("vocab");
+    }
     if (s.contains("decoder_embed_init_sd")) o.decoder_embed_init_sd = s.at("decoder_embed_init_sd");
     if (s.contains("init")) o.init = s.at("init").get<std::string>();
     if (s.contains("extensions")) {
@@ -585,6 +602,19 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
   const bool f0_relative = reads_f0_relative(model->config());
   if (f0_relative) corpus.require_f0_refs();
   if (!opt.init.empty() && !opt.resume) model->load_params(opt.init);
+  if (opt.text_swap > 0) {  // neighbour substitution: the neighbours of every training word
+    if (opt.embedding_table.empty()) throw UsageError("--text-swap needs the corpus's embedding table");
+    const EmbeddingTable table = EmbeddingTable::load(opt.embedding_table);
+    const std::string& source = corpus.config().text_embedding;
+    if (source != table.name())
+      throw Error("corpus " + opt.corpus.string() + ": its text comes from '" +
+                  (source.empty() ? std::string("an unnamed source") : source) + "', not the table '" +
+                  table.name() + "' (" + opt.embedding_table.string() + ") that --text-swap draws neighbours from");
+    auto* tm = dynamic_cast<TransformerModel*>(model.get());
+    if (!tm) throw UsageError("--text-swap applies to the transformer only");
+    tm->set_text_neighbours(std::make_shared<const TextNeighbours>(
+        TextNeighbours::build(table, corpus, split.train, opt.text_swap_k, opt.text_swap_vocab)));
+  }
   auto optim = make_optimizer(opt, *model);
   RunState rs;
   if (opt.resume) {

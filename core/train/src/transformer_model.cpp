@@ -13,6 +13,7 @@
 #include "upperface/nn/linear.hpp"
 #include "upperface/nn/transformer.hpp"
 #include "upperface/train/layers.hpp"
+#include "upperface/train/text_neighbours.hpp"
 
 namespace upperface::train {
 
@@ -203,6 +204,23 @@ void TransformerModel::forward_memory(const Batch& bt, const nn::Dropout& drop, 
     k.text_in.assign(size_t(BW * E), 0.f);
   else
     k.text_in = bt.text;
+  // Neighbour substitution (training only, config keys "text_swap" = P and "text_swap_k" = K): each
+  // real word's embedding is replaced, with probability P, by that of one of its K nearest words in
+  // the embedding table (uniformly), while its targets stay; see text_neighbours.hpp. Words without
+  // neighbours (punctuation, padding) keep theirs. Drawn before the noise, from the same stream.
+  const double swap_p = noise_rng && neighbours_ && !cfg_.ablate_text ? cfg_.extra.value("text_swap", 0.0) : 0.0;
+  if (swap_p > 0) {
+    const int K = neighbours_->k();
+    for (long r = 0; r < BW; ++r) {
+      if (wmask[r] <= 0) continue;
+      const double u = noise_rng->uniform();
+      const int j = std::min(K - 1, int(noise_rng->uniform() * K));
+      if (u >= swap_p) continue;
+      float* row = k.text_in.data() + size_t(r * E);
+      if (const float* v = neighbours_->neighbour(bt.text.data() + size_t(r * E), j))
+        std::copy(v, v + E, row);
+    }
+  }
   // Text noise (training only, config key "text_noise" = SD): N(0, SD^2) is added to every
   // dimension of every real word's embedding, so that the model answers a neighbourhood of the
   // embedding space rather than the exact vectors of the words it trained on, and a word it never

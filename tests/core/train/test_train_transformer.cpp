@@ -3,6 +3,7 @@
 #include <doctest/doctest.h>
 
 #include <cmath>
+#include <fstream>
 #include <functional>
 
 #include "core/small_model.hpp"
@@ -10,6 +11,8 @@
 #include "upperface/model/model.hpp"
 #include "upperface/model/tensor_io.hpp"
 #include "upperface/nn/kernels.hpp"
+#include "upperface/text/embedding_table.hpp"
+#include "upperface/train/text_neighbours.hpp"
 #include "upperface/train/transformer_model.hpp"
 
 using namespace upperface;
@@ -440,6 +443,95 @@ TEST_CASE("text noise: Gaussian noise on the real words' embeddings in training 
   ab.ablate_text = true;
   train::TransformerModel ma(ab, 0);
   ma.params() = p.model->params();
+  train::Rng r1(11);
+  ma.zero_grads();
+  CHECK(ma.forward_backward(s, true, r1) == doctest::Approx(ma.outputs(s).loss).epsilon(1e-7));
+}
+
+TEST_CASE("neighbour substitution: a real word's embedding becomes a table neighbour's, in training only") {
+  REQUIRE_SHARED("fixtures/parity/small/expected.safetensors");
+  auto p = load_grad_parity();  // dropout 0: the substitution is the only random draw of a step
+  const auto& s = p.batch;
+  const int E = s.E;
+  // A table of E-dimensional words whose neighbours the batch's words take.
+  const auto dir = test::scratch("text_swap_table");
+  std::string json = R"({"precision":8,"l2NormIndex":)" + std::to_string(E) + R"(,"wordIndex":)" +
+                     std::to_string(E + 1) + R"(,"size":6,"dimensions":)" + std::to_string(E) + R"(,"words":[)";
+  for (int i = 0; i < 6; ++i) json += std::string(i ? "," : "") + "\"w" + std::string(1, char('a' + i)) + "\"";
+  json += R"(],"vectors":{)";
+  train::Rng vr(5);
+  for (int i = 0; i < 6; ++i) {
+    json += std::string(i ? "," : "") + "\"w" + std::string(1, char('a' + i)) + "\":[";
+    for (int e = 0; e < E; ++e) json += std::to_string(vr.normal()) + ",";
+    json += "1," + std::to_string(i) + "]";
+  }
+  json += R"(},"unkVector":[0]})";
+  {
+    std::ofstream f(dir / "mini.json", std::ios::binary);
+    f << json;
+  }
+  build_embedding_table(dir / "mini.json", dir / "mini.ufemb", 5, "mini");  // "wf" is the unknown row
+  const auto tab = EmbeddingTable::load(dir / "mini.ufemb");
+  std::vector<float> rows;
+  std::vector<std::string> labels;
+  for (long r = 0; r < long(s.B) * s.W; ++r)
+    if (s.word_mask[size_t(r)] > 0) {
+      rows.insert(rows.end(), s.text.begin() + r * E, s.text.begin() + (r + 1) * E);
+      labels.push_back("word" + std::to_string(r));
+    }
+  const int K = 3;
+  auto nb = std::make_shared<const train::TextNeighbours>(train::TextNeighbours::build(tab, rows, labels, K, 6));
+
+  const double eval = p.model->outputs(s).loss;
+  ModelConfig cfg = p.cfg;
+  cfg.extra["text_swap"] = 1.0;
+  cfg.extra["text_swap_k"] = K;
+  train::TransformerModel m(cfg, 0);
+  m.params() = p.model->params();
+  train::Rng rng(11);
+  m.zero_grads();
+  CHECK(m.forward_backward(s, true, rng) == doctest::Approx(eval).epsilon(1e-7));  // no neighbours: no change
+  m.set_text_neighbours(nb);
+  train::Rng rng2(11);
+  m.zero_grads();
+  const double swapped = m.forward_backward(s, true, rng2);
+  const auto g_swapped = m.grads();
+  CHECK(swapped != doctest::Approx(eval).epsilon(1e-5));
+  CHECK(m.outputs(s).loss == doctest::Approx(eval).epsilon(1e-7));  // evaluation never swaps
+
+  // The same draws, applied by hand, give the same loss and gradients without the key.
+  train::Rng draw(11);
+  train::Batch by_hand = s;
+  for (long r = 0; r < long(s.B) * s.W; ++r)
+    if (s.word_mask[size_t(r)] > 0) {
+      (void)draw.uniform();  // p = 1: always swapped
+      const int j = std::min(K - 1, int(draw.uniform() * K));
+      const float* v = nb->neighbour(s.text.data() + r * E, j);
+      REQUIRE(v != nullptr);
+      std::copy(v, v + E, by_hand.text.begin() + r * E);
+    }
+  train::Rng unused(0);
+  p.model->zero_grads();
+  CHECK(p.model->forward_backward(by_hand, true, unused) == doctest::Approx(swapped).epsilon(1e-6));
+  const auto g_hand = p.model->grads();
+  REQUIRE(g_hand.size() == g_swapped.size());
+  double worst = 0, scale = 0;
+  for (size_t i = 0; i < g_hand.size(); ++i) {
+    worst = std::max(worst, double(std::abs(g_hand[i] - g_swapped[i])));
+    scale = std::max(scale, double(std::abs(g_hand[i])));
+  }
+  CHECK(worst <= 1e-5 * std::max(1.0, scale));
+
+  // A clone shares the neighbours; the text ablated has nothing to swap.
+  auto c = m.clone();
+  train::Rng rng3(11);
+  c->zero_grads();
+  CHECK(c->forward_backward(s, true, rng3) == doctest::Approx(swapped).epsilon(1e-9));
+  ModelConfig ab = cfg;
+  ab.ablate_text = true;
+  train::TransformerModel ma(ab, 0);
+  ma.params() = p.model->params();
+  ma.set_text_neighbours(nb);
   train::Rng r1(11);
   ma.zero_grads();
   CHECK(ma.forward_backward(s, true, r1) == doctest::Approx(ma.outputs(s).loss).epsilon(1e-7));

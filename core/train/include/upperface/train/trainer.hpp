@@ -49,6 +49,13 @@ struct TrainOptions {
   double memory_variance = 0.0;
   double memory_supervision = 0.0;     // lambda of the per-word loss on M's first nine dimensions
   double text_noise = 0.0;             // SD of the Gaussian noise on the text embeddings in training
+  // Neighbour substitution (text_neighbours.hpp): the probability that a training word's embedding
+  // is replaced by one of its text_swap_k nearest words in `embedding_table`, among the table's
+  // text_swap_vocab most frequent words; 0: off.
+  double text_swap = 0.0;
+  int text_swap_k = 10;
+  long text_swap_vocab = 20000;
+  std::filesystem::path embedding_table;  // the table the corpus's text came from (needed by text_swap)
   double decoder_embed_init_sd = 0.0;  // > 0: the decoders' token embeddings start N(0, sd^2)
   double guided_attention = 0.0;       // lambda of the guided-attention loss (transformer, training only)
   // Start from this checkpoint's parameters (same architecture and sizes) instead of a random

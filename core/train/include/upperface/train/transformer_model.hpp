@@ -28,6 +28,10 @@
 #include "upperface/train/trainable.hpp"
 
 namespace upperface::train {
+class TextNeighbours;
+}
+
+namespace upperface::train {
 
 class TransformerModel : public TrainableModel {
  public:
@@ -42,6 +46,9 @@ class TransformerModel : public TrainableModel {
   double forward_backward(const Batch& batch, bool train, Rng& rng) override;
   std::vector<float> logits(const Batch& batch) override;
   std::unique_ptr<TrainableModel> clone() const override;
+  // The neighbours that neighbour substitution (config key "text_swap") draws from; clones share
+  // them. Without them (or with text_swap 0) training sees every word's own embedding.
+  void set_text_neighbours(std::shared_ptr<const TextNeighbours> nb) { neighbours_ = std::move(nb); }
 
   // Eval-mode memory M [B,W,d] and logits [B,C,T,V] of a batch, and its mean loss.
   struct Outputs {
@@ -89,6 +96,7 @@ class TransformerModel : public TrainableModel {
 
   ModelConfig cfg_;
   std::shared_ptr<Work> work_;
+  std::shared_ptr<const TextNeighbours> neighbours_;
 };
 
 // A fixture-style tensor batch (tensor_io.hpp) as a training Batch. Throws Error when tokens_in,
