@@ -18,6 +18,7 @@
 #include "bench.hpp"
 #include "upperface/model/model.hpp"
 #include "upperface/model/predictor.hpp"
+#include "upperface/model/utterance.hpp"
 #include "upperface/nn/kernels.hpp"
 
 namespace upperface::cli {
@@ -273,6 +274,20 @@ void run_model_bench(const BenchOptions& opt, nlohmann::json& out) {
         "%.1f ms CPU (%.0fx per thread-second)\n",
         ipus.size(), opt.threads, batch == 0 ? "default" : std::to_string(batch).c_str(), t.wall_ms, rtf,
         t.cpu_ms, rtf_cpu);
+  }
+  {  // how the default batches split the work: their frame totals (a batch costs about its frames)
+    UtteranceOptions uo;
+    uo.threads = opt.threads;
+    nlohmann::json sums = nlohmann::json::array();
+    for (const auto& b : lockstep_batches(ipus, uo)) {
+      long f = 0;
+      for (int i : b) f += ipus[size_t(i)].inputs.frames;
+      sums.push_back(f);
+    }
+    out["utterance_default_batch_frames"] = sums;
+    nlohmann::json lens = nlohmann::json::array();
+    for (const auto& q : ipus) lens.push_back(q.inputs.frames);
+    out["utterance_ipu_frames"] = lens;
   }
   out["utterance_ipus"] = ipus.size();
   out["utterance_threads"] = opt.threads;

@@ -54,12 +54,70 @@ std::vector<std::vector<int>> lockstep_batches(const std::vector<PlacedIpu>& ipu
   std::stable_sort(order.begin(), order.end(), [&](int a, int b) {
     return ipus[size_t(a)].inputs.frames > ipus[size_t(b)].inputs.frames;
   });
-  // Each IPU in a batch holds ~2.3 MB of KV cache at the default size, hence the cap.
-  const int batch =
-      opt.batch > 0 ? opt.batch : std::clamp((n + opt.threads - 1) / opt.threads, 1, kMaxLockstepBatch);
   std::vector<std::vector<int>> tasks;
-  for (int i = 0; i < n; i += batch)
-    tasks.emplace_back(order.begin() + i, order.begin() + std::min(n, i + batch));
+  if (opt.batch > 0) {
+    for (int i = 0; i < n; i += opt.batch)
+      tasks.emplace_back(order.begin() + i, order.begin() + std::min(n, i + opt.batch));
+    return tasks;
+  }
+  if (n == 0) return tasks;
+  // A batch costs about the sum of its IPUs' frames (an IPU's rows leave the products when it ends),
+  // so the IPUs go longest first to the batch with the fewest frames so far: every thread gets the
+  // same work and none idles at the end. As many batches as threads, more when that puts more than
+  // kMaxLockstepBatch IPUs in one (each holds ~1.2 MB of F16 KV cache at the default size), in a
+  // multiple of the threads.
+  const int threads = std::max(1, opt.threads);
+  int nb = std::max(threads, (n + kMaxLockstepBatch - 1) / kMaxLockstepBatch);
+  nb = std::min(n, (nb + threads - 1) / threads * threads);
+  tasks.resize(size_t(nb));
+  std::vector<long> load(size_t(nb), 0);
+  for (int i : order) {
+    int best = -1;
+    for (int k = 0; k < nb; ++k)
+      if (int(tasks[size_t(k)].size()) < kMaxLockstepBatch && (best < 0 || load[size_t(k)] < load[size_t(best)]))
+        best = k;
+    tasks[size_t(best)].push_back(i);
+    load[size_t(best)] += ipus[size_t(i)].inputs.frames;
+  }
+  // Then swaps between the heaviest and the lightest batch while one brings them closer (or a move,
+  // when the lightest has room): the first pass leaves up to one IPU's frames between them.
+  auto frames = [&](int i) { return long(ipus[size_t(i)].inputs.frames); };
+  for (int iter = 0; iter < 4 * n; ++iter) {
+    const int h = int(std::max_element(load.begin(), load.end()) - load.begin());
+    const int l = int(std::min_element(load.begin(), load.end()) - load.begin());
+    const long gap = load[size_t(h)] - load[size_t(l)];
+    auto& H = tasks[size_t(h)];
+    auto& Lo = tasks[size_t(l)];
+    long best = 0;  // the frames moved from h to l: 0 < delta < gap, closest to gap / 2
+    int bi = -1, bj = -1;
+    auto consider = [&](long delta, int i, int j) {
+      if (delta > 0 && delta < gap && std::abs(2 * delta - gap) < std::abs(2 * best - gap)) best = delta, bi = i, bj = j;
+    };
+    for (int i = 0; i < int(H.size()); ++i) {
+      for (int j = 0; j < int(Lo.size()); ++j) consider(frames(H[size_t(i)]) - frames(Lo[size_t(j)]), i, j);
+      if (int(Lo.size()) < kMaxLockstepBatch) consider(frames(H[size_t(i)]), i, -1);
+    }
+    if (bi < 0) break;
+    const int moved = H[size_t(bi)];
+    if (bj >= 0) {
+      H[size_t(bi)] = Lo[size_t(bj)];
+      Lo[size_t(bj)] = moved;
+    } else {
+      H.erase(H.begin() + bi);
+      Lo.push_back(moved);
+    }
+    load[size_t(h)] -= best;
+    load[size_t(l)] += best;
+  }
+  for (auto& t : tasks)  // each batch longest first
+    std::stable_sort(t.begin(), t.end(), [&](int a, int b) { return frames(a) > frames(b); });
+  // The heaviest batches first: the thread pool hands them out in order.
+  std::stable_sort(tasks.begin(), tasks.end(), [&](const std::vector<int>& a, const std::vector<int>& b) {
+    long la = 0, lb = 0;
+    for (int i : a) la += ipus[size_t(i)].inputs.frames;
+    for (int i : b) lb += ipus[size_t(i)].inputs.frames;
+    return la > lb;
+  });
   return tasks;
 }
 

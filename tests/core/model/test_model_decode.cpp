@@ -1,11 +1,14 @@
 // Decoding options and units: nucleus sampling's limits, seeds, and tokens -> OpenFace units.
 #include <doctest/doctest.h>
 
+#include <algorithm>
+
 #include "shared_data.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/model/model.hpp"
 #include "upperface/model/predictor.hpp"
 #include "upperface/model/tensor_io.hpp"
+#include "upperface/model/utterance.hpp"
 
 using namespace upperface;
 
@@ -19,6 +22,16 @@ Fixture fixture() {
   Model m = Model::load(dir / "model.safetensors");
   auto tb = read_tensor_batch(SafeTensors::read(dir / "inputs.safetensors"), m.config());
   return {std::move(m), std::move(tb.ipus)};
+}
+// The batches, read in order, list the IPUs longest first.
+bool longest_first_in_order(const std::vector<PlacedIpu>& ipus, const std::vector<std::vector<int>>& tasks) {
+  int last = 1 << 30;
+  for (const auto& t : tasks)
+    for (int i : t) {
+      if (ipus[size_t(i)].inputs.frames > last) return false;
+      last = ipus[size_t(i)].inputs.frames;
+    }
+  return true;
 }
 }  // namespace
 
@@ -92,6 +105,58 @@ TEST_CASE("rest gaps: the face eases from the last value to rest and from rest i
   CHECK(c.values(29, 0) < 2.0f);
   CHECK(c.values(10, 6) < 0.3f);
   CHECK(c.values(10, 6) > 0.05f);
+}
+
+TEST_CASE("default lockstep batches: every IPU once, at most 8 a batch, equal frame totals per thread") {
+  auto placed = [](const std::vector<int>& frames) {
+    std::vector<PlacedIpu> v;
+    for (int f : frames) {
+      PlacedIpu p;
+      p.inputs.frames = f;
+      v.push_back(p);
+    }
+    return v;
+  };
+  // 13 IPUs of 105..155 frames (a 60 s utterance): the 7 longest against the 6 shortest would give
+  // one thread 1,050 frames and the other 780.
+  std::vector<int> lens;
+  for (int i = 0; i < 13; ++i) lens.push_back(105 + (i * 37) % 51);
+  for (int n : {1, 2, 13, 121})
+    for (int threads : {1, 2, 3}) {
+      std::vector<int> f;
+      for (int i = 0; i < n; ++i) f.push_back(lens[size_t(i) % lens.size()] + i % 5);
+      const auto ipus = placed(f);
+      UtteranceOptions o;
+      o.threads = threads;
+      const auto tasks = lockstep_batches(ipus, o);
+      CAPTURE(n);
+      CAPTURE(threads);
+      std::vector<int> seen(size_t(n), 0);
+      long lo = 1L << 40, hi = 0;
+      for (const auto& t : tasks) {
+        CHECK(!t.empty());
+        CHECK(int(t.size()) <= kMaxLockstepBatch);
+        long sum = 0;
+        for (int i : t) ++seen[size_t(i)], sum += f[size_t(i)];
+        lo = std::min(lo, sum);
+        hi = std::max(hi, sum);
+        for (size_t j = 1; j < t.size(); ++j) CHECK(f[size_t(t[j - 1])] >= f[size_t(t[j])]);  // longest first
+      }
+      for (int s : seen) CHECK(s == 1);
+      const int want = std::min(n, std::max(threads, (n + 7) / 8));
+      CHECK(int(tasks.size()) >= want);
+      if (n >= threads) CHECK(int(tasks.size()) % threads == 0);
+      if (int(tasks.size()) > 1 && n > int(tasks.size()))  // within one IPU of each other
+        CHECK(hi - lo <= *std::max_element(f.begin(), f.end()));
+    }
+  // An explicit batch size cuts the IPUs, longest first, into batches of that many.
+  UtteranceOptions o;
+  o.batch = 4;
+  const auto ipus = placed(lens);
+  const auto tasks = lockstep_batches(ipus, o);
+  REQUIRE(tasks.size() == 4);
+  CHECK(tasks[3].size() == 1);
+  CHECK(longest_first_in_order(ipus, tasks));
 }
 
 TEST_CASE("utterance decoding does not depend on threads or batching, and joins IPUs at their frames") {

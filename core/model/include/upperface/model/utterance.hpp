@@ -21,8 +21,8 @@ struct PlacedIpu {
 struct UtteranceOptions {
   DecodeOptions decode;
   int threads = 2;
-  // IPUs per lockstep batch; 0 = the IPUs split evenly over the threads, at most kMaxLockstepBatch
-  // per batch; 1 = one IPU per task.
+  // IPUs per lockstep batch; 0 = batches of equal frame totals, one per thread (more when a batch
+  // would hold more than kMaxLockstepBatch IPUs); 1 = one IPU per task.
   int batch = 0;
   RotationCentre centre;  // added back to RX RY RZ; rest pose of the rotations
   // Between IPUs the face eases to rest (AU 0, rotations = centre) and out of it again with raised-
@@ -35,9 +35,11 @@ struct UtteranceOptions {
   bool expected = false;
 };
 
-// The batches decode_utterance (predictor.hpp) runs: IPU indices ordered by length (longest first, so
-// a lockstep batch has similar lengths and little padding), cut into batches of opt.batch, or by default
-// the IPUs split evenly over opt.threads, at most kMaxLockstepBatch each (bounded KV-cache memory).
+// The batches decode_utterance (predictor.hpp) runs, each IPU in exactly one. With opt.batch > 0: IPU
+// indices ordered by length (longest first, so a batch has similar lengths), cut into batches of
+// opt.batch. By default: a multiple of opt.threads batches of at most kMaxLockstepBatch IPUs each
+// (bounded KV-cache memory), as few as that allows, filled longest first into the batch with the
+// fewest frames so far so that their frame totals match; the heaviest batch first.
 std::vector<std::vector<int>> lockstep_batches(const std::vector<PlacedIpu>& ipus,
                                                const UtteranceOptions& opt);
 
