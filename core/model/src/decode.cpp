@@ -364,15 +364,12 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
                        int Ba) {
     for (int r = 0; r < Ba; ++r) {
       const int b = act[size_t(r)];
-      float* col = cols.data() + long(r) * 3 * IC;
-      const float* h2 = hist.data() + long(b) * 2 * IC;  // t-2
-      const float* h1 = h2 + IC;                         // t-1
-      const float* h0 = in_now + long(r) * IC;           // t
-      for (int i = 0; i < IC; ++i) {
-        col[3 * i] = h2[i];
-        col[3 * i + 1] = h1[i];
-        col[3 * i + 2] = h0[i];
-      }
+      float* col = cols.data() + long(r) * 3 * IC;  // the inputs at t-2, t-1, t (tap-major weights)
+      const float* h2 = hist.data() + long(b) * 2 * IC;  // t-2, then t-1
+      const float* h1 = h2 + IC;
+      const float* h0 = in_now + long(r) * IC;  // t
+      std::copy(h2, h2 + 2 * IC, col);
+      std::copy(h0, h0 + IC, col + 2 * IC);
       std::copy(h1, h1 + IC, hist.data() + long(b) * 2 * IC);
       std::copy(h0, h0 + IC, hist.data() + long(b) * 2 * IC + IC);
     }

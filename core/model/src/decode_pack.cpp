@@ -41,9 +41,18 @@ DecodePack make_decode_pack(const ModelConfig& cfg, const ModelWeights& w,
     }
   }
   if (!cfg.ablate_aur) {
+    // Tap-major: input k * IC + i is input channel i at tap k (the stored weights interleave them as
+    // i * 3 + k), so that a step's inputs are the rows t-2, t-1, t of the sequence back to back.
     int ic = kNumChannels * d;
+    std::vector<float> tap_major;
     for (int i = 0; i < 3; ++i) {
-      add(p.aur_conv[size_t(i)], w.aur_conv[size_t(i)].w, w.aur_conv[size_t(i)].b, A, 3 * ic,
+      const float* src = w.aur_conv[size_t(i)].w;
+      tap_major.resize(size_t(A) * 3 * size_t(ic));
+      for (int o = 0; o < A; ++o)
+        for (int k = 0; k < 3; ++k)
+          for (int j = 0; j < ic; ++j)
+            tap_major[(size_t(o) * 3 + size_t(k)) * size_t(ic) + size_t(j)] = src[(long(o) * ic + j) * 3 + k];
+      add(p.aur_conv[size_t(i)], tap_major.data(), w.aur_conv[size_t(i)].b, A, 3 * ic,
           "aur.conv." + std::to_string(i) + ".weight");
       ic = A;
     }

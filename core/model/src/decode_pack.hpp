@@ -23,7 +23,7 @@ struct DecoderLayerPack {
 struct DecodePack {
   std::array<std::vector<DecoderLayerPack>, kNumChannels> layers;
   std::array<nn::PackedLinear, 3>
-      aur_conv;  // (64, 3*IC): inputs interleaved as ic*3 + tap; empty with ablate aur
+      aur_conv;  // (64, 3*IC): inputs tap-major, k*IC + ic (rows t-2, t-1, t in a row); empty with ablate aur
   std::array<nn::PackedLinear, kNumChannels> heads;
   size_t bytes = 0;
 };

@@ -172,7 +172,12 @@ RowMat forward_logits(const Model& m, const IpuInputs& in, const RowMat& memory,
   // With the packed decoding weights (a loaded or random model whose parameters were not handed out
   // for writing) the layers run as a decoding step does over all T rows; otherwise through nn's layers.
   const DecodePack* pk = m.decode_pack();
-  RowMat H(T, C * d), x(T, d);
+  // With the packed weights H has two rows of zeros before frame 0 (the causal padding of the first
+  // AU/R convolution: its tap-major weights read rows t-2, t-1, t back to back); hr = H's frame rows.
+  const int pad = pk ? 2 : 0;
+  RowMat H(T + pad, C * d), x(T, d);
+  H.topRows(pad).setZero();
+  auto hr = [&] { return H.bottomRows(T); };
   std::vector<float> pos(static_cast<size_t>(T));
   for (int t = 0; t < T; ++t) pos[size_t(t)] = float(t);
   RowMat pe = RowMat::Zero(T, d);  // the same rows for every channel: once
@@ -191,46 +196,47 @@ RowMat forward_logits(const Model& m, const IpuInputs& in, const RowMat& memory,
         nn::decoder_layer_forward(x.data(), T, nullptr, true, memory.data(), W, in.word_mask.data(),
                                   D.layers[l], dims);
     }
-    H.middleCols(c * d, d) = x;
+    hr().middleCols(c * d, d) = x;
   }
   RowMat logits(long(C) * T, V);
   if (cfg.ablate_aur) {  // a dense head on each channel decoder, no coupling convolutions
     for (int c = 0; c < C; ++c) {
       if (pk) {
-        nn::packed_linear_forward(logits.data() + long(c) * T * V, V, H.data() + long(c) * d, C * d, T,
-                                  pk->heads[size_t(c)]);
+        nn::packed_linear_forward(logits.data() + long(c) * T * V, V, H.data() + (long(pad) * C + c) * d, C * d,
+                                  T, pk->heads[size_t(c)]);
         continue;
       }
-      const RowMat Hc = H.middleCols(c * d, d);
+      const RowMat Hc = hr().middleCols(c * d, d);
       nn::linear_forward(logits.data() + long(c) * T * V, Hc.data(), w.aur_heads[size_t(c)].w,
                          w.aur_heads[size_t(c)].b, T, d, V);
     }
     return logits;
   }
   // AU/R decoder: three causal convolutions (T, 9d) -> (T, 64), ReLU, then a head per channel.
+  if (pk) {  // each convolution one packed product over rows that start 2 rows early (zeros)
+    RowMat y1(T + 2, kAurFilters), y2(T + 2, kAurFilters), y3(T, kAurFilters);
+    y1.topRows(2).setZero();
+    y2.topRows(2).setZero();
+    nn::packed_linear_forward(y1.data() + 2 * kAurFilters, kAurFilters, H.data(), C * d, T, pk->aur_conv[0], true);
+    nn::packed_linear_forward(y2.data() + 2 * kAurFilters, kAurFilters, y1.data(), kAurFilters, T, pk->aur_conv[1],
+                              true);
+    nn::packed_linear_forward(y3.data(), kAurFilters, y2.data(), kAurFilters, T, pk->aur_conv[2], true);
+    for (int c = 0; c < C; ++c)
+      nn::packed_linear_forward(logits.data() + long(c) * T * V, V, y3.data(), kAurFilters, T, pk->heads[size_t(c)]);
+    return logits;
+  }
   RowMat a = H, b(T, kAurFilters), cols(T, 3 * C * d);
   int ic = C * d;
   for (int layer = 0; layer < 3; ++layer) {
-    if (pk) {
-      nn::conv1d_im2col(cols.data(), a.data(), T, ic, 3, 2);
-      nn::packed_linear_forward(b.data(), kAurFilters, cols.data(), 3 * ic, T, pk->aur_conv[size_t(layer)],
-                                true);
-    } else {
-      nn::conv1d_forward(b.data(), a.data(), w.aur_conv[size_t(layer)].w, w.aur_conv[size_t(layer)].b, T, ic,
-                         kAurFilters, 3, 2, cols.data());
-      nn::relu_forward(b.data(), long(T) * kAurFilters);
-    }
+    nn::conv1d_forward(b.data(), a.data(), w.aur_conv[size_t(layer)].w, w.aur_conv[size_t(layer)].b, T, ic,
+                       kAurFilters, 3, 2, cols.data());
+    nn::relu_forward(b.data(), long(T) * kAurFilters);
     a = b;
     ic = kAurFilters;
   }
-  for (int c = 0; c < C; ++c) {
-    if (pk)
-      nn::packed_linear_forward(logits.data() + long(c) * T * V, V, a.data(), kAurFilters, T,
-                                pk->heads[size_t(c)]);
-    else
-      nn::linear_forward(logits.data() + long(c) * T * V, a.data(), w.aur_heads[size_t(c)].w,
-                         w.aur_heads[size_t(c)].b, T, kAurFilters, V);
-  }
+  for (int c = 0; c < C; ++c)
+    nn::linear_forward(logits.data() + long(c) * T * V, a.data(), w.aur_heads[size_t(c)].w,
+                       w.aur_heads[size_t(c)].b, T, kAurFilters, V);
   return logits;
 }
 
