@@ -46,6 +46,56 @@ __attribute__((target("avx512f,avx512dq,avx2,fma,f16c"))) void add_ln_avx512(flo
   }
 }
 
+// The visible keys among j .. j + 15: before `vis`, and key_mask[j] > 0.5 where there is a mask.
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) inline __mmask16 visible_keys(int vis, int j,
+                                                                                 const float* key_mask) {
+  __mmask16 v = simd::lanes(vis - j);
+  if (key_mask && v)
+    v = _mm512_mask_cmp_ps_mask(v, _mm512_maskz_loadu_ps(v, key_mask + j), _mm512_set1_ps(0.5f), _CMP_GT_OQ);
+  return v;
+}
+
+// softmax_row without its last pass: row s (n columns, the first `vis` visible unless key_mask hides
+// them) becomes exp(scale * s - max) on the visible keys and 0 elsewhere; returns 1 / the row's sum,
+// by which the product P V is scaled afterwards (one pass over the dh outputs instead of over the n
+// weights), or 0 when no key is visible (the row is then all zeros).
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) inline float softmax_row_unnormalised(float* s, int n, int vis,
+                                                                                       float scale,
+                                                                                       const float* key_mask) {
+  const __m512 sc = _mm512_set1_ps(scale), ninf = _mm512_set1_ps(-std::numeric_limits<float>::infinity());
+  __m512 mv = ninf;
+  for (int j = 0; j < n; j += 16) {
+    const __mmask16 v = visible_keys(vis, j, key_mask);
+    mv = _mm512_mask_max_ps(mv, v, mv, _mm512_mul_ps(_mm512_maskz_loadu_ps(v, s + j), sc));
+  }
+  const float mx = _mm512_reduce_max_ps(mv);
+  if (mx == -std::numeric_limits<float>::infinity()) {
+    std::fill(s, s + n, 0.f);
+    return 0.f;
+  }
+  const __m512 mxv = _mm512_set1_ps(mx);
+  __m512 sum = _mm512_setzero_ps();
+  for (int j = 0; j < n; j += 16) {
+    const __mmask16 m = simd::lanes(n - j), v = visible_keys(vis, j, key_mask);
+    const __m512 y = _mm512_fmsub_ps(_mm512_maskz_loadu_ps(v, s + j), sc, mxv);
+    const __m512 e = _mm512_maskz_mov_ps(v, simd::exp_neg(y));
+    _mm512_mask_storeu_ps(s + j, m, e);
+    sum = _mm512_add_ps(sum, e);
+  }
+  return 1.0f / _mm512_reduce_add_ps(sum);
+}
+
+// Row i of o (m rows of n columns, stride ldo) times f[i].
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) void scale_rows(float* o, int ldo, int m, int n,
+                                                                   const float* f) {
+  for (int i = 0; i < m; ++i)
+    for (int e = 0; e < n; e += 16) {
+      const __mmask16 lm = simd::lanes(n - e);
+      float* p = o + long(i) * ldo + e;
+      _mm512_mask_storeu_ps(p, lm, _mm512_mul_ps(_mm512_maskz_loadu_ps(lm, p), _mm512_set1_ps(f[i])));
+    }
+}
+
 }  // namespace
 #endif
 
@@ -87,9 +137,13 @@ bool attention_frames(float* out, int ldo, const float* q, int ldq, const float*
     for (int r0 = 0; r0 < N; r0 += kRows) {
       const int m = std::min(kRows, N - r0), n = causal ? std::min(M, r0 + m) : M;
       gemm_nn(s, M16, q + long(r0) * ldq + h * dh, ldq, kt + long(h) * dh * M16, M16, m, n, dh, false);
+      float inv[kRows];
       for (int i = 0; i < m; ++i)
-        simd::softmax_row(s + long(i) * M16, n, causal ? std::min(n, r0 + i + 1) : n, scale, key_mask);
-      gemm_nn(out + long(r0) * ldo + h * dh, ldo, s, M16, v + h * dh, ldv, m, dh, n, false);
+        inv[i] = softmax_row_unnormalised(s + long(i) * M16, n, causal ? std::min(n, r0 + i + 1) : n, scale,
+                                          key_mask);
+      float* o = out + long(r0) * ldo + h * dh;
+      gemm_nn(o, ldo, s, M16, v + h * dh, ldv, m, dh, n, false);
+      scale_rows(o, ldo, m, dh, inv);  // the softmax's normalisation, on the dh outputs of each row
     }
   return true;
 #else
