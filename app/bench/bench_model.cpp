@@ -205,6 +205,18 @@ void run_model_bench(const BenchOptions& opt, nlohmann::json& out) {
     volatile int s = decode_batch(model, eight, greedy)[7](0, 0);
     (void)s;
   });
+  // The same two without running ahead (every channel one row a step): what the batch's shared weight
+  // reads buy when a single IPU does not share them across its own steps.
+  DecodeOptions step1;
+  step1.run_ahead = 0;
+  const Timing dec1 = best_of(reps, false, [&] {
+    volatile int s = decode(model, ipu, step1)(0, 0);
+    (void)s;
+  });
+  const Timing dec8_1 = best_of(opt.quick ? 1 : 3, false, [&] {
+    volatile int s = decode_batch(model, eight, step1)[7](0, 0);
+    (void)s;
+  });
   DecodeOptions samp{true, 1.0f, 0.9f, 5};
   const Timing dec_s = best_of(reps, false, [&] {
     volatile int s = decode(model, ipu, samp)(0, 0);
@@ -232,10 +244,17 @@ void run_model_bench(const BenchOptions& opt, nlohmann::json& out) {
   out["decode_batch8_per_ipu_ms"] = dec8.wall_ms / 8.0;
   out["decode_batch8_per_ipu_cpu_ms"] = dec8.cpu_ms / 8.0;
   out["decode_batch8_cost_vs_single"] = (dec8.cpu_ms / 8.0) / dec.cpu_ms;
+  out["decode_no_run_ahead_ipu_cpu_ms"] = dec1.cpu_ms;
+  out["decode_no_run_ahead_batch8_per_ipu_cpu_ms"] = dec8_1.cpu_ms / 8.0;
+  out["decode_no_run_ahead_batch8_cost_vs_single"] = (dec8_1.cpu_ms / 8.0) / dec1.cpu_ms;
   out["decode_sampled_ipu_ms"] = dec_s.wall_ms;
   out["decode_naive_ipu_ms"] = naive.wall_ms;
   out["decode_naive_ipu_cpu_ms"] = naive.cpu_ms;
   out["decode_speedup_vs_naive"] = naive.cpu_ms / dec.cpu_ms;
+  std::fprintf(stderr,
+               "  without running ahead: one IPU %.1f ms CPU, a lockstep batch of 8 %.1f per IPU (%.2f of one "
+               "alone)\n",
+               dec1.cpu_ms, dec8_1.cpu_ms / 8.0, (dec8_1.cpu_ms / 8.0) / dec1.cpu_ms);
   std::fprintf(
       stderr,
       "  one IPU (16 words, 124 frames, synthetic), 1 thread, best of %d (wall / cpu ms): forward %.1f / "

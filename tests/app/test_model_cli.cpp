@@ -186,11 +186,20 @@ TEST_CASE("bench --only model --quick reports the model's speed and memory keys"
   for (const char* k :
        {"forward_ipu_ms", "decode_ipu_ms", "decode_naive_ipu_ms", "decode_speedup_vs_naive",
         "utterance_realtime_factor", "model_long_utterance_peak_rss_beyond_weights_mb", "decode_ipu_f32_ms",
-        "decode_batch8_per_ipu_cpu_ms", "decode_batch8_cost_vs_single"}) {
+        "decode_batch8_per_ipu_cpu_ms", "decode_batch8_cost_vs_single", "decode_no_run_ahead_ipu_cpu_ms",
+        "decode_no_run_ahead_batch8_cost_vs_single"}) {
     CAPTURE(k);
     REQUIRE(j.contains(k));
     CHECK(j[k].get<double>() > 0);
   }
+  // The default batches of the 60 s utterance: one per thread, together every IPU's frames.
+  long ipu_frames = 0, batch_frames = 0;
+  for (const auto& f : j["utterance_ipu_frames"]) ipu_frames += f.get<long>();
+  for (const auto& f : j["utterance_default_batch_frames"]) batch_frames += f.get<long>();
+  CHECK(j["utterance_ipu_frames"].size() == j["utterance_ipus"].get<size_t>());
+  CHECK(j["utterance_default_batch_frames"].size() % j["utterance_threads"].get<size_t>() == 0);
+  CHECK(ipu_frames > 0);
+  CHECK(batch_frames == ipu_frames);
   CHECK(j["model_weights_dtype"] == "F16");  // the bench decodes a checkpoint stored as F16
   CHECK(j["model_kv_cache_dtype"] ==
         (upperface::nn::kv_f16_supported(64, 4) ? "F16" : "F32"));  // and its caches

@@ -1,5 +1,7 @@
 // The teacher-forced forward pass: F0 encoder, encoder, CMAM, nine channel decoders, AU/R decoder.
+#include <algorithm>
 #include <cmath>
+#include <vector>
 
 #include "decode_pack.hpp"
 #include "upperface/base/error.hpp"
@@ -22,35 +24,59 @@ using nn::RowMat;
 
 namespace {
 // Per word: three masked "same" convolutions with ReLU, the mean over real frames. Out (W, 64).
+// Only the frames whose mask is nonzero matter (the next convolution's input is multiplied by the mask,
+// and the mean weights each frame by it), so each layer computes the outputs at those frames alone, from
+// their gathered im2col rows; the others stay zero.
 RowMat f0_encoder_forward(const ModelWeights& w, const IpuInputs& in, bool zero_f0) {
   const int W = in.words(), L = int(in.f0.cols()), F = kF0Filters;
   const long rows = long(W) * L;
-  RowMat x(rows, 1), h(rows, F), cols(rows, 3 * F);
+  std::vector<long> live;  // rows wd * L + i with f0_mask(wd, i) != 0
+  for (int wd = 0; wd < W; ++wd)
+    for (int i = 0; i < L; ++i)
+      if (in.f0_mask(wd, i) != 0.f) live.push_back(long(wd) * L + i);
+  const long n = long(live.size());
   // Layer 0 input: (W*L, 1) masked F0.
+  RowMat x(rows, 1), h(std::max(n, 1L), F), cols(std::max(n, 1L), 3 * F);
   for (int wd = 0; wd < W; ++wd)
     for (int i = 0; i < L; ++i) x(long(wd) * L + i, 0) = zero_f0 ? 0.f : in.f0(wd, i) * in.f0_mask(wd, i);
   int ic = 1;
   for (int layer = 0; layer < 3; ++layer) {
-    for (int wd = 0; wd < W; ++wd)  // im2col per word: padding never crosses into the next word
-      nn::conv1d_im2col(cols.data() + long(wd) * L * ic * 3, x.data() + long(wd) * L * ic, L, ic, 3, 1);
-    nn::linear_forward(h.data(), cols.data(), w.f0_conv[size_t(layer)].w, w.f0_conv[size_t(layer)].b,
-                       int(rows), ic * 3, F);
-    nn::relu_forward(h.data(), rows * F);
-    if (layer < 2)  // the next conv's input is multiplied by the mask
-      for (int wd = 0; wd < W; ++wd)
-        for (int i = 0; i < L; ++i) h.row(long(wd) * L + i) *= in.f0_mask(wd, i);
-    x = h;
+    for (long k = 0; k < n; ++k) {  // im2col rows (input e at tap t in column e * 3 + t), within the word
+      const long r = live[size_t(k)];
+      const int i = int(r % L);
+      float* c = cols.data() + k * 3 * ic;
+      for (int t = 0; t < 3; ++t) {
+        const int src = i + t - 1;
+        if (src < 0 || src >= L) {
+          for (int e = 0; e < ic; ++e) c[e * 3 + t] = 0.f;
+        } else {
+          const float* xs = x.data() + (r + t - 1) * ic;
+          for (int e = 0; e < ic; ++e) c[e * 3 + t] = xs[e];
+        }
+      }
+    }
+    if (n > 0) {
+      nn::linear_forward(h.data(), cols.data(), w.f0_conv[size_t(layer)].w, w.f0_conv[size_t(layer)].b, int(n),
+                         ic * 3, F);
+      nn::relu_forward(h.data(), n * F);
+    }
+    RowMat next = RowMat::Zero(rows, F);
+    for (long k = 0; k < n; ++k) {  // the next conv's input is multiplied by the mask
+      const long r = live[size_t(k)];
+      next.row(r) = layer < 2 ? RowMat(h.row(k) * in.f0_mask(int(r / L), int(r % L))) : RowMat(h.row(k));
+    }
+    x = std::move(next);
     ic = F;
   }
   RowMat out = RowMat::Zero(W, F);
   for (int wd = 0; wd < W; ++wd) {
-    float n = 0.f;
+    float m = 0.f;
     for (int i = 0; i < L; ++i) {
       const float mk = in.f0_mask(wd, i);
       if (mk != 0.f) out.row(wd) += mk * x.row(long(wd) * L + i);
-      n += mk;
+      m += mk;
     }
-    out.row(wd) /= std::max(n, 1.0f);  // padding words have no frame: keep them finite
+    out.row(wd) /= std::max(m, 1.0f);  // padding words have no frame: keep them finite
   }
   return out;
 }

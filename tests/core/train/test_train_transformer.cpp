@@ -234,6 +234,51 @@ IpuInputs ipu_of(const train::Batch& b, int i, const ModelConfig& c) {
 }
 }  // namespace
 
+TEST_CASE("the inference F0 encoder computes only unmasked frames: holes, fractional weights, a word without F0") {
+  const ModelConfig c = tiny_config();
+  train::TransformerModel tm(c, 8);
+  const auto path = test::scratch("f0_holes") / "m.safetensors";
+  tm.save(path);
+  const Model m = Model::load(path);
+  train::Batch bt = tiny_batch(c, 21);
+  const int L = c.f0_frames_per_word;
+  // IPU 0: word 0 with holes and a half-weighted frame, word 2 with no F0 at all (its F0 values stay
+  // random: the mask must hide them); IPU 1 keeps its prefix masks.
+  const float holes[6] = {1.f, 0.f, 1.f, 0.5f, 0.f, 1.f};
+  for (int l = 0; l < L; ++l) {
+    bt.f0[size_t(l)] = 0.1f + 0.1f * float(l);
+    bt.f0_mask[size_t(l)] = holes[l % 6];
+    bt.f0[size_t(2 * L + l)] = 0.9f;
+    bt.f0_mask[size_t(2 * L + l)] = 0.f;
+  }
+  const auto o = tm.outputs(bt);
+  double worst = 0, spread = 0;
+  for (int i = 0; i < bt.B; ++i) {
+    const IpuInputs in = ipu_of(bt, i, c);
+    Tokens tok(kNumChannels, bt.T);
+    for (int ch = 0; ch < kNumChannels; ++ch)
+      for (int t = 0; t < bt.T; ++t)
+        tok(ch, t) = bt.tokens_in[(size_t(i) * kNumChannels + size_t(ch)) * size_t(bt.T) + size_t(t)];
+    const nn::RowMat lg = forward_logits(m, in, forward_memory(m, in), tok);
+    for (int ch = 0; ch < kNumChannels; ++ch)
+      for (int t = 0; t < in.frames; ++t)
+        for (int v = 0; v < c.bins; ++v) {
+          const double want =
+              o.logits[((size_t(i) * kNumChannels + size_t(ch)) * size_t(bt.T) + size_t(t)) * size_t(c.bins) +
+                       size_t(v)];
+          worst = std::max(worst, std::abs(double(lg(long(ch) * bt.T + t, v)) - want));
+          spread = std::max(spread, std::abs(want));
+        }
+  }
+  CHECK(spread > 0.1);
+  CHECK(worst < 1e-4);
+  // The masks matter: the hole's weight to 1 changes the memory.
+  IpuInputs in = ipu_of(bt, 0, c);
+  const nn::RowMat M0 = forward_memory(m, in);
+  in.f0_mask(0, 1) = 1.f;
+  CHECK((forward_memory(m, in) - M0).cwiseAbs().maxCoeff() > 1e-6f);
+}
+
 TEST_CASE("ablations: tensor table - checkpoint round trip - training logits equal the inference core's") {
   for (const char* a : {"none", "speech", "text", "cmam", "aur"}) {
     CAPTURE(a);
