@@ -28,8 +28,6 @@ void check_gl(const char* where) {
 
 namespace {
 
-constexpr int kMaxActive = 32;  // matches u_target[32] in head.vert
-
 GLuint compile(GLenum type, const char* name) {
   const char* src = shaders::get(name);
   if (!src) throw Error(std::string("shader ") + name + " is not embedded in this build");
@@ -66,14 +64,32 @@ GLuint link(const char* vert, const char* frag) {
   return p;
 }
 
+// One morph target of a primitive, kept sparse: only the vertices it moves.
+struct SparseTarget {
+  int blendshape = 0;               // Head::blendshapes index
+  std::vector<uint32_t> vertex;     // [moved]
+  std::vector<float> delta;         // [moved][dpos 3, dnormal 3]
+};
+
 struct GpuPrimitive {
-  GLuint vao = 0, vbo = 0, ebo = 0, tbo = 0, tex = 0;
+  GLuint vao = 0, vbo = 0, color_vbo = 0, ebo = 0;
   GLsizei index_count = 0;
-  int vertex_count = 0;
-  std::vector<int> target_blendshape;  // per target: Head::blendshapes index
+  std::vector<float> rest;            // [vertices][position 3, normal 3] without morphing
+  std::vector<SparseTarget> targets;  // empty: the vertex buffer is static
   float roughness = 0.6f;
   bool cull = false;  // single-sided material: back faces are culled
+  bool uploaded_rest = true;  // the vertex buffer holds `rest` (no weight was active last time)
 };
+
+// Rows of `p` as the interleaved [vertices][position 3, normal 3] floats the vertex buffer holds.
+std::vector<float> interleave(const Primitive& p) {
+  std::vector<float> v(p.position.size() * 6);
+  for (size_t i = 0; i < p.position.size(); ++i) {
+    std::memcpy(&v[i * 6], &p.position[i], 12);
+    std::memcpy(&v[i * 6 + 3], &p.normal[i], 12);
+  }
+  return v;
+}
 
 }  // namespace
 
@@ -81,11 +97,13 @@ struct Renderer::Impl {
   const Head& head;
   GLuint program = 0, bg_program = 0, bg_vao = 0;
   std::vector<std::vector<GpuPrimitive>> prims;  // [node][primitive]
-  GLint u_model = -1, u_normal = -1, u_vp = -1, u_deltas = -1, u_vcount = -1, u_active = -1, u_target = -1,
-        u_weight = -1, u_eye = -1, u_shininess = -1, u_spec = -1, u_to_mouth = -1, u_mouth_mask = -1,
-        u_bg_alpha = -1;
+  GLint u_model = -1, u_normal = -1, u_vp = -1, u_eye = -1, u_shininess_32 = -1, u_spec = -1, u_to_mouth = -1,
+        u_mouth_mask = -1, u_bg_alpha = -1;
   bool mouth_mask = false;
+  std::vector<float> morphed;                   // scratch: one primitive's morphed vertices
+  std::vector<std::pair<float, int>> active;    // scratch: (weight, target) of one primitive
   explicit Impl(const Head& h) : head(h) {}
+  void upload_morphed(GpuPrimitive& g, const FrameState& s);
 };
 
 Renderer::Renderer(const Head& head) : impl_(std::make_unique<Impl>(head)) {
@@ -96,13 +114,8 @@ Renderer::Renderer(const Head& head) : impl_(std::make_unique<Impl>(head)) {
   I.u_model = glGetUniformLocation(I.program, "u_model");
   I.u_normal = glGetUniformLocation(I.program, "u_normal_matrix");
   I.u_vp = glGetUniformLocation(I.program, "u_view_proj");
-  I.u_deltas = glGetUniformLocation(I.program, "u_deltas");
-  I.u_vcount = glGetUniformLocation(I.program, "u_vertex_count");
-  I.u_active = glGetUniformLocation(I.program, "u_active");
-  I.u_target = glGetUniformLocation(I.program, "u_target");
-  I.u_weight = glGetUniformLocation(I.program, "u_weight");
   I.u_eye = glGetUniformLocation(I.program, "u_eye");
-  I.u_shininess = glGetUniformLocation(I.program, "u_shininess");
+  I.u_shininess_32 = glGetUniformLocation(I.program, "u_shininess_32");
   I.u_spec = glGetUniformLocation(I.program, "u_spec");
   I.u_to_mouth = glGetUniformLocation(I.program, "u_world_to_mouth");
   I.u_mouth_mask = glGetUniformLocation(I.program, "u_mouth_mask");
@@ -111,48 +124,46 @@ Renderer::Renderer(const Head& head) : impl_(std::make_unique<Impl>(head)) {
     auto& out = I.prims.emplace_back();
     for (const auto& p : node.primitives) {
       GpuPrimitive g;
-      g.vertex_count = int(p.position.size());
       g.index_count = GLsizei(p.indices.size());
       g.roughness = p.roughness;
       g.cull = !p.double_sided;
-      // Interleaved [vertices][position 3, normal 3, colour 4] floats.
-      std::vector<float> v(p.position.size() * 10);
-      for (size_t i = 0; i < p.position.size(); ++i) {
-        std::memcpy(&v[i * 10], &p.position[i], 12);
-        std::memcpy(&v[i * 10 + 3], &p.normal[i], 12);
-        std::memcpy(&v[i * 10 + 6], &p.color[i], 16);
+      g.rest = interleave(p);
+      // Morph targets are added on the CPU (draw()): a target moves a few hundred of the head's
+      // vertices, and llvmpipe's vertex shader would otherwise fetch every active target's deltas
+      // for every vertex, the largest part of its vertex work.
+      for (const auto& t : p.targets) {
+        SparseTarget st;
+        st.blendshape = t.blendshape;
+        for (size_t i = 0; i < p.position.size(); ++i) {
+          const glm::vec3 dp = i < t.dpos.size() ? t.dpos[i] : glm::vec3(0);
+          const glm::vec3 dn = i < t.dnormal.size() ? t.dnormal[i] : glm::vec3(0);
+          if (dp == glm::vec3(0) && dn == glm::vec3(0)) continue;
+          st.vertex.push_back(uint32_t(i));
+          st.delta.insert(st.delta.end(), {dp.x, dp.y, dp.z, dn.x, dn.y, dn.z});
+        }
+        g.targets.push_back(std::move(st));
       }
       glGenVertexArrays(1, &g.vao);
       glBindVertexArray(g.vao);
       glGenBuffers(1, &g.vbo);
       glBindBuffer(GL_ARRAY_BUFFER, g.vbo);
-      glBufferData(GL_ARRAY_BUFFER, GLsizeiptr(v.size() * sizeof(float)), v.data(), GL_STATIC_DRAW);
-      for (GLuint a = 0; a < 3; ++a) glEnableVertexAttribArray(a);
-      glVertexAttribPointer(0, 3, GL_FLOAT, GL_FALSE, 40, reinterpret_cast<void*>(0));
-      glVertexAttribPointer(1, 3, GL_FLOAT, GL_FALSE, 40, reinterpret_cast<void*>(12));
-      glVertexAttribPointer(2, 4, GL_FLOAT, GL_FALSE, 40, reinterpret_cast<void*>(24));
+      glBufferData(GL_ARRAY_BUFFER, GLsizeiptr(g.rest.size() * sizeof(float)), g.rest.data(),
+                   g.targets.empty() ? GL_STATIC_DRAW : GL_STREAM_DRAW);
+      glEnableVertexAttribArray(0);
+      glEnableVertexAttribArray(1);
+      glVertexAttribPointer(0, 3, GL_FLOAT, GL_FALSE, 24, reinterpret_cast<void*>(0));
+      glVertexAttribPointer(1, 3, GL_FLOAT, GL_FALSE, 24, reinterpret_cast<void*>(12));
+      glGenBuffers(1, &g.color_vbo);
+      glBindBuffer(GL_ARRAY_BUFFER, g.color_vbo);
+      glBufferData(GL_ARRAY_BUFFER, GLsizeiptr(p.color.size() * 16), p.color.data(), GL_STATIC_DRAW);
+      glEnableVertexAttribArray(2);
+      glVertexAttribPointer(2, 4, GL_FLOAT, GL_FALSE, 16, reinterpret_cast<void*>(0));
       glGenBuffers(1, &g.ebo);
       glBindBuffer(GL_ELEMENT_ARRAY_BUFFER, g.ebo);
       glBufferData(GL_ELEMENT_ARRAY_BUFFER, GLsizeiptr(p.indices.size() * 4), p.indices.data(),
                    GL_STATIC_DRAW);
       glBindVertexArray(0);
-      // Morph deltas: [targets][vertices][dpos, dnormal] as RGB32F texels (at least one texel).
-      std::vector<float> d(std::max<size_t>(1, p.targets.size() * p.position.size()) * 6, 0.0f);
-      for (size_t t = 0; t < p.targets.size(); ++t) {
-        g.target_blendshape.push_back(p.targets[t].blendshape);
-        for (size_t i = 0; i < p.position.size(); ++i) {
-          std::memcpy(&d[(t * p.position.size() + i) * 6], &p.targets[t].dpos[i], 12);
-          std::memcpy(&d[(t * p.position.size() + i) * 6 + 3], &p.targets[t].dnormal[i], 12);
-        }
-      }
-      glGenBuffers(1, &g.tbo);
-      glBindBuffer(GL_TEXTURE_BUFFER, g.tbo);
-      glBufferData(GL_TEXTURE_BUFFER, GLsizeiptr(d.size() * sizeof(float)), d.data(), GL_STATIC_DRAW);
-      glGenTextures(1, &g.tex);
-      glBindTexture(GL_TEXTURE_BUFFER, g.tex);
-      glTexBuffer(GL_TEXTURE_BUFFER, GL_RGB32F, g.tbo);
-      glBindTexture(GL_TEXTURE_BUFFER, 0);
-      glBindBuffer(GL_TEXTURE_BUFFER, 0);
+      glBindBuffer(GL_ARRAY_BUFFER, 0);
       out.push_back(std::move(g));
     }
   }
@@ -165,9 +176,8 @@ Renderer::~Renderer() {
     for (auto& g : node) {
       glDeleteVertexArrays(1, &g.vao);
       glDeleteBuffers(1, &g.vbo);
+      glDeleteBuffers(1, &g.color_vbo);
       glDeleteBuffers(1, &g.ebo);
-      glDeleteBuffers(1, &g.tbo);
-      glDeleteTextures(1, &g.tex);
     }
   glDeleteVertexArrays(1, &I.bg_vao);
   glDeleteProgram(I.program);
@@ -177,6 +187,36 @@ Renderer::~Renderer() {
 const Head& Renderer::head() const { return impl_->head; }
 
 void Renderer::set_mouth_mask(bool on) { impl_->mouth_mask = on; }
+
+// Uploads g's vertices with the weights of `s` added (rest + sum of weight * delta over the
+// non-zero weights, largest first), or leaves the rest pose there when no weight is active.
+void Renderer::Impl::upload_morphed(GpuPrimitive& g, const FrameState& s) {
+  auto& I = *this;
+  if (g.targets.empty()) return;
+  I.active.clear();
+  for (size_t t = 0; t < g.targets.size(); ++t) {
+    const size_t bi = size_t(g.targets[t].blendshape);
+    const float w = bi < s.weights.size() ? s.weights[bi] : 0.0f;
+    if (w > 1e-5f || w < -1e-5f) I.active.push_back({w, int(t)});
+  }
+  if (I.active.empty() && g.uploaded_rest) return;
+  std::sort(I.active.begin(), I.active.end(),
+            [](auto& a, auto& b) { return std::abs(a.first) > std::abs(b.first); });
+  I.morphed = g.rest;
+  for (const auto& [w, t] : I.active) {
+    const SparseTarget& st = g.targets[size_t(t)];
+    const float* d = st.delta.data();
+    for (size_t k = 0; k < st.vertex.size(); ++k, d += 6) {
+      float* v = &I.morphed[size_t(st.vertex[k]) * 6];
+      for (int c = 0; c < 6; ++c) v[c] += w * d[c];
+    }
+  }
+  glBindBuffer(GL_ARRAY_BUFFER, g.vbo);
+  // A new store each time (orphaning): the previous one may still be read by a queued draw.
+  glBufferData(GL_ARRAY_BUFFER, GLsizeiptr(I.morphed.size() * sizeof(float)), I.morphed.data(), GL_STREAM_DRAW);
+  glBindBuffer(GL_ARRAY_BUFFER, 0);
+  g.uploaded_rest = I.active.empty();
+}
 
 void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
   auto& I = *impl_;
@@ -194,15 +234,11 @@ void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
   const glm::mat4 vp = s.camera.projection(0.05f * dist, 20.0f * dist) * s.camera.view();
   glUniformMatrix4fv(I.u_vp, 1, GL_FALSE, glm::value_ptr(vp));
   glUniform3fv(I.u_eye, 1, glm::value_ptr(s.camera.eye));
-  glUniform1i(I.u_deltas, 0);
   glUniform1i(I.u_mouth_mask, I.mouth_mask ? 1 : 0);
   if (I.mouth_mask) {
     const glm::mat4 to_mouth = world_to_mouth(I.head, s);
     glUniformMatrix4fv(I.u_to_mouth, 1, GL_FALSE, glm::value_ptr(to_mouth));
   }
-  glActiveTexture(GL_TEXTURE0);
-  int targets[kMaxActive];
-  float weights[kMaxActive];
   for (size_t n = 0; n < I.head.nodes.size(); ++n) {
     const glm::mat4 model = node_transform(I.head, I.head.nodes[n], s);
     const glm::mat3 normal_m = glm::transpose(glm::inverse(glm::mat3(model)));
@@ -210,30 +246,11 @@ void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
     glUniformMatrix3fv(I.u_normal, 1, GL_FALSE, glm::value_ptr(normal_m));
     // glTF: a node transform with a negative determinant (a mirror) turns the winding around.
     glFrontFace(glm::determinant(glm::mat3(model)) < 0 ? GL_CW : GL_CCW);
-    for (const auto& g : I.prims[n]) {
-      // The largest non-zero weights of this primitive's targets, at most kMaxActive.
-      std::vector<std::pair<float, int>> act;
-      for (size_t t = 0; t < g.target_blendshape.size(); ++t) {
-        const size_t bi = size_t(g.target_blendshape[t]);
-        const float w = bi < s.weights.size() ? s.weights[bi] : 0.0f;
-        if (w > 1e-5f || w < -1e-5f) act.push_back({w, int(t)});
-      }
-      std::sort(act.begin(), act.end(),
-                [](auto& a, auto& b) { return std::abs(a.first) > std::abs(b.first); });
-      const int na = int(std::min<size_t>(act.size(), kMaxActive));
-      for (int k = 0; k < na; ++k) {
-        targets[k] = act[size_t(k)].second;
-        weights[k] = act[size_t(k)].first;
-      }
-      glUniform1i(I.u_active, na);
-      if (na > 0) {
-        glUniform1iv(I.u_target, na, targets);
-        glUniform1fv(I.u_weight, na, weights);
-      }
-      glUniform1i(I.u_vcount, g.vertex_count);
+    for (auto& g : I.prims[n]) {
+      I.upload_morphed(g, s);
       // Blinn-Phong exponent and strength from the roughness (constant per primitive, so not per fragment).
       const float r = std::clamp(g.roughness, 0.05f, 1.0f);
-      glUniform1f(I.u_shininess, std::clamp(2.0f / (r * r * r * r) - 2.0f, 4.0f, 256.0f));
+      glUniform1f(I.u_shininess_32, std::clamp(2.0f / (r * r * r * r) - 2.0f, 4.0f, 256.0f) / 32.0f);
       glUniform1f(I.u_spec, 0.35f * (1.0f - r));
       // Back faces of single-sided (closed, outward-wound) meshes are hidden by their front faces:
       // culling them halves llvmpipe's triangle setup and depth tests (docs/rendering.md, "Speed").
@@ -241,7 +258,6 @@ void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
         glEnable(GL_CULL_FACE);
       else
         glDisable(GL_CULL_FACE);
-      glBindTexture(GL_TEXTURE_BUFFER, g.tex);
       glBindVertexArray(g.vao);
       glDrawElements(GL_TRIANGLES, g.index_count, GL_UNSIGNED_INT, nullptr);
     }
@@ -258,7 +274,6 @@ void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
   glDrawArrays(GL_TRIANGLES, 0, 3);
   glDepthMask(GL_TRUE);
   glBindVertexArray(0);
-  glBindTexture(GL_TEXTURE_BUFFER, 0);
   check_gl("drawing a frame");
 }
 

@@ -264,3 +264,44 @@ TEST_CASE("the mouth mask in alpha: 1 on the mouth, 0 on the nose above it and o
   for (size_t i = 3; i < rgba.size(); i += 4) opaque += rgba[i] == 255;
   CHECK(opaque == long(r.w) * r.h);
 }
+
+TEST_CASE("morph targets added on the CPU: the pixels of a head whose rest pose holds the offsets") {
+  Rig r(kDefaultHead, 256, 192, 0);
+  const auto v = pose({{Channel::AU01, 3.0f}, {Channel::AU04, 1.5f}, {Channel::AU05, 2.0f},
+                       {Channel::AU06, 2.5f}, {Channel::AU07, 1.0f}, {Channel::RY, 0.15f}});
+  const FrameState s = r.builder.from_values(v.data(), 0.0, r.camera);
+  auto shoot = [&](Renderer& renderer, const FrameState& st) {
+    r.target->bind();
+    renderer.draw(st, 0, 0, r.w, r.h);
+    Shot out{r.w, r.h, std::vector<unsigned char>(size_t(r.w) * size_t(r.h) * 3)};
+    r.target->read_rgb(out.rgb.data());
+    return out;
+  };
+  const Shot neutral = r.shoot(pose({{Channel::RY, 0.15f}}));
+  const Shot morphed = shoot(*r.renderer, s);
+  // The same offsets baked into a copy of the head's rest pose, drawn with no active weight.
+  Head baked = r.head;
+  int active = 0;
+  for (auto& n : baked.nodes)
+    for (auto& p : n.primitives)
+      for (const auto& t : p.targets) {
+        const float w = s.weights[size_t(t.blendshape)];
+        if (w == 0.0f) continue;
+        ++active;
+        for (size_t i = 0; i < p.position.size(); ++i) {
+          p.position[i] += w * t.dpos[i];
+          p.normal[i] += w * t.dnormal[i];
+        }
+      }
+  REQUIRE(active >= 5);
+  FrameState rest = s;
+  std::fill(rest.weights.begin(), rest.weights.end(), 0.0f);
+  Renderer baked_renderer(baked);
+  const Shot reference = shoot(baked_renderer, rest);
+  CHECK(diff(neutral, morphed).count > 100);  // the weights move the face
+  const Diff d = diff(morphed, reference, 2);
+  MESSAGE("pixels differing by more than 2 of 255 from the baked head: " << d.count);
+  CHECK(d.count <= 10);  // float summation order only: a few edge pixels at most
+  // Back to no active weight: the rest pose is uploaded again, not the last morphed one.
+  CHECK(r.shoot(pose({{Channel::RY, 0.15f}})).rgb == neutral.rgb);
+}
