@@ -81,9 +81,12 @@ void Compositor::draw_only(const std::vector<const float*>& values, double t) {
   render::OffscreenTarget::finish();
 }
 
-FrameMarks Compositor::draw_and_queue(const std::vector<const float*>& values, double t) {
+FrameMarks Compositor::draw_and_read(const std::vector<const float*>& values, double t, cv::Mat& rgba) {
+  if (rgba.rows != opt_.height || rgba.cols != opt_.width || rgba.type() != CV_8UC4 || !rgba.isContinuous())
+    throw Error("draw_and_read: the frame buffer is not " + std::to_string(opt_.width) + "x" +
+                std::to_string(opt_.height) + " RGBA");
   draw(values, t);
-  target_.start_read();
+  target_.read_rgba(rgba.data);
   return marks();
 }
 

@@ -71,9 +71,9 @@ class Compositor {
   const cv::Mat& compose(const std::vector<const float*>& values, double t);
   // Only draws (no read-back): the render-only baseline of the benchmark.
   void draw_only(const std::vector<const float*>& values, double t);
-  // Pipelined export: draws and queues an asynchronous read-back (at most two in flight); the
-  // RGBA rows come from target().copy_oldest(), then FramePost::apply with the returned marks.
-  FrameMarks draw_and_queue(const std::vector<const float*>& values, double t);
+  // Pipelined export: draws and reads the frame back into `rgba` ([height][width] CV_8UC4, top
+  // row first), to be finished by FramePost::apply with the returned marks on another thread.
+  FrameMarks draw_and_read(const std::vector<const float*>& values, double t, cv::Mat& rgba);
   render::OffscreenTarget& target() { return target_; }
   const ComposeOptions& options() const { return opt_; }
   const render::FrameState& last_state(int panel) const { return states_[size_t(panel)]; }

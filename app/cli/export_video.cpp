@@ -1,6 +1,6 @@
-// The export pipeline: GL drawing with asynchronous read-back on the calling thread, mouth blur,
-// labels, the conversion to YUV 4:2:0, PNG frames and the pipe to ffmpeg on an encoding thread,
-// so the two overlap on two cores.
+// The export pipeline: GL drawing and read-back on the calling thread, mouth blur, labels, the
+// conversion to YUV 4:2:0, PNG frames and the pipe to ffmpeg on an encoding thread, so the two
+// overlap on two cores.
 #include "export_video.hpp"
 
 #include <cmath>
@@ -18,9 +18,9 @@ namespace upperface::cli {
 
 namespace {
 
-// Sends finished RGBA frames on: to ffmpeg as YUV 4:2:0, converted here (half the bytes of RGB
-// through the pipe and no conversion left in ffmpeg: about 10 % less CPU per frame at 1280x720),
-// and as PNG when a frames folder is given.
+// Sends finished RGBA frames on: to ffmpeg as YUV 4:2:0, converted here in one pass (half the
+// bytes of RGB through the pipe and no conversion left in ffmpeg), and as PNG when a frames folder
+// is given.
 class FrameSink {
  public:
   FrameSink(render::VideoWriter& writer, const std::filesystem::path& frames_dir)
@@ -37,29 +37,15 @@ class FrameSink {
   }
 
  private:
-  // yuv_ = [height * 3 / 2][width]: Y, then U and V at half size; BT.601 limited range, as ffmpeg's
-  // own rgb24 conversion. Y is OpenCV's I420 luma. Its I420 chroma samples one pixel of each 2x2
-  // block, which aliases edges (11 % larger H.264 files at the same CRF), so the chroma comes from
-  // the 2x2 block averages instead: YCrCb of the half-size image (in float, so rounded once),
-  // scaled to 16..240.
+  // yuv_ = [height * 3 / 2][width]: Y, then U and V at half size (render::rgba_to_yuv420p).
   void to_yuv420p(const cv::Mat& rgba) {
-    const int w = rgba.cols, h = rgba.rows;
-    cv::cvtColor(rgba, yuv_, cv::COLOR_RGBA2YUV_I420);
-    cv::resize(rgba, half_, cv::Size(w / 2, h / 2), 0, 0, cv::INTER_AREA);
-    cv::cvtColor(half_, half_rgb_, cv::COLOR_RGBA2RGB);
-    half_rgb_.convertTo(half_f_, CV_32FC3, 1.0 / 255.0);
-    cv::cvtColor(half_f_, half_f_, cv::COLOR_RGB2YCrCb);  // [h/2][w/2][Y, Cr, Cb], Cr, Cb in 0..1
-    half_f_.convertTo(half_ycc_, CV_8UC3, 224.0, 16.0);   // chroma 16..240 (limited range)
-    const size_t plane = size_t(w / 2) * size_t(h / 2);
-    cv::Mat u(h / 2, w / 2, CV_8U, yuv_.data + size_t(w) * size_t(h));
-    cv::Mat v(h / 2, w / 2, CV_8U, yuv_.data + size_t(w) * size_t(h) + plane);
-    const int from_to[] = {2, 0, 1, 1};  // Cb -> U, Cr -> V
-    cv::Mat planes[] = {u, v};
-    cv::mixChannels(&half_ycc_, 1, planes, 2, from_to, 2);
+    if (!rgba.isContinuous() || rgba.type() != CV_8UC4) throw Error("export: a frame is not continuous RGBA rows");
+    yuv_.create(rgba.rows * 3 / 2, rgba.cols, CV_8U);
+    render::rgba_to_yuv420p(rgba.data, rgba.cols, rgba.rows, yuv_.data);
   }
   render::VideoWriter& writer_;
   std::filesystem::path dir_;
-  cv::Mat yuv_, half_, half_rgb_, half_f_, half_ycc_, bgr_;
+  cv::Mat yuv_, bgr_;
 };
 
 // Channel rows of every panel at time t: [panels][kNumChannels].
@@ -219,29 +205,17 @@ void export_video(Compositor& comp, const ExportJob& job, const render::VideoOpt
     if (encoder.joinable()) encoder.join();
   };
   try {
-    auto& target = comp.target();
-    FrameMarks marks[2];
-    // Hands the oldest queued read-back (frame j) to the encoder.
-    auto hand_off = [&](long j) {
-      FrameQueue::Slot* s = queue.acquire();
-      if (!s) return false;
-      target.copy_oldest(s->rgba.data);
-      s->marks = std::move(marks[j % 2]);
-      s->index = j;
-      queue.push(s);
-      return true;
-    };
-    bool ok = true;
-    for (long k = 0; k < job.frames && ok; ++k) {
+    for (long k = 0; k < job.frames; ++k) {
       if (progress.stop_requested()) throw Interrupted{};
+      FrameQueue::Slot* s = queue.acquire();  // waits while the encoder is three frames behind
+      if (!s) break;                          // the encoder failed: its error is rethrown below
       const double t = job.start_s + double(k) / fps;
       rows.at(job, t);
-      marks[k % 2] = comp.draw_and_queue(rows.ptrs, t);  // frame k's read-back is queued
-      if (k > 0) ok = hand_off(k - 1);                   // while frame k renders, encode k - 1
+      s->marks = comp.draw_and_read(rows.ptrs, t, s->rgba);  // while the encoder finishes k - 1
+      s->index = k;
+      queue.push(s);
     }
-    if (ok) hand_off(job.frames - 1);
   } catch (...) {
-    while (comp.target().pending() > 0) comp.target().copy_oldest(nullptr);  // keep the target reusable
     queue.fail(std::current_exception());
     finish_thread();
     throw;

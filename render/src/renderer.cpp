@@ -306,19 +306,18 @@ OffscreenTarget::OffscreenTarget(int width, int height, int samples) : w_(width)
     if (glCheckFramebufferStatus(GL_FRAMEBUFFER) != GL_FRAMEBUFFER_COMPLETE)
       throw Error("the resolve framebuffer is incomplete");
   }
-  glGenBuffers(2, pbo_);
-  for (unsigned b : pbo_) {
-    glBindBuffer(GL_PIXEL_PACK_BUFFER, b);
-    glBufferData(GL_PIXEL_PACK_BUFFER, GLsizeiptr(size_t(width) * size_t(height) * 4), nullptr,
-                 GL_STREAM_READ);
+  // Mesa reads rows top first itself with GL_MESA_pack_invert: no flip copy after glReadPixels.
+  GLint n_ext = 0;
+  glGetIntegerv(GL_NUM_EXTENSIONS, &n_ext);
+  for (GLint i = 0; i < n_ext; ++i) {
+    const auto* e = reinterpret_cast<const char*>(glGetStringi(GL_EXTENSIONS, GLuint(i)));
+    if (e && std::strcmp(e, "GL_MESA_pack_invert") == 0) pack_invert_ = true;
   }
-  glBindBuffer(GL_PIXEL_PACK_BUFFER, 0);
   glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_);
   check_gl("creating the offscreen framebuffer");
 }
 
 OffscreenTarget::~OffscreenTarget() {
-  glDeleteBuffers(2, pbo_);
   glDeleteFramebuffers(1, &ms_fbo_);
   if (fbo_) glDeleteFramebuffers(1, &fbo_);
   glDeleteRenderbuffers(1, &ms_color_);
@@ -347,12 +346,8 @@ bool OffscreenTarget::bind_for_reading() {
 }
 
 namespace {
-// Rows [h][row_bytes] from src to dst, reversing their order when `flip`.
-void copy_rows(const unsigned char* src, unsigned char* dst, int h, size_t row_bytes, bool flip) {
-  if (!flip) {
-    std::memcpy(dst, src, size_t(h) * row_bytes);
-    return;
-  }
+// Rows [h][row_bytes] from src to dst in reverse order.
+void flip_rows(const unsigned char* src, unsigned char* dst, int h, size_t row_bytes) {
   for (int y = 0; y < h; ++y)
     std::memcpy(dst + size_t(h - 1 - y) * row_bytes, src + size_t(y) * row_bytes, row_bytes);
 }
@@ -362,10 +357,14 @@ void OffscreenTarget::read(unsigned char* out, unsigned format, int channels) {
   const bool flip = bind_for_reading();
   if (!flip) {
     glReadPixels(0, 0, w_, h_, format, GL_UNSIGNED_BYTE, out);
+  } else if (pack_invert_) {
+    glPixelStorei(GL_PACK_INVERT_MESA, GL_TRUE);
+    glReadPixels(0, 0, w_, h_, format, GL_UNSIGNED_BYTE, out);
+    glPixelStorei(GL_PACK_INVERT_MESA, GL_FALSE);
   } else {
     std::vector<unsigned char> rows(size_t(w_) * size_t(h_) * size_t(channels));
     glReadPixels(0, 0, w_, h_, format, GL_UNSIGNED_BYTE, rows.data());
-    copy_rows(rows.data(), out, h_, size_t(w_) * size_t(channels), true);
+    flip_rows(rows.data(), out, h_, size_t(w_) * size_t(channels));
   }
   glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_);
   check_gl("reading back the frame");
@@ -373,33 +372,5 @@ void OffscreenTarget::read(unsigned char* out, unsigned format, int channels) {
 
 void OffscreenTarget::read_rgb(unsigned char* out) { read(out, GL_RGB, 3); }
 void OffscreenTarget::read_rgba(unsigned char* out) { read(out, GL_RGBA, 4); }
-
-void OffscreenTarget::start_read() {
-  if (pending_ >= 2) throw Error("OffscreenTarget: two read-backs are already queued");
-  flipped_[next_] = bind_for_reading();
-  glBindBuffer(GL_PIXEL_PACK_BUFFER, pbo_[next_]);
-  glReadPixels(0, 0, w_, h_, GL_RGBA, GL_UNSIGNED_BYTE, nullptr);  // into the PBO: returns at once
-  glBindBuffer(GL_PIXEL_PACK_BUFFER, 0);
-  glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_);
-  next_ ^= 1;
-  ++pending_;
-  check_gl("queueing the read-back");
-}
-
-void OffscreenTarget::copy_oldest(unsigned char* rgba) {
-  if (pending_ == 0) throw Error("OffscreenTarget: no read-back is queued");
-  const int oldest = pending_ == 2 ? next_ : next_ ^ 1;
-  glBindBuffer(GL_PIXEL_PACK_BUFFER, pbo_[oldest]);
-  auto* p = static_cast<const unsigned char*>(glMapBuffer(GL_PIXEL_PACK_BUFFER, GL_READ_ONLY));
-  --pending_;
-  if (!p) {
-    glBindBuffer(GL_PIXEL_PACK_BUFFER, 0);
-    throw Error("OpenGL: cannot map the read-back buffer");
-  }
-  if (rgba) copy_rows(p, rgba, h_, size_t(w_) * 4, flipped_[oldest]);
-  glUnmapBuffer(GL_PIXEL_PACK_BUFFER);
-  glBindBuffer(GL_PIXEL_PACK_BUFFER, 0);
-  check_gl("copying the read-back");
-}
 
 }  // namespace upperface::render

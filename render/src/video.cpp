@@ -93,6 +93,9 @@ VideoWriter::VideoWriter(std::filesystem::path out, VideoOptions opt)
   int fds[2];
   if (pipe2(fds, O_CLOEXEC) != 0)
     throw Error(std::string("cannot create a pipe to ffmpeg: ") + std::strerror(errno));
+  // A 1 MiB pipe (the default is 64 KiB): a 1280x720 frame goes in two writes instead of twenty,
+  // with as many fewer wake-ups of ffmpeg's reader. Best effort: the pipe works at any size.
+  (void)fcntl(fds[1], F_SETPIPE_SZ, 1 << 20);
   posix_spawn_file_actions_t fa;
   posix_spawn_file_actions_init(&fa);
   posix_spawn_file_actions_adddup2(&fa, fds[0], 0);
@@ -180,6 +183,61 @@ VideoWriter::~VideoWriter() {
 }  // namespace upperface::render
 
 namespace upperface::render {
+
+namespace {
+
+// Fixed point, 20 fractional bits. Luma: BT.601 * 219/255, + 16, as OpenCV's RGB -> I420. Chroma of
+// an 8-bit colour: Cb = (B - Y) 0.564 * 224/255 + 128, Cr = (R - Y) 0.713 * 224/255 + 128, with
+// Y = 0.299 R + 0.587 G + 0.114 B (OpenCV's float YCrCb scaled to 16..240).
+constexpr int kShift = 20;
+constexpr int kYR = 269484, kYG = 528482, kYB = 102760, kYOffset = (16 << kShift) + (1 << (kShift - 1));
+constexpr double kCu = 0.564 * 224.0 / 255.0 * (1 << kShift), kCv = 0.713 * 224.0 / 255.0 * (1 << kShift);
+constexpr int fix(double x) { return int(x < 0 ? x - 0.5 : x + 0.5); }
+constexpr int kUR = fix(-0.299 * kCu), kUG = fix(-0.587 * kCu), kUB = fix((1 - 0.114) * kCu);
+constexpr int kVR = fix((1 - 0.299) * kCv), kVG = fix(-0.587 * kCv), kVB = fix(-0.114 * kCv);
+constexpr int kCOffset = (128 << kShift) + (1 << (kShift - 1));
+
+// Plain loops that the compiler vectorises; built for AVX2 as well where the CPU has it (twice the
+// lanes: about 0.8 instead of 1.9 ms for a 1280x720 frame).
+#if defined(__x86_64__) && defined(__GNUC__)
+__attribute__((target_clones("avx2", "default")))
+#endif
+void convert(const unsigned char* rgba, size_t w, int height, unsigned char* yuv) {
+  const size_t plane = w / 2 * size_t(height / 2);
+  unsigned char* u_plane = yuv + w * size_t(height);
+  unsigned char* v_plane = u_plane + plane;
+  for (int y = 0; y < height; y += 2) {
+    const unsigned char* r0 = rgba + size_t(y) * w * 4;
+    const unsigned char* r1 = r0 + w * 4;
+    unsigned char* y0 = yuv + size_t(y) * w;
+    unsigned char* y1 = y0 + w;
+    for (size_t x = 0; x < w; ++x) {
+      y0[x] = static_cast<unsigned char>((kYR * r0[x * 4] + kYG * r0[x * 4 + 1] + kYB * r0[x * 4 + 2] + kYOffset) >> kShift);
+      y1[x] = static_cast<unsigned char>((kYR * r1[x * 4] + kYG * r1[x * 4 + 1] + kYB * r1[x * 4 + 2] + kYOffset) >> kShift);
+    }
+    unsigned char* u = u_plane + size_t(y / 2) * (w / 2);
+    unsigned char* v = v_plane + size_t(y / 2) * (w / 2);
+    for (size_t x = 0; x < w / 2; ++x) {
+      const unsigned char* a = r0 + x * 8;
+      const unsigned char* b = r1 + x * 8;
+      // The block's average colour in 8 bits, (sum + 2) / 4 as OpenCV's INTER_AREA halving.
+      const int R = (a[0] + a[4] + b[0] + b[4] + 2) >> 2;
+      const int G = (a[1] + a[5] + b[1] + b[5] + 2) >> 2;
+      const int B = (a[2] + a[6] + b[2] + b[6] + 2) >> 2;
+      u[x] = static_cast<unsigned char>((kUR * R + kUG * G + kUB * B + kCOffset) >> kShift);
+      v[x] = static_cast<unsigned char>((kVR * R + kVG * G + kVB * B + kCOffset) >> kShift);
+    }
+  }
+}
+
+}  // namespace
+
+void rgba_to_yuv420p(const unsigned char* rgba, int width, int height, unsigned char* yuv) {
+  if (width <= 0 || height <= 0 || width % 2 || height % 2)
+    throw Error("rgba_to_yuv420p: the size " + std::to_string(width) + "x" + std::to_string(height) +
+                " must be positive and even");
+  convert(rgba, size_t(width), height, yuv);
+}
 
 double probe_duration_s(const std::filesystem::path& media, const std::string& ffprobe) {
   if (!std::filesystem::is_regular_file(media)) throw FileError(media, "no such file");

@@ -176,41 +176,41 @@ TEST_CASE("the Face Cap head loads as it is and its brows move with AU01") {
   CHECK(none.count == 0);
 }
 
-TEST_CASE("asynchronous read-back through two PBOs gives the synchronous pixels, oldest first") {
-  // With MSAA the rows are flipped by the resolve blit; without, by the copy out of the PBO.
+TEST_CASE("read-back gives rows top first, RGBA as RGB, with and without MSAA") {
+  // With MSAA the rows are flipped by the resolve blit; without, by glReadPixels itself
+  // (GL_MESA_pack_invert) or by a copy.
+  const auto v = pose({{Channel::AU01, 4.0f}, {Channel::RY, 0.2f}});
+  std::vector<Shot> shots;
   for (int samples : {4, 0}) {
     CAPTURE(samples);
     Rig r(kDefaultHead, 128, 96, samples);
-    const auto va = pose({{Channel::AU01, 4.0f}}), vb = pose({{Channel::RY, 0.4f}});
-    const Shot a = r.shoot(va), b = r.shoot(vb);
-    REQUIRE(a.rgb != b.rgb);
-    // Rows come out top first: the top row is background (grey-blue), the face is in the middle.
-    CHECK(a.at(64, 0, 2) >= a.at(64, 0, 0));
+    const Shot a = r.shoot(v);
+    // Rows come out top first: the top row is background (grey-blue), the face is in the middle,
+    // and the background's gradient is lighter at the top than at the bottom.
+    CHECK(a.at(4, 0, 2) >= a.at(4, 0, 0));
     CHECK(a.at(64, 48, 0) > a.at(64, 48, 2) + 30);
-    auto draw = [&](const std::array<float, kNumChannels>& v) {
-      r.target->bind();
-      r.renderer->draw(r.builder.from_values(v.data(), 0.0, r.camera), 0, 0, r.w, r.h);
-      r.target->start_read();
-    };
-    auto same_rgb = [](const std::vector<unsigned char>& rgba, const Shot& s) {
-      for (size_t i = 0; i < s.rgb.size() / 3; ++i)
-        for (size_t c = 0; c < 3; ++c)
-          if (rgba[i * 4 + c] != s.rgb[i * 3 + c]) return false;
-      return true;
-    };
+    CHECK(a.at(4, 0, 2) > a.at(4, 95, 2) + 20);
     std::vector<unsigned char> rgba(size_t(r.w) * size_t(r.h) * 4);
-    draw(va);
-    draw(vb);  // two reads in flight
-    CHECK(r.target->pending() == 2);
-    CHECK_THROWS_AS(r.target->start_read(), Error);  // a third would overwrite the oldest
-    r.target->copy_oldest(rgba.data());
-    CHECK(same_rgb(rgba, a));
-    CHECK(rgba[3] == 255);  // no mouth mask: alpha 1
-    r.target->copy_oldest(rgba.data());
-    CHECK(same_rgb(rgba, b));
-    CHECK(r.target->pending() == 0);
-    CHECK_THROWS_AS(r.target->copy_oldest(rgba.data()), Error);
+    r.target->bind();
+    r.renderer->draw(r.builder.from_values(v.data(), 0.0, r.camera), 0, 0, r.w, r.h);
+    r.target->read_rgba(rgba.data());
+    bool same = true, opaque = true;
+    for (size_t i = 0; i < a.rgb.size() / 3; ++i) {
+      for (size_t c = 0; c < 3; ++c) same = same && rgba[i * 4 + c] == a.rgb[i * 3 + c];
+      opaque = opaque && rgba[i * 4 + 3] == 255;  // no mouth mask: alpha 1
+    }
+    CHECK(same);
+    CHECK(opaque);
+    shots.push_back(a);
   }
+  // Both paths give the same picture up to anti-aliased edges; upside down they would not.
+  Shot flipped = shots[1];
+  for (int y = 0; y < flipped.h; ++y)
+    std::copy_n(&shots[1].rgb[size_t(flipped.h - 1 - y) * size_t(flipped.w) * 3], size_t(flipped.w) * 3,
+                &flipped.rgb[size_t(y) * size_t(flipped.w) * 3]);
+  const long edges = diff(shots[0], shots[1]).count, upside_down = diff(shots[0], flipped).count;
+  MESSAGE("pixels differing MSAA 4 vs none: " << edges << ", vs none upside down: " << upside_down);
+  CHECK(edges < upside_down / 10);
 }
 
 TEST_CASE("culling the bundled head's single-sided pieces changes no visible pixel, even at extreme poses") {

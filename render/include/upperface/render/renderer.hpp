@@ -33,7 +33,8 @@ class Renderer {
 
 // A framebuffer (multisampled when samples > 0) to draw into and read back as rows, top row first.
 // With samples, they are resolved by a blit that also flips the rows; without, the drawn buffer is
-// read as it is (no blit) and its rows are flipped while they are copied out.
+// read as it is (no blit), top row first through GL_MESA_pack_invert (llvmpipe's glReadPixels waits
+// for the drawing and copies either way, so reading straight into the caller's rows is the one copy).
 class OffscreenTarget {
  public:
   OffscreenTarget(int width, int height, int samples = 4);
@@ -45,14 +46,6 @@ class OffscreenTarget {
   void read_rgba(unsigned char* out);  // [height][width][4] now (synchronous)
   static void finish();                // waits until drawing is done (glFinish)
 
-  // Asynchronous read-back through two pixel-buffer objects, for pipelines: start_read() queues
-  // the copy of the frame just drawn and returns; copy_oldest() waits for the oldest queued copy
-  // and writes its [height][width][4] RGBA rows, top first (nullptr: drops it). At most two reads
-  // may be queued.
-  void start_read();
-  void copy_oldest(unsigned char* rgba);
-  int pending() const { return pending_; }
-
   int width() const { return w_; }
   int height() const { return h_; }
   int samples() const { return samples_; }
@@ -62,9 +55,7 @@ class OffscreenTarget {
   void read(unsigned char* out, unsigned format, int channels);
   int w_, h_, samples_ = 0;
   unsigned ms_fbo_ = 0, ms_color_ = 0, ms_depth_ = 0, fbo_ = 0, color_ = 0;
-  unsigned pbo_[2] = {0, 0};
-  bool flipped_[2] = {false, false};  // per PBO: its rows are bottom-up
-  int next_ = 0, pending_ = 0;        // next PBO to fill; reads queued and not yet copied
+  bool pack_invert_ = false;  // GL_MESA_pack_invert: glReadPixels writes rows top first
 };
 
 // Throws Error with the GL error name if glGetError reports one; `where` names the step.

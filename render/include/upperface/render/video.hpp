@@ -54,6 +54,14 @@ class VideoWriter {
 }  // namespace upperface::render
 
 namespace upperface::render {
+// RGBA rows [height][width][4] (top first, alpha ignored) to the planar YUV 4:2:0 that
+// VideoWriter takes, in one pass over two rows at a time. BT.601 limited range, as ffmpeg's rgb24
+// conversion: luma is OpenCV's I420 luma (20-bit fixed point, bit-exact), chroma is that of each
+// 2x2 block's average colour (rounded to 8 bits, then OpenCV's YCrCb in 20-bit fixed point), because
+// sampling one pixel per block aliases edges (11 % larger H.264 files at the same CRF). Width and
+// height must be even; yuv holds width * height * 3 / 2 bytes.
+void rgba_to_yuv420p(const unsigned char* rgba, int width, int height, unsigned char* yuv);
+
 // Duration in seconds of an audio/video file as ffprobe reports it. Throws FileError.
 double probe_duration_s(const std::filesystem::path& media, const std::string& ffprobe = "ffprobe");
 }  // namespace upperface::render
