@@ -44,7 +44,7 @@ Compositor::Compositor(const render::Head& head, const render::AuMapping& mappin
     : head_(head),
       opt_(std::move(opt)),
       renderer_(head),
-      target_(opt_.width, opt_.height, opt_.msaa >= 0 ? opt_.msaa : default_msaa(opt_.width, opt_.height)),
+      target_(opt_.width, opt_.height, opt_.msaa >= 0 ? opt_.msaa : default_msaa(opt_.width, opt_.height), 2),
       builder_(head, render::resolve_mapping(head, mapping), opt_.frame),
       post_(opt_) {
   panel_w_ = opt_.width / layout_panels(opt_.layout);
@@ -54,11 +54,11 @@ Compositor::Compositor(const render::Head& head, const render::AuMapping& mappin
   renderer_.set_mouth_mask(opt_.mouth == MouthMode::blur);
 }
 
-void Compositor::draw(const std::vector<const float*>& values, double t) {
+void Compositor::draw(const std::vector<const float*>& values, double t, int buffer) {
   if (int(values.size()) != panels())
     throw Error("the " + std::string(panels() == 1 ? "single" : "two-head") + " layout needs " +
                 std::to_string(panels()) + " curve set(s), got " + std::to_string(values.size()));
-  target_.bind();
+  target_.bind(buffer);
   for (int p = 0; p < panels(); ++p) {
     states_[size_t(p)] = builder_.from_values(values[size_t(p)], t, camera_);
     renderer_.draw(states_[size_t(p)], (p + first_head_panel(opt_.layout)) * panel_w_, 0, panel_w_,
@@ -81,13 +81,17 @@ void Compositor::draw_only(const std::vector<const float*>& values, double t) {
   render::OffscreenTarget::finish();
 }
 
-FrameMarks Compositor::draw_and_read(const std::vector<const float*>& values, double t, cv::Mat& rgba) {
-  if (rgba.rows != opt_.height || rgba.cols != opt_.width || rgba.type() != CV_8UC4 || !rgba.isContinuous())
-    throw Error("draw_and_read: the frame buffer is not " + std::to_string(opt_.width) + "x" +
-                std::to_string(opt_.height) + " RGBA");
-  draw(values, t);
-  target_.read_rgba(rgba.data);
+FrameMarks Compositor::draw_frame(const std::vector<const float*>& values, double t, int buffer) {
+  draw(values, t, buffer);
+  target_.submit(buffer);
   return marks();
+}
+
+void Compositor::read_frame(int buffer, cv::Mat& rgba) {
+  if (rgba.rows != opt_.height || rgba.cols != opt_.width || rgba.type() != CV_8UC4 || !rgba.isContinuous())
+    throw Error("read_frame: the frame buffer is not " + std::to_string(opt_.width) + "x" +
+                std::to_string(opt_.height) + " RGBA");
+  target_.read_rgba(rgba.data, buffer);
 }
 
 const cv::Mat& Compositor::compose(const std::vector<const float*>& values, double t) {

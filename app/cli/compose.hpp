@@ -71,15 +71,17 @@ class Compositor {
   const cv::Mat& compose(const std::vector<const float*>& values, double t);
   // Only draws (no read-back): the render-only baseline of the benchmark.
   void draw_only(const std::vector<const float*>& values, double t);
-  // Pipelined export: draws and reads the frame back into `rgba` ([height][width] CV_8UC4, top
-  // row first), to be finished by FramePost::apply with the returned marks on another thread.
-  FrameMarks draw_and_read(const std::vector<const float*>& values, double t, cv::Mat& rgba);
+  // Pipelined export, two frames in flight: draw_frame draws into target buffer `buffer` (0 or 1)
+  // and submits it; read_frame reads that buffer's frame into `rgba` ([height][width] CV_8UC4, top
+  // row first), waiting for it alone, to be finished by FramePost::apply with draw_frame's marks.
+  FrameMarks draw_frame(const std::vector<const float*>& values, double t, int buffer);
+  void read_frame(int buffer, cv::Mat& rgba);
   render::OffscreenTarget& target() { return target_; }
   const ComposeOptions& options() const { return opt_; }
   const render::FrameState& last_state(int panel) const { return states_[size_t(panel)]; }
 
  private:
-  void draw(const std::vector<const float*>& values, double t);
+  void draw(const std::vector<const float*>& values, double t, int buffer = 0);
   FrameMarks marks() const;
   const render::Head& head_;
   ComposeOptions opt_;

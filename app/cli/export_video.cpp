@@ -1,6 +1,7 @@
-// The export pipeline: GL drawing and read-back on the calling thread, mouth blur, labels, the
-// conversion to YUV 4:2:0, PNG frames and the pipe to ffmpeg on an encoding thread, so the two
-// overlap on two cores.
+// The export pipeline: GL drawing and read-back on the calling thread (two frames in flight, so
+// llvmpipe's rasteriser threads work on one while this thread draws and reads the other), mouth
+// blur, labels, the conversion to YUV 4:2:0, PNG frames and the pipe to ffmpeg on an encoding
+// thread.
 #include "export_video.hpp"
 
 #include <cmath>
@@ -205,16 +206,26 @@ void export_video(Compositor& comp, const ExportJob& job, const render::VideoOpt
     if (encoder.joinable()) encoder.join();
   };
   try {
-    for (long k = 0; k < job.frames; ++k) {
-      if (progress.stop_requested()) throw Interrupted{};
+    FrameMarks marks[2];
+    // Reads frame j (drawn into buffer j % 2) into a free slot and hands it to the encoder.
+    auto hand_off = [&](long j) {
       FrameQueue::Slot* s = queue.acquire();  // waits while the encoder is three frames behind
-      if (!s) break;                          // the encoder failed: its error is rethrown below
+      if (!s) return false;                   // the encoder failed: its error is rethrown below
+      comp.read_frame(int(j % 2), s->rgba);
+      s->marks = std::move(marks[j % 2]);
+      s->index = j;
+      queue.push(s);
+      return true;
+    };
+    bool ok = true;
+    for (long k = 0; k < job.frames && ok; ++k) {
+      if (progress.stop_requested()) throw Interrupted{};
       const double t = job.start_s + double(k) / fps;
       rows.at(job, t);
-      s->marks = comp.draw_and_read(rows.ptrs, t, s->rgba);  // while the encoder finishes k - 1
-      s->index = k;
-      queue.push(s);
+      marks[k % 2] = comp.draw_frame(rows.ptrs, t, int(k % 2));  // rasterised from now on
+      if (k > 0) ok = hand_off(k - 1);  // while frame k rasterises, read k - 1 and encode k - 2
     }
+    if (ok) hand_off(job.frames - 1);
   } catch (...) {
     queue.fail(std::current_exception());
     finish_thread();

@@ -277,25 +277,30 @@ void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
   check_gl("drawing a frame");
 }
 
-OffscreenTarget::OffscreenTarget(int width, int height, int samples) : w_(width), h_(height) {
+OffscreenTarget::OffscreenTarget(int width, int height, int samples, int buffers)
+    : w_(width), h_(height), buffers_(buffers) {
   if (width <= 0 || height <= 0 || width > 8192 || height > 8192)
     throw Error("offscreen size " + std::to_string(width) + "x" + std::to_string(height) +
                 " is outside 1..8192");
+  if (buffers < 1 || buffers > kMaxBuffers)
+    throw Error("offscreen target: " + std::to_string(buffers) + " buffers, expected 1 or 2");
   GLint max_samples = 0;
   glGetIntegerv(GL_MAX_SAMPLES, &max_samples);
   samples_ = std::clamp(samples, 0, int(max_samples));
-  glGenFramebuffers(1, &ms_fbo_);
-  glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_);
-  glGenRenderbuffers(1, &ms_color_);
-  glBindRenderbuffer(GL_RENDERBUFFER, ms_color_);
-  glRenderbufferStorageMultisample(GL_RENDERBUFFER, samples_, GL_RGBA8, width, height);
-  glFramebufferRenderbuffer(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_RENDERBUFFER, ms_color_);
-  glGenRenderbuffers(1, &ms_depth_);
-  glBindRenderbuffer(GL_RENDERBUFFER, ms_depth_);
-  glRenderbufferStorageMultisample(GL_RENDERBUFFER, samples_, GL_DEPTH_COMPONENT24, width, height);
-  glFramebufferRenderbuffer(GL_FRAMEBUFFER, GL_DEPTH_ATTACHMENT, GL_RENDERBUFFER, ms_depth_);
-  if (glCheckFramebufferStatus(GL_FRAMEBUFFER) != GL_FRAMEBUFFER_COMPLETE)
-    throw Error("the multisampled framebuffer is incomplete");
+  for (int b = 0; b < buffers_; ++b) {
+    glGenFramebuffers(1, &ms_fbo_[b]);
+    glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_[b]);
+    glGenRenderbuffers(1, &ms_color_[b]);
+    glBindRenderbuffer(GL_RENDERBUFFER, ms_color_[b]);
+    glRenderbufferStorageMultisample(GL_RENDERBUFFER, samples_, GL_RGBA8, width, height);
+    glFramebufferRenderbuffer(GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, GL_RENDERBUFFER, ms_color_[b]);
+    glGenRenderbuffers(1, &ms_depth_[b]);
+    glBindRenderbuffer(GL_RENDERBUFFER, ms_depth_[b]);
+    glRenderbufferStorageMultisample(GL_RENDERBUFFER, samples_, GL_DEPTH_COMPONENT24, width, height);
+    glFramebufferRenderbuffer(GL_FRAMEBUFFER, GL_DEPTH_ATTACHMENT, GL_RENDERBUFFER, ms_depth_[b]);
+    if (glCheckFramebufferStatus(GL_FRAMEBUFFER) != GL_FRAMEBUFFER_COMPLETE)
+      throw Error("the multisampled framebuffer is incomplete");
+  }
   if (samples_ > 0) {  // without samples the drawn buffer is read directly: no resolve blit
     glGenFramebuffers(1, &fbo_);
     glBindFramebuffer(GL_FRAMEBUFFER, fbo_);
@@ -313,33 +318,62 @@ OffscreenTarget::OffscreenTarget(int width, int height, int samples) : w_(width)
     const auto* e = reinterpret_cast<const char*>(glGetStringi(GL_EXTENSIONS, GLuint(i)));
     if (e && std::strcmp(e, "GL_MESA_pack_invert") == 0) pack_invert_ = true;
   }
-  glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_);
+  glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_[0]);
   check_gl("creating the offscreen framebuffer");
 }
 
 OffscreenTarget::~OffscreenTarget() {
-  glDeleteFramebuffers(1, &ms_fbo_);
+  for (int b = 0; b < buffers_; ++b) {
+    if (fence_[b]) glDeleteSync(static_cast<GLsync>(fence_[b]));
+    glDeleteFramebuffers(1, &ms_fbo_[b]);
+    glDeleteRenderbuffers(1, &ms_color_[b]);
+    glDeleteRenderbuffers(1, &ms_depth_[b]);
+  }
   if (fbo_) glDeleteFramebuffers(1, &fbo_);
-  glDeleteRenderbuffers(1, &ms_color_);
-  glDeleteRenderbuffers(1, &ms_depth_);
   if (color_) glDeleteRenderbuffers(1, &color_);
 }
 
 void OffscreenTarget::finish() { glFinish(); }
 
-void OffscreenTarget::bind() { glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_); }
+int OffscreenTarget::checked(int buffer) const {
+  if (buffer < 0 || buffer >= buffers_)
+    throw Error("offscreen target: no buffer " + std::to_string(buffer) + " (it has " + std::to_string(buffers_) + ")");
+  return buffer;
+}
 
-// Binds the single-sample image of the frame for reading. With samples, they are resolved by a
-// blit that also flips the rows (GL's bottom-up rows become top-down); without, the drawn buffer
-// itself is read (bottom-up) and the rows are flipped by the copy out of it.
-bool OffscreenTarget::bind_for_reading() {
+void OffscreenTarget::bind(int buffer) { glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_[checked(buffer)]); }
+
+void OffscreenTarget::submit(int buffer) {
+  auto*& f = fence_[checked(buffer)];
+  if (f) glDeleteSync(static_cast<GLsync>(f));
+  f = glFenceSync(GL_SYNC_GPU_COMMANDS_COMPLETE, 0);
+  glFlush();  // llvmpipe starts rasterising the frame now, while the caller goes on
+  check_gl("submitting a frame");
+}
+
+// Waits for the buffer's submitted frame (its fence), not for later ones: reading it then needs no
+// flush of what is being drawn into the other buffer meanwhile.
+void OffscreenTarget::wait(int buffer) {
+  auto*& f = fence_[buffer];
+  if (!f) return;
+  const GLenum r = glClientWaitSync(static_cast<GLsync>(f), GL_SYNC_FLUSH_COMMANDS_BIT, GLuint64(60) * 1000000000);
+  glDeleteSync(static_cast<GLsync>(f));
+  f = nullptr;
+  if (r == GL_TIMEOUT_EXPIRED || r == GL_WAIT_FAILED) throw Error("OpenGL: a frame did not finish drawing");
+}
+
+// Binds the single-sample image of the buffer's frame for reading. With samples, they are resolved
+// by a blit that also flips the rows (GL's bottom-up rows become top-down); without, the drawn
+// buffer itself is read (bottom-up) and read() flips the rows.
+bool OffscreenTarget::bind_for_reading(int buffer) {
+  wait(buffer);
   if (samples_ > 0) {
-    glBindFramebuffer(GL_READ_FRAMEBUFFER, ms_fbo_);
+    glBindFramebuffer(GL_READ_FRAMEBUFFER, ms_fbo_[buffer]);
     glBindFramebuffer(GL_DRAW_FRAMEBUFFER, fbo_);
     glBlitFramebuffer(0, 0, w_, h_, 0, h_, w_, 0, GL_COLOR_BUFFER_BIT, GL_NEAREST);
     glBindFramebuffer(GL_READ_FRAMEBUFFER, fbo_);
   } else {
-    glBindFramebuffer(GL_READ_FRAMEBUFFER, ms_fbo_);
+    glBindFramebuffer(GL_READ_FRAMEBUFFER, ms_fbo_[buffer]);
   }
   glPixelStorei(GL_PACK_ALIGNMENT, 1);
   return samples_ == 0;
@@ -353,8 +387,8 @@ void flip_rows(const unsigned char* src, unsigned char* dst, int h, size_t row_b
 }
 }  // namespace
 
-void OffscreenTarget::read(unsigned char* out, unsigned format, int channels) {
-  const bool flip = bind_for_reading();
+void OffscreenTarget::read(unsigned char* out, unsigned format, int channels, int buffer) {
+  const bool flip = bind_for_reading(checked(buffer));
   if (!flip) {
     glReadPixels(0, 0, w_, h_, format, GL_UNSIGNED_BYTE, out);
   } else if (pack_invert_) {
@@ -366,11 +400,11 @@ void OffscreenTarget::read(unsigned char* out, unsigned format, int channels) {
     glReadPixels(0, 0, w_, h_, format, GL_UNSIGNED_BYTE, rows.data());
     flip_rows(rows.data(), out, h_, size_t(w_) * size_t(channels));
   }
-  glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_);
+  glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_[buffer]);
   check_gl("reading back the frame");
 }
 
-void OffscreenTarget::read_rgb(unsigned char* out) { read(out, GL_RGB, 3); }
-void OffscreenTarget::read_rgba(unsigned char* out) { read(out, GL_RGBA, 4); }
+void OffscreenTarget::read_rgb(unsigned char* out, int buffer) { read(out, GL_RGB, 3, buffer); }
+void OffscreenTarget::read_rgba(unsigned char* out, int buffer) { read(out, GL_RGBA, 4, buffer); }
 
 }  // namespace upperface::render

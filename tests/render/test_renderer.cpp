@@ -213,6 +213,37 @@ TEST_CASE("read-back gives rows top first, RGBA as RGB, with and without MSAA") 
   CHECK(edges < upside_down / 10);
 }
 
+TEST_CASE("two buffers in flight: each frame reads back as it would alone") {
+  for (int samples : {0, 4}) {
+    CAPTURE(samples);
+    Rig r(kDefaultHead, 128, 96, samples);
+    const auto va = pose({{Channel::AU01, 4.0f}}), vb = pose({{Channel::RY, 0.4f}}), vc = pose({{Channel::RX, 0.2f}});
+    const Shot a = r.shoot(va), b = r.shoot(vb), c = r.shoot(vc);
+    REQUIRE(a.rgb != b.rgb);
+    OffscreenTarget two(r.w, r.h, samples, 2);
+    CHECK(two.buffers() == 2);
+    auto draw = [&](const std::array<float, kNumChannels>& v, int buffer) {
+      two.bind(buffer);
+      r.renderer->draw(r.builder.from_values(v.data(), 0.0, r.camera), 0, 0, r.w, r.h);
+      two.submit(buffer);
+    };
+    auto read = [&](int buffer) {
+      Shot s{r.w, r.h, std::vector<unsigned char>(size_t(r.w) * size_t(r.h) * 3)};
+      two.read_rgb(s.rgb.data(), buffer);
+      return s;
+    };
+    draw(va, 0);
+    draw(vb, 1);  // both submitted before either is read
+    CHECK(read(0).rgb == a.rgb);
+    draw(vc, 0);  // buffer 0 again while buffer 1 still holds frame b
+    CHECK(read(1).rgb == b.rgb);
+    CHECK(read(0).rgb == c.rgb);
+    CHECK_THROWS_AS(two.bind(2), Error);
+    CHECK_THROWS_AS(two.read_rgb(nullptr, -1), Error);
+  }
+  CHECK_THROWS_AS(OffscreenTarget(64, 64, 0, 3), Error);
+}
+
 TEST_CASE("culling the bundled head's single-sided pieces changes no visible pixel, even at extreme poses") {
   // The same head with every primitive double-sided (no culling) is the reference.
   Rig culled(kDefaultHead, 320, 240, 0), both(kDefaultHead, 320, 240, 0);

@@ -33,29 +33,43 @@ class Renderer {
 
 // A framebuffer (multisampled when samples > 0) to draw into and read back as rows, top row first.
 // With samples, they are resolved by a blit that also flips the rows; without, the drawn buffer is
-// read as it is (no blit), top row first through GL_MESA_pack_invert (llvmpipe's glReadPixels waits
-// for the drawing and copies either way, so reading straight into the caller's rows is the one copy).
+// read as it is (no blit), top row first through GL_MESA_pack_invert. llvmpipe's glReadPixels
+// waits for the drawing and copies the rows in any case (it has no blit-based transfer), so
+// reading straight into the caller's rows is the one copy.
+//
+// With two buffers, a pipeline draws frame k into buffer k % 2 and submit()s it (llvmpipe's
+// rasteriser threads start on it), then reads frame k - 1 from the other buffer, which waits for
+// that frame alone: the calling thread's vertex work and read-back of one frame overlap the
+// rasterisation of the next.
 class OffscreenTarget {
  public:
-  OffscreenTarget(int width, int height, int samples = 4);
+  static constexpr int kMaxBuffers = 2;
+  OffscreenTarget(int width, int height, int samples = 4, int buffers = 1);
   ~OffscreenTarget();
   OffscreenTarget(const OffscreenTarget&) = delete;
   OffscreenTarget& operator=(const OffscreenTarget&) = delete;
-  void bind();                         // draw into it
-  void read_rgb(unsigned char* out);   // [height][width][3] now (synchronous)
-  void read_rgba(unsigned char* out);  // [height][width][4] now (synchronous)
-  static void finish();                // waits until drawing is done (glFinish)
+  void bind(int buffer = 0);  // draw into it
+  void submit(int buffer);    // the frame drawn into `buffer` is complete: start rasterising it
+  // [height][width][3] or [4] of `buffer` now (waits for its frame only, if submitted).
+  void read_rgb(unsigned char* out, int buffer = 0);
+  void read_rgba(unsigned char* out, int buffer = 0);
+  static void finish();  // waits until all drawing is done (glFinish)
 
   int width() const { return w_; }
   int height() const { return h_; }
   int samples() const { return samples_; }
+  int buffers() const { return buffers_; }
 
  private:
-  bool bind_for_reading();  // true: the bound rows are bottom-up
-  void read(unsigned char* out, unsigned format, int channels);
-  int w_, h_, samples_ = 0;
-  unsigned ms_fbo_ = 0, ms_color_ = 0, ms_depth_ = 0, fbo_ = 0, color_ = 0;
-  bool pack_invert_ = false;  // GL_MESA_pack_invert: glReadPixels writes rows top first
+  int checked(int buffer) const;       // throws unless 0 <= buffer < buffers()
+  void wait(int buffer);               // for the buffer's submitted frame
+  bool bind_for_reading(int buffer);  // true: the bound rows are bottom-up
+  void read(unsigned char* out, unsigned format, int channels, int buffer);
+  int w_, h_, samples_ = 0, buffers_ = 1;
+  unsigned ms_fbo_[kMaxBuffers] = {}, ms_color_[kMaxBuffers] = {}, ms_depth_[kMaxBuffers] = {};
+  unsigned fbo_ = 0, color_ = 0;
+  void* fence_[kMaxBuffers] = {};  // GLsync of each buffer's submitted frame
+  bool pack_invert_ = false;       // GL_MESA_pack_invert: glReadPixels writes rows top first
 };
 
 // Throws Error with the GL error name if glGetError reports one; `where` names the step.
