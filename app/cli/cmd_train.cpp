@@ -55,6 +55,10 @@ constexpr const char* kUsage =
     "                      their nearest trained words get (default 0)\n"
     "  --text-swap-k K     the neighbours per word (default 10), among the table's\n"
     "  --text-swap-vocab N N most frequent words (default 20000)\n"
+    "  --text-rank R       transformer: keep every weight that reads a word's text embedding (the\n"
+    "                      text projection; with --frame-text the frame decoder's embedding columns)\n"
+    "                      at rank R after each step, so that words are read through one shared\n"
+    "                      R-dimensional projection of their embedding (default 0: off)\n"
     "  --token-dropout P   transformer: replace each previous-frame input token by BOS with\n"
     "                      probability P in training, so the model must use speech and text (default 0)\n"
     "  --init M.safetensors  start from this checkpoint's parameters (same architecture and sizes)\n"
@@ -163,6 +167,7 @@ int run_train(Args& args) {
   o.memory_supervision = args.number({"--memory-supervision"}, o.memory_supervision);
   o.text_noise = args.number({"--text-noise"}, o.text_noise);
   o.text_swap = args.number({"--text-swap"}, o.text_swap);
+  o.text_rank = int(args.integer({"--text-rank"}, o.text_rank));
   o.text_swap_k = int(args.integer({"--text-swap-k"}, o.text_swap_k));
   o.text_swap_vocab = args.integer({"--text-swap-vocab"}, o.text_swap_vocab);
   o.embedding_table = std::filesystem::path(UPPERFACE_ASSETS_DIR) / kBuiltinEmbeddingFile;

@@ -130,6 +130,12 @@ TEST_CASE("train CLI: a frame-decoder run with --frame-text resumes from --out a
                   " --extension frame_decoder --frame-channels 8 --frame-layers 1 --frame-words 3 --frame-text");
 }
 
+TEST_CASE("train CLI: a run with the text read at rank 2 resumes to the parameters of an uninterrupted run") {
+  kill_and_resume("cli_kill_rank",
+                  " --arch transformer --d-model 16 --heads 2 --d-ff 24 --layers 1,1,1 --warmup 10"
+                  " --extension frame_decoder --frame-channels 8 --frame-layers 1 --frame-text --text-rank 2");
+}
+
 TEST_CASE("train CLI: SIGTERM saves the state and exits 1 with a resume hint") {
   auto dir = make_corpus("cli_term");
   const auto state = dir / "c.safetensors.state";
@@ -188,6 +194,12 @@ TEST_CASE("train and corpus CLI: bad inputs give one clear error and the right e
   CHECK(r.code == 1);
   CHECK(r.err.find("not the table 'wink-glove-100d-50k'") != std::string::npos);
   CHECK(r.err.find("corpus") != std::string::npos);
+  r = test::run(tiny(dir, "m.safetensors") + " --text-rank 2");
+  CHECK(r.code == 2);
+  CHECK(r.err.find("--text-rank applies to the transformer only") != std::string::npos);
+  r = test::run(tiny(dir, "m.safetensors") + " --arch transformer --text-rank 4");  // text_dim 4
+  CHECK(r.code == 2);
+  CHECK(r.err.find("--text-rank must be in [1, 3]") != std::string::npos);
   r = test::run(tiny(dir, "m.safetensors") + " --arch transformer --heads 3");
   CHECK(r.code == 2);
   CHECK(r.err.find("not a multiple of n_heads") != std::string::npos);

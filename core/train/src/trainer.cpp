@@ -56,6 +56,7 @@ nlohmann::json TrainOptions::trajectory_json() const {
   if (memory_supervision > 0) j["memory_supervision"] = memory_supervision;
   if (text_noise > 0) j["text_noise"] = text_noise;
   if (text_swap > 0) j["text_swap"] = {{"p", text_swap}, {"k", text_swap_k}, {"vocab", text_swap_vocab}};
+  if (text_rank > 0) j["text_rank"] = text_rank;
   if (decoder_embed_init_sd > 0) j["decoder_embed_init_sd"] = decoder_embed_init_sd;
   if (!init.empty()) j["init"] = init.string();
   if (!extensions.empty()) {
@@ -121,6 +122,7 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
           "its previous tokens)");
     if (opt.text_noise > 0) throw UsageError("--text-noise applies to the transformer only");
     if (opt.text_swap > 0) throw UsageError("--text-swap applies to the transformer only");
+    if (opt.text_rank > 0) throw UsageError("--text-rank applies to the transformer only");
     const auto lstm_ext = lstm_known_extensions();
     for (const auto& e : opt.extensions)
       if (std::find(lstm_ext.begin(), lstm_ext.end(), e) == lstm_ext.end())
@@ -183,6 +185,10 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
       c.extra["text_swap"] = opt.text_swap;
       c.extra["text_swap_k"] = opt.text_swap_k;
     }
+    if (opt.text_rank < 0 || (opt.text_rank > 0 && opt.text_rank >= c.text_dim))
+      throw UsageError("--text-rank must be in [1, " + std::to_string(c.text_dim - 1) +
+                       "] (below the corpus's text_dim " + std::to_string(c.text_dim) + "), or 0");
+    if (opt.text_rank > 0) c.extra["text_rank"] = opt.text_rank;
     if (opt.decoder_embed_init_sd < 0)
       throw UsageError("--embed-init-sd must be >= 0 (0: PyTorch's N(0, 1))");
     if (opt.decoder_embed_init_sd > 0) c.extra["decoder_embed_init_sd"] = opt.decoder_embed_init_sd;
@@ -499,6 +505,7 @@ TrainOptions read_state_options(const fs::path& state) {
     if (s.contains("guided_attention")) o.guided_attention = s.at("guided_attention");
     if (s.contains("memory_supervision")) o.memory_supervision = s.at("memory_supervision");
     if (s.contains("text_noise")) o.text_noise = s.at("text_noise");
+    if (s.contains("text_rank")) o.text_rank = s.at("text_rank");
     if (s.contains("text_swap")) {
       const auto& t = s.at("text_swap");
       o.text_swap = t.at("p");
@@ -602,6 +609,7 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
   const bool f0_relative = reads_f0_relative(model->config());
   if (f0_relative) corpus.require_f0_refs();
   if (!opt.init.empty() && !opt.resume) model->load_params(opt.init);
+  if (!opt.resume) model->constrain_params();  // a resumed run's parameters already are
   if (opt.text_swap > 0) {  // neighbour substitution: the neighbours of every training word
     if (opt.embedding_table.empty()) throw UsageError("--text-swap needs the corpus's embedding table");
     const EmbeddingTable table = EmbeddingTable::load(opt.embedding_table);
@@ -665,6 +673,7 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
                     std::to_string(rs.step));
       clip_global_norm(model->grads(), opt.clip);
       last_lr = optim->step(model->params(), model->grads());
+      model->constrain_params();
       ++rs.step;
       const double terms = corpus_loss_terms(corpus, refs);
       rs.train_loss_sum += loss * terms;

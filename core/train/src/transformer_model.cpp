@@ -2,6 +2,7 @@
 // (see upperface/train/transformer_model.hpp).
 #include "upperface/train/transformer_model.hpp"
 
+#include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
 
@@ -159,6 +160,36 @@ double TransformerModel::run(const Batch& batch, bool train, bool backward, Rng*
 }
 
 // [SECTION] forward
+
+void TransformerModel::constrain_params() {
+  const int R = cfg_.extra.value("text_rank", 0);
+  const int E = cfg_.text_dim;
+  if (R <= 0 || R >= E || cfg_.ablate_text) return;
+  // The rows that read the embedding: text_proj.weight [d, E], then the first frame convolution's
+  // weight [H, din, K] at input channels words*d .. words*d+E, one row per (filter, tap).
+  std::vector<float*> rows;  // row starts; the frame rows are strided by K
+  std::vector<int> strides;
+  float* P = params_.data();
+  const ParamView& tp = view("text_proj.weight");
+  for (int o = 0; o < int(tp.shape[0]); ++o) rows.push_back(P + tp.offset + size_t(o) * size_t(E)), strides.push_back(1);
+  if (cfg_.frame_decoder() && cfg_.frame_text) {
+    const FrameDims fd = frame_dims(cfg_);
+    const ParamView& cv = view("frame_decoder.conv.0.weight");
+    const size_t din = size_t(fd.din()), K = size_t(fd.K), off = size_t(fd.words) * size_t(fd.d);
+    for (size_t o = 0; o < size_t(fd.H); ++o)
+      for (size_t t = 0; t < K; ++t) rows.push_back(P + cv.offset + (o * din + off) * K + t), strides.push_back(int(K));
+  }
+  const long n = long(rows.size());
+  Eigen::MatrixXd A(n, E);
+  for (long i = 0; i < n; ++i)
+    for (int e = 0; e < E; ++e) A(i, e) = rows[size_t(i)][size_t(e) * size_t(strides[size_t(i)])];
+  // The top-R right singular vectors of A are the top-R eigenvectors of A^T A (ascending order).
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(A.transpose() * A);
+  const Eigen::MatrixXd V = es.eigenvectors().rightCols(R);
+  const Eigen::MatrixXd Ar = A * V * V.transpose();
+  for (long i = 0; i < n; ++i)
+    for (int e = 0; e < E; ++e) rows[size_t(i)][size_t(e) * size_t(strides[size_t(i)])] = float(Ar(i, e));
+}
 
 void TransformerModel::forward_memory(const Batch& bt, const nn::Dropout& drop, Rng* noise_rng) {
   Work& k = *work_;

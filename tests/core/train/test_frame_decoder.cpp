@@ -2,6 +2,7 @@
 // inference core, padding, finite-difference gradients of every tensor, decoding and expected curves.
 #include <doctest/doctest.h>
 
+#include <Eigen/Dense>
 #include <cmath>
 
 #include "core/small_model.hpp"
@@ -402,4 +403,64 @@ TEST_CASE("frame_decoder decoding: greedy is the argmax of every frame, expected
   u.expected = false;
   const Curves gv = decode_utterance(pm, {p}, 3 + T + 2, u);
   CHECK(gv.values(3 + 2, 0) == doctest::Approx((tok(0, 2) + 0.5) / V * c.au_max).epsilon(1e-5));
+}
+
+TEST_CASE("text_rank: the weights that read the embedding become their best rank-R approximation") {
+  for (const int text : {0, 1}) {
+    CAPTURE(text);
+    ModelConfig c = frame_config(3, text);
+    const int R = 2, E = c.text_dim;
+    REQUIRE(E > R + 1);
+    // The stacked rows, indexed from the checkpoint layout: text_proj.weight [d, E] and, with
+    // frame_text, conv.0.weight [H, din, K] at input channels 3d .. 3d+E, one row per (filter, tap).
+    auto stacked = [&](const train::TransformerModel& m) {
+      const auto& tp = m.view("text_proj.weight");
+      const auto& cv = m.view("frame_decoder.conv.0.weight");
+      const long d = tp.shape[0], H = cv.shape[0], din = cv.shape[1], K = cv.shape[2];
+      const long n = d + (text ? H * K : 0);
+      Eigen::MatrixXd A(n, E);
+      for (long o = 0; o < d; ++o)
+        for (int e = 0; e < E; ++e) A(o, e) = m.params()[tp.offset + size_t(o * E + e)];
+      if (text)
+        for (long o = 0; o < H; ++o)
+          for (long k = 0; k < K; ++k)
+            for (int e = 0; e < E; ++e)
+              A(d + o * K + k, e) = m.params()[cv.offset + size_t((o * din + 3 * c.d_model + e) * K + k)];
+      return A;
+    };
+    train::TransformerModel plain(c, 3);
+    const auto before_plain = plain.params();
+    plain.constrain_params();  // without the key: nothing
+    CHECK(plain.params() == before_plain);
+
+    ModelConfig cr = c;
+    cr.extra["text_rank"] = R;
+    train::TransformerModel m(cr, 3);
+    const auto before = m.params();
+    const Eigen::MatrixXd A0 = stacked(m);
+    m.constrain_params();
+    const Eigen::MatrixXd A1 = stacked(m);
+    Eigen::JacobiSVD<Eigen::MatrixXd> s0(A0), s1(A1);
+    const auto& sv0 = s0.singularValues();
+    const auto& sv1 = s1.singularValues();
+    CHECK(sv1(R) <= 1e-5 * sv0(0));  // rank R
+    for (int i = 0; i < R; ++i) CHECK(sv1(i) == doctest::Approx(sv0(i)).epsilon(1e-5));
+    // Eckart-Young: the change is exactly the discarded singular values.
+    CHECK((A1 - A0).norm() == doctest::Approx(std::sqrt(sv0.tail(sv0.size() - R).squaredNorm())).epsilon(1e-4));
+    // Every other parameter is untouched, and a second projection changes nothing.
+    long changed = 0;
+    for (size_t i = 0; i < before.size(); ++i) changed += m.params()[i] != before[i];
+    CHECK(changed <= A0.size());
+    CHECK(changed > 0);
+    const auto once = m.params();
+    m.constrain_params();
+    double worst = 0;
+    for (size_t i = 0; i < once.size(); ++i) worst = std::max(worst, double(std::abs(m.params()[i] - once[i])));
+    CHECK(worst <= 1e-6);
+    // The model's own rows only: the M columns of the first convolution keep their values.
+    const auto& cv = m.view("frame_decoder.conv.0.weight");
+    const long din = cv.shape[1], K = cv.shape[2];
+    for (long i = 0; i < 3 * c.d_model * K; ++i) CHECK(m.params()[cv.offset + size_t(i)] == before[cv.offset + size_t(i)]);
+    (void)din;
+  }
 }

@@ -52,6 +52,11 @@ class TrainableModel {
   // (one per worker thread).
   virtual std::unique_ptr<TrainableModel> clone() const = 0;
 
+  // Projects the parameters onto the set a training constraint allows (the transformer's
+  // "text_rank"); the trainer calls it once before the first step and after every optimiser step.
+  // Default: no constraint.
+  virtual void constrain_params() {}
+
   // Safetensors checkpoint: the config as `__metadata__.config`, one F32 tensor per view.
   // Writes a temporary file then renames. Extra metadata entries are added verbatim.
   void save(const std::filesystem::path& path,

@@ -56,6 +56,9 @@ struct TrainOptions {
   int text_swap_k = 10;
   long text_swap_vocab = 20000;
   std::filesystem::path embedding_table;  // the table the corpus's text came from (needed by text_swap)
+  // The low-rank text read (TransformerModel::constrain_params): the weights that read a word's
+  // embedding are kept at rank text_rank after every step; 0: off.
+  int text_rank = 0;
   double decoder_embed_init_sd = 0.0;  // > 0: the decoders' token embeddings start N(0, sd^2)
   double guided_attention = 0.0;       // lambda of the guided-attention loss (transformer, training only)
   // Start from this checkpoint's parameters (same architecture and sizes) instead of a random

@@ -49,6 +49,12 @@ class TransformerModel : public TrainableModel {
   // The neighbours that neighbour substitution (config key "text_swap") draws from; clones share
   // them. Without them (or with text_swap 0) training sees every word's own embedding.
   void set_text_neighbours(std::shared_ptr<const TextNeighbours> nb) { neighbours_ = std::move(nb); }
+  // The low-rank text read (config key "text_rank" = R > 0, training only): every weight that reads
+  // a word's text embedding (text_proj.weight, and with frame_text the first frame-decoder
+  // convolution's embedding columns at every tap), stacked as rows over the embedding's dimensions,
+  // is replaced by its best rank-R approximation, so that the model reads each word through one
+  // shared R-dimensional projection of its embedding. Without the key: nothing.
+  void constrain_params() override;
 
   // Eval-mode memory M [B,W,d] and logits [B,C,T,V] of a batch, and its mean loss.
   struct Outputs {
