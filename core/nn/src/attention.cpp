@@ -67,10 +67,7 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) void softmax_row_nv(float* 
   for (int t = 0; t < NV; ++t) {
     const int j = 16 * t;
     const __mmask16 m = lanes(n - j);
-    __mmask16 v = lanes(vis - j);
-    if (key_mask && v)
-      v = _mm512_mask_cmp_ps_mask(v, _mm512_maskz_loadu_ps(v, key_mask + j), _mm512_set1_ps(0.5f),
-                                  _CMP_GT_OQ);
+    const __mmask16 v = simd::visible_keys(vis, j, key_mask);
     y[t] = _mm512_mask_blend_ps(v, ninf, _mm512_mul_ps(_mm512_maskz_loadu_ps(m, s + j), sc));
     mv = _mm512_max_ps(mv, y[t]);
   }

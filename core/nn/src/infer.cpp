@@ -46,15 +46,6 @@ __attribute__((target("avx512f,avx512dq,avx2,fma,f16c"))) void add_ln_avx512(flo
   }
 }
 
-// The visible keys among j .. j + 15: before `vis`, and key_mask[j] > 0.5 where there is a mask.
-__attribute__((target("avx512f,avx512dq,avx2,fma"))) inline __mmask16 visible_keys(int vis, int j,
-                                                                                 const float* key_mask) {
-  __mmask16 v = simd::lanes(vis - j);
-  if (key_mask && v)
-    v = _mm512_mask_cmp_ps_mask(v, _mm512_maskz_loadu_ps(v, key_mask + j), _mm512_set1_ps(0.5f), _CMP_GT_OQ);
-  return v;
-}
-
 // softmax_row without its last pass: row s (n columns, the first `vis` visible unless key_mask hides
 // them) becomes exp(scale * s - max) on the visible keys and 0 elsewhere; returns 1 / the row's sum,
 // by which the product P V is scaled afterwards (one pass over the dh outputs instead of over the n
@@ -65,7 +56,7 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) inline float softmax_row_un
   const __m512 sc = _mm512_set1_ps(scale), ninf = _mm512_set1_ps(-std::numeric_limits<float>::infinity());
   __m512 mv = ninf;
   for (int j = 0; j < n; j += 16) {
-    const __mmask16 v = visible_keys(vis, j, key_mask);
+    const __mmask16 v = simd::visible_keys(vis, j, key_mask);
     mv = _mm512_mask_max_ps(mv, v, mv, _mm512_mul_ps(_mm512_maskz_loadu_ps(v, s + j), sc));
   }
   const float mx = _mm512_reduce_max_ps(mv);
@@ -76,7 +67,7 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) inline float softmax_row_un
   const __m512 mxv = _mm512_set1_ps(mx);
   __m512 sum = _mm512_setzero_ps();
   for (int j = 0; j < n; j += 16) {
-    const __mmask16 m = simd::lanes(n - j), v = visible_keys(vis, j, key_mask);
+    const __mmask16 m = simd::lanes(n - j), v = simd::visible_keys(vis, j, key_mask);
     const __m512 y = _mm512_fmsub_ps(_mm512_maskz_loadu_ps(v, s + j), sc, mxv);
     const __m512 e = _mm512_maskz_mov_ps(v, simd::exp_neg(y));
     _mm512_mask_storeu_ps(s + j, m, e);

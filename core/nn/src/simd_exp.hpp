@@ -30,6 +30,15 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) inline __mmask16 lanes(int 
   return left >= 16 ? __mmask16(0xFFFF) : left > 0 ? __mmask16((1u << left) - 1u) : __mmask16(0);
 }
 
+// The visible keys among j .. j + 15: before `vis`, and key_mask[j] > 0.5 where there is a mask.
+__attribute__((target("avx512f,avx512dq,avx2,fma"))) inline __mmask16 visible_keys(int vis, int j,
+                                                                                 const float* key_mask) {
+  __mmask16 v = lanes(vis - j);
+  if (key_mask && v)
+    v = _mm512_mask_cmp_ps_mask(v, _mm512_maskz_loadu_ps(v, key_mask + j), _mm512_set1_ps(0.5f), _CMP_GT_OQ);
+  return v;
+}
+
 // A row of S (its first n columns; the first `vis` of them visible unless key_mask hides them, the
 // others weight 0) scaled, then softmax in place; all zeros when no key is visible.
 __attribute__((target("avx512f,avx512dq,avx2,fma"))) inline void softmax_row(float* s, int n, int vis, float scale,
@@ -38,10 +47,7 @@ __attribute__((target("avx512f,avx512dq,avx2,fma"))) inline void softmax_row(flo
   __m512 mv = ninf;
   for (int j = 0; j < n; j += 16) {
     const __mmask16 m = lanes(n - j);
-    __mmask16 v = lanes(vis - j);
-    if (key_mask && v)
-      v = _mm512_mask_cmp_ps_mask(v, _mm512_maskz_loadu_ps(v, key_mask + j), _mm512_set1_ps(0.5f),
-                                  _CMP_GT_OQ);
+    const __mmask16 v = visible_keys(vis, j, key_mask);
     const __m512 y = _mm512_mask_blend_ps(v, ninf, _mm512_mul_ps(_mm512_maskz_loadu_ps(m, s + j), sc));
     _mm512_mask_storeu_ps(s + j, m, y);
     mv = _mm512_max_ps(mv, y);

@@ -447,6 +447,17 @@ TEST_CASE("guided attention term: training only, and its gradient matches finite
   });
 }
 
+// Two gradients of the same parameters agree within 1e-5 of the largest |expected| (at least 1).
+void check_same_grads(const std::vector<float>& expected, const std::vector<float>& got) {
+  REQUIRE(expected.size() == got.size());
+  double worst = 0, scale = 0;
+  for (size_t i = 0; i < expected.size(); ++i) {
+    worst = std::max(worst, double(std::abs(expected[i] - got[i])));
+    scale = std::max(scale, double(std::abs(expected[i])));
+  }
+  CHECK(worst <= 1e-5 * std::max(1.0, scale));
+}
+
 TEST_CASE("text noise: Gaussian noise on the real words' embeddings in training only") {
   REQUIRE_SHARED("fixtures/parity/small/expected.safetensors");
   auto p = load_grad_parity();  // dropout 0: the noise is the only random draw of a training step
@@ -475,13 +486,7 @@ TEST_CASE("text noise: Gaussian noise on the real words' embeddings in training 
   p.model->zero_grads();
   CHECK(p.model->forward_backward(by_hand, true, unused) == doctest::Approx(noisy).epsilon(1e-6));
   const auto g_hand = p.model->grads();
-  REQUIRE(g_hand.size() == g_noisy.size());
-  double worst = 0, scale = 0;
-  for (size_t i = 0; i < g_hand.size(); ++i) {
-    worst = std::max(worst, double(std::abs(g_hand[i] - g_noisy[i])));
-    scale = std::max(scale, double(std::abs(g_hand[i])));
-  }
-  CHECK(worst <= 1e-5 * std::max(1.0, scale));
+  check_same_grads(g_hand, g_noisy);
 
   // With the text ablated there is nothing to add noise to.
   ModelConfig ab = cfg;
@@ -559,13 +564,7 @@ TEST_CASE("neighbour substitution: a real word's embedding becomes a table neigh
   p.model->zero_grads();
   CHECK(p.model->forward_backward(by_hand, true, unused) == doctest::Approx(swapped).epsilon(1e-6));
   const auto g_hand = p.model->grads();
-  REQUIRE(g_hand.size() == g_swapped.size());
-  double worst = 0, scale = 0;
-  for (size_t i = 0; i < g_hand.size(); ++i) {
-    worst = std::max(worst, double(std::abs(g_hand[i] - g_swapped[i])));
-    scale = std::max(scale, double(std::abs(g_hand[i])));
-  }
-  CHECK(worst <= 1e-5 * std::max(1.0, scale));
+  check_same_grads(g_hand, g_swapped);
 
   // A clone shares the neighbours; the text ablated has nothing to swap.
   auto c = m.clone();
