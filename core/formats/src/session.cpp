@@ -80,8 +80,14 @@ class ObjectReader {
 std::string relative_to(const fs::path& p, const fs::path& dir) {
   if (p.empty()) return {};
   if (p.is_relative()) return p.generic_string();  // already relative to the session's folder
-  fs::path base = fs::weakly_canonical(fs::absolute(dir));
-  fs::path target = fs::weakly_canonical(p);
+  // A path the file system refuses to resolve (a name longer than it allows, a loop of links) is
+  // made relative lexically: saving a session never depends on the files it names being reachable.
+  std::error_code ec;
+  fs::path base = fs::absolute(dir, ec);
+  if (!ec) base = fs::weakly_canonical(base, ec);
+  if (ec) base = dir.lexically_normal();
+  fs::path target = fs::weakly_canonical(p, ec);
+  if (ec) target = p.lexically_normal();
   fs::path rel = target.lexically_relative(base);
   return rel.empty() ? target.generic_string() : rel.generic_string();
 }

@@ -107,6 +107,26 @@ TEST_CASE("a session made in memory with relative paths saves them relative to i
   CHECK_FALSE(t.annotations);
 }
 
+TEST_CASE("a session naming a file the file system cannot resolve still saves, with that name") {
+  // A name longer than NAME_MAX makes the file system refuse to look it up (ENAMETOOLONG); the
+  // session is still the user's work and saves, its path made relative without the file system.
+  auto dir = make_tree("session_long_name");
+  const std::string longname = "words" + std::string(400, 'x') + ".TextGrid";
+  write(dir / "s.json", R"({"format": "upperface-session", "version": 1, "audio": "data/a.wav",
+                            "words": {"path": ")" + longname + R"("}})");
+  SessionLoadOptions opt;
+  opt.require_files = false;
+  Session s = load_session(dir / "s.json", opt);
+  CHECK(s.words.path.is_absolute());
+  save_session(s, dir / "t.json");
+  std::ifstream f(dir / "t.json");
+  json doc = json::parse(f);
+  CHECK(doc["words"]["path"] == longname);
+  CHECK(doc["audio"] == "data/a.wav");
+  // Loading it with its files required names the missing one.
+  CHECK(load_error(dir / "t.json").find("is missing") != std::string::npos);
+}
+
 TEST_CASE("bad session files give one clear FileError") {
   auto dir = make_tree("session_bad");
   auto with = [&](const std::string& name, const std::string& text) {
