@@ -379,6 +379,8 @@ class Bench {
     bench_["spectrogram"] = upperface::viewer::spectrogram_band_name(viewer.spectrogram().band());
     bench_["gl_renderer"] = reinterpret_cast<const char*>(glGetString(GL_RENDERER));
     bench_["busy_load_processes"] = load_.processes();
+    if (load_.processes() > 0)  // CPU seconds the busy loops used from their start to this report
+      bench_["busy_load_cpu_s"] = load_.cpu_s();
     bench_["head_vertices"] = viewer.head_vertices(false);
     bench_["head_lod_vertices"] = viewer.head_vertices(true);
     bench_["head_lod_ratio"] = o_.head_lod;

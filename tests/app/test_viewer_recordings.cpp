@@ -237,7 +237,14 @@ TEST_CASE("viewer: a source video beside the heads, frame-accurate when scrubbin
   CHECK(bench["playing"]["frames_video_behind"].is_number());
   // The busy-loop load it started, and the level-of-detail head drawn while playing.
   CHECK(bench["busy_load_processes"] == 1);
-  CHECK(bench["playing"]["busy_load_core_share"].get<double>() > 0);
+  // A phase of 3 frames lasts a few clock ticks, in which a loaded machine may not schedule the
+  // busy loop at all; over the whole run it must have used CPU, and no phase more than its core.
+  CHECK(bench["busy_load_cpu_s"].get<double>() > 0);
+  for (const char* phase : {"baseline_empty_window", "playing", "playing_10s_view", "zooming", "zooming_in"}) {
+    CAPTURE(phase);
+    CHECK(bench[phase]["busy_load_core_share"].get<double>() >= 0);
+    CHECK(bench[phase]["busy_load_core_share"].get<double>() <= 1.5);
+  }
   CHECK(bench["head_lod_vertices"].get<long>() < bench["head_vertices"].get<long>() / 2);
   CHECK(bench["playing"]["head_redraws"].get<long>() > 0);
   CHECK(bench["playing"]["head_lod_redraws"] == bench["playing"]["head_redraws"]);
