@@ -213,6 +213,13 @@ size_t Plan::condition_index(std::string_view id) const {
 
 namespace {
 
+// Whether p is a regular file; false also when the file system cannot look it up (a name longer
+// than it allows, a loop of links), so that the plan's error names the path instead of throwing.
+bool regular_file(const fs::path& p) {
+  std::error_code ec;
+  return fs::is_regular_file(p, ec);
+}
+
 // The plan's scalar settings: name, seed, participants, design, render, pairing, attention checks
 // (the attention condition's id is returned: it is checked once the conditions are known).
 std::string parse_settings(const Checker& ck, const json& j, const fs::path& file, Plan& plan) {
@@ -291,7 +298,7 @@ void parse_conditions(const Checker& ck, const json& j, const fs::path& base, Pl
     } else {
       const fs::path m = ck.str(c, "model", where);
       cond.model = (m.is_absolute() ? m : base / m).lexically_normal();
-      if (!fs::is_regular_file(cond.model))
+      if (!regular_file(cond.model))
         ck.fail(where + ".model", "model file " + cond.model.string() + " does not exist");
     }
     if (const json* o = ck.find(c, "options")) {
@@ -325,7 +332,7 @@ void parse_listed_ipus(const Checker& ck, const json& j, const fs::path& base, b
       if (!ck.find(u, key)) continue;
       const fs::path s = ck.str(u, key, where);
       const fs::path resolved = (s.is_absolute() ? s : base / s).lexically_normal();
-      if (!fs::is_regular_file(resolved))
+      if (!regular_file(resolved))
         ck.fail(where + "." + key, std::string(key) + " file " + resolved.string() + " does not exist");
       (std::string_view(key) == "session" ? ipu.session : ipu.audio) = resolved;
     }
@@ -364,7 +371,7 @@ void parse_session_ipus(const Checker& ck, const json& j, const fs::path& file, 
       if (!(*ss)[i].is_string()) ck.fail(where, "must be a session file path");
       const fs::path sp = (*ss)[i].get<std::string>();
       const fs::path resolved = (sp.is_absolute() ? sp : base / sp).lexically_normal();
-      if (!fs::is_regular_file(resolved))
+      if (!regular_file(resolved))
         ck.fail(where, "session file " + resolved.string() + " does not exist");
       const Session sess = checked_session(ck, where, resolved, needs_gt);
       std::vector<Ipu> found;
