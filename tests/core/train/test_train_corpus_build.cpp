@@ -162,10 +162,10 @@ TEST_CASE("corpus build: real recordings to features - a broken recording is ski
   // A corpus cached without them (recording files and manifest as older builds wrote them): the
   // incremental build reuses every recording and only adds the references, the same as before.
   for (const auto& e : with_refs.entries()) {
-    auto rec = read_recording(dir / "corpus" / e.file, with_refs.config());
-    rec.has_f0_ref = false;
-    rec.voiced_f0_hz.clear();
-    write_recording(dir / "corpus" / e.file, with_refs.config(), rec);
+    auto cached = read_recording(dir / "corpus" / e.file, with_refs.config());
+    cached.has_f0_ref = false;
+    cached.voiced_f0_hz.clear();
+    write_recording(dir / "corpus" / e.file, with_refs.config(), cached);
   }
   auto m = nlohmann::json::parse(std::ifstream(dir / "corpus" / "manifest.json"));
   m.erase("speakers");
