@@ -1,9 +1,13 @@
 // Free-running decoding: IPUs stepped in lockstep with self-attention KV caches, cross-attention K/V of
 // M computed once, and a two-step history for the causal AU/R convolutions; greedy or top-p sampling.
+#include <sys/mman.h>
+
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <memory>
 #include <numeric>
+#include <optional>
 
 #include "decode_pack.hpp"
 #include "upperface/base/error.hpp"
@@ -35,6 +39,27 @@ double uniform01(uint64_t seed, uint64_t stream, long t, int c) {
   const uint64_t h = splitmix(splitmix(splitmix(seed) ^ stream) ^ (uint64_t(t) << 8 | uint64_t(c)));
   return double(h >> 11) * 0x1.0p-53;
 }
+
+// n elements of T, uninitialised; from 2 MB up in 2 MB pages where the kernel offers them (transparent
+// huge pages on request): the caches and cross-attention keys of a lockstep batch (several MB, touched at
+// every step) then take one TLB entry per 2 MB instead of one per 4 KB.
+template <class T>
+struct LargeBuffer {
+  static constexpr size_t kPage = size_t(2) << 20;
+  std::unique_ptr<T[], void (*)(T*)> p{nullptr, [](T* q) { std::free(q); }};
+  explicit LargeBuffer(size_t n) {
+    const size_t need = std::max<size_t>(1, n * sizeof(T));
+    const size_t align = need >= kPage ? kPage : 64;
+    const size_t bytes = (need + align - 1) / align * align;
+    void* q = std::aligned_alloc(align, bytes);
+    if (!q) throw std::bad_alloc();
+#ifdef MADV_HUGEPAGE
+    if (align == kPage) madvise(q, bytes, MADV_HUGEPAGE);
+#endif
+    p.reset(static_cast<T*>(q));
+  }
+  T* get() const { return p.get(); }
+};
 
 void check_options(const DecodeOptions& o) {
   if (o.sample) {
@@ -263,17 +288,17 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
   // the self-attention cache's), then values as (W, d) rows.
   const int T16 = (Tmax + 15) / 16 * 16, W16 = (Wmax + 15) / 16 * 16;
   const long kv_block = long(W16 + Wmax) * d, cache_block = long(T16) * 2 * d;
-  std::vector<float> cross(size_t(long(B) * C * L * kv_block));
+  LargeBuffer<float> cross(size_t(long(B) * C * L * kv_block));
   // Self-attention caches, per IPU, decoder and layer: the keys in blocks of 16 steps, (H, dh, 16) each,
   // so that 16 keys' scores are one vector FMA chain (nn::attend_heads_blocked), then the values as
   // (T16, d) rows; steps 0..t of every head are one contiguous prefix of each. Left uninitialised: key
   // and value t are written at step t before anything reads them.
   // Checkpoints stored in F16 or BF16 keep the caches in F16 where the machine has the kernels
   // (nn/kv_cache.hpp): half the bytes that every step reads back; F32 checkpoints keep them in F32.
-  std::unique_ptr<float[]> cache;
-  std::unique_ptr<uint16_t[]> cache16;
+  std::optional<LargeBuffer<float>> cache;
+  std::optional<LargeBuffer<uint16_t>> cache16;
   const size_t cache_floats = size_t(long(B) * C * L * cache_block);
-  auto cross_at = [&](int b, int c, int l) { return cross.data() + ((long(b) * C + c) * L + l) * kv_block; };
+  auto cross_at = [&](int b, int c, int l) { return cross.get() + ((long(b) * C + c) * L + l) * kv_block; };
   std::vector<float> kv_rows(size_t(Wmax) * 2 * d);
   for (int b = 0; b < B; ++b) {
     const RowMat M = forward_memory(m, *ipus[size_t(b)]);
@@ -296,9 +321,9 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
   }
 
   if (!opt.f32_cache && decode_cache_f16(cfg, *pk))
-    cache16.reset(new uint16_t[cache_floats]);
+    cache16.emplace(cache_floats);
   else
-    cache.reset(new float[cache_floats]);
+    cache.emplace(cache_floats);
   // PE rows of every step, once.
   RowMat pe = RowMat::Zero(Tmax, d);
   for (int t = 0; t < Tmax; ++t) {
@@ -349,9 +374,9 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
                             W16,
                             kv_block,
                             cache_block,
-                            cross.data(),
-                            cache.get(),
-                            cache16.get(),
+                            cross.get(),
+                            cache ? cache->get() : nullptr,
+                            cache16 ? cache16->get() : nullptr,
                             qkv,
                             a,
                             o,
