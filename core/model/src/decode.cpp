@@ -40,25 +40,83 @@ double uniform01(uint64_t seed, uint64_t stream, long t, int c) {
   return double(h >> 11) * 0x1.0p-53;
 }
 
-// n elements of T, uninitialised; from 2 MB up in 2 MB pages where the kernel offers them (transparent
-// huge pages on request): the caches and cross-attention keys of a lockstep batch (several MB, touched at
-// every step) then take one TLB entry per 2 MB instead of one per 4 KB.
-template <class T>
-struct LargeBuffer {
+// Blocks of 2 MB and more for the buffers of a lockstep batch (its caches and cross-attention keys:
+// several MB, touched at every step), 2 MB-aligned and in 2 MB pages where the kernel offers them
+// (transparent huge pages on request), so that they take one TLB entry per 2 MB instead of one per
+// 4 KB. Each thread keeps the blocks its last batch released and hands them to its next one: a
+// batch then neither faults its pages in again nor has the kernel zero them.
+class PagePool {
+ public:
   static constexpr size_t kPage = size_t(2) << 20;
-  std::unique_ptr<T[], void (*)(T*)> p{nullptr, [](T* q) { std::free(q); }};
+  static constexpr size_t kKept = 2;  // the caches and the cross-attention keys
+  ~PagePool() {
+    for (const auto& b : kept_) std::free(b.p);
+  }
+  // A block of at least `bytes` (a multiple of kPage): the smallest kept one that is large enough,
+  // else a new one.
+  void* take(size_t bytes) {
+    size_t best = kept_.size();
+    for (size_t i = 0; i < kept_.size(); ++i)
+      if (kept_[i].bytes >= bytes && (best == kept_.size() || kept_[i].bytes < kept_[best].bytes)) best = i;
+    if (best < kept_.size()) {
+      void* p = kept_[best].p;
+      kept_.erase(kept_.begin() + long(best));
+      return p;
+    }
+    void* p = std::aligned_alloc(kPage, bytes);
+    if (!p) throw std::bad_alloc();
+#ifdef MADV_HUGEPAGE
+    madvise(p, bytes, MADV_HUGEPAGE);
+#endif
+    return p;
+  }
+  // Keeps the block for the next batch of this thread (the kKept largest blocks; the others are freed).
+  void give(void* p, size_t bytes) {
+    kept_.push_back({p, bytes});
+    if (kept_.size() > kKept) {
+      auto smallest = std::min_element(kept_.begin(), kept_.end(),
+                                       [](const Block& a, const Block& b) { return a.bytes < b.bytes; });
+      std::free(smallest->p);
+      kept_.erase(smallest);
+    }
+  }
+
+ private:
+  struct Block {
+    void* p;
+    size_t bytes;
+  };
+  std::vector<Block> kept_;
+};
+thread_local PagePool page_pool;
+
+// n elements of T, uninitialised: from 2 MB up a block of the thread's PagePool, below that the heap.
+template <class T>
+class LargeBuffer {
+ public:
   explicit LargeBuffer(size_t n) {
     const size_t need = std::max<size_t>(1, n * sizeof(T));
-    const size_t align = need >= kPage ? kPage : 64;
-    const size_t bytes = (need + align - 1) / align * align;
-    void* q = std::aligned_alloc(align, bytes);
-    if (!q) throw std::bad_alloc();
-#ifdef MADV_HUGEPAGE
-    if (align == kPage) madvise(q, bytes, MADV_HUGEPAGE);
-#endif
-    p.reset(static_cast<T*>(q));
+    if (need >= PagePool::kPage) {
+      bytes_ = (need + PagePool::kPage - 1) / PagePool::kPage * PagePool::kPage;
+      p_ = static_cast<T*>(page_pool.take(bytes_));
+    } else {
+      p_ = static_cast<T*>(std::malloc(need));
+      if (!p_) throw std::bad_alloc();
+    }
   }
-  T* get() const { return p.get(); }
+  ~LargeBuffer() {
+    if (bytes_)
+      page_pool.give(p_, bytes_);
+    else
+      std::free(p_);
+  }
+  LargeBuffer(const LargeBuffer&) = delete;
+  LargeBuffer& operator=(const LargeBuffer&) = delete;
+  T* get() const { return p_; }
+
+ private:
+  T* p_ = nullptr;
+  size_t bytes_ = 0;  // nonzero: a PagePool block
 };
 
 void check_options(const DecodeOptions& o) {

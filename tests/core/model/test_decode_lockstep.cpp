@@ -7,6 +7,8 @@
 #include <filesystem>
 #include <random>
 #include <string>
+#include <thread>
+#include <vector>
 
 #include "core/small_model.hpp"
 #include "upperface/base/error.hpp"
@@ -279,4 +281,38 @@ TEST_CASE("running several steps ahead on repeated tokens gives bit for bit the 
   DecodeOptions bad;
   bad.run_ahead = kMaxRunAhead + 1;
   CHECK_THROWS_WITH_AS(decode(loaded, a, bad), doctest::Contains("run_ahead"), Error);
+}
+
+TEST_CASE("a batch's large buffers are reused by the thread's next batch without carrying anything over") {
+  // Caches of 2 MB and more come from a per-thread pool that hands the last batch's blocks, as they
+  // are, to the next batch: decoding a batch after another one (whose caches and cross-attention
+  // keys held other values) gives exactly what it gives on a fresh thread.
+  const ModelConfig cfg = lockstep_config();
+  const Model m = stored_as(Model::random(cfg, 12), DType::F16, "reuse");
+  std::mt19937 rng(31);
+  std::vector<IpuInputs> a_in, b_in;
+  for (const auto& [w, t] : {std::pair{5, 120}, std::pair{3, 97}, std::pair{6, 124}, std::pair{4, 110}})
+    a_in.push_back(random_ipu(cfg, w, t, rng));
+  for (const auto& [w, t] : {std::pair{9, 124}, std::pair{8, 124}, std::pair{7, 90}, std::pair{9, 124},
+                             std::pair{2, 40}})
+    b_in.push_back(random_ipu(cfg, w, t, rng));
+  std::vector<const IpuInputs*> a, b;
+  for (const auto& in : a_in) a.push_back(&in);
+  for (const auto& in : b_in) b.push_back(&in);
+  for (const bool f32_cache : {false, true}) {
+    CAPTURE(f32_cache);
+    DecodeOptions opt{true, 1.0f, 0.9f, 4};
+    opt.f32_cache = f32_cache;
+    std::vector<Tokens> fresh;
+    std::vector<nn::RowMat> fresh_p;
+    std::thread([&] { fresh = decode_batch(m, a, opt, {}, &fresh_p); }).join();  // a thread of its own
+    std::vector<nn::RowMat> pb, pa;
+    (void)decode_batch(m, b, opt, {}, &pb);  // larger buffers, other values
+    const auto again = decode_batch(m, a, opt, {}, &pa);
+    REQUIRE(again.size() == fresh.size());
+    for (size_t i = 0; i < a.size(); ++i) {
+      CHECK(again[i] == fresh[i]);
+      CHECK(pa[i] == fresh_p[i]);
+    }
+  }
 }
