@@ -53,7 +53,8 @@ class PagePool {
     for (const auto& b : kept_) std::free(b.p);
   }
   // A block of at least `bytes` (a multiple of kPage): the smallest kept one that is large enough,
-  // else a new one.
+  // else a new one (the kept blocks, all too small, are freed first: a thread never holds more
+  // than its batch's buffers and what its last batch released of a size they can reuse).
   void* take(size_t bytes) {
     size_t best = kept_.size();
     for (size_t i = 0; i < kept_.size(); ++i)
@@ -63,6 +64,8 @@ class PagePool {
       kept_.erase(kept_.begin() + long(best));
       return p;
     }
+    for (const auto& b : kept_) std::free(b.p);
+    kept_.clear();
     void* p = std::aligned_alloc(kPage, bytes);
     if (!p) throw std::bad_alloc();
 #ifdef MADV_HUGEPAGE
