@@ -20,6 +20,7 @@
 #include "upperface/model/predictor.hpp"
 #include "upperface/model/utterance.hpp"
 #include "upperface/nn/kernels.hpp"
+#include "upperface/nn/packed.hpp"
 
 namespace upperface::cli {
 
@@ -251,6 +252,26 @@ void run_model_bench(const BenchOptions& opt, nlohmann::json& out) {
   out["decode_naive_ipu_ms"] = naive.wall_ms;
   out["decode_naive_ipu_cpu_ms"] = naive.cpu_ms;
   out["decode_speedup_vs_naive"] = naive.cpu_ms / dec.cpu_ms;
+  // The packed products' rate by row count: a channel decoder's self-attention projection (d -> 3d)
+  // with F16 weights, hot in cache, one thread. One row is what a single IPU's changed channels run;
+  // a lockstep batch's products have 8 rows and more.
+  {
+    const int C = cfg.d_model, OC = 3 * cfg.d_model;
+    std::normal_distribution<float> nd(0.f, 0.1f);
+    std::vector<float> wt(size_t(C) * OC), xin(size_t(C) * 48), yout(size_t(OC) * 48);
+    for (auto& v : wt) v = nd(rng);
+    for (auto& v : xin) v = nd(rng);
+    const nn::PackedLinear pl = nn::pack_linear(wt.data(), nullptr, OC, C, nn::WeightType::f16);
+    nlohmann::json rates;
+    for (const int rows : {1, 2, 4, 8, 48}) {
+      const long iters = (opt.quick ? 2000000L : 40000000L) / (long(rows) * C * OC / 64);
+      const Timing tp = best_of(opt.quick ? 1 : 3, false, [&] {
+        for (long i = 0; i < iters; ++i) nn::packed_linear_forward(yout.data(), OC, xin.data(), C, rows, pl);
+      });
+      rates[std::to_string(rows)] = double(iters) * rows * C * OC / (tp.cpu_ms * 1e-3) / 1e9;
+    }
+    out["packed_f16_gmacs_by_rows"] = rates;  // G multiply-adds per CPU second, by rows per product
+  }
   std::fprintf(stderr,
                "  without running ahead: one IPU %.1f ms CPU, a lockstep batch of 8 %.1f per IPU (%.2f of one "
                "alone)\n",

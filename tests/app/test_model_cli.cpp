@@ -204,6 +204,12 @@ TEST_CASE("bench --only model --quick reports the model's speed and memory keys"
   CHECK(j["model_kv_cache_dtype"] ==
         (upperface::nn::kv_f16_supported(64, 4) ? "F16" : "F32"));  // and its caches
   CHECK(j["model_params"] == 3975936);  // the default config, as MODEL.md counts it
+  // The packed products' rate for each row count, a positive rate.
+  for (const char* rows : {"1", "2", "4", "8", "48"}) {
+    CAPTURE(rows);
+    REQUIRE(j["packed_f16_gmacs_by_rows"].contains(rows));
+    CHECK(j["packed_f16_gmacs_by_rows"][rows].get<double>() > 0);
+  }
 }
 
 TEST_CASE("infer-tensors --grads writes every parameter's gradient matching PyTorch - needs targets") {
