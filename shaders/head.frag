@@ -56,5 +56,7 @@ void main() {
   c = c / (1.0 + 0.15 * c);  // gentle highlight roll-off
   // A soft rim (the outer tenth of the radius) so that the mask's edge on the skin does not show.
   float mask = u_mouth_mask ? 1.0 - smoothstep(0.9, 1.0, length(v_mouth)) : 1.0;
-  frag_color = vec4(to_display(clamp(c, 0.0, 1.0)), mask);
+  // Blue at least 1 of 255: no head pixel is 0 in all four channels, the background's cleared value
+  // when the renderer leaves it to fill_background().
+  frag_color = vec4(max(to_display(clamp(c, 0.0, 1.0)), vec3(0.0, 0.0, 1.0 / 255.0)), mask);
 }

@@ -52,6 +52,9 @@ Compositor::Compositor(const render::Head& head, const render::AuMapping& mappin
   states_.resize(size_t(panels()));
   frame_.create(opt_.height, opt_.width, CV_8UC4);
   renderer_.set_mouth_mask(opt_.mouth == MouthMode::blur);
+  // Without samples, the background is painted on the read-back rows (FramePost::apply) rather than
+  // shaded by llvmpipe; with them, resolved edges need it drawn behind the head.
+  renderer_.set_cpu_background(target_.samples() == 0);
 }
 
 void Compositor::draw(const std::vector<const float*>& values, double t, int buffer) {
@@ -68,6 +71,7 @@ void Compositor::draw(const std::vector<const float*>& values, double t, int buf
 
 FrameMarks Compositor::marks() const {
   FrameMarks m;
+  m.fill_background = renderer_.cpu_background();
   if (first_head_panel(opt_.layout) == 1) m.mouths.push_back(std::nullopt);  // the video panel
   for (int p = 0; p < panels(); ++p)
     m.mouths.push_back(opt_.mouth == MouthMode::blur
@@ -168,6 +172,12 @@ void FramePost::blur_mouth(cv::Mat& rgba, int x0, const render::ScreenEllipse& e
 
 void FramePost::apply(cv::Mat& rgba, const FrameMarks& marks) {
   const int panels = layout_panels(opt_.layout);
+  // First the background (the head panels' cleared pixels; alpha 0 with the mouth mask, so the
+  // blur's support is what it was with the background drawn), then the blur and the labels over it.
+  if (marks.fill_background)
+    for (int p = first_head_panel(opt_.layout); p < panels; ++p)
+      render::fill_background(rgba.data, int(rgba.step[0] / 4), p * panel_w_, panel_w_, rgba.rows,
+                              opt_.mouth == MouthMode::blur);
   for (int p = 0; p < panels; ++p) {
     const int x0 = p * panel_w_;
     if (opt_.mouth == MouthMode::blur && size_t(p) < marks.mouths.size() && marks.mouths[size_t(p)])

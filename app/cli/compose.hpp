@@ -43,6 +43,7 @@ int default_msaa(int width, int height);
 // What the CPU post-processing of one frame needs from its GL side: each panel's mouth on screen.
 struct FrameMarks {
   std::vector<std::optional<render::ScreenEllipse>> mouths;  // [panel]
+  bool fill_background = false;  // the renderer left the background to render::fill_background
 };
 
 // The CPU half of a frame: mouth blur and labels on read-back RGBA rows whose alpha is the

@@ -5,6 +5,8 @@
 #include <GL/glext.h>
 
 #include <algorithm>
+#include <cmath>
+#include <cstdint>
 #include <cstring>
 #include <glm/gtc/type_ptr.hpp>
 #include <numeric>
@@ -64,6 +66,21 @@ GLuint link(const char* vert, const char* frag) {
   return p;
 }
 
+// The background gradient's colours (linear in the viewport's height, bottom to top), for
+// background.frag and fill_background().
+constexpr float kBackgroundTop[3] = {0.36f, 0.40f, 0.45f};
+constexpr float kBackgroundBottom[3] = {0.16f, 0.17f, 0.20f};
+
+// Pixels (RGBA bytes as one little-endian word) that are 0 become the row's colour; a plain loop
+// that the compiler vectorises (compare and blend), built for AVX2 as well where the CPU has it.
+using Word = uint32_t __attribute__((may_alias));
+#if defined(__x86_64__) && defined(__GNUC__)
+__attribute__((target_clones("avx2", "default")))
+#endif
+void fill_zero_words(Word* px, size_t n, uint32_t colour) {
+  for (size_t i = 0; i < n; ++i) px[i] = px[i] == 0 ? colour : px[i];
+}
+
 // One morph target of a primitive, kept sparse: only the vertices it moves.
 struct SparseTarget {
   int blendshape = 0;               // Head::blendshapes index
@@ -98,8 +115,8 @@ struct Renderer::Impl {
   GLuint program = 0, bg_program = 0, bg_vao = 0;
   std::vector<std::vector<GpuPrimitive>> prims;  // [node][primitive]
   GLint u_model = -1, u_normal = -1, u_vp = -1, u_eye = -1, u_shininess_32 = -1, u_spec = -1, u_to_mouth = -1,
-        u_mouth_mask = -1, u_bg_alpha = -1;
-  bool mouth_mask = false;
+        u_mouth_mask = -1, u_bg_alpha = -1, u_bg_top = -1, u_bg_bottom = -1;
+  bool mouth_mask = false, cpu_background = false;
   std::vector<float> morphed;                   // scratch: one primitive's morphed vertices
   std::vector<std::pair<float, int>> active;    // scratch: (weight, target) of one primitive
   explicit Impl(const Head& h) : head(h) {}
@@ -120,6 +137,8 @@ Renderer::Renderer(const Head& head) : impl_(std::make_unique<Impl>(head)) {
   I.u_to_mouth = glGetUniformLocation(I.program, "u_world_to_mouth");
   I.u_mouth_mask = glGetUniformLocation(I.program, "u_mouth_mask");
   I.u_bg_alpha = glGetUniformLocation(I.bg_program, "u_alpha");
+  I.u_bg_top = glGetUniformLocation(I.bg_program, "u_top");
+  I.u_bg_bottom = glGetUniformLocation(I.bg_program, "u_bottom");
   for (const auto& node : head.nodes) {
     auto& out = I.prims.emplace_back();
     for (const auto& p : node.primitives) {
@@ -187,6 +206,8 @@ Renderer::~Renderer() {
 const Head& Renderer::head() const { return impl_->head; }
 
 void Renderer::set_mouth_mask(bool on) { impl_->mouth_mask = on; }
+void Renderer::set_cpu_background(bool on) { impl_->cpu_background = on; }
+bool Renderer::cpu_background() const { return impl_->cpu_background; }
 
 // Uploads g's vertices with the weights of `s` added (rest + sum of weight * delta over the
 // non-zero weights, largest first), or leaves the rest pose there when no weight is active.
@@ -221,10 +242,16 @@ void Renderer::Impl::upload_morphed(GpuPrimitive& g, const FrameState& s) {
 void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
   auto& I = *impl_;
   glViewport(x, y, width, height);
-  // Only depth is cleared: the background, drawn last, covers every pixel the head leaves.
+  // Only depth is cleared when the background, drawn last, covers every pixel the head leaves;
+  // colour too (to 0) when fill_background() paints it after the read-back.
   glEnable(GL_SCISSOR_TEST);
   glScissor(x, y, width, height);
-  glClear(GL_DEPTH_BUFFER_BIT);
+  if (I.cpu_background) {
+    glClearColor(0.0f, 0.0f, 0.0f, 0.0f);
+    glClear(GL_COLOR_BUFFER_BIT | GL_DEPTH_BUFFER_BIT);
+  } else {
+    glClear(GL_DEPTH_BUFFER_BIT);
+  }
   glDisable(GL_SCISSOR_TEST);
 
   glEnable(GL_DEPTH_TEST);
@@ -266,10 +293,18 @@ void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
   glFrontFace(GL_CCW);
 
   // The background last, behind everything (depth 0.999 in NDC) and depth-tested, so that only the
-  // pixels the head leaves are shaded; it writes no depth.
+  // pixels the head leaves are shaded; it writes no depth. With cpu_background, fill_background()
+  // paints it on the read-back rows instead.
+  if (I.cpu_background) {
+    glBindVertexArray(0);
+    check_gl("drawing a frame");
+    return;
+  }
   glDepthMask(GL_FALSE);
   glUseProgram(I.bg_program);
   glUniform1f(I.u_bg_alpha, I.mouth_mask ? 0.0f : 1.0f);
+  glUniform3fv(I.u_bg_top, 1, kBackgroundTop);
+  glUniform3fv(I.u_bg_bottom, 1, kBackgroundBottom);
   glBindVertexArray(I.bg_vao);
   glDrawArrays(GL_TRIANGLES, 0, 3);
   glDepthMask(GL_TRUE);
@@ -402,6 +437,25 @@ void OffscreenTarget::read(unsigned char* out, unsigned format, int channels, in
   }
   glBindFramebuffer(GL_FRAMEBUFFER, ms_fbo_[buffer]);
   check_gl("reading back the frame");
+}
+
+void fill_background(unsigned char* rgba, int stride, int x0, int width, int height, bool mouth_mask) {
+  if (x0 < 0 || width < 0 || height < 0 || x0 + width > stride)
+    throw Error("fill_background: columns " + std::to_string(x0) + ".." + std::to_string(x0 + width) +
+                " are outside rows of " + std::to_string(stride) + " pixels");
+  const uint32_t alpha = mouth_mask ? 0u : 255u;
+  for (int r = 0; r < height; ++r) {
+    // background.vert: v_y = 0 at the viewport's bottom edge, 1 at its top; row r (top first) has
+    // its pixel centres at v_y = (height - r - 0.5) / height.
+    const float v = (float(height - 1 - r) + 0.5f) / float(height);
+    uint32_t colour = alpha << 24;
+    for (int c = 0; c < 3; ++c) {
+      const float f = kBackgroundBottom[c] + (kBackgroundTop[c] - kBackgroundBottom[c]) * v;
+      colour |= uint32_t(std::lround(std::clamp(f, 0.0f, 1.0f) * 255.0f)) << (8 * c);
+    }
+    auto* row = reinterpret_cast<Word*>(rgba + (size_t(r) * size_t(stride) + size_t(x0)) * 4);
+    fill_zero_words(row, size_t(width), colour);
+  }
 }
 
 void OffscreenTarget::read_rgb(unsigned char* out, int buffer) { read(out, GL_RGB, 3, buffer); }

@@ -336,3 +336,50 @@ TEST_CASE("morph targets added on the CPU: the pixels of a head whose rest pose 
   // Back to no active weight: the rest pose is uploaded again, not the last morphed one.
   CHECK(r.shoot(pose({{Channel::RY, 0.15f}})).rgb == neutral.rgb);
 }
+
+TEST_CASE("the background painted on the CPU is the one the renderer draws, and no head pixel is taken for it") {
+  Rig r(kDefaultHead, 256, 192, 0);
+  const size_t n = size_t(r.w) * size_t(r.h) * 4;
+  for (const bool mask : {true, false}) {
+    for (const auto& v : {pose({}), pose({{Channel::RY, 0.5f}, {Channel::RX, 0.3f}, {Channel::AU01, 3.0f}})}) {
+      CAPTURE(mask);
+      r.renderer->set_mouth_mask(mask);
+      const FrameState s = r.builder.from_values(v.data(), 0.0, r.camera);
+      auto frame = [&](bool cpu) {
+        r.renderer->set_cpu_background(cpu);
+        r.target->bind();
+        r.renderer->draw(s, 0, 0, r.w, r.h);
+        std::vector<unsigned char> rgba(n);
+        r.target->read_rgba(rgba.data());
+        return rgba;
+      };
+      const auto drawn = frame(false);
+      auto cleared = frame(true);
+      r.renderer->set_cpu_background(false);
+      long background = 0, head = 0;
+      for (size_t i = 0; i < n; i += 4) {
+        const bool zero = cleared[i] == 0 && cleared[i + 1] == 0 && cleared[i + 2] == 0 && cleared[i + 3] == 0;
+        background += zero;
+        if (!zero) {  // a head pixel: exactly the pixel drawn with the background behind it
+          ++head;
+          if (!std::equal(&cleared[i], &cleared[i + 4], &drawn[i])) FAIL("head pixel " << i / 4 << " differs");
+        }
+      }
+      CHECK(background > n / 4 / 3);  // the head leaves much of the frame to the background
+      CHECK(head > n / 4 / 10);
+      fill_background(cleared.data(), r.w, 0, r.w, r.h, mask);
+      int worst = 0;
+      long off = 0;
+      for (size_t i = 0; i < n; ++i) {
+        const int d = std::abs(int(cleared[i]) - int(drawn[i]));
+        worst = std::max(worst, d);
+        off += d != 0;
+      }
+      MESSAGE("background values one step off: " << off << " of " << n << " (mouth mask " << mask << ")");
+      CHECK(worst <= 1);  // the GPU's float interpolation and rounding, at most one step
+      CHECK(off <= long(n) / 200);  // and rarely even that
+    }
+  }
+  std::vector<unsigned char> row(16 * 4, 0);
+  CHECK_THROWS_AS(fill_background(row.data(), 16, 8, 9, 1, false), Error);
+}

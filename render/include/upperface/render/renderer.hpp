@@ -24,6 +24,13 @@ class Renderer {
   // the head's frame extruded along its depth), 0 elsewhere and on the background. The export's
   // mouth blur reads it so that it blurs only the mouth region actually visible there.
   void set_mouth_mask(bool on);
+  // Off (the default): draw() paints the background gradient where the head leaves the viewport.
+  // On: draw() clears those pixels to 0 in all four channels instead (a head pixel never is: its
+  // blue is at least 1), and fill_background() paints the same gradient into the read-back rows.
+  // llvmpipe shades a full-screen gradient at a cost several times that of one pass over the rows.
+  // Only for a target without samples: a resolved edge pixel would mix the head with the cleared 0.
+  void set_cpu_background(bool on);
+  bool cpu_background() const;
   const Head& head() const;
 
  private:
@@ -71,6 +78,13 @@ class OffscreenTarget {
   void* fence_[kMaxBuffers] = {};  // GLsync of each buffer's submitted frame
   bool pack_invert_ = false;       // GL_MESA_pack_invert: glReadPixels writes rows top first
 };
+
+// The background gradient of Renderer::draw on read-back RGBA rows (top row first, `stride`
+// pixels apart) of one viewport drawn with set_cpu_background(true): in columns [x0, x0 + width)
+// of `height` rows, every pixel that is 0 in all four channels becomes the gradient's colour at
+// its row, with alpha 0 when the renderer writes the mouth mask (the background is no mouth) and
+// 255 otherwise, as draw() would have painted it (within one 8-bit step).
+void fill_background(unsigned char* rgba, int stride, int x0, int width, int height, bool mouth_mask);
 
 // Throws Error with the GL error name if glGetError reports one; `where` names the step.
 void check_gl(const char* where);
