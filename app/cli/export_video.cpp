@@ -27,8 +27,9 @@ class FrameSink {
   FrameSink(render::VideoWriter& writer, const std::filesystem::path& frames_dir)
       : writer_(writer), dir_(frames_dir) {}
   void put(const cv::Mat& rgba, long k) {
-    to_yuv420p(rgba);
-    writer_.write(yuv_.data);
+    if (!rgba.isContinuous() || rgba.type() != CV_8UC4) throw Error("export: a frame is not continuous RGBA rows");
+    render::rgba_to_yuv420p(rgba.data, rgba.cols, rgba.rows, writer_.buffer());
+    writer_.write_buffer();
     if (dir_.empty()) return;
     cv::cvtColor(rgba, bgr_, cv::COLOR_RGBA2BGR);
     char name[32];
@@ -38,15 +39,9 @@ class FrameSink {
   }
 
  private:
-  // yuv_ = [height * 3 / 2][width]: Y, then U and V at half size (render::rgba_to_yuv420p).
-  void to_yuv420p(const cv::Mat& rgba) {
-    if (!rgba.isContinuous() || rgba.type() != CV_8UC4) throw Error("export: a frame is not continuous RGBA rows");
-    yuv_.create(rgba.rows * 3 / 2, rgba.cols, CV_8U);
-    render::rgba_to_yuv420p(rgba.data, rgba.cols, rgba.rows, yuv_.data);
-  }
   render::VideoWriter& writer_;
   std::filesystem::path dir_;
-  cv::Mat yuv_, bgr_;
+  cv::Mat bgr_;
 };
 
 // Channel rows of every panel at time t: [panels][kNumChannels].

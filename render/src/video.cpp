@@ -146,6 +146,43 @@ void VideoWriter::write(const unsigned char* frame) {
   ++frames_;
 }
 
+unsigned char* VideoWriter::buffer() {
+  if (fd_ < 0) throw Error("VideoWriter::buffer after finish()");
+  if (ring_.empty()) {
+    // Frames after a buffer's own before it is reused: enough to exceed what the pipe holds.
+    const int cap = fcntl(fd_, F_GETPIPE_SZ);
+    const size_t pipe_bytes = cap > 0 ? size_t(cap) : size_t(1) << 20;
+    const size_t n = (pipe_bytes + frame_bytes() - 1) / frame_bytes() + 1;
+    const size_t rounded = (frame_bytes() + 4095) / 4096 * 4096;
+    for (size_t i = 0; i < n; ++i) {
+      void* p = std::aligned_alloc(4096, rounded);
+      if (!p) throw Error("out of memory for the frames piped to ffmpeg");
+      ring_.emplace_back(static_cast<unsigned char*>(p), &std::free);
+    }
+  }
+  return ring_[next_].get();
+}
+
+void VideoWriter::write_buffer() {
+  if (ring_.empty() || fd_ < 0) throw Error("VideoWriter::write_buffer without buffer()");
+  const unsigned char* frame = ring_[next_].get();
+  next_ = (next_ + 1) % ring_.size();
+  if (!splice_) return write(frame);
+  iovec iov{const_cast<unsigned char*>(frame), frame_bytes()};
+  while (iov.iov_len > 0) {
+    const ssize_t n = vmsplice(fd_, &iov, 1, 0);
+    if (n < 0 && errno == EINTR) continue;
+    if (n < 0 && (errno == EINVAL || errno == ENOSYS) && iov.iov_len == frame_bytes()) {
+      splice_ = false;  // not a pipe vmsplice can fill: plain writes from now on
+      return write(frame);
+    }
+    if (n <= 0) throw FileError(out_, failure("ffmpeg stopped accepting frames"));
+    iov.iov_base = static_cast<unsigned char*>(iov.iov_base) + n;
+    iov.iov_len -= size_t(n);
+  }
+  ++frames_;
+}
+
 void VideoWriter::finish() {
   if (fd_ < 0) return;
   close(fd_);

@@ -2,7 +2,13 @@
 // I420, chroma from the 2x2 block averages as resize(INTER_AREA) + float YCrCb compute it.
 #include <doctest/doctest.h>
 
+#include <cstdlib>
+#include <fstream>
+#include <iterator>
 #include <opencv2/imgproc.hpp>
+#include <vector>
+
+#include "shared_data.hpp"
 
 #include "upperface/base/error.hpp"
 #include "upperface/render/video.hpp"
@@ -70,4 +76,45 @@ TEST_CASE("rgba_to_yuv420p: luma bit-exact with OpenCV's I420, chroma within one
   std::vector<unsigned char> out(64);
   const std::vector<unsigned char> in(7 * 4 * 4);
   CHECK_THROWS_AS(render::rgba_to_yuv420p(in.data(), 7, 4, out.data()), Error);
+}
+
+// Frames handed to ffmpeg's pipe by reference (VideoWriter::buffer / write_buffer, vmsplice): a
+// buffer must not be reused while the pipe still holds any of it. 300 frames of noise, each
+// different, through a ring of buffers that wraps about twice, encoded losslessly (CRF 0) and
+// decoded back: every byte as written.
+TEST_CASE("frames piped by reference reach ffmpeg intact, also after the buffer ring wraps") {
+  const auto dir = test::scratch("video_splice");
+  render::VideoOptions vo;
+  vo.width = 96;
+  vo.height = 64;
+  vo.fps = 25;
+  vo.crf = 0;
+  vo.preset = "ultrafast";
+  vo.input = render::FrameFormat::yuv420p;
+  const int frames = 300;
+  std::vector<std::vector<unsigned char>> sent;
+  {
+    render::VideoWriter w(dir / "noise.mp4", vo);
+    cv::RNG rng(19);
+    for (int k = 0; k < frames; ++k) {
+      unsigned char* buf = w.buffer();
+      cv::Mat m(1, int(w.frame_bytes()), CV_8U, buf);
+      rng.fill(m, cv::RNG::UNIFORM, 16, 236);  // within limited range: lossless through x264
+      sent.emplace_back(buf, buf + w.frame_bytes());
+      w.write_buffer();
+    }
+    w.finish();
+    CHECK(w.frames() == frames);
+  }
+  const auto raw = dir / "back.yuv";
+  const std::string cmd = "ffmpeg -hide_banner -loglevel error -y -i '" + (dir / "noise.mp4").string() +
+                          "' -f rawvideo -pix_fmt yuv420p '" + raw.string() + "'";
+  REQUIRE(std::system(cmd.c_str()) == 0);
+  std::ifstream f(raw, std::ios::binary);
+  std::vector<unsigned char> back((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+  REQUIRE(back.size() == sent.size() * sent[0].size());
+  int bad = 0;
+  for (size_t k = 0; k < sent.size(); ++k)
+    bad += !std::equal(sent[k].begin(), sent[k].end(), back.begin() + long(k * sent[k].size()));
+  CHECK(bad == 0);
 }

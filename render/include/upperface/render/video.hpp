@@ -5,8 +5,10 @@
 #include <sys/types.h>
 
 #include <filesystem>
+#include <memory>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include "upperface/base/atomic_write.hpp"
 
@@ -37,6 +39,12 @@ class VideoWriter {
   VideoWriter(const VideoWriter&) = delete;
   VideoWriter& operator=(const VideoWriter&) = delete;
   void write(const unsigned char* frame);  // one frame in opt.input's layout, top row first
+  // Zero-copy writing: fill buffer() with the next frame (frame_bytes(), page-aligned), then
+  // write_buffer(). The pages go into ffmpeg's pipe by reference (vmsplice), so the kernel does not
+  // copy the frame into the pipe; ffmpeg's read copies it out. A buffer is handed out again only
+  // when the frames written after it are more than the pipe holds, so ffmpeg has read all of it.
+  unsigned char* buffer();
+  void write_buffer();
   size_t frame_bytes() const;
   void finish();  // waits for ffmpeg, renames; throws on failure
   long frames() const { return frames_; }
@@ -46,6 +54,9 @@ class VideoWriter {
   std::optional<AtomicFile> file_;  // ffmpeg's output until finish() renames it
   VideoOptions opt_;
   int fd_ = -1;
+  bool splice_ = true;  // vmsplice works on this pipe (else write_buffer() writes)
+  std::vector<std::unique_ptr<unsigned char, void (*)(void*)>> ring_;  // buffer() ring
+  size_t next_ = 0;
   pid_t pid_ = -1;
   long frames_ = 0;
   std::string failure(const std::string& what) const;
