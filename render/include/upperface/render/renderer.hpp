@@ -16,8 +16,8 @@ class Renderer {
   Renderer(const Renderer&) = delete;
   Renderer& operator=(const Renderer&) = delete;
 
-  // Draws one frame into the bound framebuffer's viewport (x, y from the bottom left, GL style),
-  // clearing it with the background first.
+  // Draws one frame into the bound framebuffer's viewport (x, y from the bottom left, GL style):
+  // the head, then the background gradient behind it (or, with set_cpu_background, 0 there).
   void draw(const FrameState& s, int x, int y, int width, int height);
   // Off (the default): alpha 1 everywhere. On: alpha is the mouth mask, 1 on the head's fragments
   // inside the blurred region around the mouth (world_to_mouth in frame_state.hpp: an ellipse in
