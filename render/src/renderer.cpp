@@ -114,6 +114,7 @@ struct Renderer::Impl {
   const Head& head;
   GLuint program = 0, bg_program = 0, bg_vao = 0;
   std::vector<std::vector<GpuPrimitive>> prims;  // [node][primitive]
+  std::vector<size_t> order;                     // node indices in drawing order
   GLint u_model = -1, u_normal = -1, u_vp = -1, u_eye = -1, u_shininess_32 = -1, u_spec = -1, u_to_mouth = -1,
         u_mouth_mask = -1, u_bg_alpha = -1, u_bg_top = -1, u_bg_bottom = -1;
   bool mouth_mask = false, cpu_background = false;
@@ -139,6 +140,13 @@ Renderer::Renderer(const Head& head) : impl_(std::make_unique<Impl>(head)) {
   I.u_bg_alpha = glGetUniformLocation(I.bg_program, "u_alpha");
   I.u_bg_top = glGetUniformLocation(I.bg_program, "u_top");
   I.u_bg_bottom = glGetUniformLocation(I.bg_program, "u_bottom");
+  // The nodes that turn with the head first, then the static ones (a torso): the camera faces the
+  // head, so the head hides part of the body and early depth rejection skips those body pixels;
+  // drawn the other way round, they are shaded and then covered.
+  for (size_t n = 0; n < head.nodes.size(); ++n)
+    if (head.nodes[n].follows_head) I.order.push_back(n);
+  for (size_t n = 0; n < head.nodes.size(); ++n)
+    if (!head.nodes[n].follows_head) I.order.push_back(n);
   for (const auto& node : head.nodes) {
     auto& out = I.prims.emplace_back();
     for (const auto& p : node.primitives) {
@@ -266,7 +274,7 @@ void Renderer::draw(const FrameState& s, int x, int y, int width, int height) {
     const glm::mat4 to_mouth = world_to_mouth(I.head, s);
     glUniformMatrix4fv(I.u_to_mouth, 1, GL_FALSE, glm::value_ptr(to_mouth));
   }
-  for (size_t n = 0; n < I.head.nodes.size(); ++n) {
+  for (const size_t n : I.order) {
     const glm::mat4 model = node_transform(I.head, I.head.nodes[n], s);
     const glm::mat3 normal_m = glm::transpose(glm::inverse(glm::mat3(model)));
     glUniformMatrix4fv(I.u_model, 1, GL_FALSE, glm::value_ptr(model));
