@@ -173,8 +173,15 @@ RowMat forward_frame_logits(const Model& m, const IpuInputs& in, const RowMat& m
   RowMat logits(long(kNumChannels) * T, cfg.bins);
   RowMat text;  // frame_text: the embeddings as the text stream got them (zeros with ablate text)
   if (cfg.frame_text) text = cfg.ablate_text ? RowMat(RowMat::Zero(W, cfg.text_dim)) : RowMat(in.text);
+  RowMat prior;  // word_prior: from the text as the text stream got it (zero rows give zeros)
+  if (cfg.word_prior()) {
+    const RowMat zeros = cfg.ablate_text ? RowMat(RowMat::Zero(W, cfg.text_dim)) : RowMat();
+    prior.resize(W, kNumChannels);
+    word_prior_forward(prior.data(), cfg.ablate_text ? zeros.data() : in.text.data(), W, cfg.text_dim,
+                       m.weights().frame.prior);
+  }
   frame_decoder_forward(logits.data(), memory.data(), cfg.frame_text ? text.data() : nullptr,
-                        m.weights().frame, frame_dims(cfg), 1, T, cache);
+                        cfg.word_prior() ? prior.data() : nullptr, m.weights().frame, frame_dims(cfg), 1, T, cache);
   return logits;
 }
 

@@ -15,7 +15,27 @@ namespace upperface {
 FrameDims frame_dims(const ModelConfig& cfg) {
   return {cfg.d_model,         cfg.frame_channels, cfg.frame_kernel,
           cfg.frame_layers,    cfg.bins,           cfg.frame_words,
-          cfg.frame_text ? cfg.text_dim : 0, cfg.frame_prosody() ? kFrameProsody : 0};
+          cfg.frame_text ? cfg.text_dim : 0, cfg.frame_prosody() ? kFrameProsody : 0,
+          cfg.word_prior() ? kNumChannels : 0};
+}
+
+void word_prior_forward(float* prior, const float* text, long rows, int E, const nn::LinearW& w) {
+  for (long r = 0; r < rows; ++r) {
+    const float* e = text + r * E;
+    float* p = prior + r * kNumChannels;
+    double n2 = 0;
+    for (int j = 0; j < E; ++j) n2 += double(e[j]) * e[j];
+    if (!(n2 > 0)) {
+      std::fill_n(p, kNumChannels, 0.f);
+      continue;
+    }
+    const double inv = 1 / std::sqrt(n2);
+    for (int c = 0; c < kNumChannels; ++c) {
+      double s = 0;
+      for (int j = 0; j < E; ++j) s += double(w.w[long(c) * E + j]) * e[j];
+      p[c] = float(s * inv + w.b[c]);
+    }
+  }
 }
 
 namespace {
@@ -170,11 +190,12 @@ void frame_align(const ModelConfig& cfg, int B, int W, int L, int T, const float
   }
 }
 
-void frame_decoder_forward(float* logits, const float* M, const float* text, const FrameDecoderW& w,
-                           const FrameDims& dm, int B, int T, FrameDecoderCache& c) {
+void frame_decoder_forward(float* logits, const float* M, const float* text, const float* prior,
+                           const FrameDecoderW& w, const FrameDims& dm, int B, int T, FrameDecoderCache& c) {
   const long BT = long(B) * T;
-  const int d = dm.d, Din = dm.din(), H = dm.H, K = dm.K, V = dm.V, E = dm.E, NF = dm.nf();
+  const int d = dm.d, Din = dm.din(), H = dm.H, K = dm.K, V = dm.V, E = dm.E, NF = dm.nf(), R = dm.R;
   if (E > 0 && !text) throw Error("frame decoder: frame_text needs the text embeddings");
+  if (R > 0 && !prior) throw Error("frame decoder: word_prior needs the word prior");
   // X (B*T, din): the frame's word, the next word, [the previous word], [the word's text], the features.
   c.x.assign(size_t(BT * Din), 0.f);
   for (long r = 0; r < BT; ++r) {
@@ -185,6 +206,12 @@ void frame_decoder_forward(float* logits, const float* M, const float* text, con
     if (dm.words == 3 && c.prev[size_t(r)] >= 0) std::copy_n(M + long(c.prev[size_t(r)]) * d, d, x + 2 * d);
     if (E > 0) std::copy_n(text + long(c.word[size_t(r)]) * E, E, x + dm.words * d);
     std::copy_n(c.feat.data() + r * NF, NF, x + dm.words * d + E);
+    if (R > 0) {
+      float* xp = x + dm.words * d + E + NF;
+      std::copy_n(prior + long(c.word[size_t(r)]) * R, R, xp);
+      if (c.next[size_t(r)] >= 0) std::copy_n(prior + long(c.next[size_t(r)]) * R, R, xp + R);
+      if (dm.words == 3 && c.prev[size_t(r)] >= 0) std::copy_n(prior + long(c.prev[size_t(r)]) * R, R, xp + 2 * R);
+    }
   }
   c.cols.resize(size_t(dm.layers));
   c.h.resize(size_t(dm.layers));

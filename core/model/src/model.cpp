@@ -148,6 +148,8 @@ ModelConfig ModelConfig::from_json(const nlohmann::json& j) {
   }
   if (c.frame_prosody() && !c.frame_decoder())
     throw Error("config: extension frame_prosody adds inputs to the frame decoder, so it needs frame_decoder too");
+  if (c.word_prior() && !c.frame_decoder())
+    throw Error("config: extension word_prior adds inputs to the frame decoder, so it needs frame_decoder too");
   if (c.frame_decoder()) {
     c.frame_channels = int_key(j, "frame_channels", 1, 4096);
     c.frame_kernel = int_key(j, "frame_kernel", 1, 63);
@@ -166,7 +168,9 @@ ModelConfig ModelConfig::from_json(const nlohmann::json& j) {
   return c;
 }
 
-std::vector<std::string> known_extensions() { return {kExtFrameDecoder, kExtF0Relative, kExtFrameProsody}; }
+std::vector<std::string> known_extensions() {
+  return {kExtFrameDecoder, kExtF0Relative, kExtFrameProsody, kExtWordPrior};
+}
 
 bool ModelConfig::has_extension(const std::string& n) const {
   return std::find(extensions.begin(), extensions.end(), n) != extensions.end();
@@ -278,13 +282,18 @@ std::vector<ParamSpec> param_table(const ModelConfig& c) {
     for (int i = 0; i < c.frame_layers; ++i) {
       const std::string p = "frame_decoder.conv." + std::to_string(i);
       t.add(p + ".weight", {H, i == 0 ? frame_dims(c).din() : H, K},
-            i == 0 ? "(frame_channels, frame_words*d_model + frame_text*text_dim + 7 [+ 4 with frame_prosody], frame_kernel)"
+            i == 0 ? "(frame_channels, frame_words*d_model + frame_text*text_dim + 7 [+ 4 with frame_prosody] "
+                     "[+ 9*frame_words with word_prior], frame_kernel)"
                    : "(frame_channels, frame_channels, frame_kernel)");
       t.add(p + ".bias", {H}, "(frame_channels)");
     }
     for (int ch = 0; ch < kNumChannels; ++ch) {
       t.add("frame_decoder.heads." + std::to_string(ch) + ".weight", {V, H}, "(bins, frame_channels)");
       t.add("frame_decoder.heads." + std::to_string(ch) + ".bias", {V}, "(bins)");
+    }
+    if (c.word_prior()) {
+      t.add("word_prior.weight", {kNumChannels, c.text_dim}, "(9, text_dim)");
+      t.add("word_prior.bias", {kNumChannels}, "(9)");
     }
     return t.rows;
   }
@@ -344,6 +353,7 @@ ModelWeights bind_weights(const ModelConfig& c, float* base) {
     for (int i = 0; i < c.frame_layers; ++i) w.frame.conv.push_back(lin("frame_decoder.conv." + std::to_string(i)));
     for (int ch = 0; ch < kNumChannels; ++ch)
       w.frame.heads[size_t(ch)] = lin("frame_decoder.heads." + std::to_string(ch));
+    if (c.word_prior()) w.frame.prior = lin("word_prior");
     return w;
   }
   for (int ch = 0; ch < kNumChannels; ++ch) {

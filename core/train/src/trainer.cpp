@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <fstream>
 
@@ -15,6 +16,7 @@
 #include "upperface/train/optim.hpp"
 #include "upperface/train/text_neighbours.hpp"
 #include "upperface/train/transformer_model.hpp"
+#include "upperface/train/word_prior.hpp"
 
 namespace upperface::train {
 
@@ -152,6 +154,9 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
     c.cmam_layers = opt.cmam_layers;
     c.dec_layers = opt.dec_layers;
     c.extensions = opt.extensions;
+    if ((c.frame_prosody() || c.word_prior()) && !c.frame_decoder())
+      throw UsageError(std::string("--extension ") + (c.frame_prosody() ? kExtFrameProsody : kExtWordPrior) +
+                       " adds inputs to the frame decoder, so it needs --extension frame_decoder too");
     if (c.frame_decoder()) {
       c.dec_layers = 0;  // the frame decoder replaces the channel decoders
       c.frame_channels = opt.frame_channels;
@@ -622,6 +627,21 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
     if (!tm) throw UsageError("--text-swap applies to the transformer only");
     tm->set_text_neighbours(std::make_shared<const TextNeighbours>(
         TextNeighbours::build(table, corpus, split.train, opt.text_swap_k, opt.text_swap_vocab)));
+  }
+  if (const auto* tcfg = dynamic_cast<TransformerModel*>(model.get()); tcfg && tcfg->cfg().word_prior()) {
+    // The word prior: fitted on the training IPUs (deterministic), its tensors written unless resumed.
+    auto wp = std::make_shared<const WordPrior>(WordPrior::fit(corpus, split.train));
+    if (writer) {
+      std::string line = "word prior: " + std::to_string(wp->types()) + " word types, " +
+                         std::to_string(wp->occurrences()) + " occurrences; cross-validated r per channel:";
+      for (int c = 0; c < kNumChannels; ++c) {
+        char b[64];
+        std::snprintf(b, sizeof b, " %s %.3f", kChannelTable[size_t(c)].name.data(), wp->cv_r()[size_t(c)]);
+        line += b;
+      }
+      std::fprintf(stderr, "%s\n", line.c_str());
+    }
+    dynamic_cast<TransformerModel*>(model.get())->set_word_prior(std::move(wp), !opt.resume);
   }
   auto optim = make_optimizer(opt, *model);
   RunState rs;

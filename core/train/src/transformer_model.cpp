@@ -15,6 +15,7 @@
 #include "upperface/nn/transformer.hpp"
 #include "upperface/train/layers.hpp"
 #include "upperface/train/text_neighbours.hpp"
+#include "upperface/train/word_prior.hpp"
 
 namespace upperface::train {
 
@@ -73,6 +74,7 @@ struct TransformerModel::Work {
   Buf pos;                               // (B*T) frame positions
   // Gradient buffers of the backward, kept so that their memory is reused across chunks and steps.
   FrameDecoderCache frame;                 // frame_decoder: alignment, features, activations
+  Buf prior;                               // word_prior: (B*W, 9)
   std::array<Buf, C> dx;
   Buf logits, dlogits;                     // (C, B*T, V) channel-major
   Buf dhead, dcur, dpre, dcols, dmem, dmem_terms, dt, dz, dmean, dh, din;
@@ -93,6 +95,19 @@ const ModelWeights& bound(ModelWeights& cache, const float*& base, const ModelCo
   return cache;
 }
 }  // namespace
+
+void TransformerModel::set_word_prior(std::shared_ptr<const WordPrior> wp, bool write_params) {
+  if (!cfg_.word_prior()) throw Error("set_word_prior: the model has no word_prior extension");
+  if (!wp || wp->dim() != cfg_.text_dim)
+    throw Error("set_word_prior: the fit's text dimension differs from the model's text_dim " +
+                std::to_string(cfg_.text_dim));
+  if (write_params) {
+    const ModelWeights w = bind_weights(cfg_, params_.data());
+    std::copy(wp->weight().begin(), wp->weight().end(), w.frame.prior.w);
+    std::copy(wp->bias().begin(), wp->bias().end(), w.frame.prior.b);
+  }
+  prior_ = std::move(wp);
+}
 
 TransformerModel::TransformerModel(const ModelConfig& cfg, uint64_t seed)
     : cfg_(cfg), work_(std::make_shared<Work>()) {
@@ -356,7 +371,7 @@ double TransformerModel::forward_decoders(const Batch& bt, const nn::Dropout& dr
   return channel_loss(bt, out, out_b0, out_T);
 }
 
-double TransformerModel::forward_frames(const Batch& bt, Outputs* out, int out_b0, int out_T) {
+double TransformerModel::forward_frames(const Batch& bt, bool train, Outputs* out, int out_b0, int out_T) {
   Work& k = *work_;
   const ModelWeights& w = bound(k.w, k.w_base, cfg_, params_);
   const int B = bt.B, T = bt.T, V = cfg_.bins;
@@ -365,8 +380,21 @@ double TransformerModel::forward_frames(const Batch& bt, Outputs* out, int out_b
     for (int t = 0; t < T; ++t) frames[size_t(b)] += bt.frame_mask[size_t(long(b) * T + t)] > 0.5f;
   frame_align(cfg_, B, bt.W, bt.L, T, bt.word_pos.data(), bt.word_mask.data(), bt.f0.data(), bt.f0_mask.data(),
               frames.data(), cfg_.ablate_speech, k.frame);
+  // word_prior: the stored fit's prior of each word as given (zeros with ablate text), and in training
+  // the out-of-fold prior of every word the fit was made from (word_prior.hpp).
+  if (cfg_.word_prior()) {
+    const long BW = long(B) * bt.W;
+    const int E = cfg_.text_dim;
+    const std::vector<float>& src = cfg_.ablate_text ? k.text_in : bt.text;
+    k.prior.resize(size_t(BW * C));
+    word_prior_forward(k.prior.data(), src.data(), BW, E, w.frame.prior);
+    if (train && prior_ && !cfg_.ablate_text)
+      for (long r = 0; r < BW; ++r)
+        if (const float* o = prior_->out_of_fold(bt.text.data() + r * E)) std::copy_n(o, C, k.prior.data() + r * C);
+  }
   k.logits.resize(size_t(C * long(B) * T * V));
-  frame_decoder_forward(k.logits.data(), k.mem.data(), k.text_in.data(), w.frame, frame_dims(cfg_), B, T, k.frame);
+  frame_decoder_forward(k.logits.data(), k.mem.data(), k.text_in.data(), cfg_.word_prior() ? k.prior.data() : nullptr,
+                        w.frame, frame_dims(cfg_), B, T, k.frame);
   return channel_loss(bt, out, out_b0, out_T);
 }
 
@@ -473,7 +501,7 @@ double TransformerModel::run_chunk(const Batch& bt, double loss_terms, bool trai
         std::copy_n(k.mem.data() + (long(b) * W + i) * d, d,
                     out->memory.data() + ((long(out_b0) + b) * out_W + i) * d);
   prepare_targets(bt, loss_terms, train, rng);
-  double loss = cfg_.frame_decoder() ? forward_frames(bt, out, out_b0, out_T)
+  double loss = cfg_.frame_decoder() ? forward_frames(bt, train, out, out_b0, out_T)
                                      : forward_decoders(bt, drop, out, out_b0, out_T);
   const IpuCounts counts = count_ipus(bt);
   loss += memory_terms(bt, counts, loss_terms, train);

@@ -17,14 +17,15 @@ using namespace upperface;
 namespace {
 
 // words, text: frame_words and frame_text (the defaults 2, 0; or the previous word and the text);
-// prosody: also the frame_prosody extension.
-ModelConfig frame_config(int words = 2, int text = 0, bool prosody = false) {
+// prosody: also the frame_prosody extension; prior: also word_prior.
+ModelConfig frame_config(int words = 2, int text = 0, bool prosody = false, bool prior = false) {
   ModelConfig c = test::small_model_config(8, 12, 6, 4);
   c.dec_layers = 0;
   c.f0_frames_per_word = 12;
   c.dropout = 0.0;
   c.extensions = {kExtFrameDecoder};
   if (prosody) c.extensions.push_back(kExtFrameProsody);
+  if (prior) c.extensions.push_back(kExtWordPrior);
   c.frame_channels = 5;
   c.frame_kernel = 3;
   c.frame_layers = 2;
@@ -304,11 +305,12 @@ TEST_CASE("frame_align with frame_prosody: the features follow the seven, and dr
 }
 
 TEST_CASE("frame_decoder training: a padded batch computes what the inference core does for each IPU") {
-  bool wide = false, prosody = false;  // also with the previous word and the text embeddings
+  bool wide = false, prosody = false, prior = false;  // also with the previous word and the text embeddings
   SUBCASE("word and next word") { wide = false; }
   SUBCASE("previous, current and next word, and the text embedding") { wide = true; }
   SUBCASE("and the prosody features") { wide = prosody = true; }
-  const ModelConfig c = wide ? frame_config(3, 1, prosody) : frame_config();
+  SUBCASE("and the word prior") { wide = prosody = prior = true; }
+  const ModelConfig c = wide ? frame_config(3, 1, prosody, prior) : frame_config();
   train::TransformerModel tm(c, 7);
   const train::Batch b = frame_batch(c, 11);
   const auto o = tm.outputs(b);  // logits [B, C, T, V]
@@ -332,11 +334,12 @@ TEST_CASE("frame_decoder training: a padded batch computes what the inference co
 }
 
 TEST_CASE("frame_decoder training: every tensor's gradient matches central differences") {
-  bool wide = false, prosody = false;  // also with the previous word and the text embeddings
+  bool wide = false, prosody = false, prior = false;  // also with the previous word and the text embeddings
   SUBCASE("word and next word") { wide = false; }
   SUBCASE("previous, current and next word, and the text embedding") { wide = true; }
   SUBCASE("and the prosody features") { wide = prosody = true; }
-  const ModelConfig c = wide ? frame_config(3, 1, prosody) : frame_config();
+  SUBCASE("and the word prior") { wide = prosody = prior = true; }
+  const ModelConfig c = wide ? frame_config(3, 1, prosody, prior) : frame_config();
   train::TransformerModel m(c, 5);
   const train::Batch b = frame_batch(c, 2);
   train::Rng rng(1);
@@ -352,6 +355,10 @@ TEST_CASE("frame_decoder training: every tensor's gradient matches central diffe
     size_t at = p.offset;
     for (size_t i = 0; i < n; ++i)
       if (std::abs(g[p.offset + i]) > std::abs(g[at])) at = p.offset + i;
+    if (p.name.rfind("word_prior.", 0) == 0) {  // fixed: fitted before training, never trained
+      CHECK(g[at] == 0.f);
+      continue;
+    }
     if (std::abs(g[at]) < 1e-4) continue;  // e.g. an attention bias the softmax cancels
     float& x = m.params()[at];
     const float x0 = x, h = 1e-3f * std::max(1.0f, std::abs(x0));
@@ -365,7 +372,9 @@ TEST_CASE("frame_decoder training: every tensor's gradient matches central diffe
     ++checked;
   }
   // Every frame-decoder tensor and the memory path below it were compared.
-  CHECK(checked >= int(param_table(c).size()) - 4);
+  // With the word prior, its two fixed tensors are not counted, and at this init the F0 encoder's
+  // second convolution's gradient also falls below 1e-4.
+  CHECK(checked >= int(param_table(c).size()) - 4 - (prior ? 3 : 0));
 }
 
 TEST_CASE("frame_decoder decoding: greedy is the argmax of every frame, expected curves the mean of the bins") {

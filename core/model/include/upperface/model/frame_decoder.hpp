@@ -7,8 +7,10 @@
 //   X[t]    = [ M[word(t)] (d) | M[word(t)+1], or zeros after the last word (d)
 //             | M[word(t)-1], or zeros before the first word (d; only with frame_words 3)
 //             | E[word(t)], the word's text embedding as given (text_dim; only with frame_text 1)
-//             | kFrameFeatures | kFrameProsody (only with frame_prosody) ]
-//                                                                    (frame_words*d + text + 7 [+ 4])
+//             | kFrameFeatures | kFrameProsody (only with frame_prosody)
+//             | P[word(t)] | P[word(t)+1] | P[word(t)-1] (only with word_prior; 9 each, zeros where
+//               there is no such word; the previous word's only with frame_words 3) ]
+//                                                          (frame_words*d + text + 7 [+ 4] [+ 9*frame_words])
 // with the features (seconds, clipped): the frame's F0 (the mean of the word's normalised F0 samples
 // whose time falls within half a frame of t, held from the previous frame when none does), whether any
 // sample fell there, time since word(t) started, time to the next word's start (or the IPU's end),
@@ -19,6 +21,10 @@
 // convolutions (frame_kernel taps, frame_channels filters, ReLU), each output zeroed on padding
 // frames so that a padded batch computes exactly what each IPU alone does, and one
 // Linear(frame_channels -> bins) per channel: logits (C, T, V) for every frame at once.
+//
+// With the word_prior extension, P (W, 9) is the word prior of word_prior_forward: for each word, a
+// fixed linear map of its unit-length embedding to the nine channels' standardised expected response,
+// fitted by ridge regression on the training corpus (train/word_prior.hpp) and not trained further.
 //
 // Shapes below: B sequences padded to T frames and W words; rows b*T + t and b*W + w.
 #pragma once
@@ -51,15 +57,21 @@ void frame_prosody_features(const std::vector<double>& time_frames, const std::v
 struct FrameDecoderW {
   std::vector<nn::LinearW> conv;                // (H, din | H, K), (H)
   std::array<nn::LinearW, kNumChannels> heads;  // (V, H), (V)
+  nn::LinearW prior;                            // word_prior only: (9, text_dim), (9); fixed
 };
+
+// The word prior (rows, 9) of `rows` text embeddings (rows, E): W * e / |e| + b for each row, and
+// zeros for an all-zero row (padding, dropped or ablated text: no word to read).
+void word_prior_forward(float* prior, const float* text, long rows, int E, const nn::LinearW& w);
 
 struct FrameDims {
   int d = 64, H = 128, K = 9, layers = 3, V = 64;
   int words = 2;  // M rows per frame: 2 (word, next) or 3 (word, next, previous)
   int E = 0;      // text embedding columns per frame: 0, or text_dim with frame_text
   int P = 0;      // prosody features per frame: 0, or kFrameProsody with frame_prosody
+  int R = 0;      // word-prior columns per word read: 0, or kNumChannels with word_prior
   int nf() const { return kFrameFeatures + P; }
-  int din() const { return words * d + E + nf(); }
+  int din() const { return words * d + E + nf() + words * R; }
 };
 FrameDims frame_dims(const ModelConfig& cfg);
 
@@ -81,10 +93,11 @@ void frame_align(const ModelConfig& cfg, int B, int W, int L, int T, const float
                  const float* word_mask, const float* f0, const float* f0_mask, const int* frames, bool zero_f0,
                  FrameDecoderCache& cache);
 
-// logits (C, B*T, V), channel-major, from M (B*W, d) and, with dims.E > 0, the text embeddings
-// text (B*W, E) (zeros where the text is dropped or ablated); frame_align must have filled `cache`.
-void frame_decoder_forward(float* logits, const float* M, const float* text, const FrameDecoderW& w,
-                           const FrameDims& dims, int B, int T, FrameDecoderCache& cache);
+// logits (C, B*T, V), channel-major, from M (B*W, d), with dims.E > 0 the text embeddings
+// text (B*W, E) (zeros where the text is dropped or ablated) and with dims.R > 0 the word prior
+// prior (B*W, R); frame_align must have filled `cache`.
+void frame_decoder_forward(float* logits, const float* M, const float* text, const float* prior,
+                           const FrameDecoderW& w, const FrameDims& dims, int B, int T, FrameDecoderCache& cache);
 
 // Backward of frame_decoder_forward from dlogits (C, B*T, V). ADDS: dM (B*W, d) and the gradients g.
 void frame_decoder_backward(float* dM, const FrameDecoderW& g, const float* dlogits, const FrameDecoderW& w,

@@ -41,6 +41,12 @@ inline constexpr const char* kExtF0Relative = "f0_relative";
 // With frame_decoder: each frame also reads four F0 prominence features (frame_decoder.hpp's
 // frame_prosody_features; docs/model.md, "Extensions"). Widens frame_decoder.conv.0 by 4 columns.
 inline constexpr const char* kExtFrameProsody = "frame_prosody";
+// With frame_decoder: each frame also reads a per-word prior, a fixed linear map of the word's
+// unit-length embedding to the nine channels' expected response, fitted by ridge regression on the
+// training corpus before training (frame_decoder.hpp's word_prior_forward; train/word_prior.hpp;
+// docs/model.md, "Extensions"). Adds the word_prior.{weight,bias} tensors and widens
+// frame_decoder.conv.0 by 9 * frame_words columns.
+inline constexpr const char* kExtWordPrior = "word_prior";
 std::vector<std::string> known_extensions();
 
 // Every config key of the contract; defaults are the paper-sized model.
@@ -71,6 +77,7 @@ struct ModelConfig {
   bool frame_decoder() const { return has_extension(kExtFrameDecoder); }
   bool f0_relative() const { return has_extension(kExtF0Relative); }
   bool frame_prosody() const { return has_extension(kExtFrameProsody); }
+  bool word_prior() const { return has_extension(kExtWordPrior); }
   std::vector<std::string> ablations() const;  // in the order speech, text, cmam, aur
   // Parses and checks every key (types, ranges, d_model % n_heads, the channel list).
   // Throws Error("config: ...") naming the key.

@@ -29,6 +29,7 @@
 
 namespace upperface::train {
 class TextNeighbours;
+class WordPrior;
 }
 
 namespace upperface::train {
@@ -49,6 +50,11 @@ class TransformerModel : public TrainableModel {
   // The neighbours that neighbour substitution (config key "text_swap") draws from; clones share
   // them. Without them (or with text_swap 0) training sees every word's own embedding.
   void set_text_neighbours(std::shared_ptr<const TextNeighbours> nb) { neighbours_ = std::move(nb); }
+  // The word_prior extension's fit (word_prior.hpp); clones share it. Training then reads the
+  // out-of-fold prior of every word the fit was made from; evaluation and inference read the stored
+  // word_prior tensors, which write_params sets to the fit (a resumed run keeps its own). Throws Error
+  // without the extension or when the fit's dimension is not text_dim.
+  void set_word_prior(std::shared_ptr<const WordPrior> wp, bool write_params);
   // The low-rank text read (config key "text_rank" = R > 0, training only): every weight that reads
   // a word's text embedding (text_proj.weight, and with frame_text the first frame-decoder
   // convolution's embedding columns at every tap), stacked as rows over the embedding's dimensions,
@@ -83,7 +89,7 @@ class TransformerModel : public TrainableModel {
   void forward_memory(const Batch& bt, const nn::Dropout& drop, Rng* noise_rng);
   void prepare_targets(const Batch& bt, double loss_terms, bool train, Rng* rng);
   double forward_decoders(const Batch& bt, const nn::Dropout& drop, Outputs* out, int out_b0, int out_T);
-  double forward_frames(const Batch& bt, Outputs* out, int out_b0, int out_T);
+  double forward_frames(const Batch& bt, bool train, Outputs* out, int out_b0, int out_T);
   double channel_loss(const Batch& bt, Outputs* out, int out_b0, int out_T);
   void channel_loss_backward(const Batch& bt);
   void backward_decoders(const Batch& bt);
@@ -103,6 +109,7 @@ class TransformerModel : public TrainableModel {
   ModelConfig cfg_;
   std::shared_ptr<Work> work_;
   std::shared_ptr<const TextNeighbours> neighbours_;
+  std::shared_ptr<const WordPrior> prior_;
 };
 
 // A fixture-style tensor batch (tensor_io.hpp) as a training Batch. Throws Error when tokens_in,
