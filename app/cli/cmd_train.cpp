@@ -49,6 +49,10 @@ constexpr const char* kUsage =
     "  --text-noise SD     transformer: add N(0, SD^2) to every dimension of every word's text\n"
     "                      embedding in training, so that unseen words get what their neighbours in\n"
     "                      the embedding space get (default 0)\n"
+    "  --word-dropout P    transformer: zero each training word's text embedding with probability P\n"
+    "                      (in the text stream and the frame's own read; its word_prior stays), so\n"
+    "                      that the model learns to answer a word it cannot identify from its prior\n"
+    "                      (default 0)\n"
     "  --text-swap P       transformer: replace each training word's text embedding, with\n"
     "                      probability P, by one of its K nearest words in the built-in embedding\n"
     "                      table (its targets stay), so that words it never trained on get what\n"
@@ -169,6 +173,7 @@ int run_train(Args& args) {
   o.guided_attention = args.number({"--guided-attention"}, o.guided_attention);
   o.memory_supervision = args.number({"--memory-supervision"}, o.memory_supervision);
   o.text_noise = args.number({"--text-noise"}, o.text_noise);
+  o.word_dropout = args.number({"--word-dropout"}, o.word_dropout);
   o.text_swap = args.number({"--text-swap"}, o.text_swap);
   o.text_rank = int(args.integer({"--text-rank"}, o.text_rank));
   o.text_swap_k = int(args.integer({"--text-swap-k"}, o.text_swap_k));

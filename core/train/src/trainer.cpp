@@ -57,6 +57,7 @@ nlohmann::json TrainOptions::trajectory_json() const {
   if (guided_attention > 0) j["guided_attention"] = guided_attention;
   if (memory_supervision > 0) j["memory_supervision"] = memory_supervision;
   if (text_noise > 0) j["text_noise"] = text_noise;
+  if (word_dropout > 0) j["word_dropout"] = word_dropout;
   if (text_swap > 0) j["text_swap"] = {{"p", text_swap}, {"k", text_swap_k}, {"vocab", text_swap_vocab}};
   if (text_rank > 0) j["text_rank"] = text_rank;
   if (decoder_embed_init_sd > 0) j["decoder_embed_init_sd"] = decoder_embed_init_sd;
@@ -123,6 +124,7 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
           "--token-dropout applies to the transformer only (the LSTM baseline does not feed "
           "its previous tokens)");
     if (opt.text_noise > 0) throw UsageError("--text-noise applies to the transformer only");
+    if (opt.word_dropout > 0) throw UsageError("--word-dropout applies to the transformer only");
     if (opt.text_swap > 0) throw UsageError("--text-swap applies to the transformer only");
     if (opt.text_rank > 0) throw UsageError("--text-rank applies to the transformer only");
     const auto lstm_ext = lstm_known_extensions();
@@ -182,6 +184,8 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
     if (opt.memory_supervision > 0) c.extra["memory_supervision"] = opt.memory_supervision;
     if (!(opt.text_noise >= 0 && opt.text_noise <= 10)) throw UsageError("--text-noise must be in [0, 10]");
     if (opt.text_noise > 0) c.extra["text_noise"] = opt.text_noise;
+    if (!(opt.word_dropout >= 0 && opt.word_dropout < 1)) throw UsageError("--word-dropout must be in [0, 1)");
+    if (opt.word_dropout > 0) c.extra["word_dropout"] = opt.word_dropout;
     if (!(opt.text_swap >= 0 && opt.text_swap <= 1)) throw UsageError("--text-swap must be in [0, 1]");
     if (opt.text_swap > 0) {
       if (opt.text_swap_k < 1 || opt.text_swap_k > 100) throw UsageError("--text-swap-k must be in [1, 100]");
@@ -510,6 +514,7 @@ TrainOptions read_state_options(const fs::path& state) {
     if (s.contains("guided_attention")) o.guided_attention = s.at("guided_attention");
     if (s.contains("memory_supervision")) o.memory_supervision = s.at("memory_supervision");
     if (s.contains("text_noise")) o.text_noise = s.at("text_noise");
+    if (s.contains("word_dropout")) o.word_dropout = s.at("word_dropout");
     if (s.contains("text_rank")) o.text_rank = s.at("text_rank");
     if (s.contains("text_swap")) {
       const auto& t = s.at("text_swap");

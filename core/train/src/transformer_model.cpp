@@ -277,6 +277,15 @@ void TransformerModel::forward_memory(const Batch& bt, const nn::Dropout& drop, 
     for (long r = 0; r < BW; ++r)
       if (wmask[r] > 0)
         for (int e = 0; e < E; ++e) k.text_in[size_t(r * E + e)] += float(text_sd) * noise_rng->normal();
+  // Word dropout (training only, config key "word_dropout" = P): each real word's embedding is zeroed
+  // with probability P, in the text stream and the frame decoder's own read of it, while its
+  // word_prior (read from the word as given, out-of-fold) stays. The model then learns to answer a
+  // word it cannot identify from its prior (word dropout to an unknown token: Iyyer et al. 2015,
+  // Lample et al. 2016). Drawn after the noise, from the same stream.
+  const double drop_p = noise_rng && !cfg_.ablate_text ? cfg_.extra.value("word_dropout", 0.0) : 0.0;
+  if (drop_p > 0)
+    for (long r = 0; r < BW; ++r)
+      if (wmask[r] > 0 && noise_rng->uniform() < drop_p) std::fill_n(k.text_in.data() + r * E, E, 0.f);
   k.t.resize(size_t(BW * d));
   nn::linear_forward(k.t.data(), k.text_in.data(), w.text_proj.w, w.text_proj.b, int(BW), E, d);
   nn::add_positional_encoding(k.t.data(), bt.word_pos.data(), int(BW), d);

@@ -263,6 +263,22 @@ TEST_CASE("word_prior training: the fit is written to the tensors, and training 
   const Model back = Model::load(o.out);
   CHECK(back.config().word_prior());
   CHECK(std::equal(wp->weight().begin(), wp->weight().end(), back.weights().frame.prior.w));
+  // Word dropout (training only): zeroed embeddings change the training loss, never the evaluation's.
+  {
+    TrainOptions od = o;
+    od.word_dropout = 0.9;
+    auto dm = make_model(od, corpus.config());
+    auto* dt = dynamic_cast<TransformerModel*>(dm.get());
+    dt->params() = tm->params();
+    dt->set_word_prior(wp, false);
+    Rng r1(3), r2(3);
+    CHECK(dt->forward_backward(train_batch, true, r1) != tm->forward_backward(train_batch, true, r2));
+    CHECK(dt->forward_backward(train_batch, false, r1) == tm->forward_backward(train_batch, false, r2));
+    CHECK(dt->cfg().extra.value("word_dropout", 0.0) == 0.9);
+    od.word_dropout = 1.0;
+    CHECK_THROWS_WITH_AS(make_model(od, corpus.config()), doctest::Contains("--word-dropout must be in [0, 1)"),
+                         UsageError);
+  }
   // Without frame_decoder, train refuses it.
   o.extensions = {kExtWordPrior};
   CHECK_THROWS_WITH_AS(make_model(o, corpus.config()), doctest::Contains("needs --extension frame_decoder"),
