@@ -150,10 +150,15 @@ RowMat forward_memory(const Model& m, const IpuInputs& in) {
   for (const auto& layer : w.encoder) nn::encoder_layer_forward(z.data(), W, mask, layer, dims);
   // Text stream t (W, d), the master of the CMAM.
   RowMat t(W, d);
-  if (cfg.ablate_text)  // zeroed embeddings: the projection gives its bias
+  if (cfg.ablate_text) {  // zeroed embeddings: the projection gives its bias
     t.rowwise() = Eigen::Map<const Eigen::RowVectorXf>(w.text_proj.b, d);
-  else
+  } else if (cfg.word_prior_vocab > 0) {  // words the training never saw are read as unknown
+    RowMat text = in.text;
+    zero_unknown_words(text.data(), W, cfg.text_dim, w.frame);
+    nn::linear_forward(t.data(), text.data(), w.text_proj.w, w.text_proj.b, W, cfg.text_dim, d);
+  } else {
     nn::linear_forward(t.data(), in.text.data(), w.text_proj.w, w.text_proj.b, W, cfg.text_dim, d);
+  }
   nn::add_positional_encoding(t.data(), in.word_pos.data(), W, d);
   if (cfg.ablate_cmam) return t + z;  // no cross-modality attention: the two streams summed
   for (const auto& layer : w.cmam)
@@ -173,6 +178,7 @@ RowMat forward_frame_logits(const Model& m, const IpuInputs& in, const RowMat& m
   RowMat logits(long(kNumChannels) * T, cfg.bins);
   RowMat text;  // frame_text: the embeddings as the text stream got them (zeros with ablate text)
   if (cfg.frame_text) text = cfg.ablate_text ? RowMat(RowMat::Zero(W, cfg.text_dim)) : RowMat(in.text);
+  if (cfg.frame_text && !cfg.ablate_text) zero_unknown_words(text.data(), W, cfg.text_dim, m.weights().frame);
   RowMat prior;  // word_prior: from the text as the text stream got it (zero rows give zeros)
   if (cfg.word_prior()) {
     const RowMat zeros = cfg.ablate_text ? RowMat(RowMat::Zero(W, cfg.text_dim)) : RowMat();

@@ -101,6 +101,27 @@ void frame_prosody_features(const std::vector<double>& tf, const std::vector<dou
   }
 }
 
+long zero_unknown_words(float* text, long rows, int E, const FrameDecoderW& w) {
+  if (w.vocab_rows <= 0 || !w.vocab) return 0;
+  long zeroed = 0;
+  for (long r = 0; r < rows; ++r) {
+    float* e = text + r * E;
+    double n2 = 0;
+    for (int j = 0; j < E; ++j) n2 += double(e[j]) * e[j];
+    if (!(n2 > 0)) continue;
+    const double thr = kKnownWordCosine * std::sqrt(n2);
+    bool known = false;
+    for (int v = 0; v < w.vocab_rows && !known; ++v) {
+      const float* u = w.vocab + long(v) * E;
+      double s = 0;
+      for (int j = 0; j < E; ++j) s += double(u[j]) * e[j];
+      known = s >= thr;
+    }
+    if (!known) std::fill_n(e, E, 0.f), ++zeroed;
+  }
+  return zeroed;
+}
+
 void frame_align(const ModelConfig& cfg, int B, int W, int L, int T, const float* word_pos,
                  const float* word_mask, const float* f0, const float* f0_mask, const int* frames, bool zero_f0,
                  FrameDecoderCache& c) {

@@ -60,7 +60,8 @@ const std::set<std::string>& known_keys() {
                                        "frame_kernel",
                                        "frame_layers",
                                        "frame_words",
-                                       "frame_text"};
+                                       "frame_text",
+                                       "word_prior_vocab"};
   return k;
 }
 }  // namespace
@@ -150,6 +151,10 @@ ModelConfig ModelConfig::from_json(const nlohmann::json& j) {
     throw Error("config: extension frame_prosody adds inputs to the frame decoder, so it needs frame_decoder too");
   if (c.word_prior() && !c.frame_decoder())
     throw Error("config: extension word_prior adds inputs to the frame decoder, so it needs frame_decoder too");
+  if (j.contains("word_prior_vocab")) {
+    if (!c.word_prior()) throw Error("config: word_prior_vocab is a key of the word_prior extension, which is not named");
+    c.word_prior_vocab = int_key(j, "word_prior_vocab", 0, 10'000'000);
+  }
   if (c.frame_decoder()) {
     c.frame_channels = int_key(j, "frame_channels", 1, 4096);
     c.frame_kernel = int_key(j, "frame_kernel", 1, 63);
@@ -210,6 +215,7 @@ nlohmann::json ModelConfig::to_json() const {
     j["frame_layers"] = frame_layers;
     if (frame_words != 2) j["frame_words"] = frame_words;
     if (frame_text != 0) j["frame_text"] = frame_text;
+    if (word_prior() && word_prior_vocab != 0) j["word_prior_vocab"] = word_prior_vocab;
   }
   return j;
 }
@@ -294,6 +300,8 @@ std::vector<ParamSpec> param_table(const ModelConfig& c) {
     if (c.word_prior()) {
       t.add("word_prior.weight", {kNumChannels, c.text_dim}, "(9, text_dim)");
       t.add("word_prior.bias", {kNumChannels}, "(9)");
+      if (c.word_prior_vocab > 0)
+        t.add("word_prior.vocab", {c.word_prior_vocab, c.text_dim}, "(word_prior_vocab, text_dim)");
     }
     return t.rows;
   }
@@ -354,6 +362,7 @@ ModelWeights bind_weights(const ModelConfig& c, float* base) {
     for (int ch = 0; ch < kNumChannels; ++ch)
       w.frame.heads[size_t(ch)] = lin("frame_decoder.heads." + std::to_string(ch));
     if (c.word_prior()) w.frame.prior = lin("word_prior");
+    if (c.word_prior_vocab > 0) w.frame.vocab = at("word_prior.vocab"), w.frame.vocab_rows = c.word_prior_vocab;
     return w;
   }
   for (int ch = 0; ch < kNumChannels; ++ch) {

@@ -99,7 +99,7 @@ void copy_corpus_keys(ModelCfg& c, const CorpusConfig& cc) {
 }
 }  // namespace
 
-std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const CorpusConfig& cc) {
+std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const CorpusConfig& cc, int word_prior_vocab) {
   for (const auto& a : opt.ablate)
     if (a != "speech" && a != "text" && a != "cmam" && a != "aur")
       throw UsageError("--ablate " + a + " is not one of speech, text, cmam, aur");
@@ -166,6 +166,7 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
       c.frame_layers = opt.frame_layers;
       c.frame_words = opt.frame_words;
       c.frame_text = opt.frame_text;
+      if (c.word_prior()) c.word_prior_vocab = word_prior_vocab;
       if (opt.token_dropout > 0 || opt.guided_attention > 0 || opt.decoder_embed_init_sd > 0)
         throw UsageError(
             "--token-dropout, --guided-attention and --embed-init-sd act on the channel decoders, which "
@@ -614,7 +615,28 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
     throw Error("corpus " + opt.corpus.string() + ": the " + opt.split +
                 " split has no validation IPUs (early stopping needs them; add recordings)");
 
-  auto model = make_model(opt, corpus.config());
+  // The word prior: fitted on the training IPUs (deterministic) before the model is made, whose
+  // word_prior.vocab holds the fit's word types when training drops words (--word-dropout): a word
+  // outside them is then read at inference as the dropped words were in training.
+  std::shared_ptr<const WordPrior> word_prior;
+  const auto named = [&](const char* e) {
+    return std::find(opt.extensions.begin(), opt.extensions.end(), e) != opt.extensions.end();
+  };
+  if (opt.arch == "transformer" && named(kExtWordPrior) && named(kExtFrameDecoder)) {
+    word_prior = std::make_shared<const WordPrior>(WordPrior::fit(corpus, split.train));
+    if (writer) {
+      std::string line = "word prior: " + std::to_string(word_prior->types()) + " word types, " +
+                         std::to_string(word_prior->occurrences()) + " occurrences; cross-validated r per channel:";
+      for (int c = 0; c < kNumChannels; ++c) {
+        char b[64];
+        std::snprintf(b, sizeof b, " %s %.3f", kChannelTable[size_t(c)].name.data(), word_prior->cv_r()[size_t(c)]);
+        line += b;
+      }
+      std::fprintf(stderr, "%s\n", line.c_str());
+    }
+  }
+  auto model = make_model(opt, corpus.config(),
+                          word_prior && opt.word_dropout > 0 ? int(word_prior->types()) : 0);
   // The f0_relative extension: the batches carry F0 relative to each speaker's reference.
   const bool f0_relative = reads_f0_relative(model->config());
   if (f0_relative) corpus.require_f0_refs();
@@ -633,21 +655,8 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
     tm->set_text_neighbours(std::make_shared<const TextNeighbours>(
         TextNeighbours::build(table, corpus, split.train, opt.text_swap_k, opt.text_swap_vocab)));
   }
-  if (const auto* tcfg = dynamic_cast<TransformerModel*>(model.get()); tcfg && tcfg->cfg().word_prior()) {
-    // The word prior: fitted on the training IPUs (deterministic), its tensors written unless resumed.
-    auto wp = std::make_shared<const WordPrior>(WordPrior::fit(corpus, split.train));
-    if (writer) {
-      std::string line = "word prior: " + std::to_string(wp->types()) + " word types, " +
-                         std::to_string(wp->occurrences()) + " occurrences; cross-validated r per channel:";
-      for (int c = 0; c < kNumChannels; ++c) {
-        char b[64];
-        std::snprintf(b, sizeof b, " %s %.3f", kChannelTable[size_t(c)].name.data(), wp->cv_r()[size_t(c)]);
-        line += b;
-      }
-      std::fprintf(stderr, "%s\n", line.c_str());
-    }
-    dynamic_cast<TransformerModel*>(model.get())->set_word_prior(std::move(wp), !opt.resume);
-  }
+  if (word_prior)  // its tensors written unless resumed (a resumed run's are the same fit's)
+    dynamic_cast<TransformerModel*>(model.get())->set_word_prior(std::move(word_prior), !opt.resume);
   auto optim = make_optimizer(opt, *model);
   RunState rs;
   if (opt.resume) {

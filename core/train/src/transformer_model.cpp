@@ -101,10 +101,14 @@ void TransformerModel::set_word_prior(std::shared_ptr<const WordPrior> wp, bool 
   if (!wp || wp->dim() != cfg_.text_dim)
     throw Error("set_word_prior: the fit's text dimension differs from the model's text_dim " +
                 std::to_string(cfg_.text_dim));
+  if (cfg_.word_prior_vocab > 0 && cfg_.word_prior_vocab != wp->types())
+    throw Error("set_word_prior: the fit has " + std::to_string(wp->types()) + " word types, the model's vocabulary " +
+                std::to_string(cfg_.word_prior_vocab));
   if (write_params) {
     const ModelWeights w = bind_weights(cfg_, params_.data());
     std::copy(wp->weight().begin(), wp->weight().end(), w.frame.prior.w);
     std::copy(wp->bias().begin(), wp->bias().end(), w.frame.prior.b);
+    if (cfg_.word_prior_vocab > 0) std::copy(wp->vocab().begin(), wp->vocab().end(), const_cast<float*>(w.frame.vocab));
   }
   prior_ = std::move(wp);
 }
@@ -250,6 +254,9 @@ void TransformerModel::forward_memory(const Batch& bt, const nn::Dropout& drop, 
     k.text_in.assign(size_t(BW * E), 0.f);
   else
     k.text_in = bt.text;
+  // A word_prior vocabulary: in evaluation, a word outside it is read as unknown, as at inference
+  // (zero_unknown_words). Training's words are the fit's own, all in it, so training skips the search.
+  if (!noise_rng && cfg_.word_prior_vocab > 0 && !cfg_.ablate_text) zero_unknown_words(k.text_in.data(), BW, E, w.frame);
   // Neighbour substitution (training only, config keys "text_swap" = P and "text_swap_k" = K): each
   // real word's embedding is replaced, with probability P, by that of one of its K nearest words in
   // the embedding table (uniformly), while its targets stay; see text_neighbours.hpp. Words without

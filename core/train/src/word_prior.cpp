@@ -115,6 +115,9 @@ WordPrior WordPrior::fit(std::span<const float> text, std::span<const float> res
     for (int j = 0; j < E; ++j) X(t, j) = rows[size_t(t)][j] * inv;
     fold[size_t(t)] = int(fnv1a(row_key(rows[size_t(t)], E)) % kFolds);
   }
+  wp.vocab_.resize(size_t(N) * size_t(E));
+  for (long t = 0; t < N; ++t)
+    for (int j = 0; j < E; ++j) wp.vocab_[size_t(t * E + j)] = float(X(t, j));
   wp.oof_.assign(size_t(N) * C, 0.f);
   wp.weight_.assign(size_t(C) * E, 0.f);
   wp.bias_.assign(C, 0.f);

@@ -305,14 +305,30 @@ TEST_CASE("frame_align with frame_prosody: the features follow the seven, and dr
 }
 
 TEST_CASE("frame_decoder training: a padded batch computes what the inference core does for each IPU") {
-  bool wide = false, prosody = false, prior = false;  // also with the previous word and the text embeddings
+  bool wide = false, prosody = false, prior = false, vocab = false;  // also the previous word, the text
   SUBCASE("word and next word") { wide = false; }
   SUBCASE("previous, current and next word, and the text embedding") { wide = true; }
   SUBCASE("and the prosody features") { wide = prosody = true; }
   SUBCASE("and the word prior") { wide = prosody = prior = true; }
-  const ModelConfig c = wide ? frame_config(3, 1, prosody, prior) : frame_config();
+  SUBCASE("and the word prior's vocabulary (unknown words)") { wide = prosody = prior = vocab = true; }
+  ModelConfig c = wide ? frame_config(3, 1, prosody, prior) : frame_config();
+  if (vocab) {
+    c.word_prior_vocab = 3;
+    c = ModelConfig::from_json(c.to_json());
+  }
   train::TransformerModel tm(c, 7);
   const train::Batch b = frame_batch(c, 11);
+  if (vocab) {  // three of the batch's nine words are known: IPU 0's words 0 and 2, IPU 2's word 1
+    const ModelWeights w = bind_weights(c, tm.params().data());
+    const int E = c.text_dim;
+    const int rows[3] = {0, 2, 2 * b.W + 1};
+    for (int v = 0; v < 3; ++v) {
+      const float* e = b.text.data() + long(rows[v]) * E;
+      double n = 0;
+      for (int j = 0; j < E; ++j) n += double(e[j]) * e[j];
+      for (int j = 0; j < E; ++j) const_cast<float*>(w.frame.vocab)[long(v) * E + j] = float(e[j] / std::sqrt(n));
+    }
+  }
   const auto o = tm.outputs(b);  // logits [B, C, T, V]
   Model m = Model::random(c, 0);
   m.params() = tm.params();

@@ -210,6 +210,66 @@ TEST_CASE("word_prior: a unit-length read, zeros for a word without text, the fr
   CHECK((a - b).cwiseAbs().maxCoeff() == 0.f);
 }
 
+TEST_CASE("word_prior vocabulary: a word outside it is read as unknown, its prior kept") {
+  const int E = 5;
+  FrameDecoderW w;
+  std::vector<float> vocab = {1, 0, 0, 0, 0, 0, 0.6f, 0.8f, 0, 0};  // two unit rows
+  w.vocab = vocab.data();
+  w.vocab_rows = 2;
+  std::vector<float> text = {3, 0, 0, 0, 0,         // known (a scaled vocabulary row)
+                             0, 1.2f, 1.6f, 0, 0,   // known
+                             0, 0.8f, 0.6f, 0, 0,   // cosine 0.96 with row 2: unknown
+                             0, 0, 0, 0, 0};        // padding stays
+  const std::vector<float> orig = text;
+  CHECK(zero_unknown_words(text.data(), 4, E, w) == 1);
+  for (int j = 0; j < 10; ++j) CHECK(text[size_t(j)] == orig[size_t(j)]);
+  for (int j = 10; j < 20; ++j) CHECK(text[size_t(j)] == 0.f);
+  w.vocab_rows = 0;
+  CHECK(zero_unknown_words(text.data(), 4, E, w) == 0);
+
+  // A model with a vocabulary gives the logits of the same model without it when every word is
+  // known, and other logits, which the prior still moves, when one is not.
+  ModelConfig c = prior_config();
+  c.frame_text = 1;
+  ModelConfig cv = c;
+  cv.word_prior_vocab = 2;
+  cv = ModelConfig::from_json(cv.to_json());
+  CHECK(cv.to_json()["word_prior_vocab"] == 2);
+  Model m = Model::random(c, 6), mv = Model::random(cv, 6);
+  const auto tv = param_table(cv);
+  for (const auto& p : param_table(c))
+    for (const auto& q : tv)
+      if (q.name == p.name) std::copy_n(m.params().data() + p.offset, numel(p.shape), mv.params().data() + q.offset);
+  Rng r(7);
+  IpuInputs in;
+  in.frames = 12;
+  in.f0 = nn::RowMat::Constant(2, c.f0_frames_per_word, 0.4f);
+  in.f0_mask = nn::RowMat::Ones(2, c.f0_frames_per_word);
+  in.text.resize(2, c.text_dim);
+  for (int i = 0; i < 2; ++i)
+    for (int j = 0; j < c.text_dim; ++j) in.text(i, j) = r.normal();
+  in.word_pos.resize(2);
+  in.word_pos << 0.f, 6.f;
+  in.word_mask = Eigen::VectorXf::Ones(2);
+  const ModelWeights wv = bind_weights(cv, mv.params().data());
+  for (int i = 0; i < 2; ++i) {
+    const double n = in.text.row(i).norm();
+    for (int j = 0; j < c.text_dim; ++j) const_cast<float*>(wv.frame.vocab)[i * c.text_dim + j] = float(in.text(i, j) / n);
+  }
+  const nn::RowMat known = forward_frame_logits(mv, in, forward_memory(mv, in));
+  CHECK((known - forward_frame_logits(m, in, forward_memory(m, in))).cwiseAbs().maxCoeff() < 1e-5f);
+  for (int j = 0; j < c.text_dim; ++j) const_cast<float*>(wv.frame.vocab)[c.text_dim + j] *= -1.f;  // word 1 unknown
+  const nn::RowMat unknown = forward_frame_logits(mv, in, forward_memory(mv, in));
+  CHECK((unknown - known).cwiseAbs().maxCoeff() > 1e-4f);
+  for (int k = 0; k < C; ++k) wv.frame.prior.b[k] += 1.f;
+  CHECK((forward_frame_logits(mv, in, forward_memory(mv, in)) - unknown).cwiseAbs().maxCoeff() > 1e-4f);
+  nlohmann::json bad = c.to_json();
+  bad["extensions"] = {kExtFrameDecoder};
+  bad["word_prior_vocab"] = 2;
+  CHECK_THROWS_WITH_AS(ModelConfig::from_json(bad), doctest::Contains("word_prior_vocab is a key of the word_prior"),
+                       Error);
+}
+
 TEST_CASE("word_prior training: the fit is written to the tensors, and training reads out-of-fold priors") {
   auto dir = test::scratch("word_prior_train");
   CorpusConfig cfg;
@@ -262,7 +322,20 @@ TEST_CASE("word_prior training: the fit is written to the tensors, and training 
   CHECK(run_training(o, Progress{}).finished);
   const Model back = Model::load(o.out);
   CHECK(back.config().word_prior());
+  CHECK(back.config().word_prior_vocab == 0);  // no word dropout: no vocabulary
   CHECK(std::equal(wp->weight().begin(), wp->weight().end(), back.weights().frame.prior.w));
+  // With word dropout the checkpoint keeps the fit's word types, whose words it then reads as known.
+  {
+    TrainOptions od = o;
+    od.word_dropout = 0.2;
+    od.out = dir / "wd.safetensors";
+    CHECK(run_training(od, Progress{}).finished);
+    const Model wd = Model::load(od.out);
+    REQUIRE(wd.config().word_prior_vocab == wp->types());
+    CHECK(std::equal(wp->vocab().begin(), wp->vocab().end(), wd.weights().frame.vocab));
+    std::vector<float> row(corpus.ipu(split.train[0]).text.begin(), corpus.ipu(split.train[0]).text.begin() + 4);
+    CHECK(zero_unknown_words(row.data(), 1, 4, wd.weights().frame) == 0);
+  }
   // Word dropout (training only): zeroed embeddings change the training loss, never the evaluation's.
   {
     TrainOptions od = o;

@@ -58,7 +58,15 @@ struct FrameDecoderW {
   std::vector<nn::LinearW> conv;                // (H, din | H, K), (H)
   std::array<nn::LinearW, kNumChannels> heads;  // (V, H), (V)
   nn::LinearW prior;                            // word_prior only: (9, text_dim), (9); fixed
+  const float* vocab = nullptr;                 // word_prior_vocab > 0: (vocab_rows, text_dim) unit rows; fixed
+  int vocab_rows = 0;
 };
+
+// With a word_prior vocabulary: zeroes each of `rows` text rows (rows, E) whose unit-length vector has
+// a cosine below kKnownWordCosine with every vocabulary row, i.e. a word the training never saw;
+// all-zero rows stay. Returns the number zeroed. Without a vocabulary (w.vocab_rows 0): nothing.
+inline constexpr double kKnownWordCosine = 0.999;
+long zero_unknown_words(float* text, long rows, int E, const FrameDecoderW& w);
 
 // The word prior (rows, 9) of `rows` text embeddings (rows, E): W * e / |e| + b for each row, and
 // zeros for an all-zero row (padding, dropped or ablated text: no word to read).

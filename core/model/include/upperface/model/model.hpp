@@ -70,6 +70,11 @@ struct ModelConfig {
   // frame_text: 1 = each frame also reads its word's text embedding as given (frame_decoder.hpp).
   // Optional in a checkpoint's config (absent: 2 and 0), written only when not those.
   int frame_words = 2, frame_text = 0;
+  // word_prior_vocab: with word_prior, the number of training word types stored in word_prior.vocab
+  // (their unit-length embeddings); a word outside them is read as unknown (its embedding zeroed
+  // in the text stream and the frame's own read, its prior kept; frame_decoder.hpp's
+  // zero_unknown_words). Optional (absent: 0, no vocabulary), written only when not 0.
+  int word_prior_vocab = 0;
   nlohmann::json extra = nlohmann::json::object();  // keys this reader does not know, kept on save
 
   int bos() const { return bins; }

@@ -112,7 +112,8 @@ struct TrainResult {
 
 // Builds a fresh model for `opt` on a corpus with config `cc` (throws Error/UsageError on a bad
 // architecture or ablation).
-std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const CorpusConfig& cc);
+// word_prior_vocab: the config key of that name (the word types a word_prior fit stores; 0: none).
+std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const CorpusConfig& cc, int word_prior_vocab = 0);
 
 // Reads the run options stored in a state file (to resume with the same ones).
 TrainOptions read_state_options(const std::filesystem::path& state);

@@ -45,6 +45,8 @@ class WordPrior {
   // The stored fit: (9, E) applied to a unit-length embedding, and (9).
   const std::vector<float>& weight() const { return weight_; }
   const std::vector<float>& bias() const { return bias_; }
+  // The fitted word types' unit-length embeddings (types, E), in the order the fit met them.
+  const std::vector<float>& vocab() const { return vocab_; }
   // Per channel: the chosen penalty and the cross-validated r over types.
   const std::array<double, kNumChannels>& penalty() const { return penalty_; }
   const std::array<double, kNumChannels>& cv_r() const { return cv_r_; }
@@ -57,7 +59,7 @@ class WordPrior {
   long occurrences_ = 0;
   std::unordered_map<std::string, long> index_;  // row bytes -> type
   std::vector<float> oof_;                       // (types, 9)
-  std::vector<float> weight_, bias_;
+  std::vector<float> weight_, bias_, vocab_;
   std::array<double, kNumChannels> penalty_{}, cv_r_{};
 };
 
