@@ -12,6 +12,7 @@
 
 #include "app/run.hpp"
 #include "shared_data.hpp"
+#include "small_corpus.hpp"
 #include "upperface/train/corpus.hpp"
 #include "upperface/train/lstm_model.hpp"
 #include "upperface/train/trainer.hpp"
@@ -38,13 +39,8 @@ void require_mpirun() {
 
 std::filesystem::path make_corpus(const std::string& name) {
   auto dir = test::scratch(name);
-  CorpusConfig cfg;
-  cfg.bins = 8;
-  cfg.f0_frames_per_word = 8;
-  cfg.text_dim = 4;
-  cfg.max_frames = 30;
   // synthetic data: 3 speakers x 2 recordings x 10 IPUs (48 training IPUs in the sd split)
-  write_corpus(dir / "corpus", cfg, synthetic_recordings(cfg, 3, 2, 10, 4), {}, SplitOptions{2, {}, {}});
+  test::write_small_corpus(dir / "corpus");
   return dir;
 }
 

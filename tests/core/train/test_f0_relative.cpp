@@ -8,6 +8,7 @@
 #include <numbers>
 
 #include "shared_data.hpp"
+#include "small_corpus.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/base/normalise.hpp"
 #include "upperface/formats/safetensors.hpp"
@@ -222,13 +223,8 @@ TEST_CASE(
 
 TEST_CASE("f0_relative: a transformer and the LSTM train a few steps on relative batches") {
   auto dir = test::scratch("f0rel_train");
-  CorpusConfig cfg;
-  cfg.bins = 8;
-  cfg.f0_frames_per_word = 8;
-  cfg.text_dim = 4;
-  cfg.max_frames = 30;
   // SYNTHETIC recordings: 3 speakers x 2 recordings x 6 IPUs, speaker pitch levels differ.
-  write_corpus(dir / "corpus", cfg, synthetic_recordings(cfg, 3, 2, 6, 4), {}, SplitOptions{2, {}, {}});
+  test::write_small_corpus(dir / "corpus", 6);
   const Corpus corpus = Corpus::open(dir / "corpus");
   const auto& train_refs = corpus.split("sd").train;
   // The batches differ from the absolute ones and follow the formula with each speaker's reference.

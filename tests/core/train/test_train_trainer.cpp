@@ -5,6 +5,7 @@
 #include <atomic>
 
 #include "shared_data.hpp"
+#include "small_corpus.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/model/model.hpp"
 #include "upperface/train/lstm_model.hpp"
@@ -17,14 +18,8 @@ using namespace upperface::train;
 namespace {
 std::filesystem::path small_corpus(const std::string& name, int ipus_per_recording = 10) {
   auto dir = test::scratch(name);
-  CorpusConfig cfg;
-  cfg.bins = 8;
-  cfg.f0_frames_per_word = 8;
-  cfg.text_dim = 4;
-  cfg.max_frames = 30;
-  // synthetic data: 3 speakers x 2 recordings x 10 IPUs
-  write_corpus(dir / "corpus", cfg, synthetic_recordings(cfg, 3, 2, ipus_per_recording, 4), {},
-               SplitOptions{2, {}, {}});
+  // synthetic data: 3 speakers x 2 recordings x ipus_per_recording IPUs
+  test::write_small_corpus(dir / "corpus", ipus_per_recording);
   return dir;
 }
 TrainOptions tiny_options(const std::filesystem::path& dir) {

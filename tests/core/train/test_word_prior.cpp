@@ -6,6 +6,7 @@
 
 #include "core/small_model.hpp"
 #include "shared_data.hpp"
+#include "small_corpus.hpp"
 #include "upperface/base/error.hpp"
 #include "upperface/model/frame_decoder.hpp"
 #include "upperface/model/model.hpp"
@@ -272,12 +273,7 @@ TEST_CASE("word_prior vocabulary: a word outside it is read as unknown, its prio
 
 TEST_CASE("word_prior training: the fit is written to the tensors, and training reads out-of-fold priors") {
   auto dir = test::scratch("word_prior_train");
-  CorpusConfig cfg;
-  cfg.bins = 8;
-  cfg.f0_frames_per_word = 8;
-  cfg.text_dim = 4;
-  cfg.max_frames = 30;
-  write_corpus(dir / "corpus", cfg, synthetic_recordings(cfg, 3, 2, 10, 4), {}, SplitOptions{2, {}, {}});
+  test::write_small_corpus(dir / "corpus");
   const Corpus corpus = Corpus::open(dir / "corpus");
   const Split& split = corpus.split("sd");
   auto wp = std::make_shared<const WordPrior>(WordPrior::fit(corpus, split.train));
