@@ -1,13 +1,9 @@
 // Free-running decoding: IPUs stepped in lockstep with self-attention KV caches, cross-attention K/V of
 // M computed once, and a two-step history for the causal AU/R convolutions; greedy or top-p sampling.
-#include <sys/mman.h>
-
 #include <algorithm>
 #include <cmath>
-#include <cstdlib>
 #include <memory>
 #include <numeric>
-#include <optional>
 
 #include "decode_pack.hpp"
 #include "upperface/base/error.hpp"
@@ -39,88 +35,6 @@ double uniform01(uint64_t seed, uint64_t stream, long t, int c) {
   const uint64_t h = splitmix(splitmix(splitmix(seed) ^ stream) ^ (uint64_t(t) << 8 | uint64_t(c)));
   return double(h >> 11) * 0x1.0p-53;
 }
-
-// Blocks of 2 MB and more for the buffers of a lockstep batch (its caches and cross-attention keys:
-// several MB, touched at every step), 2 MB-aligned and in 2 MB pages where the kernel offers them
-// (transparent huge pages on request), so that they take one TLB entry per 2 MB instead of one per
-// 4 KB. Each thread keeps the blocks its last batch released and hands them to its next one: a
-// batch then neither faults its pages in again nor has the kernel zero them.
-class PagePool {
- public:
-  static constexpr size_t kPage = size_t(2) << 20;
-  static constexpr size_t kKept = 2;  // the caches and the cross-attention keys
-  ~PagePool() {
-    for (const auto& b : kept_) std::free(b.p);
-  }
-  // A block of at least `bytes` (a multiple of kPage): the smallest kept one that is large enough,
-  // else a new one (the kept blocks, all too small, are freed first: a thread never holds more
-  // than its batch's buffers and what its last batch released of a size they can reuse).
-  void* take(size_t bytes) {
-    size_t best = kept_.size();
-    for (size_t i = 0; i < kept_.size(); ++i)
-      if (kept_[i].bytes >= bytes && (best == kept_.size() || kept_[i].bytes < kept_[best].bytes)) best = i;
-    if (best < kept_.size()) {
-      void* p = kept_[best].p;
-      kept_.erase(kept_.begin() + long(best));
-      return p;
-    }
-    for (const auto& b : kept_) std::free(b.p);
-    kept_.clear();
-    void* p = std::aligned_alloc(kPage, bytes);
-    if (!p) throw std::bad_alloc();
-#ifdef MADV_HUGEPAGE
-    madvise(p, bytes, MADV_HUGEPAGE);
-#endif
-    return p;
-  }
-  // Keeps the block for the next batch of this thread (the kKept largest blocks; the others are freed).
-  void give(void* p, size_t bytes) {
-    kept_.push_back({p, bytes});
-    if (kept_.size() > kKept) {
-      auto smallest = std::min_element(kept_.begin(), kept_.end(),
-                                       [](const Block& a, const Block& b) { return a.bytes < b.bytes; });
-      std::free(smallest->p);
-      kept_.erase(smallest);
-    }
-  }
-
- private:
-  struct Block {
-    void* p;
-    size_t bytes;
-  };
-  std::vector<Block> kept_;
-};
-thread_local PagePool page_pool;
-
-// n elements of T, uninitialised: from 2 MB up a block of the thread's PagePool, below that the heap.
-template <class T>
-class LargeBuffer {
- public:
-  explicit LargeBuffer(size_t n) {
-    const size_t need = std::max<size_t>(1, n * sizeof(T));
-    if (need >= PagePool::kPage) {
-      bytes_ = (need + PagePool::kPage - 1) / PagePool::kPage * PagePool::kPage;
-      p_ = static_cast<T*>(page_pool.take(bytes_));
-    } else {
-      p_ = static_cast<T*>(std::malloc(need));
-      if (!p_) throw std::bad_alloc();
-    }
-  }
-  ~LargeBuffer() {
-    if (bytes_)
-      page_pool.give(p_, bytes_);
-    else
-      std::free(p_);
-  }
-  LargeBuffer(const LargeBuffer&) = delete;
-  LargeBuffer& operator=(const LargeBuffer&) = delete;
-  T* get() const { return p_; }
-
- private:
-  T* p_ = nullptr;
-  size_t bytes_ = 0;  // nonzero: a PagePool block
-};
 
 void check_options(const DecodeOptions& o) {
   if (o.sample) {
@@ -349,17 +263,17 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
   // the self-attention cache's), then values as (W, d) rows.
   const int T16 = (Tmax + 15) / 16 * 16, W16 = (Wmax + 15) / 16 * 16;
   const long kv_block = long(W16 + Wmax) * d, cache_block = long(T16) * 2 * d;
-  LargeBuffer<float> cross(size_t(long(B) * C * L * kv_block));
+  std::vector<float> cross(size_t(long(B) * C * L * kv_block));
   // Self-attention caches, per IPU, decoder and layer: the keys in blocks of 16 steps, (H, dh, 16) each,
   // so that 16 keys' scores are one vector FMA chain (nn::attend_heads_blocked), then the values as
   // (T16, d) rows; steps 0..t of every head are one contiguous prefix of each. Left uninitialised: key
   // and value t are written at step t before anything reads them.
   // Checkpoints stored in F16 or BF16 keep the caches in F16 where the machine has the kernels
   // (nn/kv_cache.hpp): half the bytes that every step reads back; F32 checkpoints keep them in F32.
-  std::optional<LargeBuffer<float>> cache;
-  std::optional<LargeBuffer<uint16_t>> cache16;
+  std::unique_ptr<float[]> cache;
+  std::unique_ptr<uint16_t[]> cache16;
   const size_t cache_floats = size_t(long(B) * C * L * cache_block);
-  auto cross_at = [&](int b, int c, int l) { return cross.get() + ((long(b) * C + c) * L + l) * kv_block; };
+  auto cross_at = [&](int b, int c, int l) { return cross.data() + ((long(b) * C + c) * L + l) * kv_block; };
   std::vector<float> kv_rows(size_t(Wmax) * 2 * d);
   for (int b = 0; b < B; ++b) {
     const RowMat M = forward_memory(m, *ipus[size_t(b)]);
@@ -382,9 +296,9 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
   }
 
   if (!opt.f32_cache && decode_cache_f16(cfg, *pk))
-    cache16.emplace(cache_floats);
+    cache16.reset(new uint16_t[cache_floats]);
   else
-    cache.emplace(cache_floats);
+    cache.reset(new float[cache_floats]);
   // PE rows of every step, once.
   RowMat pe = RowMat::Zero(Tmax, d);
   for (int t = 0; t < Tmax; ++t) {
@@ -435,9 +349,9 @@ std::vector<Tokens> decode_batch(const Model& m, const std::vector<const IpuInpu
                             W16,
                             kv_block,
                             cache_block,
-                            cross.get(),
-                            cache ? cache->get() : nullptr,
-                            cache16 ? cache16->get() : nullptr,
+                            cross.data(),
+                            cache.get(),
+                            cache16.get(),
                             qkv,
                             a,
                             o,

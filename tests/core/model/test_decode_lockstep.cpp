@@ -283,10 +283,10 @@ TEST_CASE("running several steps ahead on repeated tokens gives bit for bit the 
   CHECK_THROWS_WITH_AS(decode(loaded, a, bad), doctest::Contains("run_ahead"), Error);
 }
 
-TEST_CASE("a batch's large buffers are reused by the thread's next batch without carrying anything over") {
-  // Caches of 2 MB and more come from a per-thread pool that hands the last batch's blocks, as they
-  // are, to the next batch: decoding a batch after another one (whose caches and cross-attention
-  // keys held other values) gives exactly what it gives on a fresh thread.
+TEST_CASE("a thread's next batch decodes exactly as a fresh thread's first, whatever the last one left") {
+  // Nothing a batch leaves behind on its thread (its caches' and cross-attention keys' memory, the
+  // per-thread scratch) carries over: decoding a batch after another one (of other sizes and
+  // values) gives exactly what it gives on a fresh thread.
   const ModelConfig cfg = lockstep_config();
   const Model m = stored_as(Model::random(cfg, 12), DType::F16, "reuse");
   std::mt19937 rng(31);
