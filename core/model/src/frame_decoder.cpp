@@ -1,6 +1,7 @@
 // The frame_decoder extension: word-aligned frame inputs, "same" convolutions, per-channel heads.
 #include "upperface/model/frame_decoder.hpp"
 
+#include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
 
@@ -102,22 +103,16 @@ void frame_prosody_features(const std::vector<double>& tf, const std::vector<dou
 }
 
 long zero_unknown_words(float* text, long rows, int E, const FrameDecoderW& w) {
-  if (w.vocab_rows <= 0 || !w.vocab) return 0;
+  if (w.vocab_rows <= 0 || !w.vocab || rows <= 0) return 0;
+  using Mat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+  Eigen::Map<Mat> X(text, rows, E);
+  const Eigen::Map<const Mat> U(w.vocab, w.vocab_rows, E);
+  const Eigen::VectorXf best = (X * U.transpose()).rowwise().maxCoeff();  // (rows): the largest dot
   long zeroed = 0;
   for (long r = 0; r < rows; ++r) {
-    float* e = text + r * E;
-    double n2 = 0;
-    for (int j = 0; j < E; ++j) n2 += double(e[j]) * e[j];
-    if (!(n2 > 0)) continue;
-    const double thr = kKnownWordCosine * std::sqrt(n2);
-    bool known = false;
-    for (int v = 0; v < w.vocab_rows && !known; ++v) {
-      const float* u = w.vocab + long(v) * E;
-      double s = 0;
-      for (int j = 0; j < E; ++j) s += double(u[j]) * e[j];
-      known = s >= thr;
-    }
-    if (!known) std::fill_n(e, E, 0.f), ++zeroed;
+    const float n = X.row(r).norm();
+    if (!(n > 0)) continue;  // padding stays
+    if (best(r) < float(kKnownWordCosine) * n) X.row(r).setZero(), ++zeroed;
   }
   return zeroed;
 }
