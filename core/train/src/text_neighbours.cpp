@@ -6,14 +6,11 @@
 #include <cstring>
 #include <numeric>
 
+#include "text_rows.hpp"
 #include "upperface/base/error.hpp"
 
 namespace upperface::train {
 namespace {
-
-std::string row_key(const float* row, int dim) {
-  return std::string(reinterpret_cast<const char*>(row), size_t(dim) * sizeof(float));
-}
 
 bool has_letter(const std::string& w) {
   return std::any_of(w.begin(), w.end(), [](unsigned char c) { return std::isalpha(c) != 0; });

@@ -7,7 +7,9 @@
 #include <cstdint>
 #include <cstring>
 
+#include "text_rows.hpp"
 #include "upperface/base/error.hpp"
+#include "upperface/text/embedding_table.hpp"
 
 namespace upperface::train {
 
@@ -15,16 +17,8 @@ namespace {
 constexpr int C = kNumChannels;
 constexpr double kPenalties[] = {0.1, 0.3, 1, 3, 10, 30, 100, 300, 1000};
 constexpr double kMaxWeight = 20;
-
-std::string row_key(const float* row, int E) {
-  return std::string(reinterpret_cast<const char*>(row), size_t(E) * sizeof(float));
-}
-
-uint64_t fnv1a(const std::string& s) {
-  uint64_t h = 1469598103934665603ULL;
-  for (unsigned char ch : s) h = (h ^ ch) * 1099511628211ULL;
-  return h;
-}
+// The folds' hash: FNV-1a over the embedding bytes from this basis (the folds of the recorded runs).
+constexpr uint64_t kFoldHashBasis = 1469598103934665603ULL;
 
 bool nonzero(const float* row, int E) {
   for (int j = 0; j < E; ++j)
@@ -113,7 +107,7 @@ WordPrior WordPrior::fit(std::span<const float> text, std::span<const float> res
     for (int j = 0; j < E; ++j) n2 += double(rows[size_t(t)][j]) * rows[size_t(t)][j];
     const double inv = 1 / std::sqrt(n2);
     for (int j = 0; j < E; ++j) X(t, j) = rows[size_t(t)][j] * inv;
-    fold[size_t(t)] = int(fnv1a(row_key(rows[size_t(t)], E)) % kFolds);
+    fold[size_t(t)] = int(fnv1a64(rows[size_t(t)], size_t(E) * sizeof(float), kFoldHashBasis) % kFolds);
   }
   wp.vocab_.resize(size_t(N) * size_t(E));
   for (long t = 0; t < N; ++t)
@@ -135,42 +129,49 @@ WordPrior WordPrior::fit(std::span<const float> text, std::span<const float> res
       wt(i) = std::min(cnt[size_t(t)][size_t(c)], kMaxWeight);
       Xc.row(i) = X.row(t);
     }
-    // Per fold: the weighted Gram matrix and moments of the other folds.
-    auto solve = [&](const std::vector<char>& use, double lam, double& mu) {
+    // The weighted Gram matrix, right-hand side and mean of the types in a set (fold k left out, or
+    // all with k = -1), made once per set; each penalty then only adds lam * I and solves.
+    struct Normal {
+      Eigen::MatrixXd A;
+      Eigen::VectorXd rhs;
+      double mu = 0;
+      Eigen::VectorXd solve(double lam) const {
+        return (A + lam * Eigen::MatrixXd::Identity(A.rows(), A.cols())).ldlt().solve(rhs);
+      }
+    };
+    auto normal = [&](int k) {
+      Normal ne{Eigen::MatrixXd::Zero(E, E), Eigen::VectorXd::Zero(E), 0.0};
       double sw = 0, swy = 0;
       for (long i = 0; i < m; ++i)
-        if (use[size_t(i)]) sw += wt(i), swy += wt(i) * y(i);
-      mu = sw > 0 ? swy / sw : 0.0;
-      Eigen::MatrixXd A = lam * Eigen::MatrixXd::Identity(E, E);
-      Eigen::VectorXd rhs = Eigen::VectorXd::Zero(E);
+        if (fold[size_t(have[size_t(i)])] != k) sw += wt(i), swy += wt(i) * y(i);
+      ne.mu = sw > 0 ? swy / sw : 0.0;
       for (long i = 0; i < m; ++i) {
-        if (!use[size_t(i)]) continue;
-        A.selfadjointView<Eigen::Lower>().rankUpdate(Xc.row(i).transpose(), wt(i));
-        rhs += wt(i) * (y(i) - mu) * Xc.row(i).transpose();
+        if (fold[size_t(have[size_t(i)])] == k) continue;
+        ne.A.selfadjointView<Eigen::Lower>().rankUpdate(Xc.row(i).transpose(), wt(i));
+        ne.rhs += wt(i) * (y(i) - ne.mu) * Xc.row(i).transpose();
       }
-      A.triangularView<Eigen::StrictlyUpper>() = A.transpose();
-      return Eigen::VectorXd(A.ldlt().solve(rhs));
+      ne.A.triangularView<Eigen::StrictlyUpper>() = ne.A.transpose();
+      return ne;
     };
     double best_r = -2, best_lam = kPenalties[0];
     Eigen::VectorXd best_pred = Eigen::VectorXd::Zero(m);
     if (m >= 2 * kFolds) {
+      std::vector<Normal> folds;
+      for (int k = 0; k < kFolds; ++k) folds.push_back(normal(k));
       for (double lam : kPenalties) {
         Eigen::VectorXd pred(m);
         for (int k = 0; k < kFolds; ++k) {
-          std::vector<char> use(static_cast<size_t>(m));
-          for (long i = 0; i < m; ++i) use[size_t(i)] = fold[size_t(have[size_t(i)])] != k;
-          double mu = 0;
-          const Eigen::VectorXd w = solve(use, lam, mu);
+          const Eigen::VectorXd w = folds[size_t(k)].solve(lam);
           for (long i = 0; i < m; ++i)
-            if (!use[size_t(i)]) pred(i) = Xc.row(i).dot(w) + mu;
+            if (fold[size_t(have[size_t(i)])] == k) pred(i) = Xc.row(i).dot(w) + folds[size_t(k)].mu;
         }
         const double r = pearson(pred, y);
         if (r > best_r) best_r = r, best_lam = lam, best_pred = pred;
       }
     }
-    double mu = 0;
-    const Eigen::VectorXd w =
-        m > 0 ? solve(std::vector<char>(size_t(m), 1), best_lam, mu) : Eigen::VectorXd(Eigen::VectorXd::Zero(E));
+    const Normal all = m > 0 ? normal(-1) : Normal{};
+    const double mu = all.mu;
+    const Eigen::VectorXd w = m > 0 ? all.solve(best_lam) : Eigen::VectorXd(Eigen::VectorXd::Zero(E));
     // Standardise by the out-of-fold predictions over the occurrences.
     double so = 0, s1 = 0, s2 = 0;
     for (long i = 0; i < m; ++i) {
