@@ -187,7 +187,6 @@ WordPrior WordPrior::fit(std::span<const float> text, std::span<const float> res
       if (cnt[size_t(t)][size_t(c)] == 0) wp.oof_[size_t(t * C + c)] = float((X.row(t).dot(w) + mu - mean) / sd);
     for (int j = 0; j < E; ++j) wp.weight_[size_t(c * E + j)] = float(w(j) / sd);
     wp.bias_[size_t(c)] = float((mu - mean) / sd);
-    wp.penalty_[size_t(c)] = best_lam;
     wp.cv_r_[size_t(c)] = m >= 2 * kFolds ? best_r : 0.0;
   }
   return wp;

@@ -47,8 +47,7 @@ class WordPrior {
   const std::vector<float>& bias() const { return bias_; }
   // The fitted word types' unit-length embeddings (types, E), in the order the fit met them.
   const std::vector<float>& vocab() const { return vocab_; }
-  // Per channel: the chosen penalty and the cross-validated r over types.
-  const std::array<double, kNumChannels>& penalty() const { return penalty_; }
+  // Per channel: the cross-validated r over types at the chosen penalty.
   const std::array<double, kNumChannels>& cv_r() const { return cv_r_; }
   // The standardised out-of-fold prior (9 floats) of a row of dim() floats bit-equal to a fitted
   // type's; nullptr for any other row.
@@ -60,7 +59,7 @@ class WordPrior {
   std::unordered_map<std::string, long> index_;  // row bytes -> type
   std::vector<float> oof_;                       // (types, 9)
   std::vector<float> weight_, bias_, vocab_;
-  std::array<double, kNumChannels> penalty_{}, cv_r_{};
+  std::array<double, kNumChannels> cv_r_{};
 };
 
 // The responses (W, 9) of one IPU's words (see above): values (T, 9), word_pos (W), fps.
