@@ -150,7 +150,7 @@ RowMat forward_memory(const Model& m, const IpuInputs& in) {
   for (const auto& layer : w.encoder) nn::encoder_layer_forward(z.data(), W, mask, layer, dims);
   // Text stream t (W, d), the master of the CMAM.
   RowMat t(W, d);
-  if (cfg.ablate_text) {  // zeroed embeddings: the projection gives its bias
+  if (cfg.ablate_text || cfg.word_prior_only) {  // zeroed embeddings: the projection gives its bias
     t.rowwise() = Eigen::Map<const Eigen::RowVectorXf>(w.text_proj.b, d);
   } else if (cfg.word_prior_vocab > 0) {  // words the training never saw are read as unknown
     RowMat text = in.text;
@@ -177,8 +177,9 @@ RowMat forward_frame_logits(const Model& m, const IpuInputs& in, const RowMat& m
               cfg.ablate_speech, cache);
   RowMat logits(long(kNumChannels) * T, cfg.bins);
   RowMat text;  // frame_text: the embeddings as the text stream got them (zeros with ablate text)
-  if (cfg.frame_text) text = cfg.ablate_text ? RowMat(RowMat::Zero(W, cfg.text_dim)) : RowMat(in.text);
-  if (cfg.frame_text && !cfg.ablate_text) zero_unknown_words(text.data(), W, cfg.text_dim, m.weights().frame);
+  if (cfg.frame_text)
+    text = cfg.ablate_text || cfg.word_prior_only ? RowMat(RowMat::Zero(W, cfg.text_dim)) : RowMat(in.text);
+  if (cfg.frame_text && !cfg.ablate_text && !cfg.word_prior_only) zero_unknown_words(text.data(), W, cfg.text_dim, m.weights().frame);
   RowMat prior;  // word_prior: from the text as the text stream got it (zero rows give zeros)
   if (cfg.word_prior()) {
     const RowMat zeros = cfg.ablate_text ? RowMat(RowMat::Zero(W, cfg.text_dim)) : RowMat();

@@ -61,7 +61,8 @@ const std::set<std::string>& known_keys() {
                                        "frame_layers",
                                        "frame_words",
                                        "frame_text",
-                                       "word_prior_vocab"};
+                                       "word_prior_vocab",
+                                       "word_prior_only"};
   return k;
 }
 }  // namespace
@@ -155,6 +156,12 @@ ModelConfig ModelConfig::from_json(const nlohmann::json& j) {
     if (!c.word_prior()) throw Error("config: word_prior_vocab is a key of the word_prior extension, which is not named");
     c.word_prior_vocab = int_key(j, "word_prior_vocab", 0, 10'000'000);
   }
+  if (j.contains("word_prior_only")) {
+    if (!c.word_prior()) throw Error("config: word_prior_only is a key of the word_prior extension, which is not named");
+    c.word_prior_only = int_key(j, "word_prior_only", 0, 1);
+    if (c.word_prior_only && c.word_prior_vocab)
+      throw Error("config: word_prior_only reads every word as unknown, so word_prior_vocab must be absent or 0");
+  }
   if (c.frame_decoder()) {
     c.frame_channels = int_key(j, "frame_channels", 1, 4096);
     c.frame_kernel = int_key(j, "frame_kernel", 1, 63);
@@ -216,6 +223,7 @@ nlohmann::json ModelConfig::to_json() const {
     if (frame_words != 2) j["frame_words"] = frame_words;
     if (frame_text != 0) j["frame_text"] = frame_text;
     if (word_prior() && word_prior_vocab != 0) j["word_prior_vocab"] = word_prior_vocab;
+    if (word_prior() && word_prior_only != 0) j["word_prior_only"] = word_prior_only;
   }
   return j;
 }

@@ -185,8 +185,15 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
     if (opt.memory_supervision > 0) c.extra["memory_supervision"] = opt.memory_supervision;
     if (!(opt.text_noise >= 0 && opt.text_noise <= 10)) throw UsageError("--text-noise must be in [0, 10]");
     if (opt.text_noise > 0) c.extra["text_noise"] = opt.text_noise;
-    if (!(opt.word_dropout >= 0 && opt.word_dropout < 1)) throw UsageError("--word-dropout must be in [0, 1)");
-    if (opt.word_dropout > 0) c.extra["word_dropout"] = opt.word_dropout;
+    if (!(opt.word_dropout >= 0 && opt.word_dropout <= 1)) throw UsageError("--word-dropout must be in [0, 1]");
+    // P = 1 drops every word: the words reach the model only through their prior, in training and at
+    // inference alike (config key word_prior_only), so there is no vocabulary to keep.
+    if (opt.word_dropout == 1) {
+      if (!c.word_prior()) throw UsageError("--word-dropout 1 keeps only the word prior, so it needs --extension word_prior");
+      c.word_prior_only = 1, c.word_prior_vocab = 0;
+    } else if (opt.word_dropout > 0) {
+      c.extra["word_dropout"] = opt.word_dropout;
+    }
     if (!(opt.text_swap >= 0 && opt.text_swap <= 1)) throw UsageError("--text-swap must be in [0, 1]");
     if (opt.text_swap > 0) {
       if (opt.text_swap_k < 1 || opt.text_swap_k > 100) throw UsageError("--text-swap-k must be in [1, 100]");
@@ -636,7 +643,7 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
     }
   }
   auto model = make_model(opt, corpus.config(),
-                          word_prior && opt.word_dropout > 0 ? int(word_prior->types()) : 0);
+                          word_prior && opt.word_dropout > 0 && opt.word_dropout < 1 ? int(word_prior->types()) : 0);
   // The f0_relative extension: the batches carry F0 relative to each speaker's reference.
   const bool f0_relative = reads_f0_relative(model->config());
   if (f0_relative) corpus.require_f0_refs();

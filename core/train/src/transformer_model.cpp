@@ -250,7 +250,7 @@ void TransformerModel::forward_memory(const Batch& bt, const nn::Dropout& drop, 
     nn::encoder_layer_forward_train(k.z.data(), B, W, wmask, w.encoder[i], dims, k.enc[i], drop);
 
   // Text stream t (B*W, d) and the CMAM: M (B*W, d).
-  if (cfg_.ablate_text)
+  if (cfg_.ablate_text || cfg_.word_prior_only)  // word_prior_only: the words reach it through their prior
     k.text_in.assign(size_t(BW * E), 0.f);
   else
     k.text_in = bt.text;

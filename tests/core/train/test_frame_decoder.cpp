@@ -305,13 +305,18 @@ TEST_CASE("frame_align with frame_prosody: the features follow the seven, and dr
 }
 
 TEST_CASE("frame_decoder training: a padded batch computes what the inference core does for each IPU") {
-  bool wide = false, prosody = false, prior = false, vocab = false;  // also the previous word, the text
+  bool wide = false, prosody = false, prior = false, vocab = false, only = false;  // also the previous word, the text
   SUBCASE("word and next word") { wide = false; }
   SUBCASE("previous, current and next word, and the text embedding") { wide = true; }
   SUBCASE("and the prosody features") { wide = prosody = true; }
   SUBCASE("and the word prior") { wide = prosody = prior = true; }
   SUBCASE("and the word prior's vocabulary (unknown words)") { wide = prosody = prior = vocab = true; }
+  SUBCASE("and the words through their prior alone (word_prior_only)") { wide = prosody = prior = only = true; }
   ModelConfig c = wide ? frame_config(3, 1, prosody, prior) : frame_config();
+  if (only) {
+    c.word_prior_only = 1;
+    c = ModelConfig::from_json(c.to_json());
+  }
   if (vocab) {
     c.word_prior_vocab = 3;
     c = ModelConfig::from_json(c.to_json());

@@ -271,6 +271,57 @@ TEST_CASE("word_prior vocabulary: a word outside it is read as unknown, its prio
                        Error);
 }
 
+TEST_CASE("word_prior_only: the config key, and an IPU's words read through their prior alone") {
+  ModelConfig c = prior_config();
+  c.frame_text = 1;
+  c.word_prior_only = 1;
+  c = ModelConfig::from_json(c.to_json());
+  CHECK(c.word_prior_only == 1);
+  CHECK(c.to_json()["word_prior_only"] == 1);
+  CHECK(!prior_config().to_json().contains("word_prior_only"));
+  nlohmann::json bad = c.to_json();
+  bad["word_prior_vocab"] = 2;
+  CHECK_THROWS_WITH_AS(ModelConfig::from_json(bad), doctest::Contains("word_prior_vocab must be absent"), Error);
+  bad = c.to_json();
+  bad["extensions"] = {kExtFrameDecoder};
+  CHECK_THROWS_WITH_AS(ModelConfig::from_json(bad), doctest::Contains("word_prior_only is a key of the word_prior"),
+                       Error);
+  bad = c.to_json();
+  bad["word_prior_only"] = 2;
+  CHECK_THROWS_AS(ModelConfig::from_json(bad), Error);
+
+  Model m = Model::random(c, 6);
+  Rng r(7);
+  IpuInputs in;
+  in.frames = 12;
+  in.f0 = nn::RowMat::Constant(2, c.f0_frames_per_word, 0.4f);
+  in.f0_mask = nn::RowMat::Ones(2, c.f0_frames_per_word);
+  in.text.resize(2, c.text_dim);
+  for (int i = 0; i < 2; ++i)
+    for (int j = 0; j < c.text_dim; ++j) in.text(i, j) = r.normal();
+  in.word_pos.resize(2);
+  in.word_pos << 0.f, 6.f;
+  in.word_mask = Eigen::VectorXf::Ones(2);
+  // Another embedding of the same direction has the same prior, and so the same logits; a word of
+  // another direction moves them, through the prior only: with the prior tensors zeroed it does not.
+  IpuInputs scaled = in, other = in;
+  scaled.text *= 2.5f;
+  other.text.row(1) = -other.text.row(1);
+  const auto logits = [&](const Model& mm, const IpuInputs& x) { return forward_frame_logits(mm, x, forward_memory(mm, x)); };
+  const nn::RowMat a = logits(m, in);
+  CHECK((logits(m, scaled) - a).cwiseAbs().maxCoeff() < 1e-5f);
+  CHECK((logits(m, other) - a).cwiseAbs().maxCoeff() > 1e-4f);
+  const ModelWeights w = bind_weights(c, m.params().data());
+  std::fill_n(w.frame.prior.w, C * c.text_dim, 0.f);
+  CHECK((logits(m, other) - logits(m, in)).cwiseAbs().maxCoeff() == 0.f);
+  // The same weights without the key read the embeddings, which the text projection moves.
+  ModelConfig cn = c;
+  cn.word_prior_only = 0;
+  Model mn = Model::random(cn, 6);
+  mn.params() = m.params();
+  CHECK((logits(mn, other) - logits(mn, in)).cwiseAbs().maxCoeff() > 1e-4f);
+}
+
 TEST_CASE("word_prior training: the fit is written to the tensors, and training reads out-of-fold priors") {
   auto dir = test::scratch("word_prior_train");
   test::write_small_corpus(dir / "corpus");
@@ -344,9 +395,46 @@ TEST_CASE("word_prior training: the fit is written to the tensors, and training 
     CHECK(dt->forward_backward(train_batch, true, r1) != tm->forward_backward(train_batch, true, r2));
     CHECK(dt->forward_backward(train_batch, false, r1) == tm->forward_backward(train_batch, false, r2));
     CHECK(dt->cfg().extra.value("word_dropout", 0.0) == 0.9);
-    od.word_dropout = 1.0;
-    CHECK_THROWS_WITH_AS(make_model(od, corpus.config()), doctest::Contains("--word-dropout must be in [0, 1)"),
+    od.word_dropout = 1.5;
+    CHECK_THROWS_WITH_AS(make_model(od, corpus.config()), doctest::Contains("--word-dropout must be in [0, 1]"),
                          UsageError);
+  }
+  // --word-dropout 1: every word through its prior alone (word_prior_only), no vocabulary; the
+  // embeddings no longer reach the loss, the prior still does.
+  {
+    TrainOptions od = o;
+    od.word_dropout = 1.0;
+    auto dm = make_model(od, corpus.config(), int(wp->types()));
+    auto* dt = dynamic_cast<TransformerModel*>(dm.get());
+    CHECK(dt->cfg().word_prior_only == 1);
+    CHECK(dt->cfg().word_prior_vocab == 0);
+    CHECK(!dt->cfg().extra.contains("word_dropout"));
+    dt->params() = tm->params();
+    dt->set_word_prior(wp, false);
+    Rng r1(3);
+    const double ev = dt->forward_backward(train_batch, false, r1);
+    CHECK(ev != tm->forward_backward(train_batch, false, r1));
+    Batch scrambled = train_batch;  // other embeddings with the same priors: the same loss
+    std::vector<float> keep = scrambled.text;
+    const ModelWeights dw = bind_weights(dt->cfg(), dt->params().data());
+    for (auto& v : scrambled.text) v = -v;
+    CHECK(dt->forward_backward(scrambled, false, r1) != ev);  // the prior reads the sign
+    std::fill_n(dw.frame.prior.w, C * 4, 0.f);
+    scrambled.text = keep;
+    const double flat = dt->forward_backward(scrambled, false, r1);
+    for (auto& v : scrambled.text) v = -v;
+    CHECK(dt->forward_backward(scrambled, false, r1) == flat);
+    od.out = dir / "only.safetensors";
+    CHECK(run_training(od, Progress{}).finished);
+    const Model only = Model::load(od.out);
+    CHECK(only.config().word_prior_only == 1);
+    CHECK(only.config().word_prior_vocab == 0);
+    o.extensions = {kExtFrameDecoder};
+    od = o;
+    od.word_dropout = 1.0;
+    CHECK_THROWS_WITH_AS(make_model(od, corpus.config()), doctest::Contains("needs --extension word_prior"),
+                         UsageError);
+    o.extensions = {kExtFrameDecoder, kExtWordPrior};
   }
   // Without frame_decoder, train refuses it.
   o.extensions = {kExtWordPrior};

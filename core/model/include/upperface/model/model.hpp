@@ -75,6 +75,10 @@ struct ModelConfig {
   // in the text stream and the frame's own read, its prior kept; frame_decoder.hpp's
   // zero_unknown_words). Optional (absent: 0, no vocabulary), written only when not 0.
   int word_prior_vocab = 0;
+  // word_prior_only: with word_prior, 1 = the text reaches the model only through each word's prior:
+  // every embedding is read as zeros (the text stream and the frame's own read), as training with
+  // --word-dropout 1 read every word. Optional (absent: 0), written only when 1.
+  int word_prior_only = 0;
   nlohmann::json extra = nlohmann::json::object();  // keys this reader does not know, kept on save
 
   int bos() const { return bins; }
