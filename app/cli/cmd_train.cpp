@@ -54,6 +54,8 @@ constexpr const char* kUsage =
     "                      that the model learns to answer a word it cannot identify from its prior;\n"
     "                      1: every word, in training and at inference, through its prior alone\n"
     "                      (word_prior_only; default 0)\n"
+    "  --word-prior-in-sample  transformer with word_prior: training reads the stored fit's prior\n"
+    "                      of its own words (as inference does), not the out-of-fold one\n"
     "  --text-swap P       transformer: replace each training word's text embedding, with\n"
     "                      probability P, by one of its K nearest words in the built-in embedding\n"
     "                      table (its targets stay), so that words it never trained on get what\n"
@@ -175,6 +177,7 @@ int run_train(Args& args) {
   o.memory_supervision = args.number({"--memory-supervision"}, o.memory_supervision);
   o.text_noise = args.number({"--text-noise"}, o.text_noise);
   o.word_dropout = args.number({"--word-dropout"}, o.word_dropout);
+  if (args.flag({"--word-prior-in-sample"})) o.word_prior_in_sample = true;
   o.text_swap = args.number({"--text-swap"}, o.text_swap);
   o.text_rank = int(args.integer({"--text-rank"}, o.text_rank));
   o.text_swap_k = int(args.integer({"--text-swap-k"}, o.text_swap_k));

@@ -58,6 +58,7 @@ nlohmann::json TrainOptions::trajectory_json() const {
   if (memory_supervision > 0) j["memory_supervision"] = memory_supervision;
   if (text_noise > 0) j["text_noise"] = text_noise;
   if (word_dropout > 0) j["word_dropout"] = word_dropout;
+  if (word_prior_in_sample) j["word_prior_in_sample"] = true;
   if (text_swap > 0) j["text_swap"] = {{"p", text_swap}, {"k", text_swap_k}, {"vocab", text_swap_vocab}};
   if (text_rank > 0) j["text_rank"] = text_rank;
   if (decoder_embed_init_sd > 0) j["decoder_embed_init_sd"] = decoder_embed_init_sd;
@@ -125,6 +126,7 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
           "its previous tokens)");
     if (opt.text_noise > 0) throw UsageError("--text-noise applies to the transformer only");
     if (opt.word_dropout > 0) throw UsageError("--word-dropout applies to the transformer only");
+    if (opt.word_prior_in_sample) throw UsageError("--word-prior-in-sample applies to the transformer only");
     if (opt.text_swap > 0) throw UsageError("--text-swap applies to the transformer only");
     if (opt.text_rank > 0) throw UsageError("--text-rank applies to the transformer only");
     const auto lstm_ext = lstm_known_extensions();
@@ -193,6 +195,10 @@ std::unique_ptr<TrainableModel> make_model(const TrainOptions& opt, const Corpus
       c.word_prior_only = 1, c.word_prior_vocab = 0;
     } else if (opt.word_dropout > 0) {
       c.extra["word_dropout"] = opt.word_dropout;
+    }
+    if (opt.word_prior_in_sample) {
+      if (!c.word_prior()) throw UsageError("--word-prior-in-sample is about the word prior, so it needs --extension word_prior");
+      c.extra["word_prior_in_sample"] = true;
     }
     if (!(opt.text_swap >= 0 && opt.text_swap <= 1)) throw UsageError("--text-swap must be in [0, 1]");
     if (opt.text_swap > 0) {
@@ -523,6 +529,7 @@ TrainOptions read_state_options(const fs::path& state) {
     if (s.contains("memory_supervision")) o.memory_supervision = s.at("memory_supervision");
     if (s.contains("text_noise")) o.text_noise = s.at("text_noise");
     if (s.contains("word_dropout")) o.word_dropout = s.at("word_dropout");
+    if (s.contains("word_prior_in_sample")) o.word_prior_in_sample = s.at("word_prior_in_sample");
     if (s.contains("text_rank")) o.text_rank = s.at("text_rank");
     if (s.contains("text_swap")) {
       const auto& t = s.at("text_swap");

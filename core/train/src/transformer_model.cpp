@@ -397,14 +397,15 @@ double TransformerModel::forward_frames(const Batch& bt, bool train, Outputs* ou
   frame_align(cfg_, B, bt.W, bt.L, T, bt.word_pos.data(), bt.word_mask.data(), bt.f0.data(), bt.f0_mask.data(),
               frames.data(), cfg_.ablate_speech, k.frame);
   // word_prior: the stored fit's prior of each word as given (zeros with ablate text), and in training
-  // the out-of-fold prior of every word the fit was made from (word_prior.hpp).
+  // the out-of-fold prior of every word the fit was made from (word_prior.hpp), unless the training-only
+  // key "word_prior_in_sample" says to read the stored fit there too.
   if (cfg_.word_prior()) {
     const long BW = long(B) * bt.W;
     const int E = cfg_.text_dim;
     const std::vector<float>& src = cfg_.ablate_text ? k.text_in : bt.text;
     k.prior.resize(size_t(BW * C));
     word_prior_forward(k.prior.data(), src.data(), BW, E, w.frame.prior);
-    if (train && prior_ && !cfg_.ablate_text)
+    if (train && prior_ && !cfg_.ablate_text && !cfg_.extra.value("word_prior_in_sample", false))
       for (long r = 0; r < BW; ++r)
         if (const float* o = prior_->out_of_fold(bt.text.data() + r * E)) std::copy_n(o, C, k.prior.data() + r * C);
   }

@@ -355,6 +355,21 @@ TEST_CASE("word_prior training: the fit is written to the tensors, and training 
   // Training reads the out-of-fold prior of these training words, evaluation the stored fit's.
   const double tr = tm->forward_backward(train_batch, true, r), ev = tm->forward_backward(train_batch, false, r);
   CHECK(tr != ev);
+  {  // --word-prior-in-sample: training reads the stored fit too, so (no dropout here) train equals eval
+    TrainOptions oi = o;
+    oi.word_prior_in_sample = true;
+    auto im = make_model(oi, corpus.config());
+    auto* it = dynamic_cast<TransformerModel*>(im.get());
+    CHECK(it->cfg().extra.value("word_prior_in_sample", false));
+    it->params() = tm->params();
+    it->set_word_prior(wp, false);
+    CHECK(it->forward_backward(train_batch, true, r) == ev);
+    CHECK(it->forward_backward(train_batch, false, r) == ev);
+    CHECK(oi.trajectory_json().value("word_prior_in_sample", false));
+    oi.extensions = {kExtFrameDecoder};
+    CHECK_THROWS_WITH_AS(make_model(oi, corpus.config()), doctest::Contains("needs --extension word_prior"),
+                         UsageError);
+  }
   // The prior tensors are fixed: no gradient reaches them.
   tm->zero_grads();
   (void)tm->forward_backward(train_batch, true, r);

@@ -50,6 +50,7 @@ struct TrainOptions {
   double memory_supervision = 0.0;     // lambda of the per-word loss on M's first nine dimensions
   double text_noise = 0.0;             // SD of the Gaussian noise on the text embeddings in training
   double word_dropout = 0.0;           // probability that a training word's embedding is zeroed (its prior stays)
+  bool word_prior_in_sample = false;   // training reads the stored fit's prior of its words, not the out-of-fold one
   // Neighbour substitution (text_neighbours.hpp): the probability that a training word's embedding
   // is replaced by one of its text_swap_k nearest words in `embedding_table`, among the table's
   // text_swap_vocab most frequent words; 0: off.
