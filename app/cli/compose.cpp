@@ -9,6 +9,11 @@
 
 namespace upperface::cli {
 
+namespace {
+// Mouth blur kernels of at least this many taps run at half resolution (FramePost::blur_mouth).
+constexpr int kHalfResBlurTaps = 21;
+}  // namespace
+
 Layout parse_layout(const std::string& s) {
   if (s == "single") return Layout::single;
   if (s == "pred-vs-gt") return Layout::pred_vs_gt;
@@ -147,7 +152,17 @@ void FramePost::blur_mouth(cv::Mat& rgba, int x0, const render::ScreenEllipse& e
       pm[x] = cv::Vec4f(float(px[x][0]) * sup, float(px[x][1]) * sup, float(px[x][2]) * sup, sup);
     }
   }
-  cv::GaussianBlur(premult_, blurred_, cv::Size(k, k), 0, 0, cv::BORDER_CONSTANT);
+  // A wide kernel (the mouth at 720p and above) runs at half resolution, with half the sigma, and is
+  // brought back bilinearly: what it averages is smooth at that scale, and it costs an eighth.
+  const double sigma = 0.3 * ((k - 1) * 0.5 - 1) + 0.8;  // OpenCV's sigma for a k-tap kernel
+  if (k >= kHalfResBlurTaps && roi.width >= 8 && roi.height >= 8) {
+    cv::resize(premult_, half_, cv::Size((roi.width + 1) / 2, (roi.height + 1) / 2), 0, 0, cv::INTER_AREA);
+    const int kh = (k / 2) | 1;
+    cv::GaussianBlur(half_, half_, cv::Size(kh, kh), sigma / 2, sigma / 2, cv::BORDER_CONSTANT);
+    cv::resize(half_, blurred_, roi.size(), 0, 0, cv::INTER_LINEAR);
+  } else {
+    cv::GaussianBlur(premult_, blurred_, cv::Size(k, k), sigma, sigma, cv::BORDER_CONSTANT);
+  }
   mask_.create(roi.size(), CV_32F);
   mask_.setTo(0);
   const cv::Size inner(std::max(1, int(ax) - feather), std::max(1, int(ay) - feather));
@@ -170,6 +185,56 @@ void FramePost::blur_mouth(cv::Mat& rgba, int x0, const render::ScreenEllipse& e
   }
 }
 
+// The labels are the same on every frame: each is drawn once, as putText draws it (a black outline,
+// then the light text, both anti-aliased), into two coverage masks, and stamped from them.
+void FramePost::make_labels() {
+  const int panels = layout_panels(opt_.layout);
+  const double scale = std::max(0.45, opt_.height / 720.0);
+  const cv::Rect frame(0, 0, opt_.width, opt_.height);
+  auto add = [&](const std::string& s, int x, int y, double sc) {
+    const int thick = std::max(1, int(std::lround(2 * sc)));
+    int base = 0;
+    const cv::Size sz = cv::getTextSize(s, cv::FONT_HERSHEY_SIMPLEX, sc, thick + 2, &base);
+    const int pad = thick + 4;
+    Label l;
+    l.rect = cv::Rect(x - pad, y - sz.height - pad, sz.width + 2 * pad, sz.height + base + 2 * pad) & frame;
+    if (l.rect.empty()) return;
+    l.outline = cv::Mat::zeros(l.rect.size(), CV_8U);
+    l.fill = cv::Mat::zeros(l.rect.size(), CV_8U);
+    const cv::Point o(x - l.rect.x, y - l.rect.y);
+    cv::putText(l.outline, s, o, cv::FONT_HERSHEY_SIMPLEX, sc, cv::Scalar(255), thick + 2, cv::LINE_AA);
+    cv::putText(l.fill, s, o, cv::FONT_HERSHEY_SIMPLEX, sc, cv::Scalar(255), thick, cv::LINE_AA);
+    labels_.push_back(std::move(l));
+  };
+  for (int p = 0; p < panels; ++p) {
+    const int x = p * panel_w_ + int(14 * scale);
+    if (size_t(p) < opt_.labels.size() && !opt_.labels[size_t(p)].empty())
+      add(opt_.labels[size_t(p)], x, int(34 * scale), 0.9 * scale);
+    if (opt_.frame.idle_blinks && p >= first_head_panel(opt_.layout))
+      add("idle blinks: not predicted", x, opt_.height - int(14 * scale), 0.55 * scale);
+  }
+  labels_made_ = true;
+}
+
+void FramePost::stamp(cv::Mat& rgba, const Label& l) {
+  static constexpr float kOutline[4] = {0, 0, 0, 255}, kFill[4] = {240, 240, 240, 255};
+  for (int y = 0; y < l.rect.height; ++y) {
+    auto* d = rgba.ptr<cv::Vec4b>(l.rect.y + y) + l.rect.x;
+    const uchar* mo = l.outline.ptr<uchar>(y);
+    const uchar* mf = l.fill.ptr<uchar>(y);
+    for (int x = 0; x < l.rect.width; ++x) {
+      if (!mo[x] && !mf[x]) continue;
+      const float ao = float(mo[x]) * (1.0f / 255.0f), af = float(mf[x]) * (1.0f / 255.0f);
+      for (int c = 0; c < 4; ++c) {
+        float v = float(d[x][c]);
+        v += ao * (kOutline[c] - v);
+        v += af * (kFill[c] - v);
+        d[x][c] = cv::saturate_cast<uchar>(v);
+      }
+    }
+  }
+}
+
 void FramePost::apply(cv::Mat& rgba, const FrameMarks& marks) {
   const int panels = layout_panels(opt_.layout);
   // First the background (the head panels' cleared pixels; alpha 0 with the mouth mask, so the
@@ -182,19 +247,9 @@ void FramePost::apply(cv::Mat& rgba, const FrameMarks& marks) {
     const int x0 = p * panel_w_;
     if (opt_.mouth == MouthMode::blur && size_t(p) < marks.mouths.size() && marks.mouths[size_t(p)])
       blur_mouth(rgba, x0, *marks.mouths[size_t(p)]);
-    const double scale = std::max(0.45, opt_.height / 720.0);
-    auto text = [&](const std::string& s, int y, double sc) {
-      const int thick = std::max(1, int(std::lround(2 * sc)));
-      cv::putText(rgba, s, cv::Point(x0 + int(14 * scale), y), cv::FONT_HERSHEY_SIMPLEX, sc,
-                  cv::Scalar(0, 0, 0, 255), thick + 2, cv::LINE_AA);
-      cv::putText(rgba, s, cv::Point(x0 + int(14 * scale), y), cv::FONT_HERSHEY_SIMPLEX, sc,
-                  cv::Scalar(240, 240, 240, 255), thick, cv::LINE_AA);
-    };
-    if (size_t(p) < opt_.labels.size() && !opt_.labels[size_t(p)].empty())
-      text(opt_.labels[size_t(p)], int(34 * scale), 0.9 * scale);
-    if (opt_.frame.idle_blinks && p >= first_head_panel(opt_.layout))
-      text("idle blinks: not predicted", opt_.height - int(14 * scale), 0.55 * scale);
   }
+  if (!labels_made_) make_labels();
+  for (const Label& l : labels_) stamp(rgba, l);
   for (int p = 1; p < panels; ++p)
     cv::line(rgba, {p * panel_w_, 0}, {p * panel_w_, opt_.height}, cv::Scalar(20, 20, 20, 255), 2);
 }

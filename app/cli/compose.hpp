@@ -55,10 +55,18 @@ class FramePost {
   void apply(cv::Mat& rgba, const FrameMarks& marks);  // rgba: [height][width] CV_8UC4
 
  private:
+  struct Label {
+    cv::Rect rect;               // in the frame
+    cv::Mat outline, fill;       // CV_8U coverage of the black outline and the light text
+  };
   void blur_mouth(cv::Mat& rgba, int x0, const render::ScreenEllipse& e);
+  void make_labels();
+  static void stamp(cv::Mat& rgba, const Label& l);
   ComposeOptions opt_;
   int panel_w_;
-  cv::Mat premult_, blurred_, ellipse_, mask_;
+  cv::Mat premult_, half_, blurred_, ellipse_, mask_;
+  std::vector<Label> labels_;
+  bool labels_made_ = false;
 };
 
 class Compositor {

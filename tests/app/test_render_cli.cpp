@@ -227,6 +227,54 @@ TEST_CASE("render --start/--end cuts the session: frame 0 shows the start, the a
   CHECK(frame(5) == frame(6));
 }
 
+TEST_CASE("render's labels: each panel's name at its top and the blink note at its foot, outlined") {
+  auto dir = test::scratch("cli_render_labels");
+  auto session = make_session(dir);
+  const int w = 1280, h = 720;
+  auto frame0 = [&](const std::string& name, const std::string& args) {
+    auto r = test::run(kCli + " render " + q(session) + " -o " + q(dir / (name + ".mp4")) +
+                       " --width 1280 --height 720 --fps 25 --end 0.08 --layout pred-vs-gt --frames " +
+                       q(dir / name) + " " + args);
+    INFO(r.err);
+    REQUIRE(r.code == 0);
+    const fs::path raw = dir / (name + ".rgb");
+    REQUIRE(test::run("ffmpeg -v error -y -i " + q(dir / name / "frame_000000.png") + " -f rawvideo -pix_fmt rgb24 " +
+                      q(raw)).code == 0);
+    std::string b = test::slurp(raw.string());
+    REQUIRE(b.size() == size_t(w * h * 3));
+    return b;
+  };
+  // (--no-labels drops the panels' names; the blink note comes with --blinks, whose first blink is
+  // later than frame 0.)
+  const std::string with = frame0("with", "--blinks"), without = frame0("without", "--no-labels");
+  // Changed pixels, per panel and band (top: the panel's name; foot: the blink note), and how many of
+  // them are the outline's dark and the text's light.
+  long outside = 0, dark[2][2] = {}, light[2][2] = {};
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      const size_t i = size_t((y * w + x) * 3);
+      int m = 0, v = 0;
+      for (int c = 0; c < 3; ++c) m = std::max(m, std::abs(int((unsigned char)with[i + c]) - int((unsigned char)without[i + c]))),
+                                  v += (unsigned char)with[i + c];
+      if (m <= 2) continue;
+      const int band = y < 60 ? 0 : y >= h - 40 ? 1 : -1;
+      if (band < 0) {
+        ++outside;
+        continue;
+      }
+      const int panel = x < w / 2 ? 0 : 1;
+      if (v / 3 < 40) ++dark[panel][band];
+      if (v / 3 > 200) ++light[panel][band];
+    }
+  CHECK(outside == 0);
+  for (int p = 0; p < 2; ++p)
+    for (int b = 0; b < 2; ++b) {
+      INFO("panel " << p << " band " << b);
+      CHECK(dark[p][b] > 100);
+      CHECK(light[p][b] > 100);
+    }
+}
+
 TEST_CASE("render --audio plays another recording from --audio-offset (a mismatched stimulus)") {
   auto dir = test::scratch("cli_render_audio");
   auto session = make_session(dir);
@@ -263,7 +311,9 @@ TEST_CASE("render --audio plays another recording from --audio-offset (a mismatc
 
 TEST_CASE("mouth blur changes the lips and leaves the nose's shadow just above them untouched") {
   auto dir = test::scratch("cli_mouth_blur");
-  const int w = 320, h = 240;
+  int w = 320, h = 240;
+  SUBCASE("320x240 (a narrow kernel, at full resolution)") {}
+  SUBCASE("1280x720 (a wide kernel, at half resolution)") { w = 1280, h = 720; }
   const std::string still = pose_rgb(dir, "still", "--mouth still", w, h),
                     blur = pose_rgb(dir, "blur", "--mouth blur", w, h);
   auto at = [&](const std::string& b, int x, int y, int c) {
