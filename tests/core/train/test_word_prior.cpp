@@ -77,6 +77,21 @@ ModelConfig prior_config() {
   c.frame_words = 3;
   return ModelConfig::from_json(c.to_json());
 }
+// A 12-frame IPU of two words with random embeddings (seed 7) and flat F0.
+IpuInputs two_words(const ModelConfig& c) {
+  Rng r(7);
+  IpuInputs in;
+  in.frames = 12;
+  in.f0 = nn::RowMat::Constant(2, c.f0_frames_per_word, 0.4f);
+  in.f0_mask = nn::RowMat::Ones(2, c.f0_frames_per_word);
+  in.text.resize(2, c.text_dim);
+  for (int i = 0; i < 2; ++i)
+    for (int j = 0; j < c.text_dim; ++j) in.text(i, j) = r.normal();
+  in.word_pos.resize(2);
+  in.word_pos << 0.f, 6.f;
+  in.word_mask = Eigen::VectorXf::Ones(2);
+  return in;
+}
 }  // namespace
 
 TEST_CASE("word responses: the mean over the word and 0.3 s after the next word's start, minus the median") {
@@ -241,17 +256,7 @@ TEST_CASE("word_prior vocabulary: a word outside it is read as unknown, its prio
   for (const auto& p : param_table(c))
     for (const auto& q : tv)
       if (q.name == p.name) std::copy_n(m.params().data() + p.offset, numel(p.shape), mv.params().data() + q.offset);
-  Rng r(7);
-  IpuInputs in;
-  in.frames = 12;
-  in.f0 = nn::RowMat::Constant(2, c.f0_frames_per_word, 0.4f);
-  in.f0_mask = nn::RowMat::Ones(2, c.f0_frames_per_word);
-  in.text.resize(2, c.text_dim);
-  for (int i = 0; i < 2; ++i)
-    for (int j = 0; j < c.text_dim; ++j) in.text(i, j) = r.normal();
-  in.word_pos.resize(2);
-  in.word_pos << 0.f, 6.f;
-  in.word_mask = Eigen::VectorXf::Ones(2);
+  const IpuInputs in = two_words(c);
   const ModelWeights wv = bind_weights(cv, mv.params().data());
   for (int i = 0; i < 2; ++i) {
     const double n = in.text.row(i).norm();
@@ -291,17 +296,7 @@ TEST_CASE("word_prior_only: the config key, and an IPU's words read through thei
   CHECK_THROWS_AS(ModelConfig::from_json(bad), Error);
 
   Model m = Model::random(c, 6);
-  Rng r(7);
-  IpuInputs in;
-  in.frames = 12;
-  in.f0 = nn::RowMat::Constant(2, c.f0_frames_per_word, 0.4f);
-  in.f0_mask = nn::RowMat::Ones(2, c.f0_frames_per_word);
-  in.text.resize(2, c.text_dim);
-  for (int i = 0; i < 2; ++i)
-    for (int j = 0; j < c.text_dim; ++j) in.text(i, j) = r.normal();
-  in.word_pos.resize(2);
-  in.word_pos << 0.f, 6.f;
-  in.word_mask = Eigen::VectorXf::Ones(2);
+  const IpuInputs in = two_words(c);
   // Another embedding of the same direction has the same prior, and so the same logits; a word of
   // another direction moves them, through the prior only: with the prior tensors zeroed it does not.
   IpuInputs scaled = in, other = in;
