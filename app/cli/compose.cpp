@@ -112,6 +112,7 @@ const cv::Mat& Compositor::compose(const std::vector<const float*>& values, doub
 
 FramePost::FramePost(ComposeOptions opt) : opt_(std::move(opt)) {
   panel_w_ = opt_.width / layout_panels(opt_.layout);
+  make_labels();
 }
 
 // Heads without lip motion: blur the mouth so that viewers do not read a frozen mouth. Only
@@ -213,7 +214,6 @@ void FramePost::make_labels() {
     if (opt_.frame.idle_blinks && p >= first_head_panel(opt_.layout))
       add("idle blinks: not predicted", x, opt_.height - int(14 * scale), 0.55 * scale);
   }
-  labels_made_ = true;
 }
 
 void FramePost::stamp(cv::Mat& rgba, const Label& l) {
@@ -248,7 +248,6 @@ void FramePost::apply(cv::Mat& rgba, const FrameMarks& marks) {
     if (opt_.mouth == MouthMode::blur && size_t(p) < marks.mouths.size() && marks.mouths[size_t(p)])
       blur_mouth(rgba, x0, *marks.mouths[size_t(p)]);
   }
-  if (!labels_made_) make_labels();
   for (const Label& l : labels_) stamp(rgba, l);
   for (int p = 1; p < panels; ++p)
     cv::line(rgba, {p * panel_w_, 0}, {p * panel_w_, opt_.height}, cv::Scalar(20, 20, 20, 255), 2);

@@ -65,8 +65,7 @@ class FramePost {
   ComposeOptions opt_;
   int panel_w_;
   cv::Mat premult_, half_, blurred_, ellipse_, mask_;
-  std::vector<Label> labels_;
-  bool labels_made_ = false;
+  std::vector<Label> labels_;  // made by the constructor
 };
 
 class Compositor {

@@ -631,7 +631,8 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
 
   // The word prior: fitted on the training IPUs (deterministic) before the model is made, whose
   // word_prior.vocab holds the fit's word types when training drops words (--word-dropout): a word
-  // outside them is then read at inference as the dropped words were in training.
+  // outside them is then read at inference as the dropped words were in training (with P 1, every
+  // word is: make_model writes word_prior_only and no vocabulary).
   std::shared_ptr<const WordPrior> word_prior;
   const auto named = [&](const char* e) {
     return std::find(opt.extensions.begin(), opt.extensions.end(), e) != opt.extensions.end();
@@ -650,7 +651,7 @@ TrainResult run_training(const TrainOptions& opt, const Progress& progress,
     }
   }
   auto model = make_model(opt, corpus.config(),
-                          word_prior && opt.word_dropout > 0 && opt.word_dropout < 1 ? int(word_prior->types()) : 0);
+                          word_prior && opt.word_dropout > 0 ? int(word_prior->types()) : 0);
   // The f0_relative extension: the batches carry F0 relative to each speaker's reference.
   const bool f0_relative = reads_f0_relative(model->config());
   if (f0_relative) corpus.require_f0_refs();

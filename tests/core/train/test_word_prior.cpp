@@ -424,7 +424,7 @@ TEST_CASE("word_prior training: the fit is written to the tensors, and training 
     Rng r1(3);
     const double ev = dt->forward_backward(train_batch, false, r1);
     CHECK(ev != tm->forward_backward(train_batch, false, r1));
-    Batch scrambled = train_batch;  // other embeddings with the same priors: the same loss
+    Batch scrambled = train_batch;  // negated embeddings: the prior moves the loss, and nothing else does
     std::vector<float> keep = scrambled.text;
     const ModelWeights dw = bind_weights(dt->cfg(), dt->params().data());
     for (auto& v : scrambled.text) v = -v;
